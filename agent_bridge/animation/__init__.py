@@ -1,0 +1,1 @@
+"""The pure animation engine: analyses in, weight frames out. No asyncio, no clock, no I/O."""

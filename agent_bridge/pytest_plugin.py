@@ -1,0 +1,42 @@
+"""pytest plugin (entry point ``emomorph``): fixtures for testing code that talks to emomorph.
+
+Fixtures:
+    mosquitto_broker: a real Mosquitto on a free loopback port, yields the
+        :class:`~agent_bridge.testing.Mosquitto` (``.url`` is ``mqtt://127.0.0.1:PORT``).
+    unique_id: a fresh id for topics, so tests never see each other's messages.
+
+Outside CI, a missing ``mosquitto`` skips the test with the reason; under ``CI=true`` it fails.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator
+
+import pytest
+
+from agent_bridge.testing import ComponentMissing, Mosquitto, in_ci
+
+
+def require(reason: str) -> None:
+    """Skip (developer machine) or fail (CI) a test whose real component is missing."""
+    if in_ci():
+        pytest.fail(f"required component missing under CI: {reason}")
+    pytest.skip(reason)
+
+
+@pytest.fixture
+def mosquitto_broker() -> Iterator[Mosquitto]:
+    """A real Mosquitto broker for one test, stopped by pid afterwards."""
+    try:
+        broker = Mosquitto()
+    except ComponentMissing as exc:
+        require(str(exc))
+    with broker:
+        yield broker
+
+
+@pytest.fixture
+def unique_id() -> str:
+    """A topic-safe id unique to this test."""
+    return f"t{uuid.uuid4().hex[:12]}"

@@ -1,0 +1,1 @@
+"""Speech to emotion magnitudes: audio decoding, sentences, Praat features, the SVR model."""

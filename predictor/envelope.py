@@ -1,0 +1,44 @@
+"""The voice envelope: RMS level in dB re full scale at a fixed rate, what the mouth follows.
+
+Pure numpy. 25 ms Hann-free (rectangular) windows centred every 10 ms, so sample ``i`` describes
+the audio around ``t = i / rate``. Silence is floored at :data:`FLOOR_DB` so the value is always
+finite.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from schemas import ENVELOPE_RATE_HZ
+
+#: Level reported for digital silence, dB re full scale (finite, below any real noise floor).
+FLOOR_DB = -100.0
+#: RMS window, seconds (a syllable nucleus is 50-200 ms; 25 ms resolves it).
+WINDOW_S = 0.025
+
+
+def voice_envelope_db(
+    samples: npt.NDArray[np.floating], sample_rate: float, rate: float = ENVELOPE_RATE_HZ
+) -> npt.NDArray[np.float64]:
+    """RMS level of mono ``samples`` (full scale = 1.0) in dB, one value per ``1/rate`` s.
+
+    Returns:
+        ``ceil(duration * rate)`` values, each in ``[FLOOR_DB, ~3]``.
+    """
+    x = np.asarray(samples, dtype=np.float64)
+    if x.ndim != 1:
+        raise ValueError("samples must be mono (1-D)")
+    n_out = int(np.ceil(len(x) * rate / sample_rate)) if len(x) else 0
+    if n_out == 0:
+        return np.zeros(0)
+    half = max(1, int(round(WINDOW_S * sample_rate / 2)))
+    power = np.concatenate(([0.0], np.cumsum(x * x)))
+    centres = np.round(np.arange(n_out) * sample_rate / rate).astype(np.int64)
+    lo = np.clip(centres - half, 0, len(x))
+    hi = np.clip(centres + half, 0, len(x))
+    count = np.maximum(hi - lo, 1)
+    mean_power = (power[hi] - power[lo]) / count
+    with np.errstate(divide="ignore"):
+        db = 10.0 * np.log10(np.maximum(mean_power, 0.0))
+    return np.maximum(np.nan_to_num(db, nan=FLOOR_DB, neginf=FLOOR_DB), FLOOR_DB)

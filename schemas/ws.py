@@ -1,0 +1,138 @@
+"""WebSocket messages between the bridge and viewers (``ws://HOST:PORT/ws/{agent}``).
+
+Server to client: :class:`RigMessage` first, then :class:`FrameMessage` at the frame rate and
+:class:`SentenceMessage` as magnitudes arrive. Client to server: :class:`HelloMessage`, which asks
+for a rig retargeted to the client mesh's morph-target names.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from schemas._fields import Field
+from schemas.errors import SchemaError
+from schemas.messages import MAGNITUDES_FIELD, JsonMessage, Magnitudes, parse_json
+
+#: Largest message a viewer may send (a security limit; a hello with 1,000 names fits easily).
+MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
+#: Most target names in a rig or hello.
+MAX_TARGETS = 1024
+#: Longest morph-target name.
+MAX_TARGET_NAME = 256
+PROFILES: tuple[str, ...] = ("emotion", "arkit", "vrm")
+
+_TARGET_NAMES = Field("targets", "array", "morph-target names, in weight order",
+                      items=Field("name", "string", max_length=MAX_TARGET_NAME),
+                      max_items=MAX_TARGETS)
+
+
+@dataclass(frozen=True)
+class RigMessage(JsonMessage):
+    """The rig a viewer should drive: names of the weights every following frame carries."""
+
+    TYPE: ClassVar[str] = "rig"
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("agent", "id", "agent id"),
+        Field("profile", "string", "rig profile name", max_length=100),
+        Field("fps", "number", "frame rate, frames per second", minimum=1.0, maximum=240.0),
+        _TARGET_NAMES,
+        Field("unmatched", "array", "names from the client's hello this rig cannot drive",
+              items=Field("name", "string", max_length=MAX_TARGET_NAME), max_items=MAX_TARGETS,
+              required=False),
+        Field("missing", "array", "profile targets the client's mesh lacks",
+              items=Field("name", "string", max_length=MAX_TARGET_NAME), max_items=MAX_TARGETS,
+              required=False),
+    )
+
+    agent: str
+    profile: str
+    fps: float
+    targets: tuple[str, ...]
+    unmatched: tuple[str, ...] = ()
+    missing: tuple[str, ...] = ()
+
+    def _to_json(self) -> dict[str, Any]:
+        return {"agent": self.agent, "profile": self.profile, "fps": self.fps,
+                "targets": list(self.targets), "unmatched": list(self.unmatched),
+                "missing": list(self.missing)}
+
+
+@dataclass(frozen=True)
+class FrameMessage(JsonMessage):
+    """One frame of weights, in the order of the last rig message."""
+
+    TYPE: ClassVar[str] = "frame"
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("seq", "integer", "frame counter, increasing by 1 per frame", minimum=0),
+        Field("t", "number", "frame time, seconds on the bridge's clock"),
+        Field("utterance", "id", "utterance being shown, or null when idle", nullable=True),
+        Field("weights", "array", "weights in rig order, each 0..1",
+              items=Field("w", "number", minimum=0.0, maximum=1.0), max_items=MAX_TARGETS),
+    )
+
+    seq: int
+    t: float
+    utterance: str | None
+    weights: tuple[float, ...]
+
+    def _to_json(self) -> dict[str, Any]:
+        return {"seq": self.seq, "t": round(self.t, 4), "utterance": self.utterance,
+                "weights": [round(w, 4) for w in self.weights]}
+
+
+@dataclass(frozen=True)
+class SentenceMessage(JsonMessage):
+    """A sentence's magnitudes, sent to viewers as soon as the analysis arrives."""
+
+    TYPE: ClassVar[str] = "sentence"
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("agent", "id", "agent id"),
+        Field("utterance", "id", "utterance id"),
+        Field("sentence", "integer", "sentence index, from 0", minimum=0),
+        Field("start", "number", "seconds from the utterance start", minimum=0.0),
+        Field("end", "number", "seconds from the utterance start", minimum=0.0),
+        MAGNITUDES_FIELD,
+    )
+
+    agent: str
+    utterance: str
+    sentence: int
+    start: float
+    end: float
+    magnitudes: Magnitudes
+
+    def _to_json(self) -> dict[str, Any]:
+        return {"agent": self.agent, "utterance": self.utterance, "sentence": self.sentence,
+                "start": round(self.start, 4), "end": round(self.end, 4),
+                "magnitudes": self.magnitudes.to_json()}
+
+    @classmethod
+    def _from_fields(cls, values: dict[str, Any]) -> SentenceMessage:
+        values["magnitudes"] = Magnitudes(**values["magnitudes"])
+        return super()._from_fields(values)
+
+
+@dataclass(frozen=True)
+class HelloMessage(JsonMessage):
+    """Client to server: the morph-target names of the viewer's mesh."""
+
+    TYPE: ClassVar[str] = "hello"
+    FIELDS: ClassVar[tuple[Field, ...]] = (_TARGET_NAMES,)
+
+    targets: tuple[str, ...]
+
+
+def decode_client_message(payload: bytes | str) -> HelloMessage:
+    """Decode a message from a viewer.
+
+    Raises:
+        SchemaError: too large, not JSON, or not a known client message type.
+    """
+    obj = parse_json(payload, limit=MAX_CLIENT_MESSAGE_BYTES)
+    if not isinstance(obj, dict):
+        raise SchemaError("client message must be a JSON object")
+    kind = obj.get("type")
+    if kind == HelloMessage.TYPE:
+        return HelloMessage.from_json(obj)
+    raise SchemaError(f"type: unknown client message type {str(kind)[:40]!r}", field="type")
