@@ -1,0 +1,138 @@
+import * as THREE from 'three';
+import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
+import { RoomEnvironment } from 'three/addons/environments/RoomEnvironment.js';
+
+/**
+ * The 3-D view: renderer, scene, lights, orbit camera and the loaded glTF model.
+ *
+ * Lighting is a three-point portrait setup (warm key from the upper left, cool fill from the right,
+ * rim light from behind) over a dim room environment for image-based reflections, with ACES
+ * filmic tone mapping, so skin-like PBR materials read well without a texture.
+ */
+export class FaceView {
+
+	/**
+	 * @param {HTMLElement} container element the canvas fills.
+	 */
+	constructor( container ) {
+
+		/** @type {HTMLElement} */
+		this.container = container;
+
+		this.renderer = new THREE.WebGLRenderer( { antialias: true } );
+		this.renderer.setPixelRatio( Math.min( window.devicePixelRatio, 2 ) );
+		this.renderer.toneMapping = THREE.ACESFilmicToneMapping;
+		this.renderer.toneMappingExposure = 1.0;
+		this.renderer.outputColorSpace = THREE.SRGBColorSpace;
+		container.appendChild( this.renderer.domElement );
+
+		this.scene = new THREE.Scene();
+		this.scene.background = new THREE.Color( 0x1d2127 );
+
+		const environment = new RoomEnvironment();
+		const pmrem = new THREE.PMREMGenerator( this.renderer );
+		this.scene.environment = pmrem.fromScene( environment, 0.04 ).texture;
+		this.scene.environmentIntensity = 0.35;
+		environment.dispose();
+		pmrem.dispose();
+
+		this.camera = new THREE.PerspectiveCamera( 30, 1, 0.01, 100 );
+		this.camera.position.set( 0, 0, 3 );
+
+		this.controls = new OrbitControls( this.camera, this.renderer.domElement );
+		this.controls.enableDamping = true;
+
+		/** @type {THREE.Group} lights follow the camera so the face stays lit as it orbits. */
+		this.rig = new THREE.Group();
+		const key = new THREE.DirectionalLight( 0xfff1e0, 2.4 );
+		key.position.set( - 2, 2.5, 3 );
+		const fill = new THREE.DirectionalLight( 0xdfe8ff, 0.9 );
+		fill.position.set( 3, 0.5, 2 );
+		const rim = new THREE.DirectionalLight( 0xffffff, 1.6 );
+		rim.position.set( 0.5, 2, - 3 );
+		this.rig.add( key, fill, rim );
+		this.camera.add( this.rig );
+		this.scene.add( this.camera );
+		this.scene.add( new THREE.HemisphereLight( 0xf0f4ff, 0x302820, 0.5 ) );
+
+		/** @type {THREE.Object3D|null} */
+		this.model = null;
+
+		this.resize = this.resize.bind( this );
+		window.addEventListener( 'resize', this.resize );
+		this.resize();
+
+	}
+
+	/**
+	 * Loads a glTF/GLB model, replacing the current one, and frames the camera on it.
+	 *
+	 * @param {string} url
+	 * @returns {Promise<THREE.Object3D>} the model's root.
+	 */
+	async load( url ) {
+
+		const gltf = await new GLTFLoader().loadAsync( url );
+		if ( this.model ) this.scene.remove( this.model );
+		this.model = gltf.scene;
+		this.scene.add( this.model );
+		this.frame( this.model );
+		return this.model;
+
+	}
+
+	/**
+	 * Points the orbit camera at an object so it fills most of the view, seen from the front (+Z).
+	 *
+	 * @param {THREE.Object3D} object
+	 */
+	frame( object ) {
+
+		const box = new THREE.Box3().setFromObject( object );
+		if ( box.isEmpty() ) return;
+		const center = box.getCenter( new THREE.Vector3() );
+		const size = box.getSize( new THREE.Vector3() );
+		const radius = Math.max( size.length() / 2, 1e-3 );
+		const fov = THREE.MathUtils.degToRad( this.camera.fov );
+		// Fit the bounding sphere vertically, and horizontally on narrow (portrait) screens.
+		const fit = Math.min( fov, 2 * Math.atan( Math.tan( fov / 2 ) * this.camera.aspect ) );
+		const distance = radius / Math.sin( fit / 2 ) * 0.85;
+		this.camera.position.set( center.x, center.y + radius * 0.05, center.z + distance );
+		this.camera.near = distance / 100;
+		this.camera.far = distance * 100;
+		this.camera.updateProjectionMatrix();
+		this.controls.target.copy( center );
+		this.controls.minDistance = radius * 0.5;
+		this.controls.maxDistance = distance * 4;
+		this.controls.update();
+
+	}
+
+	/** Matches the canvas to its container (the page fills the window). */
+	resize() {
+
+		const width = this.container.clientWidth || window.innerWidth;
+		const height = this.container.clientHeight || window.innerHeight;
+		this.renderer.setSize( width, height );
+		this.camera.aspect = width / height;
+		this.camera.updateProjectionMatrix();
+
+	}
+
+	/**
+	 * Advances the orbit camera (its damping) and draws when anything changed.
+	 *
+	 * @param {boolean} [force=false] draw even if the camera did not move (the face did).
+	 * @returns {boolean} whether a frame was drawn.
+	 */
+	render( force = false ) {
+
+		const moved = this.controls.update();
+		if ( ! moved && ! force ) return false;
+		this.renderer.render( this.scene, this.camera );
+		return true;
+
+	}
+
+}

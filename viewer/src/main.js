@@ -1,0 +1,350 @@
+/**
+ * The emomorph viewer page: loads a glTF face, connects to the bridge's frame stream for one
+ * agent, and drives the face's morph targets at the screen's refresh rate.
+ *
+ * Query parameters (docs/VIEWER.md):
+ * - `model`: glTF/GLB URL (default `/models/face.glb`, the bridge's default face).
+ * - `agent`: agent id (default: the first active agent from `GET /agents`, else `default`).
+ * - `profile`: `emotion`, `arkit` or `vrm` (default: guessed from the model's target names).
+ * - `token`: passed on to the WebSocket URL when the bridge asks for one.
+ * - `audio=1`: start with audio playback on (the browser may still wait for a click).
+ * - `hud=0`: hide the overlay (for embedding).
+ *
+ * Test hook: `window.emomorph` (see the object built at the end of this file).
+ */
+import { AudioSync } from './AudioSync.js';
+import { FaceView } from './FaceView.js';
+import { FrameStream } from './FrameStream.js';
+import { FrameTimeline } from './FrameTimeline.js';
+import { Hud } from './Hud.js';
+import { MorphDriver } from './MorphDriver.js';
+
+const DEFAULT_MODEL = '/models/face.glb';
+const DEFAULT_AGENT = 'default';
+/** How often the agent selector asks the bridge for active agents, milliseconds. */
+const AGENT_POLL_MS = 10000;
+/** Smallest weight change that is worth a redraw. */
+const REDRAW_EPSILON = 1e-4;
+
+const params = new URLSearchParams( location.search );
+const hud = new Hud( document.getElementById( 'hud' ) );
+if ( params.get( 'hud' ) === '0' ) document.getElementById( 'hud' ).hidden = true;
+const view = new FaceView( document.getElementById( 'stage' ) );
+const timeline = new FrameTimeline();
+const audio = new AudioSync();
+
+const modelUrl = params.get( 'model' ) || DEFAULT_MODEL;
+/** @type {MorphDriver|null} */
+let driver = null;
+/** @type {FrameStream|null} */
+let stream = null;
+let agent = params.get( 'agent' ) || '';
+let profile = params.get( 'profile' ) || '';
+/** @type {object|null} */
+let lastSentence = null;
+let framesReceived = 0;
+let modelReady = false;
+let needsRedraw = true;
+/** @type {Float32Array} the weights last written to the model. */
+let shown = new Float32Array( 0 );
+
+/**
+ * Reads the bridge's list of active agents; tolerates `["a", …]`, `[{"agent": "a"}, …]` and
+ * `{"agents": […]}`.
+ *
+ * @returns {Promise<string[]>}
+ */
+async function fetchAgents() {
+
+	try {
+
+		const response = await fetch( '/agents', { headers: { Accept: 'application/json' } } );
+		if ( ! response.ok ) return [];
+		const body = await response.json();
+		const list = Array.isArray( body ) ? body : ( Array.isArray( body?.agents ) ? body.agents : [] );
+		return list
+			.map( ( item ) => ( typeof item === 'string' ? item : item?.agent ?? item?.id ?? item?.name ) )
+			.filter( ( name ) => typeof name === 'string' && name.length > 0 );
+
+	} catch {
+
+		return [];
+
+	}
+
+}
+
+/**
+ * @param {string} agentId
+ * @returns {string}
+ */
+function streamUrl( agentId ) {
+
+	const scheme = location.protocol === 'https:' ? 'wss:' : 'ws:';
+	const query = new URLSearchParams();
+	if ( profile ) query.set( 'profile', profile );
+	if ( params.get( 'token' ) ) query.set( 'token', params.get( 'token' ) );
+	const suffix = query.toString() ? `?${ query }` : '';
+	return `${ scheme }//${ location.host }/ws/${ encodeURIComponent( agentId ) }${ suffix }`;
+
+}
+
+/**
+ * Connects (or reconnects) the frame stream to an agent.
+ *
+ * @param {string} agentId
+ */
+function watch( agentId ) {
+
+	stream?.close();
+	agent = agentId;
+	const url = new URL( location.href );
+	url.searchParams.set( 'agent', agentId );
+	history.replaceState( null, '', url );
+	timeline.reset( 0, 30 );
+	stream = new FrameStream( { url: streamUrl( agentId ), targets: driver ? driver.targetNames : [] } );
+	stream.addEventListener( 'state', ( event ) => hud.setState( event.detail.state, event.detail.retryIn ) );
+	stream.addEventListener( 'rig', ( event ) => onRig( event.detail ) );
+	stream.addEventListener( 'frame', ( event ) => {
+
+		const frame = event.detail;
+		if ( timeline.push( frame.seq, frame.t, frame.utterance ?? null, frame.weights, performance.now() / 1000 ) ) framesReceived ++;
+
+	} );
+	stream.addEventListener( 'sentence', ( event ) => {
+
+		lastSentence = event.detail;
+		hud.setSentence( event.detail );
+
+	} );
+	stream.connect();
+
+}
+
+/**
+ * @param {{profile: string, fps: number, targets: string[], unmatched?: string[], missing?: string[]}} rig
+ */
+function onRig( rig ) {
+
+	timeline.reset( rig.targets.length, rig.fps );
+	shown = new Float32Array( rig.targets.length ).fill( - 1 );
+	if ( ! driver ) return;
+	driver.neutral();
+	const { bound } = driver.bind( rig.targets );
+	hud.setRig( rig, bound );
+	if ( driver.targetNames.length > 0 && bound.length === 0 ) {
+
+		const sample = rig.targets.slice( 0, 6 ).join( ', ' ) + ( rig.targets.length > 6 ? ', …' : '' );
+		hud.showMessage(
+			`This model has none of the rig's morph targets, so the face cannot move. `
+			+ `Profile "${ rig.profile }" drives: ${ sample || '(nothing)' }. `
+			+ `The model has: ${ driver.targetNames.slice( 0, 6 ).join( ', ' ) }${ driver.targetNames.length > 6 ? ', …' : '' }.`,
+			'no-targets' );
+
+	} else if ( driver.targetNames.length > 0 ) {
+
+		hud.showMessage( null );
+
+	}
+
+	needsRedraw = true;
+
+}
+
+/** Per screen refresh: interpolate, apply, draw. */
+function animate() {
+
+	const now = performance.now() / 1000;
+	if ( driver && timeline.width > 0 ) {
+
+		const { weights, utterance } = timeline.sample( now );
+		let changed = false;
+		for ( let i = 0; i < weights.length; i ++ ) {
+
+			if ( Math.abs( weights[ i ] - shown[ i ] ) > REDRAW_EPSILON ) changed = true;
+
+		}
+
+		if ( changed ) {
+
+			driver.apply( weights );
+			hud.setWeights( weights );
+			shown.set( weights );
+			needsRedraw = true;
+
+		}
+
+		audio.show( agent, utterance, () => {
+
+			const start = timeline.utteranceStarts.get( utterance );
+			const t = timeline.playoutTime( performance.now() / 1000 );
+			return start === undefined || t === null ? 0 : t - start;
+
+		} );
+
+	}
+
+	view.render( needsRedraw );
+	needsRedraw = false;
+
+}
+
+async function start() {
+
+	hud.setState( 'loading' );
+	try {
+
+		const model = await view.load( modelUrl );
+		driver = new MorphDriver( model );
+		modelReady = true;
+		needsRedraw = true;
+		if ( driver.targetNames.length === 0 ) {
+
+			hud.showMessage( `The model ${ modelUrl } has no morph targets, so the face cannot move.`, 'no-targets' );
+
+		}
+
+		if ( ! profile ) profile = MorphDriver.guessProfile( driver.targetNames );
+
+	} catch ( error ) {
+
+		hud.showMessage( `Could not load the model ${ modelUrl }: ${ error.message ?? error }`, 'load-error' );
+		console.error( error );
+
+	}
+
+	const agents = await fetchAgents();
+	if ( ! agent ) agent = agents[ 0 ] ?? DEFAULT_AGENT;
+	hud.setAgents( agents, agent );
+	setInterval( async () => hud.setAgents( await fetchAgents(), agent ), AGENT_POLL_MS );
+	watch( agent );
+
+}
+
+hud.addEventListener( 'agent', ( event ) => watch( event.detail ) );
+hud.addEventListener( 'audio', async ( event ) => {
+
+	if ( event.detail ) {
+
+		try {
+
+			await audio.enable();
+
+		} catch ( error ) {
+
+			hud.setAudio( false );
+			hud.showMessage( `Audio is not available: ${ error.message }`, 'audio' );
+
+		}
+
+	} else {
+
+		audio.disable();
+
+	}
+
+} );
+if ( params.get( 'audio' ) === '1' ) {
+
+	hud.setAudio( true );
+	// Without a gesture the context may stay suspended; the first click resumes it.
+	audio.enable().catch( () => {} );
+	window.addEventListener( 'pointerdown', () => audio.enable().catch( () => {} ), { once: true } );
+
+}
+
+window.addEventListener( 'resize', () => {
+
+	needsRedraw = true;
+
+} );
+view.renderer.setAnimationLoop( animate );
+
+/**
+ * Test and debugging hook: read-only views of the page's state.
+ */
+window.emomorph = {
+	/** @returns {string} `loading`, `connecting`, `open`, `live`, `reconnecting`, `closed`. */
+	get state() {
+
+		return stream?.state ?? 'loading';
+
+	},
+	/** @returns {object|null} the rig message in force. */
+	get rig() {
+
+		return stream?.rig ?? null;
+
+	},
+	get agent() {
+
+		return agent;
+
+	},
+	get profile() {
+
+		return profile;
+
+	},
+	get modelUrl() {
+
+		return modelUrl;
+
+	},
+	/** @returns {boolean} the model loaded. */
+	get ready() {
+
+		return modelReady;
+
+	},
+	/** @returns {string[]} the model's morph-target names. */
+	get targets() {
+
+		return driver ? [ ...driver.targetNames ] : [];
+
+	},
+	/** @returns {string[]} rig targets that drive the model. */
+	get bound() {
+
+		return driver ? [ ...driver.bound ] : [];
+
+	},
+	/** @returns {object|null} the last sentence message. */
+	get lastSentence() {
+
+		return lastSentence;
+
+	},
+	/** @returns {string|null} the on-page message, if one is shown. */
+	get message() {
+
+		const box = document.querySelector( '#hud .message' );
+		return box.hidden ? null : box.textContent;
+
+	},
+	/** @returns {Object<string, number>} the model's morph-target influences by name, now. */
+	influences() {
+
+		return driver ? driver.influences() : {};
+
+	},
+	/** @returns {object} counters: frames, drops, connections, audio. */
+	stats() {
+
+		return {
+			framesReceived,
+			lastSeq: stream?.lastSeq ?? - 1,
+			connections: stream?.connections ?? 0,
+			droppedStale: ( stream?.dropped.stale ?? 0 ) + timeline.droppedStale,
+			droppedMalformed: ( stream?.dropped.malformed ?? 0 ) + timeline.droppedMalformed,
+			droppedOverflow: timeline.droppedOverflow,
+			audioStarted: audio.started,
+			audioError: audio.lastError,
+		};
+
+	},
+	/** Selects another agent, as the selector does. @param {string} id */
+	watch,
+};
+
+start();
