@@ -14,10 +14,12 @@ export class AudioSync {
 	/**
 	 * @param {object} [options]
 	 * @param {string} [options.base=''] URL prefix of the bridge (empty: same origin).
+	 * @param {string} [options.token=''] the bridge's token, when it asks for one.
 	 */
-	constructor( { base = '' } = {} ) {
+	constructor( { base = '', token = '' } = {} ) {
 
 		this.base = base;
+		this.token = token;
 		/** @type {AudioContext|null} */
 		this.context = null;
 		this.enabled = false;
@@ -87,7 +89,8 @@ export class AudioSync {
 		this.stop();
 		const controller = new AbortController();
 		this.pending = controller;
-		const url = `${ this.base }/audio/${ encodeURIComponent( agent ) }/${ encodeURIComponent( utterance ) }.wav`;
+		const query = this.token ? `?token=${ encodeURIComponent( this.token ) }` : '';
+		const url = `${ this.base }/audio/${ encodeURIComponent( agent ) }/${ encodeURIComponent( utterance ) }.wav${ query }`;
 		this.play( url, controller, elapsed ).catch( ( error ) => {
 
 			if ( error.name !== 'AbortError' ) this.lastError = `${ url }: ${ error.message }`;

@@ -155,7 +155,14 @@ export class Hud extends EventTarget {
 
 			const index = order[ slot ];
 			const value = weights[ index ] ?? 0;
-			if ( ! this.emotionRig ) bar.label.textContent = this.rigTargets[ index ] ?? '';
+			if ( ! this.emotionRig ) {
+
+				// Exporter prefixes (`blendShape1.`, `Face.`) crowd out the part that says what moves.
+				const name = this.rigTargets[ index ] ?? '';
+				bar.label.textContent = name.replace( /^.*[.|](?=[^.|]{2,})/, '' );
+				bar.label.title = name;
+
+			}
 			bar.fill.style.width = `${ ( value * 100 ).toFixed( 1 ) }%`;
 			bar.value.textContent = value.toFixed( 2 );
 

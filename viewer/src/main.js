@@ -31,7 +31,7 @@ const hud = new Hud( document.getElementById( 'hud' ) );
 if ( params.get( 'hud' ) === '0' ) document.getElementById( 'hud' ).hidden = true;
 const view = new FaceView( document.getElementById( 'stage' ) );
 const timeline = new FrameTimeline();
-const audio = new AudioSync();
+const audio = new AudioSync( { token: params.get( 'token' ) ?? '' } );
 
 const modelUrl = params.get( 'model' ) || DEFAULT_MODEL;
 /** @type {MorphDriver|null} */
@@ -134,7 +134,10 @@ function onRig( rig ) {
 	hud.setRig( rig, bound );
 	if ( driver.targetNames.length > 0 && bound.length === 0 ) {
 
-		const sample = rig.targets.slice( 0, 6 ).join( ', ' ) + ( rig.targets.length > 6 ? ', …' : '' );
+		// After a hello the rig holds only the names the bridge matched (none here); `missing` then
+		// lists what the profile would drive.
+		const wanted = rig.targets.length > 0 ? rig.targets : ( rig.missing ?? [] );
+		const sample = wanted.slice( 0, 6 ).join( ', ' ) + ( wanted.length > 6 ? ', …' : '' );
 		hud.showMessage(
 			`This model has none of the rig's morph targets, so the face cannot move. `
 			+ `Profile "${ rig.profile }" drives: ${ sample || '(nothing)' }. `

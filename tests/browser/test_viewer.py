@@ -1,0 +1,138 @@
+"""The viewer in real Chromium against a real bridge, a real broker and real speech."""
+
+from __future__ import annotations
+
+import io
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from tests.browser.conftest import Bridge, Viewer, ravdess_wav
+from tests.browser.models import ARKIT_HEAD_NAMES, ARKIT_JAW_NAME
+
+pytestmark = [pytest.mark.browser, pytest.mark.broker]
+
+#: Records each influence's peak while the page animates, so a test sees motion it did not sample.
+TRACK_PEAKS = """() => {
+    window.__peaks = {};
+    const step = () => {
+        for (const [name, value] of Object.entries(window.emomorph.influences())) {
+            window.__peaks[name] = Math.max(window.__peaks[name] ?? 0, value);
+        }
+        requestAnimationFrame(step);
+    };
+    step();
+}"""
+
+
+def _pixels(png: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float32)
+
+
+def _wait_for_peak(viewer: Viewer, names: list[str], above: float, timeout_s: float) -> dict[str, float]:
+    """Waits until one of ``names`` peaked above ``above``; returns all peaks."""
+    deadline = time.monotonic() + timeout_s
+    peaks: dict[str, float] = {}
+    while time.monotonic() < deadline:
+        peaks = viewer.page.evaluate("window.__peaks")
+        if any(peaks.get(name, 0.0) > above for name in names):
+            return peaks
+        time.sleep(0.2)
+    return peaks
+
+
+def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -> None:
+    """The default page loads the bridge's face, gets a rig, receives frames, logs no error."""
+    viewer = open_viewer()
+    viewer.wait_live()
+    viewer.page.wait_for_function("() => window.emomorph.stats().framesReceived > 10")
+    assert viewer.hook("e.targets.length") > 0
+    assert viewer.hook("e.bound.length") > 0
+    assert viewer.hook("e.message") is None
+    assert viewer.errors == []
+
+
+@pytest.mark.data
+def test_angry_utterance_moves_the_face(open_viewer: Callable[..., Viewer], bridge: Bridge,
+                                        ravdess: Path, unique_id: str) -> None:
+    """A strong angry clip published on MQTT changes the influences and the rendered face."""
+    viewer = open_viewer(f"?agent={unique_id}&hud=0")
+    viewer.wait_live()
+    viewer.page.wait_for_timeout(500)
+    neutral_influences = viewer.hook("e.influences()")
+    neutral = _pixels(viewer.canvas_png())
+    viewer.page.evaluate(TRACK_PEAKS)
+
+    bridge.publish_wav(unique_id, f"{unique_id}-angry", ravdess_wav(ravdess, "angry"))
+    viewer.page.wait_for_function(
+        "() => window.emomorph.lastSentence !== null", timeout=30000)
+    peaks = _wait_for_peak(viewer, list(neutral_influences), 0.1, 20)
+    assert max(peaks.values()) > 0.1, f"no influence rose: {peaks}"
+    # Capture while the face is still moved (the expression fades after the utterance).
+    viewer.page.wait_for_function(
+        "() => Object.values(window.emomorph.influences()).some((v) => v > 0.1)", timeout=10000)
+    driven = _pixels(viewer.canvas_png())
+    changed = np.abs(driven - neutral).max(axis=2) > 24
+    assert changed.mean() > 0.002, f"only {changed.mean():.4%} of pixels changed"
+    assert viewer.hook("e.lastSentence.utterance") == f"{unique_id}-angry"
+    assert viewer.errors == []
+
+
+@pytest.mark.data
+def test_arkit_avatar_with_name_variants_is_driven(open_viewer: Callable[..., Viewer],
+                                                   bridge: Bridge, ravdess: Path,
+                                                   unique_id: str) -> None:
+    """An avatar spelling ARKit names its own way (``blendShape1.mouthSmile_L``, ``JawOpen``,
+    two meshes) gets a rig of its own names and is driven through them."""
+    viewer = open_viewer(f"?agent={unique_id}&model=/test-models/arkit_head.glb")
+    viewer.wait_live()
+    assert viewer.hook("e.profile") == "arkit"
+    viewer.page.wait_for_function(
+        "() => window.emomorph.rig.targets.includes('JawOpen')", timeout=10000)
+    rig = viewer.hook("e.rig")
+    variants = {*ARKIT_HEAD_NAMES.values(), ARKIT_JAW_NAME}
+    assert "JawOpen" in rig["targets"]
+    assert {"blendShape1.mouthSmile_L", "Face.browInnerUp"} <= set(rig["targets"])
+    assert set(rig["targets"]) <= variants
+    viewer.page.evaluate(TRACK_PEAKS)
+
+    bridge.publish_wav(unique_id, f"{unique_id}-talk", ravdess_wav(ravdess, "angry"))
+    peaks = _wait_for_peak(viewer, ["JawOpen"], 0.05, 30)
+    assert peaks.get("JawOpen", 0.0) > 0.05, f"the jaw did not move: {peaks}"
+    assert peaks.get(ARKIT_JAW_NAME, 0.0) > 0.05, "the second mesh's jaw target did not move"
+    assert viewer.errors == []
+
+
+def test_reconnects_after_bridge_restart(open_viewer: Callable[..., Viewer], bridge: Bridge) -> None:
+    """When the bridge goes away the page says so, retries with backoff, and is live again on
+    the new process, taking frames whose seq starts over."""
+    viewer = open_viewer()
+    viewer.wait_live()
+    bridge.stop()
+    viewer.page.wait_for_function(
+        "() => window.emomorph.state === 'reconnecting'", timeout=10000)
+    assert "reconnecting" in viewer.page.locator("#hud .state").inner_text()
+    bridge.start(bridge.port)
+    viewer.page.wait_for_function(
+        "() => window.emomorph.state === 'live' && window.emomorph.stats().connections === 2",
+        timeout=30000)
+    before = viewer.hook("e.stats().framesReceived")
+    viewer.page.wait_for_function(
+        f"() => window.emomorph.stats().framesReceived > {before + 10}", timeout=10000)
+    errors = [e for e in viewer.errors if "WebSocket" not in e and "ERR_CONNECTION_REFUSED" not in e]
+    assert errors == []
+
+
+def test_model_without_matching_targets_shows_message(open_viewer: Callable[..., Viewer]) -> None:
+    """A model whose morph targets no profile knows gets a clear message on the page."""
+    viewer = open_viewer("?model=/test-models/unmatched_model.glb")
+    viewer.wait_live()
+    message = viewer.page.locator("#hud .message[data-kind='no-targets']")
+    message.wait_for(state="visible", timeout=10000)
+    assert "none of the rig's morph targets" in message.inner_text()
+    assert "Key 1" in message.inner_text()
+    assert viewer.hook("e.bound") == []
