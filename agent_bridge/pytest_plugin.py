@@ -15,7 +15,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from agent_bridge.testing import ComponentMissing, Mosquitto, in_ci
+from agent_bridge.testing import ComponentMissingError, Mosquitto, in_ci
 
 
 def require(reason: str) -> None:
@@ -30,7 +30,7 @@ def mosquitto_broker() -> Iterator[Mosquitto]:
     """A real Mosquitto broker for one test, stopped by pid afterwards."""
     try:
         broker = Mosquitto()
-    except ComponentMissing as exc:
+    except ComponentMissingError as exc:
         require(str(exc))
     with broker:
         yield broker

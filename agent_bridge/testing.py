@@ -18,7 +18,7 @@ from pathlib import Path
 from types import TracebackType
 
 
-class ComponentMissing(RuntimeError):
+class ComponentMissingError(RuntimeError):
     """A real component a test needs (mosquitto, chromium, EGL) is not installed."""
 
 
@@ -41,7 +41,7 @@ class Mosquitto:
     def __init__(self, *, persistence: bool = False, extra_config: str = "") -> None:
         exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
         if not Path(exe).exists():
-            raise ComponentMissing("mosquitto is not installed (apt-get install mosquitto)")
+            raise ComponentMissingError("mosquitto is not installed (apt-get install mosquitto)")
         self._exe = exe
         self._dir = tempfile.TemporaryDirectory(prefix="emomorph-mosquitto-")
         self.persistence = persistence
@@ -84,7 +84,8 @@ class Mosquitto:
             conf.write_text(self._config(candidate))
             proc = subprocess.Popen(  # noqa: S603 - fixed binary, our own config
                 [self._exe, "-c", str(conf)],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
             )
             if self._wait_listening(candidate, proc):
                 self.port, self.process = candidate, proc
@@ -133,6 +134,7 @@ class Mosquitto:
     def __enter__(self) -> Mosquitto:
         return self.start()
 
-    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from schemas.errors import SchemaError
+from schemas.topics import ID_PATTERN, MAX_ID_BYTES, validate_id
 
 Kind = Literal["string", "number", "integer", "boolean", "array", "object", "id", "const"]
 
@@ -75,8 +76,16 @@ def _where(path: str, name: str) -> str:
 
 def check_value(spec: Field, value: Any, where: str) -> Any:
     """Validate one value against ``spec`` and return it normalised (ints for integers, etc.)."""
-    from schemas.topics import validate_id  # local: topics imports this module
+    checked = _check_shape(spec, value, where)
+    if spec.extra_check is not None and checked is not None:
+        try:
+            spec.extra_check(checked)
+        except ValueError as exc:
+            raise SchemaError(f"{where}: {exc}", field=where) from None
+    return checked
 
+
+def _check_shape(spec: Field, value: Any, where: str) -> Any:
     if value is None:
         if spec.nullable:
             return None
@@ -95,9 +104,7 @@ def check_value(spec: Field, value: Any, where: str) -> Any:
             except SchemaError as exc:
                 raise SchemaError(f"{where}: {exc.reason}", field=where) from None
         elif len(value) > spec.max_length:
-            raise SchemaError(
-                f"{where}: longer than {spec.max_length} characters", field=where
-            )
+            raise SchemaError(f"{where}: longer than {spec.max_length} characters", field=where)
         if spec.enum is not None and value not in spec.enum:
             raise SchemaError(
                 f"{where}: must be one of {', '.join(spec.enum)}; got {value!r:.60}", field=where
@@ -132,9 +139,7 @@ def check_value(spec: Field, value: Any, where: str) -> Any:
             raise SchemaError(f"{where}: fewer than {spec.min_items} items", field=where)
         if spec.items is None:
             return tuple(value)
-        return tuple(
-            check_value(spec.items, item, f"{where}[{i}]") for i, item in enumerate(value)
-        )
+        return tuple(check_value(spec.items, item, f"{where}[{i}]") for i, item in enumerate(value))
     if kind == "object":
         if not isinstance(value, Mapping):
             raise SchemaError(f"{where}: must be an object", field=where)
@@ -162,26 +167,22 @@ def decode_fields(fields: Sequence[Field], obj: Any, path: str = "") -> dict[str
             if spec.required:
                 raise SchemaError(f"{where}: missing", field=where)
             continue
-        value = check_value(spec, obj[spec.name], where)
-        if spec.extra_check is not None and value is not None:
-            try:
-                spec.extra_check(value)
-            except ValueError as exc:
-                raise SchemaError(f"{where}: {exc}", field=where) from None
-        out[spec.name] = value
+        out[spec.name] = check_value(spec, obj[spec.name], where)
     return out
 
 
 def json_schema_for(spec: Field) -> dict[str, Any]:
     """The JSON Schema (draft 2020-12) fragment for one field."""
-    from schemas.topics import ID_PATTERN, MAX_ID_BYTES
-
     schema: dict[str, Any]
     if spec.kind == "const":
         schema = {"const": spec.const}
     elif spec.kind == "id":
-        schema = {"type": "string", "pattern": ID_PATTERN, "minLength": 1,
-                  "maxLength": MAX_ID_BYTES}
+        schema = {
+            "type": "string",
+            "pattern": ID_PATTERN,
+            "minLength": 1,
+            "maxLength": MAX_ID_BYTES,
+        }
     elif spec.kind == "string":
         schema = {"type": "string", "maxLength": spec.max_length}
         if spec.enum is not None:

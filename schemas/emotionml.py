@@ -21,7 +21,10 @@ EMOTIONML_NS = "http://www.w3.org/2009/10/emotionml"
 BIG6_VOCABULARY = "http://www.w3.org/TR/emotion-voc/xml#big6"
 #: Our emotion names to big6 category names.
 BIG6_NAMES: dict[str, str] = {
-    "happy": "happiness", "sad": "sadness", "angry": "anger", "afraid": "fear",
+    "happy": "happiness",
+    "sad": "sadness",
+    "angry": "anger",
+    "afraid": "fear",
     "surprised": "surprise",
 }
 _FROM_BIG6 = {v: k for k, v in BIG6_NAMES.items()}
@@ -40,23 +43,32 @@ class EmotionMLDocument:
     def encode(self) -> bytes:
         """The document as UTF-8 XML bytes."""
         ET.register_namespace("", EMOTIONML_NS)
-        root = ET.Element(f"{{{EMOTIONML_NS}}}emotionml",
-                          {"version": "1.0", "category-set": BIG6_VOCABULARY})
+        root = ET.Element(
+            f"{{{EMOTIONML_NS}}}emotionml", {"version": "1.0", "category-set": BIG6_VOCABULARY}
+        )
         info = ET.SubElement(root, f"{{{EMOTIONML_NS}}}info")
         info.set("agent", self.agent)
         info.set("utterance", self.utterance)
         for s in self.sentences:
-            em = ET.SubElement(root, f"{{{EMOTIONML_NS}}}emotion", {
-                "id": f"s{s.index}",
-                "expressed-through": "voice",
-                "start": str(round(s.start * 1000)),
-                "end": str(round(s.end * 1000)),
-                "time-ref-uri": f"#{self.utterance}",
-            })
+            em = ET.SubElement(
+                root,
+                f"{{{EMOTIONML_NS}}}emotion",
+                {
+                    "id": f"s{s.index}",
+                    "expressed-through": "voice",
+                    "start": str(round(s.start * 1000)),
+                    "end": str(round(s.end * 1000)),
+                    "time-ref-uri": f"#{self.utterance}",
+                },
+            )
             for name, value in zip(EMOTIONS, s.magnitudes.as_tuple(), strict=True):
-                ET.SubElement(em, f"{{{EMOTIONML_NS}}}category",
-                              {"name": BIG6_NAMES[name], "value": f"{value:.4f}"})
-        return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+                ET.SubElement(
+                    em,
+                    f"{{{EMOTIONML_NS}}}category",
+                    {"name": BIG6_NAMES[name], "value": f"{value:.4f}"},
+                )
+        xml: bytes = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+        return xml
 
     @classmethod
     def decode(cls, payload: bytes) -> EmotionMLDocument:
@@ -105,7 +117,8 @@ def paper_tags(sentences: Sequence[SentenceAnalysis]) -> str:
     """The paper's flat XML form: one ``<emotion sent=… …/>`` line per sentence, 1-based."""
     lines = []
     for s in sentences:
-        attrs = " ".join(f'{e}="{v:.3f}"' for e, v in
-                         zip(EMOTIONS, s.magnitudes.as_tuple(), strict=True))
+        attrs = " ".join(
+            f'{e}="{v:.3f}"' for e, v in zip(EMOTIONS, s.magnitudes.as_tuple(), strict=True)
+        )
         lines.append(f'<emotion sent="{s.index + 1}" {attrs}/>')
     return "\n".join(lines)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
@@ -39,6 +40,10 @@ MAX_SAMPLE_RATE = 48000
 ENVELOPE_RATE_HZ = 100.0
 
 
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_BRACKETS = re.compile(r"[\[\]{}]")
+
+
 def parse_json(payload: bytes | str, *, limit: int = MAX_JSON_BYTES) -> Any:
     """Parse untrusted JSON with size and depth limits.
 
@@ -57,25 +62,12 @@ def parse_json(payload: bytes | str, *, limit: int = MAX_JSON_BYTES) -> Any:
         if len(text) > limit:
             raise SchemaError(f"payload is over the {limit} byte limit")
     # Bracket depth before parsing, so hostile nesting cannot reach the recursive decoder.
+    # Strings are removed first so brackets inside them do not count.
     depth = 0
-    in_string = False
-    escaped = False
-    for ch in text:
-        if in_string:
-            if escaped:
-                escaped = False
-            elif ch == "\\":
-                escaped = True
-            elif ch == '"':
-                in_string = False
-        elif ch == '"':
-            in_string = True
-        elif ch in "[{":
-            depth += 1
-            if depth > MAX_JSON_DEPTH:
-                raise SchemaError(f"JSON nested deeper than {MAX_JSON_DEPTH} levels")
-        elif ch in "]}":
-            depth -= 1
+    for match in _BRACKETS.finditer(_JSON_STRING.sub('""', text)):
+        depth += 1 if match.group() in "[{" else -1
+        if depth > MAX_JSON_DEPTH:
+            raise SchemaError(f"JSON nested deeper than {MAX_JSON_DEPTH} levels")
 
     def reject_constant(name: str) -> Any:
         raise SchemaError(f"JSON constant {name} is not allowed")
@@ -109,8 +101,15 @@ class JsonMessage:
     def all_fields(cls) -> tuple[Field, ...]:
         return (
             Field("type", "const", "message type tag", const=cls.TYPE),
-            Field("version", "integer", "message schema version", minimum=1,
-                  maximum=cls.VERSION),
+            # Optional on input (absent means 1); a newer version than we know is refused.
+            Field(
+                "version",
+                "integer",
+                "message schema version",
+                minimum=1,
+                maximum=cls.VERSION,
+                required=False,
+            ),
             *cls.FIELDS,
         )
 
@@ -174,8 +173,9 @@ def _magnitude_fields() -> tuple[Field, ...]:
     )
 
 
-MAGNITUDES_FIELD = Field("magnitudes", "object", "predicted emotion magnitudes",
-                         sub=_magnitude_fields())
+MAGNITUDES_FIELD = Field(
+    "magnitudes", "object", "predicted emotion magnitudes", sub=_magnitude_fields()
+)
 
 
 @dataclass(frozen=True)
@@ -191,10 +191,15 @@ class Magnitudes:
     def __post_init__(self) -> None:
         for name in EMOTIONS:
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not math.isfinite(value) or not 0.0 <= value <= 1.0:
-                raise SchemaError(f"magnitudes.{name}: must be a number in 0..1",
-                                  field=f"magnitudes.{name}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not math.isfinite(value)
+                or not 0.0 <= value <= 1.0
+            ):
+                raise SchemaError(
+                    f"magnitudes.{name}: must be a number in 0..1", field=f"magnitudes.{name}"
+                )
 
     @classmethod
     def from_sequence(cls, values: Sequence[float]) -> Magnitudes:
@@ -232,9 +237,15 @@ def _span_check(value: Any) -> None:
         raise ValueError("end is before start")
 
 
-SPAN_FIELD = Field("span", "array", "[start_s, end_s] in seconds from the utterance start",
-                   items=Field("t", "number", minimum=0.0, maximum=86400.0),
-                   min_items=2, max_items=2, extra_check=_span_check)
+SPAN_FIELD = Field(
+    "span",
+    "array",
+    "[start_s, end_s] in seconds from the utterance start",
+    items=Field("t", "number", minimum=0.0, maximum=86400.0),
+    min_items=2,
+    max_items=2,
+    extra_check=_span_check,
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -247,14 +258,26 @@ class UtteranceStart(JsonMessage):
 
     TYPE: ClassVar[str] = "utterance.start"
     FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("sample_rate", "integer", "samples per second, Hz",
-              minimum=MIN_SAMPLE_RATE, maximum=MAX_SAMPLE_RATE),
+        Field(
+            "sample_rate",
+            "integer",
+            "samples per second, Hz",
+            minimum=MIN_SAMPLE_RATE,
+            maximum=MAX_SAMPLE_RATE,
+        ),
         Field("channels", "integer", "interleaved channels", minimum=1, maximum=2),
-        Field("format", "string", "sample format of the pcm chunks", enum=("s16le",),
-              required=False),
+        Field(
+            "format", "string", "sample format of the pcm chunks", enum=("s16le",), required=False
+        ),
         Field("text", "string", "what is being said, if known", required=False),
-        Field("sentences", "array", "sentence spans given by the dialogue system, seconds",
-              items=SPAN_FIELD, max_items=1000, required=False),
+        Field(
+            "sentences",
+            "array",
+            "sentence spans given by the dialogue system, seconds",
+            items=SPAN_FIELD,
+            max_items=1000,
+            required=False,
+        ),
     )
 
     sample_rate: int
@@ -277,8 +300,13 @@ class UtteranceEnd(JsonMessage):
 
     TYPE: ClassVar[str] = "utterance.end"
     FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("chunks", "integer", "number of pcm chunks sent (seq 0..chunks-1)",
-              minimum=0, maximum=1_000_001),
+        Field(
+            "chunks",
+            "integer",
+            "number of pcm chunks sent (seq 0..chunks-1)",
+            minimum=0,
+            maximum=1_000_001,
+        ),
     )
 
     chunks: int
@@ -296,8 +324,13 @@ class Playback(JsonMessage):
 
     TYPE: ClassVar[str] = "utterance.playback"
     FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("started_at", "number", "wall-clock start of playback, seconds since the epoch",
-              minimum=0.0, maximum=1e11),
+        Field(
+            "started_at",
+            "number",
+            "wall-clock start of playback, seconds since the epoch",
+            minimum=0.0,
+            maximum=1e11,
+        ),
     )
 
     started_at: float
@@ -353,7 +386,7 @@ def parse_wav_header(data: bytes, *, limit: int = MAX_WAV_BYTES) -> WavHeader:
     pos = 12
     fmt: tuple[int, int, int, int] | None = None
     while pos + 8 <= len(data):
-        chunk_id = data[pos:pos + 4]
+        chunk_id = data[pos : pos + 4]
         (size,) = struct.unpack_from("<I", data, pos + 4)
         body = pos + 8
         if chunk_id == b"fmt ":
@@ -377,12 +410,14 @@ def parse_wav_header(data: bytes, *, limit: int = MAX_WAV_BYTES) -> WavHeader:
                 raise SchemaError(f"WAV has {channels} channels; 1 or 2 are supported")
             if not MIN_SAMPLE_RATE <= rate <= MAX_SAMPLE_RATE:
                 raise SchemaError(
-                    f"WAV sample rate {rate} Hz is outside {MIN_SAMPLE_RATE}..{MAX_SAMPLE_RATE}")
+                    f"WAV sample rate {rate} Hz is outside {MIN_SAMPLE_RATE}..{MAX_SAMPLE_RATE}"
+                )
             # Streaming writers put 0 or 0xFFFFFFFF here; take what is actually present.
             available = len(data) - body
             declared = size if 0 < size < 0xFFFFFFFF else available
-            return WavHeader(rate, channels, bits, tag == _WAVE_FORMAT_FLOAT,
-                             min(declared, available))
+            return WavHeader(
+                rate, channels, bits, tag == _WAVE_FORMAT_FLOAT, min(declared, available)
+            )
         pos = body + size + (size & 1)
     raise SchemaError("WAV has no data chunk (truncated?)")
 
@@ -397,8 +432,9 @@ class WavUtterance:
     header: WavHeader
 
     @classmethod
-    def decode(cls, agent: str, utterance: str, payload: bytes,
-               *, limit: int = MAX_WAV_BYTES) -> WavUtterance:
+    def decode(
+        cls, agent: str, utterance: str, payload: bytes, *, limit: int = MAX_WAV_BYTES
+    ) -> WavUtterance:
         """Check the header of an incoming WAV.
 
         Raises:
@@ -417,8 +453,15 @@ class PcmChunk:
     data: bytes
 
     @classmethod
-    def decode(cls, agent: str, utterance: str, seq: int, payload: bytes,
-               *, limit: int = MAX_PCM_CHUNK_BYTES) -> PcmChunk:
+    def decode(
+        cls,
+        agent: str,
+        utterance: str,
+        seq: int,
+        payload: bytes,
+        *,
+        limit: int = MAX_PCM_CHUNK_BYTES,
+    ) -> PcmChunk:
         """Check a chunk's size.
 
         Raises:
@@ -441,8 +484,13 @@ class SentenceEmotion(JsonMessage):
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field("agent", "id", "agent id"),
         Field("utterance", "id", "utterance id"),
-        Field("sentence", "integer", "sentence index in the utterance, from 0", minimum=0,
-              maximum=10_000),
+        Field(
+            "sentence",
+            "integer",
+            "sentence index in the utterance, from 0",
+            minimum=0,
+            maximum=10_000,
+        ),
         Field("start", "number", "sentence start, seconds from the utterance start", minimum=0.0),
         Field("end", "number", "sentence end, seconds from the utterance start", minimum=0.0),
         MAGNITUDES_FIELD,
@@ -459,9 +507,13 @@ class SentenceEmotion(JsonMessage):
 
     def _to_json(self) -> dict[str, Any]:
         return {
-            "agent": self.agent, "utterance": self.utterance, "sentence": self.sentence,
-            "start": round(self.start, 4), "end": round(self.end, 4),
-            "magnitudes": self.magnitudes.to_json(), "model": self.model,
+            "agent": self.agent,
+            "utterance": self.utterance,
+            "sentence": self.sentence,
+            "start": round(self.start, 4),
+            "end": round(self.end, 4),
+            "magnitudes": self.magnitudes.to_json(),
+            "model": self.model,
         }
 
     @classmethod
@@ -488,8 +540,12 @@ class SentenceAnalysis:
     magnitudes: Magnitudes
 
     def to_json(self) -> dict[str, Any]:
-        return {"index": self.index, "start": round(self.start, 4), "end": round(self.end, 4),
-                "magnitudes": self.magnitudes.to_json()}
+        return {
+            "index": self.index,
+            "start": round(self.start, 4),
+            "end": round(self.end, 4),
+            "magnitudes": self.magnitudes.to_json(),
+        }
 
 
 #: Longest voice envelope accepted (10 minutes at 100 Hz).
@@ -508,17 +564,30 @@ class Analysis(JsonMessage):
         Field("agent", "id", "agent id"),
         Field("utterance", "id", "utterance id"),
         Field("duration", "number", "utterance length, seconds", minimum=0.0, maximum=86400.0),
-        Field("sentences", "array", "sentences in time order",
-              items=Field("sentence", "object", sub=SENTENCE_FIELDS), max_items=10_000),
-        Field("envelope_rate", "number", "sample rate of envelope_db, Hz", minimum=1.0,
-              maximum=1000.0),
-        Field("envelope_db", "array", "voice RMS level, dB re full scale, one value per "
-              "1/envelope_rate s from t=0", items=Field("db", "number", minimum=-200.0,
-                                                         maximum=20.0),
-              max_items=MAX_ENVELOPE_POINTS),
+        Field(
+            "sentences",
+            "array",
+            "sentences in time order",
+            items=Field("sentence", "object", sub=SENTENCE_FIELDS),
+            max_items=10_000,
+        ),
+        Field(
+            "envelope_rate", "number", "sample rate of envelope_db, Hz", minimum=1.0, maximum=1000.0
+        ),
+        Field(
+            "envelope_db",
+            "array",
+            "voice RMS level, dB re full scale, one value per 1/envelope_rate s from t=0",
+            items=Field("db", "number", minimum=-200.0, maximum=20.0),
+            max_items=MAX_ENVELOPE_POINTS,
+        ),
         Field("model", "string", "model id that produced the magnitudes", max_length=200),
-        Field("no_speech", "boolean", "true when no speech was found (all magnitudes 0)",
-              required=False),
+        Field(
+            "no_speech",
+            "boolean",
+            "true when no speech was found (all magnitudes 0)",
+            required=False,
+        ),
     )
 
     agent: str
@@ -532,12 +601,14 @@ class Analysis(JsonMessage):
 
     def _to_json(self) -> dict[str, Any]:
         return {
-            "agent": self.agent, "utterance": self.utterance,
+            "agent": self.agent,
+            "utterance": self.utterance,
             "duration": round(self.duration, 4),
             "sentences": [s.to_json() for s in self.sentences],
             "envelope_rate": self.envelope_rate,
             "envelope_db": [round(v, 2) for v in self.envelope_db],
-            "model": self.model, "no_speech": self.no_speech,
+            "model": self.model,
+            "no_speech": self.no_speech,
         }
 
     @classmethod
@@ -550,23 +621,27 @@ class Analysis(JsonMessage):
 
     def sentence_events(self) -> list[SentenceEmotion]:
         """One :class:`SentenceEmotion` per sentence."""
-        return [SentenceEmotion(self.agent, self.utterance, s.index, s.start, s.end,
-                                s.magnitudes, self.model) for s in self.sentences]
+        return [
+            SentenceEmotion(
+                self.agent, self.utterance, s.index, s.start, s.end, s.magnitudes, self.model
+            )
+            for s in self.sentences
+        ]
 
 
 #: Error codes carried by :class:`ErrorEvent`.
 ERROR_CODES: tuple[str, ...] = (
-    "bad_topic",        # an id in the topic is invalid
-    "bad_payload",      # JSON of the wrong shape, or not JSON
-    "bad_audio",        # audio that cannot be decoded
-    "too_large",        # over a byte or duration limit
-    "stream_gap",       # chunks missing or out of order in a streamed utterance
+    "bad_topic",  # an id in the topic is invalid
+    "bad_payload",  # JSON of the wrong shape, or not JSON
+    "bad_audio",  # audio that cannot be decoded
+    "too_large",  # over a byte or duration limit
+    "stream_gap",  # chunks missing or out of order in a streamed utterance
     "stream_protocol",  # end without start, chunk without start, duplicate start
-    "overloaded",       # a bounded queue was full; the input was not analysed
-    "worker_crashed",   # an analysis worker died; the input was not analysed
-    "timeout",          # analysis took longer than allowed, or a stream went idle
-    "shutdown",         # the bridge stopped before this input was analysed
-    "internal",         # a bug; details in the bridge's log
+    "overloaded",  # a bounded queue was full; the input was not analysed
+    "worker_crashed",  # an analysis worker died; the input was not analysed
+    "timeout",  # analysis took longer than allowed, or a stream went idle
+    "shutdown",  # the bridge stopped before this input was analysed
+    "internal",  # a bug; details in the bridge's log
 )
 
 
@@ -577,10 +652,16 @@ class ErrorEvent(JsonMessage):
     TYPE: ClassVar[str] = "error"
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field("code", "string", "machine-readable reason", enum=ERROR_CODES),
-        Field("agent", "string", "agent id as given (may be invalid)", max_length=300,
-              nullable=True),
-        Field("utterance", "string", "utterance id as given (may be invalid)", max_length=300,
-              nullable=True),
+        Field(
+            "agent", "string", "agent id as given (may be invalid)", max_length=300, nullable=True
+        ),
+        Field(
+            "utterance",
+            "string",
+            "utterance id as given (may be invalid)",
+            max_length=300,
+            nullable=True,
+        ),
         Field("message", "string", "human-readable reason"),
     )
 

@@ -149,8 +149,12 @@ class Topics:
             SchemaError: the topic is ours but an id or the sequence number is invalid.
         """
         levels = topic.split("/")
-        if len(levels) == 5 and levels[0] == "hermes" and levels[1] == "audioServer" \
-                and levels[3] == "playBytes":
+        if (
+            len(levels) == 5
+            and levels[0] == "hermes"
+            and levels[1] == "audioServer"
+            and levels[3] == "playBytes"
+        ):
             return TopicMatch("wav", validate_id(levels[2]), validate_id(levels[4]), hermes=True)
         plen = len(self.prefix.split("/"))
         if "/".join(levels[:plen]) != self.prefix:
@@ -165,8 +169,9 @@ class Topics:
             kind = tail[0]  # type: ignore[assignment]
         elif len(tail) == 2 and tail[0] == "pcm":
             if not tail[1].isascii() or not tail[1].isdigit() or len(tail[1]) > 7:
-                raise SchemaError(f"pcm sequence number {tail[1][:20]!r} is not an integer",
-                                  field="seq")
+                raise SchemaError(
+                    f"pcm sequence number {tail[1][:20]!r} is not an integer", field="seq"
+                )
             seq = int(tail[1])
             if seq > MAX_SEQ:
                 raise SchemaError(f"pcm sequence number over {MAX_SEQ}", field="seq")

@@ -22,9 +22,13 @@ MAX_TARGETS = 1024
 MAX_TARGET_NAME = 256
 PROFILES: tuple[str, ...] = ("emotion", "arkit", "vrm")
 
-_TARGET_NAMES = Field("targets", "array", "morph-target names, in weight order",
-                      items=Field("name", "string", max_length=MAX_TARGET_NAME),
-                      max_items=MAX_TARGETS)
+_TARGET_NAMES = Field(
+    "targets",
+    "array",
+    "morph-target names, in weight order",
+    items=Field("name", "string", max_length=MAX_TARGET_NAME),
+    max_items=MAX_TARGETS,
+)
 
 
 @dataclass(frozen=True)
@@ -37,12 +41,22 @@ class RigMessage(JsonMessage):
         Field("profile", "string", "rig profile name", max_length=100),
         Field("fps", "number", "frame rate, frames per second", minimum=1.0, maximum=240.0),
         _TARGET_NAMES,
-        Field("unmatched", "array", "names from the client's hello this rig cannot drive",
-              items=Field("name", "string", max_length=MAX_TARGET_NAME), max_items=MAX_TARGETS,
-              required=False),
-        Field("missing", "array", "profile targets the client's mesh lacks",
-              items=Field("name", "string", max_length=MAX_TARGET_NAME), max_items=MAX_TARGETS,
-              required=False),
+        Field(
+            "unmatched",
+            "array",
+            "names from the client's hello this rig cannot drive",
+            items=Field("name", "string", max_length=MAX_TARGET_NAME),
+            max_items=MAX_TARGETS,
+            required=False,
+        ),
+        Field(
+            "missing",
+            "array",
+            "profile targets the client's mesh lacks",
+            items=Field("name", "string", max_length=MAX_TARGET_NAME),
+            max_items=MAX_TARGETS,
+            required=False,
+        ),
     )
 
     agent: str
@@ -53,9 +67,14 @@ class RigMessage(JsonMessage):
     missing: tuple[str, ...] = ()
 
     def _to_json(self) -> dict[str, Any]:
-        return {"agent": self.agent, "profile": self.profile, "fps": self.fps,
-                "targets": list(self.targets), "unmatched": list(self.unmatched),
-                "missing": list(self.missing)}
+        return {
+            "agent": self.agent,
+            "profile": self.profile,
+            "fps": self.fps,
+            "targets": list(self.targets),
+            "unmatched": list(self.unmatched),
+            "missing": list(self.missing),
+        }
 
 
 @dataclass(frozen=True)
@@ -67,8 +86,13 @@ class FrameMessage(JsonMessage):
         Field("seq", "integer", "frame counter, increasing by 1 per frame", minimum=0),
         Field("t", "number", "frame time, seconds on the bridge's clock"),
         Field("utterance", "id", "utterance being shown, or null when idle", nullable=True),
-        Field("weights", "array", "weights in rig order, each 0..1",
-              items=Field("w", "number", minimum=0.0, maximum=1.0), max_items=MAX_TARGETS),
+        Field(
+            "weights",
+            "array",
+            "weights in rig order, each 0..1",
+            items=Field("w", "number", minimum=0.0, maximum=1.0),
+            max_items=MAX_TARGETS,
+        ),
     )
 
     seq: int
@@ -77,8 +101,12 @@ class FrameMessage(JsonMessage):
     weights: tuple[float, ...]
 
     def _to_json(self) -> dict[str, Any]:
-        return {"seq": self.seq, "t": round(self.t, 4), "utterance": self.utterance,
-                "weights": [round(w, 4) for w in self.weights]}
+        return {
+            "seq": self.seq,
+            "t": round(self.t, 4),
+            "utterance": self.utterance,
+            "weights": [round(w, 4) for w in self.weights],
+        }
 
 
 @dataclass(frozen=True)
@@ -103,9 +131,14 @@ class SentenceMessage(JsonMessage):
     magnitudes: Magnitudes
 
     def _to_json(self) -> dict[str, Any]:
-        return {"agent": self.agent, "utterance": self.utterance, "sentence": self.sentence,
-                "start": round(self.start, 4), "end": round(self.end, 4),
-                "magnitudes": self.magnitudes.to_json()}
+        return {
+            "agent": self.agent,
+            "utterance": self.utterance,
+            "sentence": self.sentence,
+            "start": round(self.start, 4),
+            "end": round(self.end, 4),
+            "magnitudes": self.magnitudes.to_json(),
+        }
 
     @classmethod
     def _from_fields(cls, values: dict[str, Any]) -> SentenceMessage:

@@ -1,0 +1,25 @@
+# emomorph bridge image: `docker compose up` with docker-compose.yml beside it.
+FROM python:3.11-slim-bookworm
+
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends libegl1 libegl-mesa0 libgl1-mesa-dri libsndfile1 \
+    nodejs npm curl \
+ && rm -rf /var/lib/apt/lists/*
+
+WORKDIR /app
+COPY pyproject.toml constraints.txt README.md LICENSE ./
+COPY schemas ./schemas
+COPY predictor ./predictor
+COPY morph_gpu ./morph_gpu
+COPY agent_bridge ./agent_bridge
+RUN pip install --no-cache-dir -c constraints.txt .
+
+COPY viewer/package.json viewer/package-lock.json ./viewer/
+RUN cd viewer && npm ci --omit=dev --no-audit --no-fund
+COPY viewer ./viewer
+
+RUN useradd --system --uid 10001 emomorph
+USER emomorph
+ENV EMOMORPH_VIEWER_DIR=/app/viewer
+EXPOSE 8765
+CMD ["emomorph", "serve", "--broker", "mqtt://mosquitto:1883", "--http", "0.0.0.0:8765"]
