@@ -37,12 +37,23 @@ EMOTIONS = ("happy", "sad", "angry", "afraid", "surprised")
 FPS = 30.0
 # A rough ARKit decomposition, enough to see the page drive ARKit names.
 ARKIT = {
-    "happy": {"mouthSmileLeft": 1.0, "mouthSmileRight": 1.0, "cheekSquintLeft": 0.6, "cheekSquintRight": 0.6},
+    "happy": {
+        "mouthSmileLeft": 1.0,
+        "mouthSmileRight": 1.0,
+        "cheekSquintLeft": 0.6,
+        "cheekSquintRight": 0.6,
+    },
     "sad": {"mouthFrownLeft": 1.0, "mouthFrownRight": 1.0, "browInnerUp": 0.8},
     "angry": {"browDownLeft": 1.0, "browDownRight": 1.0},
     "afraid": {"browInnerUp": 1.0, "eyeWideLeft": 0.8, "eyeWideRight": 0.8},
-    "surprised": {"browInnerUp": 0.8, "browOuterUpLeft": 1.0, "browOuterUpRight": 1.0,
-                  "eyeWideLeft": 1.0, "eyeWideRight": 1.0, "jawOpen": 0.5},
+    "surprised": {
+        "browInnerUp": 0.8,
+        "browOuterUpLeft": 1.0,
+        "browOuterUpRight": 1.0,
+        "eyeWideLeft": 1.0,
+        "eyeWideRight": 1.0,
+        "jawOpen": 0.5,
+    },
 }
 PROFILES = {
     "emotion": [*EMOTIONS, "mouthOpen"],
@@ -56,7 +67,9 @@ def canonical(name: str) -> str:
     cut = max(base.rfind("."), base.rfind("|"))
     if cut >= 0 and not re.fullmatch(r"[.|][LRlr]", base[cut:]):
         base = base[cut + 1 :]
-    base = re.sub(r"[._\s-]([LRlr])$", lambda m: "Left" if m.group(1).upper() == "L" else "Right", base)
+    base = re.sub(
+        r"[._\s-]([LRlr])$", lambda m: "Left" if m.group(1).upper() == "L" else "Right", base
+    )
     return re.sub(r"[^a-z0-9]", "", base.lower())
 
 
@@ -98,8 +111,13 @@ def wav_tone(seconds: float) -> bytes:
 
 
 def respond(status: int, body: bytes, content_type: str) -> Response:
-    headers = Headers([("Content-Type", content_type), ("Content-Length", str(len(body))),
-                       ("Cache-Control", "no-store")])
+    headers = Headers(
+        [
+            ("Content-Type", content_type),
+            ("Content-Length", str(len(body))),
+            ("Cache-Control", "no-store"),
+        ]
+    )
     return Response(status, HTTPStatus(status).phrase, headers, body)
 
 
@@ -122,10 +140,18 @@ def process_request(connection: ServerConnection, request: Request) -> Response 
             agent.count += 1
             agent.utterance = f"u{agent.count}"
             agent.until = asyncio.get_running_loop().time() + float(query.get("seconds", 3))
-            agent.sentences.append({"type": "sentence", "version": 1, "agent": query.get("agent", "default"),
-                                    "utterance": agent.utterance, "sentence": 0, "start": 0.0,
-                                    "end": float(query.get("seconds", 3)),
-                                    "magnitudes": dict(agent.pose)})
+            agent.sentences.append(
+                {
+                    "type": "sentence",
+                    "version": 1,
+                    "agent": query.get("agent", "default"),
+                    "utterance": agent.utterance,
+                    "sentence": 0,
+                    "start": 0.0,
+                    "end": float(query.get("seconds", 3)),
+                    "magnitudes": dict(agent.pose),
+                }
+            )
         return respond(200, b"ok\n", "text/plain")
     match = re.fullmatch(r"/audio/[^/]+/([^/]+)\.wav", path)
     if match:
@@ -153,23 +179,45 @@ async def handler(connection: ServerConnection) -> None:
     profile_names = PROFILES[profile]
     rig_names = list(profile_names)
     rig_source = {n: n for n in rig_names}
-    await connection.send(json.dumps({"type": "rig", "version": 1, "agent": name, "profile": profile,
-                                      "fps": FPS, "targets": rig_names}))
+    await connection.send(
+        json.dumps(
+            {
+                "type": "rig",
+                "version": 1,
+                "agent": name,
+                "profile": profile,
+                "fps": FPS,
+                "targets": rig_names,
+            }
+        )
+    )
 
     async def receive() -> None:
         nonlocal rig_names, rig_source
         async for raw in connection:
             hello = json.loads(raw)
             by_canonical = {canonical(n): n for n in profile_names}
-            rig_source = {n: by_canonical[canonical(n)] for n in hello["targets"]
-                          if canonical(n) in by_canonical}
+            rig_source = {
+                n: by_canonical[canonical(n)]
+                for n in hello["targets"]
+                if canonical(n) in by_canonical
+            }
             rig_names = list(rig_source)
             matched = set(rig_source.values())
-            await connection.send(json.dumps({
-                "type": "rig", "version": 1, "agent": name, "profile": profile, "fps": FPS,
-                "targets": rig_names,
-                "unmatched": [n for n in hello["targets"] if n not in rig_source],
-                "missing": [n for n in profile_names if n not in matched]}))
+            await connection.send(
+                json.dumps(
+                    {
+                        "type": "rig",
+                        "version": 1,
+                        "agent": name,
+                        "profile": profile,
+                        "fps": FPS,
+                        "targets": rig_names,
+                        "unmatched": [n for n in hello["targets"] if n not in rig_source],
+                        "missing": [n for n in profile_names if n not in matched],
+                    }
+                )
+            )
 
     receiver = asyncio.create_task(receive())
     loop = asyncio.get_running_loop()
@@ -192,9 +240,17 @@ async def handler(connection: ServerConnection) -> None:
                 key = "mouthOpen" if profile == "emotion" else "jawOpen"
                 values[key] = mouth
             weights = [round(values.get(rig_source[n], 0.0), 4) for n in rig_names]
-            await connection.send(json.dumps({"type": "frame", "seq": seq, "t": round(now, 4),
-                                              "utterance": agent.utterance if talking else None,
-                                              "weights": weights}))
+            await connection.send(
+                json.dumps(
+                    {
+                        "type": "frame",
+                        "seq": seq,
+                        "t": round(now, 4),
+                        "utterance": agent.utterance if talking else None,
+                        "weights": weights,
+                    }
+                )
+            )
             seq += 1
             await asyncio.sleep(1 / FPS)
     finally:
@@ -206,7 +262,7 @@ async def main() -> None:
     parser.add_argument("--port", type=int, default=8766)
     args = parser.parse_args()
     async with serve(handler, "127.0.0.1", args.port, process_request=process_request) as server:
-        print(f"viewer dev server on http://127.0.0.1:{args.port}/", flush=True)
+        print(f"viewer dev server on http://127.0.0.1:{args.port}/", flush=True)  # noqa: T201  # noqa: T201
         await server.serve_forever()
 
 

@@ -36,14 +36,21 @@ from agent_bridge.pytest_plugin import require
 from agent_bridge.testing import ComponentMissing, Mosquitto
 
 sys.path.insert(0, str(Path(__file__).parent))
-import models  # noqa: E402
+import models
 
 CHROMIUM = Path(os.environ.get("EMOMORPH_CHROMIUM", "/usr/bin/chromium"))
 #: Flags that let headless Chromium run WebGL 2 on SwiftShader in a container.
 CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--enable-unsafe-swiftshader", "--autoplay-policy=no-user-gesture-required",
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",
+    "--autoplay-policy=no-user-gesture-required",
 ]
 VIEWPORT = {"width": 960, "height": 640}
 #: The test avatars, by the file name the page asks for.
@@ -95,11 +102,12 @@ class Bridge:
         """Starts the bridge on ``port`` (or a random free one); waits for ``/healthz``."""
         exe = shutil.which("emomorph", path=str(Path(sys.executable).parent)) or "emomorph"
         for _ in range(10):
-            candidate = port or random.randint(20000, 60000)  # noqa: S311 - not crypto
+            candidate = port or random.randint(20000, 60000)
             with self.log.open("ab") as log:
                 proc = subprocess.Popen(
                     [exe, "serve", "--broker", self.broker.url, "--http", f"127.0.0.1:{candidate}"],
-                    stdout=log, stderr=subprocess.STDOUT,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
                 )
             if self._wait_healthy(candidate, proc, timeout):
                 self.port, self.process = candidate, proc
@@ -154,10 +162,22 @@ class Bridge:
         exe = shutil.which("mosquitto_pub")
         if exe is None:
             require("mosquitto_pub not found (apt-get install mosquitto-clients)")
-        subprocess.run(  # noqa: S603 - fixed binary
-            [str(exe), "-h", "127.0.0.1", "-p", str(self.broker.port), "-q", "1",
-             "-t", f"eca/{agent}/utterance/{utterance}/wav", "-s"],
-            input=wav, check=True, timeout=10,
+        subprocess.run(
+            [
+                str(exe),
+                "-h",
+                "127.0.0.1",
+                "-p",
+                str(self.broker.port),
+                "-q",
+                "1",
+                "-t",
+                f"eca/{agent}/utterance/{utterance}/wav",
+                "-s",
+            ],
+            input=wav,
+            check=True,
+            timeout=10,
         )
 
 
@@ -180,7 +200,11 @@ def ravdess_wav(ravdess: Path, emotion: str, intensity: str = "strong", actor: i
         header = labels.readline().strip().split(",")
         for line in labels:
             row = dict(zip(header, line.strip().split(","), strict=False))
-            if row["emotion"] == emotion and row["intensity"] == intensity and int(row["actor"]) == actor:
+            if (
+                row["emotion"] == emotion
+                and row["intensity"] == intensity
+                and int(row["actor"]) == actor
+            ):
                 samples, rate = soundfile.read(ravdess / row["path"], dtype="int16")
                 out = io.BytesIO()
                 soundfile.write(out, np.asarray(samples), rate, format="WAV", subtype="PCM_16")
@@ -199,11 +223,14 @@ class Viewer:
         """Waits until the model is loaded and a rig has arrived."""
         self.page.wait_for_function(
             "() => window.emomorph && window.emomorph.ready && window.emomorph.state === 'live'",
-            timeout=timeout_ms)
+            timeout=timeout_ms,
+        )
 
     def hook(self, expression: str) -> Any:
         """Evaluates ``expression`` with ``window.emomorph`` as ``e``."""
-        return self.page.evaluate(f"(() => {{ const e = window.emomorph; return {expression}; }})()")
+        return self.page.evaluate(
+            f"(() => {{ const e = window.emomorph; return {expression}; }})()"
+        )
 
     def canvas_png(self) -> bytes:
         return bytes(self.page.locator("#stage canvas").screenshot())

@@ -5,8 +5,8 @@ features, so a driven face looks different on screen from a neutral one. Three v
 
 * :func:`emotion_head`: targets named as the ``emotion`` rig profile (happy … mouthOpen).
 * :func:`arkit_head`: ARKit blendshapes under the name variants exporters produce
-  (``blendShape1.mouthSmile_L``, ``Face.browInnerUp``, ``JawOpen``), spread over two meshes (the head
-  and a jaw) the way real avatars split them.
+  (``blendShape1.mouthSmile_L``, ``Face.browInnerUp``, ``JawOpen``), spread over two meshes
+  (the head and a jaw) the way real avatars split them.
 * :func:`unmatched_model`: morph targets that no rig profile knows.
 """
 
@@ -79,7 +79,9 @@ def _colors(p: F32) -> F32:
     return color.astype(np.float32)
 
 
-def _delta(p: F32, moves: Sequence[tuple[npt.NDArray[np.float64], tuple[float, float, float]]]) -> F32:
+def _delta(
+    p: F32, moves: Sequence[tuple[npt.NDArray[np.float64], tuple[float, float, float]]]
+) -> F32:
     """Sum of (weight field x displacement) terms."""
     out = np.zeros_like(p, dtype=np.float64)
     for weight, (dx, dy, dz) in moves:
@@ -113,14 +115,34 @@ def _emotion_targets(p: F32) -> dict[str, F32]:
     return {
         "happy": _delta(p, [(both["corner"], (0, 0.09, 0.02)), (both["cheek"], (0, 0.04, 0.05))])
         + _outward(p, both["corner"], 0.05),
-        "sad": _delta(p, [(both["corner"], (0, -0.09, 0)), (both["brow_inner"], (0, 0.07, 0)),
-                          (both["brow_outer"], (0, -0.04, 0))]),
+        "sad": _delta(
+            p,
+            [
+                (both["corner"], (0, -0.09, 0)),
+                (both["brow_inner"], (0, 0.07, 0)),
+                (both["brow_outer"], (0, -0.04, 0)),
+            ],
+        ),
         "angry": _delta(p, [(both["brow"], (0, -0.07, 0.02)), (both["brow_inner"], (0, -0.05, 0))])
-        + _outward(p, both["brow_inner"], -0.05) + _outward(p, both["corner"], -0.03),
-        "afraid": _delta(p, [(both["brow_inner"], (0, 0.10, 0)), (both["brow"], (0, 0.05, 0)),
-                             (_jaw(p), (0, -0.05, 0))]) + _outward(p, both["corner"], 0.07),
-        "surprised": _delta(p, [(both["brow"], (0, 0.12, 0)), (both["eye_lid"], (0, 0.03, 0)),
-                                (_jaw(p), (0, -0.14, -0.02))]),
+        + _outward(p, both["brow_inner"], -0.05)
+        + _outward(p, both["corner"], -0.03),
+        "afraid": _delta(
+            p,
+            [
+                (both["brow_inner"], (0, 0.10, 0)),
+                (both["brow"], (0, 0.05, 0)),
+                (_jaw(p), (0, -0.05, 0)),
+            ],
+        )
+        + _outward(p, both["corner"], 0.07),
+        "surprised": _delta(
+            p,
+            [
+                (both["brow"], (0, 0.12, 0)),
+                (both["eye_lid"], (0, 0.03, 0)),
+                (_jaw(p), (0, -0.14, -0.02)),
+            ],
+        ),
         "mouthOpen": _delta(p, [(_jaw(p), (0, -0.11, -0.02))]),
     }
 
@@ -142,7 +164,9 @@ def _arkit_targets(p: F32) -> dict[str, F32]:
         targets[f"browOuterUp{suffix}"] = _delta(p, [(f["brow_outer"](s), (0, 0.09, 0))])
         targets[f"eyeWide{suffix}"] = _delta(p, [(f["eye_lid"](s), (0, 0.04, 0))])
         targets[f"cheekSquint{suffix}"] = _delta(p, [(f["cheek"](s), (0, 0.04, 0.04))])
-    targets["browInnerUp"] = _delta(p, [(f["brow_inner"](1.0) + f["brow_inner"](-1.0), (0, 0.09, 0))])
+    targets["browInnerUp"] = _delta(
+        p, [(f["brow_inner"](1.0) + f["brow_inner"](-1.0), (0, 0.09, 0))]
+    )
     targets["jawOpen"] = _delta(p, [(_jaw(p), (0, -0.12, -0.02))])
     return targets
 
@@ -172,7 +196,9 @@ class _GlbBuilder:
     """Collects meshes into one GLB (binary glTF, glTF 2.0 section 4.4)."""
 
     def __init__(self) -> None:
-        self.gltf = pygltflib.GLTF2(asset=pygltflib.Asset(version="2.0", generator="emomorph tests"))
+        self.gltf = pygltflib.GLTF2(
+            asset=pygltflib.Asset(version="2.0", generator="emomorph tests")
+        )
         self.gltf.scene = 0
         self.gltf.scenes = [pygltflib.Scene(nodes=[])]
         self.blob = bytearray()
@@ -181,8 +207,9 @@ class _GlbBuilder:
         data = np.ascontiguousarray(array)
         while len(self.blob) % 4:
             self.blob.append(0)
-        view = pygltflib.BufferView(buffer=0, byteOffset=len(self.blob), byteLength=data.nbytes,
-                                    target=target)
+        view = pygltflib.BufferView(
+            buffer=0, byteOffset=len(self.blob), byteLength=data.nbytes, target=target
+        )
         self.blob += data.tobytes()
         self.gltf.bufferViews.append(view)
         accessor = pygltflib.Accessor(
@@ -197,15 +224,25 @@ class _GlbBuilder:
         self.gltf.accessors.append(accessor)
         return len(self.gltf.accessors) - 1
 
-    def add_mesh(self, name: str, positions: F32, indices: npt.NDArray[np.uint32],
-                 targets: dict[str, F32], colors: F32 | None, base_color: Sequence[float],
-                 translation: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+    def add_mesh(
+        self,
+        name: str,
+        positions: F32,
+        indices: npt.NDArray[np.uint32],
+        targets: dict[str, F32],
+        colors: F32 | None,
+        base_color: Sequence[float],
+        translation: Sequence[float] = (0.0, 0.0, 0.0),
+    ) -> None:
         """Adds a mesh with its morph targets (names in ``extras.targetNames``) and a node."""
-        self.gltf.materials.append(pygltflib.Material(
-            name=f"{name}-material",
-            pbrMetallicRoughness=pygltflib.PbrMetallicRoughness(
-                baseColorFactor=[*base_color, 1.0], metallicFactor=0.0, roughnessFactor=0.55),
-        ))
+        self.gltf.materials.append(
+            pygltflib.Material(
+                name=f"{name}-material",
+                pbrMetallicRoughness=pygltflib.PbrMetallicRoughness(
+                    baseColorFactor=[*base_color, 1.0], metallicFactor=0.0, roughnessFactor=0.55
+                ),
+            )
+        )
         attributes = pygltflib.Attributes(
             POSITION=self._accessor(positions, "VEC3", _ARRAY_BUFFER),
             NORMAL=self._accessor(_normals(positions, indices), "VEC3", _ARRAY_BUFFER),
@@ -216,14 +253,21 @@ class _GlbBuilder:
             attributes=attributes,
             indices=self._accessor(indices.reshape(-1), "SCALAR", _ELEMENT_ARRAY_BUFFER),
             material=len(self.gltf.materials) - 1,
-            targets=[{"POSITION": self._accessor(d, "VEC3", _ARRAY_BUFFER)} for d in targets.values()],
+            targets=[
+                {"POSITION": self._accessor(d, "VEC3", _ARRAY_BUFFER)} for d in targets.values()
+            ],
         )
-        self.gltf.meshes.append(pygltflib.Mesh(
-            name=name, primitives=[primitive], weights=[0.0] * len(targets),
-            extras={"targetNames": list(targets)},
-        ))
-        self.gltf.nodes.append(pygltflib.Node(name=name, mesh=len(self.gltf.meshes) - 1,
-                                              translation=list(translation)))
+        self.gltf.meshes.append(
+            pygltflib.Mesh(
+                name=name,
+                primitives=[primitive],
+                weights=[0.0] * len(targets),
+                extras={"targetNames": list(targets)},
+            )
+        )
+        self.gltf.nodes.append(
+            pygltflib.Node(name=name, mesh=len(self.gltf.meshes) - 1, translation=list(translation))
+        )
         self.gltf.scenes[0].nodes.append(len(self.gltf.nodes) - 1)
 
     def glb(self) -> bytes:
@@ -245,15 +289,18 @@ def _normals(positions: F32, indices: npt.NDArray[np.uint32]) -> F32:
         np.add.at(normals, indices[:, k], face)
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     fallback = positions / np.maximum(np.linalg.norm(positions, axis=1, keepdims=True), 1e-9)
-    return np.where(length > 1e-12, normals / np.maximum(length, 1e-12), fallback).astype(np.float32)
+    return np.where(length > 1e-12, normals / np.maximum(length, 1e-12), fallback).astype(
+        np.float32
+    )
 
 
 def emotion_head() -> bytes:
     """A GLB head whose targets are the ``emotion`` profile's names."""
     positions, indices = _sphere()
     builder = _GlbBuilder()
-    builder.add_mesh("Head", positions, indices, _emotion_targets(positions), _colors(positions),
-                     (1.0, 1.0, 1.0))
+    builder.add_mesh(
+        "Head", positions, indices, _emotion_targets(positions), _colors(positions), (1.0, 1.0, 1.0)
+    )
     return builder.glb()
 
 
@@ -262,15 +309,29 @@ def arkit_head() -> bytes:
     positions, indices = _sphere()
     arkit = _arkit_targets(positions)
     builder = _GlbBuilder()
-    builder.add_mesh("Head", positions, indices,
-                     {ARKIT_HEAD_NAMES[name]: delta for name, delta in arkit.items()},
-                     _colors(positions), (1.0, 1.0, 1.0))
+    builder.add_mesh(
+        "Head",
+        positions,
+        indices,
+        {ARKIT_HEAD_NAMES[name]: delta for name, delta in arkit.items()},
+        _colors(positions),
+        (1.0, 1.0, 1.0),
+    )
     jaw_positions, jaw_indices = _sphere(12, 16)
-    jaw_positions = (jaw_positions * np.array([0.2, 0.04, 0.05], dtype=np.float32)).astype(np.float32)
+    jaw_positions = (jaw_positions * np.array([0.2, 0.04, 0.05], dtype=np.float32)).astype(
+        np.float32
+    )
     jaw_delta = np.zeros_like(jaw_positions)
     jaw_delta[:, 1] = -0.1
-    builder.add_mesh("Teeth", jaw_positions, jaw_indices, {ARKIT_JAW_NAME: jaw_delta}, None,
-                     (0.95, 0.93, 0.88), translation=(0.0, _MOUTH_Y - 0.02, 0.62))
+    builder.add_mesh(
+        "Teeth",
+        jaw_positions,
+        jaw_indices,
+        {ARKIT_JAW_NAME: jaw_delta},
+        None,
+        (0.95, 0.93, 0.88),
+        translation=(0.0, _MOUTH_Y - 0.02, 0.62),
+    )
     return builder.glb()
 
 
@@ -281,6 +342,7 @@ def unmatched_model() -> bytes:
     squash = np.zeros_like(positions)
     squash[:, 1] = -positions[:, 1] * 0.3
     builder = _GlbBuilder()
-    builder.add_mesh("Blob", positions, indices, {"Key 1": wobble, "squash": squash}, None,
-                     (0.4, 0.6, 0.9))
+    builder.add_mesh(
+        "Blob", positions, indices, {"Key 1": wobble, "squash": squash}, None, (0.4, 0.6, 0.9)
+    )
     return builder.glb()

@@ -33,7 +33,9 @@ def _pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float32)
 
 
-def _wait_for_peak(viewer: Viewer, names: list[str], above: float, timeout_s: float) -> dict[str, float]:
+def _wait_for_peak(
+    viewer: Viewer, names: list[str], above: float, timeout_s: float
+) -> dict[str, float]:
     """Waits until one of ``names`` peaked above ``above``; returns all peaks."""
     deadline = time.monotonic() + timeout_s
     peaks: dict[str, float] = {}
@@ -57,8 +59,9 @@ def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -
 
 
 @pytest.mark.data
-def test_angry_utterance_moves_the_face(open_viewer: Callable[..., Viewer], bridge: Bridge,
-                                        ravdess: Path, unique_id: str) -> None:
+def test_angry_utterance_moves_the_face(
+    open_viewer: Callable[..., Viewer], bridge: Bridge, ravdess: Path, unique_id: str
+) -> None:
     """A strong angry clip published on MQTT changes the influences and the rendered face."""
     viewer = open_viewer(f"?agent={unique_id}&hud=0")
     viewer.wait_live()
@@ -68,13 +71,13 @@ def test_angry_utterance_moves_the_face(open_viewer: Callable[..., Viewer], brid
     viewer.page.evaluate(TRACK_PEAKS)
 
     bridge.publish_wav(unique_id, f"{unique_id}-angry", ravdess_wav(ravdess, "angry"))
-    viewer.page.wait_for_function(
-        "() => window.emomorph.lastSentence !== null", timeout=30000)
+    viewer.page.wait_for_function("() => window.emomorph.lastSentence !== null", timeout=30000)
     peaks = _wait_for_peak(viewer, list(neutral_influences), 0.1, 20)
     assert max(peaks.values()) > 0.1, f"no influence rose: {peaks}"
     # Capture while the face is still moved (the expression fades after the utterance).
     viewer.page.wait_for_function(
-        "() => Object.values(window.emomorph.influences()).some((v) => v > 0.1)", timeout=10000)
+        "() => Object.values(window.emomorph.influences()).some((v) => v > 0.1)", timeout=10000
+    )
     driven = _pixels(viewer.canvas_png())
     changed = np.abs(driven - neutral).max(axis=2) > 24
     assert changed.mean() > 0.002, f"only {changed.mean():.4%} of pixels changed"
@@ -83,16 +86,17 @@ def test_angry_utterance_moves_the_face(open_viewer: Callable[..., Viewer], brid
 
 
 @pytest.mark.data
-def test_arkit_avatar_with_name_variants_is_driven(open_viewer: Callable[..., Viewer],
-                                                   bridge: Bridge, ravdess: Path,
-                                                   unique_id: str) -> None:
+def test_arkit_avatar_with_name_variants_is_driven(
+    open_viewer: Callable[..., Viewer], bridge: Bridge, ravdess: Path, unique_id: str
+) -> None:
     """An avatar spelling ARKit names its own way (``blendShape1.mouthSmile_L``, ``JawOpen``,
     two meshes) gets a rig of its own names and is driven through them."""
     viewer = open_viewer(f"?agent={unique_id}&model=/test-models/arkit_head.glb")
     viewer.wait_live()
     assert viewer.hook("e.profile") == "arkit"
     viewer.page.wait_for_function(
-        "() => window.emomorph.rig.targets.includes('JawOpen')", timeout=10000)
+        "() => window.emomorph.rig.targets.includes('JawOpen')", timeout=10000
+    )
     rig = viewer.hook("e.rig")
     variants = {*ARKIT_HEAD_NAMES.values(), ARKIT_JAW_NAME}
     assert "JawOpen" in rig["targets"]
@@ -107,23 +111,28 @@ def test_arkit_avatar_with_name_variants_is_driven(open_viewer: Callable[..., Vi
     assert viewer.errors == []
 
 
-def test_reconnects_after_bridge_restart(open_viewer: Callable[..., Viewer], bridge: Bridge) -> None:
+def test_reconnects_after_bridge_restart(
+    open_viewer: Callable[..., Viewer], bridge: Bridge
+) -> None:
     """When the bridge goes away the page says so, retries with backoff, and is live again on
     the new process, taking frames whose seq starts over."""
     viewer = open_viewer()
     viewer.wait_live()
     bridge.stop()
-    viewer.page.wait_for_function(
-        "() => window.emomorph.state === 'reconnecting'", timeout=10000)
+    viewer.page.wait_for_function("() => window.emomorph.state === 'reconnecting'", timeout=10000)
     assert "reconnecting" in viewer.page.locator("#hud .state").inner_text()
     bridge.start(bridge.port)
     viewer.page.wait_for_function(
         "() => window.emomorph.state === 'live' && window.emomorph.stats().connections === 2",
-        timeout=30000)
+        timeout=30000,
+    )
     before = viewer.hook("e.stats().framesReceived")
     viewer.page.wait_for_function(
-        f"() => window.emomorph.stats().framesReceived > {before + 10}", timeout=10000)
-    errors = [e for e in viewer.errors if "WebSocket" not in e and "ERR_CONNECTION_REFUSED" not in e]
+        f"() => window.emomorph.stats().framesReceived > {before + 10}", timeout=10000
+    )
+    errors = [
+        e for e in viewer.errors if "WebSocket" not in e and "ERR_CONNECTION_REFUSED" not in e
+    ]
     assert errors == []
 
 
