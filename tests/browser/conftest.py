@@ -33,7 +33,7 @@ import pytest
 import soundfile
 
 from agent_bridge.pytest_plugin import require
-from agent_bridge.testing import ComponentMissing, Mosquitto
+from agent_bridge.testing import ComponentMissingError, Mosquitto
 
 sys.path.insert(0, str(Path(__file__).parent))
 import models
@@ -79,7 +79,7 @@ def module_broker() -> Iterator[Mosquitto]:
     """A real Mosquitto shared by a module's tests (each test uses its own agent id)."""
     try:
         broker = Mosquitto()
-    except ComponentMissing as exc:
+    except ComponentMissingError as exc:
         require(str(exc))
     with broker:
         yield broker

@@ -16,8 +16,9 @@
  * Drop policy: a frame with `seq` not above the last accepted one is dropped, as is a frame whose
  * weight count differs from the rig's; the last seq starts over with every rig, because a bridge
  * that restarted counts from 0 again. Malformed or unknown messages are counted and ignored.
- * Reconnects use exponential backoff with jitter (0.5 s doubling to 10 s), reset once a rig
- * arrives.
+ * Reconnects use exponential backoff with jitter (0.5 s doubling to 10 s), reset once frames
+ * flow again (not on the rig alone: a server that sends a rig and then refuses the client must not
+ * be retried at the shortest delay forever).
  */
 export class FrameStream extends EventTarget {
 
@@ -54,6 +55,8 @@ export class FrameStream extends EventTarget {
 		this.dropped = { stale: 0, malformed: 0 };
 		/** @type {WebSocket|null} */
 		this.socket = null;
+		/** @type {string|null} code and reason of the last abnormal close by the server. */
+		this.closeReason = null;
 		/** @type {ReturnType<typeof setTimeout>|null} */
 		this.timer = null;
 		this.stopped = true;
@@ -91,7 +94,7 @@ export class FrameStream extends EventTarget {
 
 			if ( socket !== this.socket ) return;
 			this.setState( 'open' );
-			if ( this.targets.length > 0 ) socket.send( JSON.stringify( { type: 'hello', targets: this.targets } ) );
+			if ( this.targets.length > 0 ) socket.send( JSON.stringify( { type: 'hello', version: 1, targets: this.targets } ) );
 
 		} );
 		socket.addEventListener( 'message', ( event ) => {
@@ -99,10 +102,13 @@ export class FrameStream extends EventTarget {
 			if ( socket === this.socket ) this.receive( event.data );
 
 		} );
-		socket.addEventListener( 'close', () => {
+		socket.addEventListener( 'close', ( event ) => {
 
 			if ( socket !== this.socket || this.stopped ) return;
 			this.socket = null;
+			// 1000/1001: normal close or server going away; 1006: no close frame (process gone).
+			// Anything else is the server refusing this client, worth showing.
+			this.closeReason = [ 1000, 1001, 1005, 1006 ].includes( event.code ) ? null : `${ event.code } ${ event.reason }`.trim();
 			this.scheduleReconnect();
 
 		} );
@@ -129,7 +135,7 @@ export class FrameStream extends EventTarget {
 	setState( state, retryIn = 0 ) {
 
 		this.state = state;
-		this.dispatchEvent( new CustomEvent( 'state', { detail: { state, attempt: this.attempt, retryIn } } ) );
+		this.dispatchEvent( new CustomEvent( 'state', { detail: { state, attempt: this.attempt, retryIn, closeReason: this.closeReason } } ) );
 
 	}
 
@@ -179,7 +185,6 @@ export class FrameStream extends EventTarget {
 
 				this.rig = message;
 				this.lastSeq = - 1;
-				this.attempt = 0;
 				if ( this.state !== 'live' ) this.connections ++;
 				this.setState( 'live' );
 				this.dispatchEvent( new CustomEvent( 'rig', { detail: message } ) );
@@ -202,6 +207,9 @@ export class FrameStream extends EventTarget {
 				}
 
 				this.lastSeq = message.seq;
+				// Frames flow: this connection works, so the next outage starts the backoff over.
+				this.attempt = 0;
+				this.closeReason = null;
 				this.dispatchEvent( new CustomEvent( 'frame', { detail: message } ) );
 				return;
 

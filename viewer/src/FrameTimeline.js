@@ -9,9 +9,11 @@
  * - Pure: no DOM, no WebSocket, no clock. Every time is an argument, in seconds.
  * - Frames are accepted in strictly increasing `seq` only; an older or repeated frame is dropped.
  * - Bounded: at most `capacity` frames are kept; when full, the oldest is dropped (latest wins).
- * - The bridge clock is mapped to the local clock by the smallest `arrival - t` seen in the
- *   buffer: the least delayed frame is the best estimate of the clock offset, and a window of
- *   recent frames lets that estimate follow slow drift.
+ *   Frames already played out are released by `sample`, so a drop means the page fell behind
+ *   (a hidden tab, a stalled main thread).
+ * - The bridge clock is mapped to the local clock by the smallest `arrival - t` among the last
+ *   `capacity` frames: the least delayed frame is the best estimate of the clock offset, and a
+ *   moving window lets that estimate follow slow drift.
  */
 export class FrameTimeline {
 
@@ -39,8 +41,10 @@ export class FrameTimeline {
 		this.droppedOverflow = 0;
 		/** @type {number} frames dropped because their length did not match the rig. */
 		this.droppedMalformed = 0;
-		/** @type {Array<{seq: number, t: number, utterance: (string|null), weights: Float32Array, offset: number}>} */
+		/** @type {Array<{seq: number, t: number, utterance: (string|null), weights: Float32Array}>} */
 		this.frames = [];
+		/** @type {number[]} `arrival - t` of the last `capacity` frames, seconds (a ring). */
+		this.offsets = [];
 		/** @type {Map<string, number>} bridge time of the first frame of each recent utterance. */
 		this.utteranceStarts = new Map();
 		/** @type {Float32Array} */
@@ -61,6 +65,7 @@ export class FrameTimeline {
 		this.fps = fps > 0 ? fps : 30;
 		this.lastSeq = - 1;
 		this.frames.length = 0;
+		this.offsets.length = 0;
 		this.utteranceStarts.clear();
 		this.output = new Float32Array( width );
 
@@ -100,7 +105,9 @@ export class FrameTimeline {
 
 		}
 
-		this.frames.push( { seq, t, utterance, weights: Float32Array.from( weights ), offset: arrival - t } );
+		this.frames.push( { seq, t, utterance, weights: Float32Array.from( weights ) } );
+		this.offsets.push( arrival - t );
+		if ( this.offsets.length > this.capacity ) this.offsets.shift();
 		if ( utterance !== null && ! this.utteranceStarts.has( utterance ) ) {
 
 			this.utteranceStarts.set( utterance, t );
@@ -127,7 +134,7 @@ export class FrameTimeline {
 
 		if ( this.frames.length === 0 ) return null;
 		let offset = Infinity;
-		for ( const frame of this.frames ) offset = Math.min( offset, frame.offset );
+		for ( const value of this.offsets ) offset = Math.min( offset, value );
 		return now - offset - this.delayFrames / this.fps;
 
 	}
@@ -146,6 +153,8 @@ export class FrameTimeline {
 		const out = this.output;
 		const t = this.playoutTime( now );
 		if ( t === null ) return { weights: out, utterance: null, t: null };
+		// Release frames played out: keep the one at or before t as the start of the interval.
+		while ( frames.length > 2 && frames[ 1 ].t <= t ) frames.shift();
 
 		let i = frames.length - 1;
 		while ( i > 0 && frames[ i ].t > t ) i --;

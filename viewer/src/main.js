@@ -103,11 +103,19 @@ function watch( agentId ) {
 	history.replaceState( null, '', url );
 	timeline.reset( 0, 30 );
 	stream = new FrameStream( { url: streamUrl( agentId ), targets: driver ? driver.targetNames : [] } );
-	stream.addEventListener( 'state', ( event ) => hud.setState( event.detail.state, event.detail.retryIn ) );
+	stream.addEventListener( 'state', ( event ) => {
+
+		const { state, retryIn, closeReason } = event.detail;
+		hud.setState( state, retryIn );
+		if ( closeReason ) hud.showMessage( `The bridge closed the connection: ${ closeReason }`, 'closed' );
+		else if ( hud.messageBox.dataset.kind === 'closed' ) hud.showMessage( null );
+
+	} );
 	stream.addEventListener( 'rig', ( event ) => onRig( event.detail ) );
 	stream.addEventListener( 'frame', ( event ) => {
 
 		const frame = event.detail;
+		if ( hud.messageBox.dataset.kind === 'closed' ) hud.showMessage( null );
 		if ( timeline.push( frame.seq, frame.t, frame.utterance ?? null, frame.weights, performance.now() / 1000 ) ) framesReceived ++;
 
 	} );

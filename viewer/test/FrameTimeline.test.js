@@ -94,3 +94,19 @@ test( 'remembers when each utterance started, for audio sync', () => {
 	assert.equal( timeline.sample( 1.2 + 2 / 30 ).utterance, 'u1' );
 
 } );
+
+test( 'played-out frames are released, so overflow only counts frames never shown', () => {
+
+	const timeline = new FrameTimeline( { capacity: 8, delayFrames: 0 } );
+	timeline.reset( 1, 30 );
+	for ( let seq = 0; seq < 40; seq ++ ) {
+
+		timeline.push( seq, seq / 30, null, [ 0 ], seq / 30 );
+		timeline.sample( seq / 30 );
+
+	}
+
+	assert.equal( timeline.droppedOverflow, 0 );
+	assert.ok( timeline.frames.length <= 2 );
+
+} );
