@@ -83,13 +83,38 @@ export class FaceView {
 	}
 
 	/**
-	 * Points the orbit camera at an object so it fills most of the view, seen from the front (+Z).
+	 * The part of a model worth framing: the meshes that carry morph targets (the face, on a
+	 * full-body avatar), cut to the top when much taller than wide (a head on a neck).
+	 *
+	 * @param {THREE.Object3D} object
+	 * @returns {THREE.Box3}
+	 */
+	static faceBox( object ) {
+
+		const box = new THREE.Box3();
+		object.updateWorldMatrix( true, true );
+		object.traverse( ( child ) => {
+
+			if ( child.isMesh && child.morphTargetInfluences?.length ) box.expandByObject( child );
+
+		} );
+		if ( box.isEmpty() ) box.setFromObject( object );
+		const width = box.max.x - box.min.x;
+		// A face is about 1.2 times as tall as wide (crown to chin over ear to ear).
+		if ( width > 0 && box.max.y - box.min.y > 1.4 * width ) box.min.y = box.max.y - 1.3 * width;
+		return box;
+
+	}
+
+	/**
+	 * Points the orbit camera at a model's face so it fills most of the view, seen from the
+	 * front (+Z).
 	 *
 	 * @param {THREE.Object3D} object
 	 */
 	frame( object ) {
 
-		const box = new THREE.Box3().setFromObject( object );
+		const box = FaceView.faceBox( object );
 		if ( box.isEmpty() ) return;
 		const center = box.getCenter( new THREE.Vector3() );
 		const size = box.getSize( new THREE.Vector3() );

@@ -25,7 +25,7 @@ export class Hud extends EventTarget {
 			<section class="panel" aria-label="connection">
 				<h1>emomorph</h1>
 				<p class="status"><span class="dot"></span><span class="state">starting</span></p>
-				<label>agent <select class="agent"></select></label>
+				<label class="agent-row">agent <select class="agent"></select></label>
 				<p class="detail"><span class="profile"></span></p>
 				<label class="audio-switch"><input type="checkbox" class="audio"> play audio</label>
 			</section>

@@ -77,9 +77,10 @@ export class MorphDriver {
 	}
 
 	/**
-	 * Picks the rig profile that fits a model's target names: `arkit` when it has ARKit
-	 * blendshapes (jawOpen, mouthSmileLeft, …), `vrm` when it has VRM 1.0 viseme presets (aa, ih, ou,
-	 * ee, oh), else `emotion` (targets named after the emotions, the paper's per-emotion meshes).
+	 * Picks the rig profile that fits a model's target names: `vrm` when it has VRM 1.0 viseme
+	 * presets (aa, ih, ou, ee, oh), `emotion` when it has targets named after the emotions (the
+	 * paper's per-emotion meshes; the default face has these as well as ARKit ones), `arkit` when
+	 * it has ARKit blendshapes (jawOpen, mouthSmileLeft, …), else `emotion`.
 	 *
 	 * @param {string[]} names
 	 * @returns {string}
@@ -87,10 +88,11 @@ export class MorphDriver {
 	static guessProfile( names ) {
 
 		const canonical = new Set( names.map( ( name ) => MorphDriver.canonicalName( name ) ) );
-		const arkit = [ 'jawopen', 'mouthsmileleft', 'mouthsmileright', 'browinnerup', 'eyeblinkleft', 'browdownleft', 'mouthfrownleft' ];
-		const vrm = [ 'aa', 'ih', 'ou', 'ee', 'oh' ];
-		if ( arkit.filter( ( name ) => canonical.has( name ) ).length >= 2 ) return 'arkit';
-		if ( vrm.filter( ( name ) => canonical.has( name ) ).length >= 2 ) return 'vrm';
+		const count = ( list ) => list.filter( ( name ) => canonical.has( name ) ).length;
+		// VRM models also carry happy/angry/sad/surprised, so their visemes are checked first.
+		if ( count( [ 'aa', 'ih', 'ou', 'ee', 'oh' ] ) >= 2 ) return 'vrm';
+		if ( count( [ 'happy', 'sad', 'angry', 'afraid', 'surprised' ] ) >= 3 ) return 'emotion';
+		if ( count( [ 'jawopen', 'mouthsmileleft', 'mouthsmileright', 'browinnerup', 'eyeblinkleft', 'browdownleft', 'mouthfrownleft' ] ) >= 2 ) return 'arkit';
 		return 'emotion';
 
 	}

@@ -9,6 +9,8 @@
  * - `token`: passed on to the WebSocket URL when the bridge asks for one.
  * - `audio=1`: start with audio playback on (the browser may still wait for a click).
  * - `hud=0`: hide the overlay (for embedding).
+ * - `pose=name:weight,…`: show a still expression (morph targets by name, weights 0..1) and do
+ *   not connect; for documentation images, thumbnails and checking a model's targets.
  *
  * Test hook: `window.emomorph` (see the object built at the end of this file).
  */
@@ -44,9 +46,38 @@ let profile = params.get( 'profile' ) || '';
 let lastSentence = null;
 let framesReceived = 0;
 let modelReady = false;
+/** True when showing a `?pose=` still instead of a stream. */
+let posed = false;
 let needsRedraw = true;
 /** @type {Float32Array} the weights last written to the model. */
 let shown = new Float32Array( 0 );
+
+/**
+ * Parses `?pose=angry:1,mouthOpen:0.3` into names and weights (bad entries are skipped).
+ *
+ * @param {string} text
+ * @returns {{names: string[], weights: number[]}}
+ */
+function parsePose( text ) {
+
+	const names = [];
+	const weights = [];
+	for ( const item of text.split( ',' ) ) {
+
+		const [ name, value = '1' ] = item.split( ':' );
+		const weight = Number( value );
+		if ( name && Number.isFinite( weight ) ) {
+
+			names.push( name.trim() );
+			weights.push( Math.min( Math.max( weight, 0 ), 1 ) );
+
+		}
+
+	}
+
+	return { names, weights };
+
+}
 
 /**
  * Reads the bridge's list of active agents; tolerates `["a", …]`, `[{"agent": "a"}, …]` and
@@ -224,6 +255,26 @@ async function start() {
 
 	}
 
+	if ( params.has( 'pose' ) ) {
+
+		// A still: no stream. The driver's name matching still applies (canonical fallback).
+		const pose = parsePose( params.get( 'pose' ) );
+		if ( driver ) {
+
+			const { bound } = driver.bind( pose.names );
+			driver.apply( pose.weights );
+			hud.setRig( { profile: 'pose', targets: pose.names }, bound );
+			hud.setWeights( pose.weights );
+
+		}
+
+		hud.setState( 'pose' );
+		posed = true;
+		needsRedraw = true;
+		return;
+
+	}
+
 	const agents = await fetchAgents();
 	if ( ! agent ) agent = agents[ 0 ] ?? DEFAULT_AGENT;
 	hud.setAgents( agents, agent );
@@ -278,7 +329,7 @@ window.emomorph = {
 	/** @returns {string} `loading`, `connecting`, `open`, `live`, `reconnecting`, `closed`. */
 	get state() {
 
-		return stream?.state ?? 'loading';
+		return posed ? 'pose' : stream?.state ?? 'loading';
 
 	},
 	/** @returns {object|null} the rig message in force. */
@@ -306,6 +357,12 @@ window.emomorph = {
 	get ready() {
 
 		return modelReady;
+
+	},
+	/** @returns {boolean} the page has drawn since the last change (safe to take a screenshot). */
+	get drawn() {
+
+		return modelReady && ! needsRedraw;
 
 	},
 	/** @returns {string[]} the model's morph-target names. */

@@ -69,3 +69,9 @@ test( 'the profile is guessed from the names', () => {
 	assert.equal( MorphDriver.guessProfile( [ 'happy', 'sad', 'angry', 'mouthOpen' ] ), 'emotion' );
 
 } );
+
+test( 'a model with both emotion and ARKit targets (the default face) gets the emotion profile', () => {
+
+	assert.equal( MorphDriver.guessProfile( [ 'jawOpen', 'mouthSmileLeft', 'browInnerUp', 'happy', 'sad', 'angry', 'afraid', 'surprised', 'mouthOpen' ] ), 'emotion' );
+
+} );
