@@ -11,32 +11,20 @@
 
 from __future__ import annotations
 
-import io
-import json
 import os
-import random
 import shutil
-import signal
-import subprocess
 import sys
-import time
-import urllib.error
-import urllib.request
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-import numpy as np
 import pytest
-import soundfile
 
 from agent_bridge.pytest_plugin import require
 from agent_bridge.testing import ComponentMissingError, Mosquitto
-
-sys.path.insert(0, str(Path(__file__).parent))
-import models
+from tests.browser import models
+from tests.browser.harness import Bridge, Viewer
 
 CHROMIUM = Path(os.environ.get("EMOMORPH_CHROMIUM", "/usr/bin/chromium"))
 #: Flags that let headless Chromium run WebGL 2 on SwiftShader in a container.
@@ -85,102 +73,6 @@ def module_broker() -> Iterator[Mosquitto]:
         yield broker
 
 
-@dataclass
-class Bridge:
-    """An ``emomorph serve`` process on a port of 127.0.0.1."""
-
-    broker: Mosquitto
-    port: int = 0
-    process: subprocess.Popen[bytes] | None = None
-    log: Path = field(default_factory=lambda: Path(os.devnull))
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    def start(self, port: int | None = None, timeout: float = 30.0) -> None:
-        """Starts the bridge on ``port`` (or a random free one); waits for ``/healthz``."""
-        exe = shutil.which("emomorph", path=str(Path(sys.executable).parent)) or "emomorph"
-        for _ in range(10):
-            candidate = port or random.randint(20000, 60000)
-            with self.log.open("ab") as log:
-                proc = subprocess.Popen(
-                    [exe, "serve", "--broker", self.broker.url, "--http", f"127.0.0.1:{candidate}"],
-                    stdout=log,
-                    stderr=subprocess.STDOUT,
-                )
-            if self._wait_healthy(candidate, proc, timeout):
-                self.port, self.process = candidate, proc
-                return
-            self._terminate(proc)
-            if port:  # a restart on a fixed port: the old socket may linger briefly
-                time.sleep(0.3)
-        raise RuntimeError(f"emomorph serve did not start; log: {self.log.read_text()[-2000:]}")
-
-    @staticmethod
-    def _wait_healthy(port: int, proc: subprocess.Popen[bytes], timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if proc.poll() is not None:
-                return False
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1) as reply:
-                    if reply.status == 200:
-                        return True
-            except (OSError, urllib.error.URLError):
-                time.sleep(0.1)
-        return False
-
-    @staticmethod
-    def _terminate(proc: subprocess.Popen[bytes]) -> None:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-
-    def stop(self) -> None:
-        """Stops the bridge by its pid (SIGTERM, then SIGKILL)."""
-        if self.process is not None:
-            self._terminate(self.process)
-            self.process = None
-
-    def restart(self) -> None:
-        """Stops the bridge and starts a new process on the same port."""
-        port = self.port
-        self.stop()
-        self.start(port)
-
-    def agents(self) -> Any:
-        with urllib.request.urlopen(f"{self.url}/agents", timeout=5) as reply:
-            return json.load(reply)
-
-    def publish_wav(self, agent: str, utterance: str, wav: bytes) -> None:
-        """Publishes one whole utterance on ``eca/{agent}/utterance/{utterance}/wav`` (QoS 1)."""
-        exe = shutil.which("mosquitto_pub")
-        if exe is None:
-            require("mosquitto_pub not found (apt-get install mosquitto-clients)")
-        subprocess.run(
-            [
-                str(exe),
-                "-h",
-                "127.0.0.1",
-                "-p",
-                str(self.broker.port),
-                "-q",
-                "1",
-                "-t",
-                f"eca/{agent}/utterance/{utterance}/wav",
-                "-s",
-            ],
-            input=wav,
-            check=True,
-            timeout=10,
-        )
-
-
 @pytest.fixture(scope="module")
 def bridge(module_broker: Mosquitto, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bridge]:
     """A real bridge for the module's tests."""
@@ -192,48 +84,6 @@ def bridge(module_broker: Mosquitto, tmp_path_factory: pytest.TempPathFactory) -
         yield server
     finally:
         server.stop()
-
-
-def ravdess_wav(ravdess: Path, emotion: str, intensity: str = "strong", actor: int = 1) -> bytes:
-    """One RAVDESS clip as 16-bit PCM WAV bytes (what an agent's TTS would publish)."""
-    with (ravdess / "labels.csv").open() as labels:
-        header = labels.readline().strip().split(",")
-        for line in labels:
-            row = dict(zip(header, line.strip().split(","), strict=False))
-            if (
-                row["emotion"] == emotion
-                and row["intensity"] == intensity
-                and int(row["actor"]) == actor
-            ):
-                samples, rate = soundfile.read(ravdess / row["path"], dtype="int16")
-                out = io.BytesIO()
-                soundfile.write(out, np.asarray(samples), rate, format="WAV", subtype="PCM_16")
-                return out.getvalue()
-    raise LookupError(f"no {intensity} {emotion} clip of actor {actor} in {ravdess}")
-
-
-@dataclass
-class Viewer:
-    """A page showing the viewer, with what it logged."""
-
-    page: Any
-    errors: list[str]
-
-    def wait_live(self, timeout_ms: float = 30000) -> None:
-        """Waits until the model is loaded and a rig has arrived."""
-        self.page.wait_for_function(
-            "() => window.emomorph && window.emomorph.ready && window.emomorph.state === 'live'",
-            timeout=timeout_ms,
-        )
-
-    def hook(self, expression: str) -> Any:
-        """Evaluates ``expression`` with ``window.emomorph`` as ``e``."""
-        return self.page.evaluate(
-            f"(() => {{ const e = window.emomorph; return {expression}; }})()"
-        )
-
-    def canvas_png(self) -> bytes:
-        return bytes(self.page.locator("#stage canvas").screenshot())
 
 
 @pytest.fixture

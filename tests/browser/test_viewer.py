@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.browser.conftest import Bridge, Viewer, ravdess_wav
+from tests.browser.harness import Bridge, Viewer, ravdess_wav
 from tests.browser.models import ARKIT_HEAD_NAMES, ARKIT_JAW_NAME
 
 pytestmark = [pytest.mark.browser, pytest.mark.broker]
@@ -145,3 +145,19 @@ def test_model_without_matching_targets_shows_message(open_viewer: Callable[...,
     assert "none of the rig's morph targets" in message.inner_text()
     assert "Key 1" in message.inner_text()
     assert viewer.hook("e.bound") == []
+
+
+@pytest.mark.data
+def test_audio_plays_with_the_utterance(
+    open_viewer: Callable[..., Viewer], bridge: Bridge, ravdess: Path, unique_id: str
+) -> None:
+    """With audio on, the page fetches the utterance's WAV from the bridge when its frames
+    start and plays it from where the face is, a fraction of a second in at most."""
+    viewer = open_viewer(f"?agent={unique_id}&audio=1")
+    viewer.wait_live()
+    bridge.publish_wav(unique_id, f"{unique_id}-say", ravdess_wav(ravdess, "happy"))
+    viewer.page.wait_for_function("() => window.emomorph.stats().audioStarted > 0", timeout=30000)
+    stats = viewer.hook("e.stats()")
+    assert stats["audioError"] is None
+    assert 0.0 <= stats["audioOffset"] < 0.5
+    assert viewer.errors == []

@@ -31,6 +31,9 @@ export class AudioSync {
 		this.pending = null;
 		/** @type {number} utterances started (for tests and the HUD). */
 		this.started = 0;
+		/** @type {number|null} seconds into the last started clip at which it began (the time the
+		 * fetch and decode took, skipped so that sound and face stay together). */
+		this.lastOffset = null;
 		/** @type {string|null} why the last utterance could not play. */
 		this.lastError = null;
 
@@ -120,6 +123,7 @@ export class AudioSync {
 		this.source = source;
 		this.pending = null;
 		this.started ++;
+		this.lastOffset = offset;
 		this.lastError = null;
 
 	}

@@ -407,6 +407,7 @@ window.emomorph = {
 			droppedMalformed: ( stream?.dropped.malformed ?? 0 ) + timeline.droppedMalformed,
 			droppedOverflow: timeline.droppedOverflow,
 			audioStarted: audio.started,
+			audioOffset: audio.lastOffset,
 			audioError: audio.lastError,
 		};
 
