@@ -81,6 +81,9 @@ def bridge(module_broker: Mosquitto, tmp_path_factory: pytest.TempPathFactory) -
     server = Bridge(module_broker, log=tmp_path_factory.mktemp("bridge") / "bridge.log")
     server.start()
     try:
+        # The bridge builds the default face on first request (seconds of numpy); pay it here so
+        # the first page's timeouts measure the page.
+        server.warm_face()
         yield server
     finally:
         server.stop()

@@ -89,6 +89,23 @@ class Bridge:
             self._terminate(self.process)
             self.process = None
 
+    def warm_face(self, timeout: float = 180.0) -> int:
+        """Fetches ``/models/face.glb`` once, so the bridge builds and caches the default face
+        before a page waits for it; returns its size in bytes.
+
+        The bridge answers HTTP within its 10 s opening handshake limit; a first build slower than
+        that drops the connection while the build goes on in its thread, so this asks again.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                with urllib.request.urlopen(f"{self.url}/models/face.glb", timeout=30) as reply:
+                    return len(reply.read())
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(1.0)
+
     def restart(self) -> None:
         """Stops the bridge and starts a new process on the same port."""
         port = self.port
@@ -148,12 +165,16 @@ class Viewer:
     page: Any
     errors: list[str]
 
-    def wait_live(self, timeout_ms: float = 30000) -> None:
+    def wait_live(self, timeout_ms: float = 60000) -> None:
         """Waits until the model is loaded and a rig has arrived."""
         self.page.wait_for_function(
             "() => window.emomorph && window.emomorph.ready && window.emomorph.state === 'live'",
             timeout=timeout_ms,
         )
+
+    def wait_drawn(self, timeout_ms: float = 30000) -> None:
+        """Waits until the page has drawn its latest change."""
+        self.page.wait_for_function("() => window.emomorph.drawn", timeout=timeout_ms)
 
     def hook(self, expression: str) -> Any:
         """Evaluates ``expression`` with ``window.emomorph`` as ``e``."""

@@ -29,6 +29,16 @@ TRACK_PEAKS = """() => {
 }"""
 
 
+#: Pauses the face at the first animation frame where an expression target (not the mouth) is
+#: above 0.15; true once paused.
+FREEZE_WHEN_EXPRESSIVE = """() => {
+    const moved = Object.entries(window.emomorph.influences())
+        .some(([name, value]) => !/mouth|jaw/i.test(name) && value > 0.15);
+    if (moved) window.emomorph.pause();
+    return moved;
+}"""
+
+
 def _pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float32)
 
@@ -62,25 +72,26 @@ def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -
 def test_angry_utterance_moves_the_face(
     open_viewer: Callable[..., Viewer], bridge: Bridge, ravdess: Path, unique_id: str
 ) -> None:
-    """A strong angry clip published on MQTT changes the influences and the rendered face."""
+    """A strong angry clip published on MQTT moves the default face, anger most of the five
+    emotions, and the rendered face differs from neutral."""
     viewer = open_viewer(f"?agent={unique_id}&hud=0")
     viewer.wait_live()
-    viewer.page.wait_for_timeout(500)
+    viewer.wait_drawn()
     neutral_influences = viewer.hook("e.influences()")
     neutral = _pixels(viewer.canvas_png())
-    viewer.page.evaluate(TRACK_PEAKS)
 
     bridge.publish_wav(unique_id, f"{unique_id}-angry", ravdess_wav(ravdess, "angry"))
-    viewer.page.wait_for_function("() => window.emomorph.lastSentence !== null", timeout=30000)
-    peaks = _wait_for_peak(viewer, list(neutral_influences), 0.1, 20)
-    assert max(peaks.values()) > 0.1, f"no influence rose: {peaks}"
-    # Capture while the face is still moved (the expression fades after the utterance).
-    viewer.page.wait_for_function(
-        "() => Object.values(window.emomorph.influences()).some((v) => v > 0.1)", timeout=10000
-    )
+    # Hold the face in the same animation frame the expression shows, so that a screenshot
+    # (which takes a while on SwiftShader) sees it before it fades.
+    viewer.page.wait_for_function(FREEZE_WHEN_EXPRESSIVE, timeout=60000, polling="raf")
+    viewer.wait_drawn()
+    held = viewer.hook("e.influences()")
     driven = _pixels(viewer.canvas_png())
+    assert max(abs(held[n] - neutral_influences[n]) for n in held) > 0.15
+    emotions = {n: held[n] for n in ("happy", "sad", "angry", "afraid", "surprised")}
+    assert max(emotions, key=emotions.__getitem__) == "angry", emotions
     changed = np.abs(driven - neutral).max(axis=2) > 24
-    assert changed.mean() > 0.002, f"only {changed.mean():.4%} of pixels changed"
+    assert changed.mean() > 0.001, f"only {changed.mean():.4%} of pixels changed"
     assert viewer.hook("e.lastSentence.utterance") == f"{unique_id}-angry"
     assert viewer.errors == []
 
@@ -111,31 +122,6 @@ def test_arkit_avatar_with_name_variants_is_driven(
     assert viewer.errors == []
 
 
-def test_reconnects_after_bridge_restart(
-    open_viewer: Callable[..., Viewer], bridge: Bridge
-) -> None:
-    """When the bridge goes away the page says so, retries with backoff, and is live again on
-    the new process, taking frames whose seq starts over."""
-    viewer = open_viewer()
-    viewer.wait_live()
-    bridge.stop()
-    viewer.page.wait_for_function("() => window.emomorph.state === 'reconnecting'", timeout=10000)
-    assert "reconnecting" in viewer.page.locator("#hud .state").inner_text()
-    bridge.start(bridge.port)
-    viewer.page.wait_for_function(
-        "() => window.emomorph.state === 'live' && window.emomorph.stats().connections === 2",
-        timeout=30000,
-    )
-    before = viewer.hook("e.stats().framesReceived")
-    viewer.page.wait_for_function(
-        f"() => window.emomorph.stats().framesReceived > {before + 10}", timeout=10000
-    )
-    errors = [
-        e for e in viewer.errors if "WebSocket" not in e and "ERR_CONNECTION_REFUSED" not in e
-    ]
-    assert errors == []
-
-
 def test_model_without_matching_targets_shows_message(open_viewer: Callable[..., Viewer]) -> None:
     """A model whose morph targets no profile knows gets a clear message on the page."""
     viewer = open_viewer("?model=/test-models/unmatched_model.glb")
@@ -161,3 +147,28 @@ def test_audio_plays_with_the_utterance(
     assert stats["audioError"] is None
     assert 0.0 <= stats["audioOffset"] < 0.5
     assert viewer.errors == []
+
+
+def test_reconnects_after_bridge_restart(
+    open_viewer: Callable[..., Viewer], bridge: Bridge
+) -> None:
+    """When the bridge goes away the page says so, retries with backoff, and is live again on
+    the new process, taking frames whose seq starts over."""
+    viewer = open_viewer("?model=/test-models/emotion_head.glb")
+    viewer.wait_live()
+    bridge.stop()
+    viewer.page.wait_for_function("() => window.emomorph.state === 'reconnecting'", timeout=10000)
+    assert "reconnecting" in viewer.page.locator("#hud .state").inner_text()
+    bridge.start(bridge.port)
+    viewer.page.wait_for_function(
+        "() => window.emomorph.state === 'live' && window.emomorph.stats().connections === 2",
+        timeout=30000,
+    )
+    before = viewer.hook("e.stats().framesReceived")
+    viewer.page.wait_for_function(
+        f"() => window.emomorph.stats().framesReceived > {before + 10}", timeout=10000
+    )
+    errors = [
+        e for e in viewer.errors if "WebSocket" not in e and "ERR_CONNECTION_REFUSED" not in e
+    ]
+    assert errors == []

@@ -66,14 +66,35 @@ export class FaceView {
 	}
 
 	/**
-	 * Loads a glTF/GLB model, replacing the current one, and frames the camera on it.
+	 * Loads a glTF/GLB model, replacing the current one, and frames the camera on it. Retries
+	 * after 1 s and 2 s when loading fails (a large model over a busy connection).
 	 *
 	 * @param {string} url
+	 * @param {object} [options]
+	 * @param {number} [options.attempts=3]
 	 * @returns {Promise<THREE.Object3D>} the model's root.
 	 */
-	async load( url ) {
+	async load( url, { attempts = 3 } = {} ) {
 
-		const gltf = await new GLTFLoader().loadAsync( url );
+		let gltf;
+		for ( let attempt = 1; ; attempt ++ ) {
+
+			try {
+
+				gltf = await new GLTFLoader().loadAsync( url );
+				break;
+
+			} catch ( error ) {
+
+				// A dropped connection is worth another try; a bad file fails the same way again,
+				// which costs only the retries.
+				if ( attempt >= attempts ) throw error;
+				await new Promise( ( resolve ) => setTimeout( resolve, 1000 * attempt ) );
+
+			}
+
+		}
+
 		if ( this.model ) this.scene.remove( this.model );
 		this.model = gltf.scene;
 		this.scene.add( this.model );

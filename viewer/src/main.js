@@ -48,6 +48,8 @@ let framesReceived = 0;
 let modelReady = false;
 /** True when showing a `?pose=` still instead of a stream. */
 let posed = false;
+/** True while `emomorph.pause()` holds the face still (frames keep arriving and are dropped). */
+let paused = false;
 let needsRedraw = true;
 /** @type {Float32Array} the weights last written to the model. */
 let shown = new Float32Array( 0 );
@@ -197,7 +199,7 @@ function onRig( rig ) {
 function animate() {
 
 	const now = performance.now() / 1000;
-	if ( driver && timeline.width > 0 ) {
+	if ( driver && timeline.width > 0 && ! paused ) {
 
 		const { weights, utterance } = timeline.sample( now );
 		let changed = false;
@@ -414,6 +416,18 @@ window.emomorph = {
 	},
 	/** Selects another agent, as the selector does. @param {string} id */
 	watch,
+	/**
+	 * Holds the face as it is now (or lets it move again), e.g. to inspect or capture an
+	 * expression; the stream stays connected.
+	 *
+	 * @param {boolean} [on=true]
+	 */
+	pause( on = true ) {
+
+		paused = on;
+		needsRedraw = true;
+
+	},
 };
 
 start();
