@@ -66,28 +66,27 @@ export class FaceView {
 	}
 
 	/**
-	 * Loads a glTF/GLB model, replacing the current one, and frames the camera on it. Retries
-	 * after 1 s and 2 s when loading fails (a large model over a busy connection).
+	 * Downloads a glTF/GLB file, retrying after 1 s and 2 s when the transfer fails (a large
+	 * model over a busy connection). Start it early: before the renderer exists, the download does
+	 * not compete with shader compilation for the CPU.
 	 *
 	 * @param {string} url
 	 * @param {object} [options]
 	 * @param {number} [options.attempts=3]
-	 * @returns {Promise<THREE.Object3D>} the model's root.
+	 * @returns {Promise<ArrayBuffer>}
 	 */
-	async load( url, { attempts = 3 } = {} ) {
+	static async fetchModel( url, { attempts = 3 } = {} ) {
 
-		let gltf;
 		for ( let attempt = 1; ; attempt ++ ) {
 
 			try {
 
-				gltf = await new GLTFLoader().loadAsync( url );
-				break;
+				const response = await fetch( url );
+				if ( ! response.ok ) throw new Error( `HTTP ${ response.status } ${ response.statusText }` );
+				return await response.arrayBuffer();
 
 			} catch ( error ) {
 
-				// A dropped connection is worth another try; a bad file fails the same way again,
-				// which costs only the retries.
 				if ( attempt >= attempts ) throw error;
 				await new Promise( ( resolve ) => setTimeout( resolve, 1000 * attempt ) );
 
@@ -95,11 +94,36 @@ export class FaceView {
 
 		}
 
+	}
+
+	/**
+	 * Parses a glTF/GLB model, replaces the current one with it and frames the camera on it.
+	 *
+	 * @param {ArrayBuffer} data the file's bytes.
+	 * @param {string} url where it came from (external buffers and textures resolve against it).
+	 * @returns {Promise<THREE.Object3D>} the model's root.
+	 */
+	async show( data, url ) {
+
+		const base = new URL( url, location.href ).href.replace( /[^/]*$/, '' );
+		const gltf = await new GLTFLoader().parseAsync( data, base );
 		if ( this.model ) this.scene.remove( this.model );
 		this.model = gltf.scene;
 		this.scene.add( this.model );
 		this.frame( this.model );
 		return this.model;
+
+	}
+
+	/**
+	 * Downloads and shows a model (`fetchModel` then `show`).
+	 *
+	 * @param {string} url
+	 * @returns {Promise<THREE.Object3D>} the model's root.
+	 */
+	async load( url ) {
+
+		return this.show( await FaceView.fetchModel( url ), url );
 
 	}
 

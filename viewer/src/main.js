@@ -29,13 +29,17 @@ const AGENT_POLL_MS = 10000;
 const REDRAW_EPSILON = 1e-4;
 
 const params = new URLSearchParams( location.search );
+const modelUrl = params.get( 'model' ) || DEFAULT_MODEL;
+// Start the download first; the renderer is created once it is done (see createView()).
+const modelData = FaceView.fetchModel( modelUrl );
+modelData.catch( () => {} ); // handled in start(); avoids an unhandled rejection before then
 const hud = new Hud( document.getElementById( 'hud' ) );
 if ( params.get( 'hud' ) === '0' ) document.getElementById( 'hud' ).hidden = true;
-const view = new FaceView( document.getElementById( 'stage' ) );
+/** @type {FaceView|null} created once the model is downloaded (see start()). */
+let view = null;
 const timeline = new FrameTimeline();
 const audio = new AudioSync( { token: params.get( 'token' ) ?? '' } );
 
-const modelUrl = params.get( 'model' ) || DEFAULT_MODEL;
 /** @type {MorphDriver|null} */
 let driver = null;
 /** @type {FrameStream|null} */
@@ -228,8 +232,20 @@ function animate() {
 
 	}
 
-	view.render( needsRedraw );
-	needsRedraw = false;
+	if ( view.render( needsRedraw ) ) needsRedraw = false;
+
+}
+
+/**
+ * Creates the 3-D view and starts the animation loop. Deferred until the model has downloaded:
+ * on a machine without a GPU, the renderer's shader compilation would otherwise slow the download
+ * of a large model to the point where the server gives up on it.
+ */
+function createView() {
+
+	if ( view ) return;
+	view = new FaceView( document.getElementById( 'stage' ) );
+	view.renderer.setAnimationLoop( animate );
 
 }
 
@@ -238,7 +254,9 @@ async function start() {
 	hud.setState( 'loading' );
 	try {
 
-		const model = await view.load( modelUrl );
+		const data = await modelData;
+		createView();
+		const model = await view.show( data, modelUrl );
 		driver = new MorphDriver( model );
 		modelReady = true;
 		needsRedraw = true;
@@ -252,6 +270,7 @@ async function start() {
 
 	} catch ( error ) {
 
+		createView();
 		hud.showMessage( `Could not load the model ${ modelUrl }: ${ error.message ?? error }`, 'load-error' );
 		console.error( error );
 
@@ -322,7 +341,6 @@ window.addEventListener( 'resize', () => {
 	needsRedraw = true;
 
 } );
-view.renderer.setAnimationLoop( animate );
 
 /**
  * Test and debugging hook: read-only views of the page's state.
