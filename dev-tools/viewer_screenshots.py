@@ -15,21 +15,27 @@ from __future__ import annotations
 
 import argparse
 import io
+import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from PIL import Image, ImageDraw, ImageFont
+from PIL import Image, ImageChops, ImageDraw, ImageFont
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agent_bridge.testing import Mosquitto  # noqa: E402
-from tests.browser.conftest import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
-from tests.browser.harness import Bridge, ravdess_wav  # noqa: E402
-from tests.conftest import RAVDESS  # noqa: E402
+from tests.browser.harness import CHROMIUM, CHROMIUM_ARGS, Bridge, ravdess_wav  # noqa: E402
 
+RAVDESS = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data")) / "ravdess"
+#: Pauses the face once an expression target (not the mouth) passes 0.3; true once paused.
+FREEZE_WHEN_EXPRESSIVE = """() => {
+    const moved = Object.entries(window.emomorph.influences())
+        .some(([name, value]) => !/mouth|jaw/i.test(name) && value > 0.3);
+    if (moved) window.emomorph.pause();
+    return moved;
+}"""
 EMOTIONS = ("happy", "sad", "angry", "afraid", "surprised")
 FACE_VIEWPORT = {"width": 640, "height": 640}
 UI_VIEWPORT = {"width": 1280, "height": 720}
@@ -43,16 +49,42 @@ def _wait_drawn(page: object) -> None:
 
 
 def _montage(images: list[tuple[str, bytes]], path: Path) -> None:
+    """The faces side by side, three to a row, cropped to where any of them differs from the
+    background, with a label under each."""
     tiles = [(label, Image.open(io.BytesIO(png)).convert("RGB")) for label, png in images]
+    background = tiles[0][1].getpixel((0, 0))
+    box = None
+    for _, image in tiles:
+        diff = ImageChops.difference(image, Image.new("RGB", image.size, background))
+        found = diff.convert("L").point(lambda v: 255 if v > 8 else 0).getbbox()
+        if found is not None:
+            box = (
+                found
+                if box is None
+                else (
+                    min(box[0], found[0]),
+                    min(box[1], found[1]),
+                    max(box[2], found[2]),
+                    max(box[3], found[3]),
+                )
+            )
     width, height = tiles[0][1].size
-    scale = 0.5
-    tw, th = int(width * scale), int(height * scale)
-    sheet = Image.new("RGB", (tw * 3, (th + 28) * 2), (29, 33, 39))
+    left, top, right, bottom = box or (0, 0, width, height)
+    margin = 16
+    box = (
+        max(left - margin, 0),
+        max(top - margin, 0),
+        min(right + margin, width),
+        min(bottom + margin, height),
+    )
+    tw, th = box[2] - box[0], box[3] - box[1]
+    label_h = 30
+    sheet = Image.new("RGB", (tw * 3, (th + label_h) * 2), background)
     draw = ImageDraw.Draw(sheet)
-    font = ImageFont.load_default(size=18)
+    font = ImageFont.load_default(size=20)
     for i, (label, image) in enumerate(tiles):
-        x, y = (i % 3) * tw, (i // 3) * (th + 28)
-        sheet.paste(image.resize((tw, th), Image.Resampling.LANCZOS), (x, y))
+        x, y = (i % 3) * tw, (i // 3) * (th + label_h)
+        sheet.paste(image.crop(box), (x, y))
         draw.text((x + tw / 2, y + th + 4), label, fill=(232, 235, 240), font=font, anchor="ma")
     sheet.save(path, optimize=True)
 
@@ -68,6 +100,7 @@ def main() -> int:
         log = Path(tempfile.mkdtemp(prefix="emomorph-screenshots-")) / "bridge.log"
         bridge = Bridge(broker, log=log)
         bridge.start()
+        bridge.warm_face()
         try:
             browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
             shots: list[tuple[str, bytes]] = []
@@ -88,22 +121,17 @@ def main() -> int:
             _wait_drawn(page)
             bridge.publish_wav("demo", "angry-01", ravdess_wav(RAVDESS, "angry"))
             page.wait_for_function("() => window.emomorph.lastSentence !== null", timeout=60000)
-            # Take the frame where the expression is strongest (sampled every 100 ms).
-            best, best_score = b"", -1.0
-            deadline = time.monotonic() + 6
-            while time.monotonic() < deadline:
-                score = page.evaluate(
-                    "() => Object.values(window.emomorph.influences()).reduce((a, b) => a + b, 0)"
-                )
-                if score > best_score:
-                    best, best_score = page.screenshot(), score
-                page.wait_for_timeout(100)
+            # Hold the face at the first frame where an expression shows, then take the picture
+            # (a screenshot takes longer on SwiftShader than the expression lasts).
+            page.wait_for_function(FREEZE_WHEN_EXPRESSIVE, timeout=60000, polling="raf")
+            _wait_drawn(page)
+            best = page.screenshot()
             (args.out / "viewer-ui.png").write_bytes(best)
             browser.close()
         finally:
             bridge.stop()
     for path in sorted(args.out.glob("viewer-*.png")):
-        print(path.relative_to(ROOT))  # noqa: T201
+        print(path)  # noqa: T201
     return 0
 
 

@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import sys
 from collections.abc import Callable, Iterator
@@ -24,22 +23,8 @@ import pytest
 from agent_bridge.pytest_plugin import require
 from agent_bridge.testing import ComponentMissingError, Mosquitto
 from tests.browser import models
-from tests.browser.harness import Bridge, Viewer
+from tests.browser.harness import CHROMIUM, CHROMIUM_ARGS, Bridge, Viewer
 
-CHROMIUM = Path(os.environ.get("EMOMORPH_CHROMIUM", "/usr/bin/chromium"))
-#: Flags that let headless Chromium run WebGL 2 on SwiftShader in a container.
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--enable-unsafe-swiftshader",
-    "--autoplay-policy=no-user-gesture-required",
-]
 VIEWPORT = {"width": 960, "height": 640}
 #: The test avatars, by the file name the page asks for.
 TEST_MODELS: dict[str, Callable[[], bytes]] = {

@@ -22,6 +22,21 @@ import soundfile
 
 from agent_bridge.testing import Mosquitto
 
+CHROMIUM = Path(os.environ.get("EMOMORPH_CHROMIUM", "/usr/bin/chromium"))
+#: Flags that let headless Chromium run WebGL 2 on SwiftShader in a container.
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",
+    "--autoplay-policy=no-user-gesture-required",
+]
+
 
 class HarnessError(RuntimeError):
     """A component the harness needs is missing or did not start."""

@@ -66,16 +66,18 @@ export class FaceView {
 	}
 
 	/**
-	 * Downloads a glTF/GLB file, retrying after 1 s and 2 s when the transfer fails (a large
-	 * model over a busy connection). Start it early: before the renderer exists, the download does
-	 * not compete with shader compilation for the CPU.
+	 * Downloads a glTF/GLB file, retrying with growing pauses (1, 2, 4, 8, 8 s) when the transfer
+	 * fails: a large model over a busy connection, or a server still building its default face.
+	 * Start it early: before the renderer exists, the download does not compete with shader
+	 * compilation for the CPU.
 	 *
 	 * @param {string} url
 	 * @param {object} [options]
-	 * @param {number} [options.attempts=3]
+	 * @param {number} [options.attempts=6]
+	 * @param {(attempt: number, error: Error) => void} [options.onRetry] told before each retry.
 	 * @returns {Promise<ArrayBuffer>}
 	 */
-	static async fetchModel( url, { attempts = 3 } = {} ) {
+	static async fetchModel( url, { attempts = 6, onRetry = () => {} } = {} ) {
 
 		for ( let attempt = 1; ; attempt ++ ) {
 
@@ -88,7 +90,8 @@ export class FaceView {
 			} catch ( error ) {
 
 				if ( attempt >= attempts ) throw error;
-				await new Promise( ( resolve ) => setTimeout( resolve, 1000 * attempt ) );
+				onRetry( attempt, error );
+				await new Promise( ( resolve ) => setTimeout( resolve, 1000 * Math.min( 2 ** ( attempt - 1 ), 8 ) ) );
 
 			}
 

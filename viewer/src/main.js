@@ -31,9 +31,11 @@ const REDRAW_EPSILON = 1e-4;
 const params = new URLSearchParams( location.search );
 const modelUrl = params.get( 'model' ) || DEFAULT_MODEL;
 // Start the download first; the renderer is created once it is done (see createView()).
-const modelData = FaceView.fetchModel( modelUrl );
-modelData.catch( () => {} ); // handled in start(); avoids an unhandled rejection before then
 const hud = new Hud( document.getElementById( 'hud' ) );
+const modelData = FaceView.fetchModel( modelUrl, {
+	onRetry: ( attempt ) => hud.setState( `loading model (retry ${ attempt })` ),
+} );
+modelData.catch( () => {} ); // handled in start(); avoids an unhandled rejection before then
 if ( params.get( 'hud' ) === '0' ) document.getElementById( 'hud' ).hidden = true;
 /** @type {FaceView|null} created once the model is downloaded (see start()). */
 let view = null;
