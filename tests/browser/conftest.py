@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import shutil
+import subprocess
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -61,8 +62,14 @@ def module_broker() -> Iterator[Mosquitto]:
 @pytest.fixture(scope="module")
 def bridge(module_broker: Mosquitto, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bridge]:
     """A real bridge for the module's tests."""
-    if shutil.which("emomorph", path=str(Path(sys.executable).parent)) is None:
+    exe = shutil.which("emomorph", path=str(Path(sys.executable).parent))
+    if exe is None:
         require("the emomorph console script is not installed (make setup)")
+    probe = subprocess.run(  # the serve subcommand arrives with the bridge package
+        [str(exe), "serve", "--help"], capture_output=True, timeout=60, check=False
+    )
+    if probe.returncode != 0:
+        require("`emomorph serve` is not available in this checkout")
     server = Bridge(module_broker, log=tmp_path_factory.mktemp("bridge") / "bridge.log")
     server.start()
     try:
