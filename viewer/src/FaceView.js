@@ -67,7 +67,8 @@ export class FaceView {
 
 	/**
 	 * Downloads a glTF/GLB file, retrying with growing pauses (1, 2, 4, 8, 8 s) when the transfer
-	 * fails: a large model over a busy connection, or a server still building its default face.
+	 * fails or the server answers 5xx: a large model over a busy connection, or a server still
+	 * building its default face. A 4xx answer fails at once.
 	 * Start it early: before the renderer exists, the download does not compete with shader
 	 * compilation for the CPU.
 	 *
@@ -84,12 +85,20 @@ export class FaceView {
 			try {
 
 				const response = await fetch( url );
-				if ( ! response.ok ) throw new Error( `HTTP ${ response.status } ${ response.statusText }` );
+				if ( ! response.ok ) {
+
+					const error = new Error( `HTTP ${ response.status } ${ response.statusText }` );
+					// A 4xx will not change on retry (no such model, no permission).
+					error.final = response.status < 500;
+					throw error;
+
+				}
+
 				return await response.arrayBuffer();
 
 			} catch ( error ) {
 
-				if ( attempt >= attempts ) throw error;
+				if ( error.final || attempt >= attempts ) throw error;
 				onRetry( attempt, error );
 				await new Promise( ( resolve ) => setTimeout( resolve, 1000 * Math.min( 2 ** ( attempt - 1 ), 8 ) ) );
 
