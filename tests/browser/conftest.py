@@ -26,7 +26,7 @@ from agent_bridge.testing import ComponentMissingError, Mosquitto
 from tests.browser import models
 from tests.browser.harness import CHROMIUM, CHROMIUM_ARGS, Bridge, Viewer
 
-VIEWPORT = {"width": 960, "height": 640}
+VIEWPORT = {"width": 800, "height": 560}
 #: The test avatars, by the file name the page asks for.
 TEST_MODELS: dict[str, Callable[[], bytes]] = {
     "emotion_head.glb": models.emotion_head,

@@ -73,8 +73,9 @@ def test_angry_utterance_moves_the_face(
     open_viewer: Callable[..., Viewer], bridge: Bridge, ravdess: Path, unique_id: str
 ) -> None:
     """A strong angry clip published on MQTT moves the default face, anger most of the five
-    emotions, and the rendered face differs from neutral."""
-    viewer = open_viewer(f"?agent={unique_id}&hud=0")
+    emotions, the rendered face differs from neutral, and with audio on the clip plays from
+    where the face is (a fraction of a second in at most)."""
+    viewer = open_viewer(f"?agent={unique_id}&hud=0&audio=1")
     viewer.wait_live()
     viewer.wait_drawn()
     neutral_influences = viewer.hook("e.influences()")
@@ -93,6 +94,10 @@ def test_angry_utterance_moves_the_face(
     changed = np.abs(driven - neutral).max(axis=2) > 24
     assert changed.mean() > 0.001, f"only {changed.mean():.4%} of pixels changed"
     assert viewer.hook("e.lastSentence.utterance") == f"{unique_id}-angry"
+    viewer.page.wait_for_function("() => window.emomorph.stats().audioStarted > 0", timeout=10000)
+    stats = viewer.hook("e.stats()")
+    assert stats["audioError"] is None
+    assert 0.0 <= stats["audioOffset"] < 0.5
     assert viewer.errors == []
 
 
@@ -131,22 +136,6 @@ def test_model_without_matching_targets_shows_message(open_viewer: Callable[...,
     assert "none of the rig's morph targets" in message.inner_text()
     assert "Key 1" in message.inner_text()
     assert viewer.hook("e.bound") == []
-
-
-@pytest.mark.data
-def test_audio_plays_with_the_utterance(
-    open_viewer: Callable[..., Viewer], bridge: Bridge, ravdess: Path, unique_id: str
-) -> None:
-    """With audio on, the page fetches the utterance's WAV from the bridge when its frames
-    start and plays it from where the face is, a fraction of a second in at most."""
-    viewer = open_viewer(f"?agent={unique_id}&audio=1")
-    viewer.wait_live()
-    bridge.publish_wav(unique_id, f"{unique_id}-say", ravdess_wav(ravdess, "happy"))
-    viewer.page.wait_for_function("() => window.emomorph.stats().audioStarted > 0", timeout=30000)
-    stats = viewer.hook("e.stats()")
-    assert stats["audioError"] is None
-    assert 0.0 <= stats["audioOffset"] < 0.5
-    assert viewer.errors == []
 
 
 def test_reconnects_after_bridge_restart(

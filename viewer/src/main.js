@@ -205,7 +205,7 @@ function onRig( rig ) {
 function animate() {
 
 	const now = performance.now() / 1000;
-	if ( driver && timeline.width > 0 && ! paused ) {
+	if ( driver && timeline.width > 0 ) {
 
 		const { weights, utterance } = timeline.sample( now );
 		let changed = false;
@@ -215,7 +215,8 @@ function animate() {
 
 		}
 
-		if ( changed ) {
+		// Paused, the face holds still while time (and the audio) goes on.
+		if ( changed && ! paused ) {
 
 			driver.apply( weights );
 			hud.setWeights( weights );
