@@ -8,6 +8,8 @@
  * Rules this file keeps:
  * - Pure: no DOM, no WebSocket, no clock. Every time is an argument, in seconds.
  * - Frames are accepted in strictly increasing `seq` only; an older or repeated frame is dropped.
+ *   A newer frame whose time is not after the previous one (the bridge's clock stepped back)
+ *   starts the buffer over.
  * - Bounded: at most `capacity` frames are kept; when full, the oldest is dropped (latest wins).
  *   Frames already played out are released by `sample`, so a drop means the page fell behind
  *   (a hidden tab, a stalled main thread).
@@ -98,6 +100,16 @@ export class FrameTimeline {
 		}
 
 		this.lastSeq = seq;
+		const newest = this.frames[ this.frames.length - 1 ];
+		if ( newest !== undefined && t <= newest.t ) {
+
+			// The bridge's clock stepped back: start the timeline over from this frame rather
+			// than interpolate across the jump.
+			this.frames.length = 0;
+			this.offsets.length = 0;
+
+		}
+
 		if ( this.frames.length >= this.capacity ) {
 
 			this.frames.shift();

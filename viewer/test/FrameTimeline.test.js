@@ -110,3 +110,15 @@ test( 'played-out frames are released, so overflow only counts frames never show
 	assert.ok( timeline.frames.length <= 2 );
 
 } );
+
+test( 'a clock step back starts the buffer over instead of interpolating across it', () => {
+
+	const timeline = new FrameTimeline( { delayFrames: 0 } );
+	timeline.reset( 1, 30 );
+	timeline.push( 0, 100.0, null, [ 0.0 ], 10.0 );
+	timeline.push( 1, 100.1, null, [ 0.5 ], 10.1 );
+	timeline.push( 2, 50.0, null, [ 1.0 ], 10.2 );
+	assert.equal( timeline.frames.length, 1 );
+	assert.ok( Math.abs( timeline.sample( 10.2 ).weights[ 0 ] - 1.0 ) < 1e-6 );
+
+} );
