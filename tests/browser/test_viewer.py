@@ -58,13 +58,15 @@ def _wait_for_peak(
 
 
 def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -> None:
-    """The default page loads the bridge's face, gets a rig, receives frames, logs no error."""
+    """The default page loads the bridge's face, gets a rig, receives frames, shows its agent in
+    the selector, logs no error."""
     viewer = open_viewer()
     viewer.wait_live()
     viewer.page.wait_for_function("() => window.emomorph.stats().framesReceived > 10")
     assert viewer.hook("e.targets.length") > 0
     assert viewer.hook("e.bound.length") > 0
     assert viewer.hook("e.message") is None
+    assert viewer.page.locator("#hud .agent").input_value() == viewer.hook("e.agent")
     assert viewer.errors == []
 
 
