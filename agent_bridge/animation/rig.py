@@ -51,7 +51,13 @@ class Rig:
         profile: str = "",
     ) -> None:
         self.targets: tuple[str, ...] = tuple(targets)
-        matrix = np.array(gains, dtype=np.float64).reshape(len(self.targets), len(CHANNELS))
+        matrix = np.array(gains, dtype=np.float64)
+        if matrix.size == 0 and not self.targets:
+            matrix = matrix.reshape(0, len(CHANNELS))
+        if matrix.shape != (len(self.targets), len(CHANNELS)):
+            raise ValueError(
+                f"rig gains must be {len(self.targets)} x {len(CHANNELS)}, got {matrix.shape}"
+            )
         if not np.all(np.isfinite(matrix)):
             raise ValueError("rig gains must be finite")
         matrix.setflags(write=False)
