@@ -1,0 +1,115 @@
+"""Animation engine: the cost of one frame (channels, then rig weights) on one core.
+
+Target: one frame of a 52-target ARKit rig in at most 20 us on one core, so one process can
+animate thousands of agents at 30 fps. Run: ``python -m bench animation [--quick]``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import timeit
+from collections.abc import Callable
+
+import numpy as np
+
+from agent_bridge.animation import Engine, EngineConfig, load_profile
+from schemas import Analysis, Magnitudes, SentenceAnalysis
+
+TITLE = "Animation engine: one frame"
+TARGET_US = 20.0
+
+
+def _utterance(utterance: str, duration: float, seed: int) -> Analysis:
+    """A speech-like utterance: three sentences and a 4 Hz syllable envelope at 100 Hz."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(math.ceil(duration * 100)) / 100
+    env = -50 + 25 * np.sin(2 * np.pi * 4 * t) + rng.normal(0, 2, len(t))
+    third = duration / 3
+    sentences = tuple(
+        SentenceAnalysis(
+            i, i * third + 0.1, (i + 1) * third - 0.1, Magnitudes(*rng.uniform(0, 1, 5))
+        )
+        for i in range(3)
+    )
+    return Analysis(
+        "bench",
+        utterance,
+        duration,
+        sentences,
+        100.0,
+        tuple(float(v) for v in np.clip(env, -100, 0)),
+        "bench",
+    )
+
+
+def _per_call_us(fn: Callable[[], object], number: int, repeat: int) -> float:
+    runs = timeit.repeat(fn, number=number, repeat=repeat)
+    return statistics.median(runs) / number * 1e6
+
+
+def _pin_one_core() -> str:
+    try:
+        cpu = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})
+    except (AttributeError, OSError):
+        return "not pinned (no sched_setaffinity)"
+    return f"pinned to CPU {cpu}"
+
+
+def run(quick: bool) -> str:
+    pinned = _pin_one_core()
+    number, repeat = (2_000, 3) if quick else (50_000, 7)
+    lines = [
+        f"One process, {pinned}; median of {repeat} runs of {number} calls, microseconds per "
+        "call. The engine holds two fed 6 s utterances (interrupt mode); frames are taken "
+        "while talking, so every ramp, the envelope mouth and the mouth-region limit are live.",
+        "",
+        "| measurement | rig targets | us per call |",
+        "| --- | ---: | ---: |",
+    ]
+    results: dict[str, float] = {}
+    for mouth in ("envelope", "oscillator"):
+        engine = Engine(EngineConfig(mouth=mouth))  # type: ignore[arg-type]
+        engine.feed(_utterance("u1", 6.0, 1), 0.0)
+        engine.feed(_utterance("u2", 6.0, 2), 5.0)
+        times = [5.5 + k / 30 for k in range(90)]  # spread over the timeline's events
+        cycle = iter(times * (number * repeat // len(times) + 2))
+        us = _per_call_us(lambda e=engine, c=cycle: e.channels_at(next(c)), number, repeat)
+        results[f"channels_at ({mouth} mouth)"] = us
+        lines.append(f"| `engine.channels_at(t)`, {mouth} mouth | - | {us:.2f} |")
+    engine = Engine()
+    engine.feed(_utterance("u1", 6.0, 1), 0.0)
+    engine.feed(_utterance("u2", 6.0, 2), 5.0)
+    channels = engine.channels_at(6.0)
+    if not (channels.talking and channels.mouth_limit < 1.0):
+        raise RuntimeError("the weights benchmark must run on a talking frame")
+    for name in ("arkit", "vrm", "emotion"):
+        rig = load_profile(name).rig()
+        sparse = _per_call_us(lambda r=rig: r.weights(channels), number, repeat)
+        dense = _per_call_us(lambda r=rig: r.weights_numpy(channels), number, repeat)
+        results[f"weights {name}"] = sparse
+        lines.append(
+            f"| `rig.weights(ch)` float loop, sparse table, {name} | {len(rig)} | {sparse:.2f} |"
+        )
+        lines.append(f"| `rig.weights_numpy(ch)` numpy matmul, {name} | {len(rig)} | {dense:.2f} |")
+    arkit = load_profile("arkit").rig()
+    cycle = iter([5.5 + k / 30 for k in range(90)] * (number * repeat // 90 + 2))
+    frame = _per_call_us(lambda: engine.frame_at(next(cycle), arkit), number, repeat)
+    lines.append(f"| **`engine.frame_at(t, rig)`**, ARKit | {len(arkit)} | **{frame:.2f}** |")
+    feed_engine = Engine()
+    long_utterance = _utterance("long", 60.0, 3)
+    feed_n = 5 if quick else 20
+    feed = _per_call_us(lambda: feed_engine.feed(long_utterance, 0.0), feed_n, 3)
+    lines += [
+        f"| `engine.feed(analysis, start)`, 60 s utterance (6,000 envelope points) | - | "
+        f"{feed:.0f} |",
+        "",
+        f"One ARKit frame: **{frame:.1f} us** (target <= {TARGET_US:.0f} us: "
+        f"{'met' if frame <= TARGET_US else 'NOT met'}); about {1e6 / frame / 30:,.0f} agents "
+        "at 30 fps per core. `rig.weights` uses the float loop; the numpy path is kept as the "
+        "reference it is tested against. `feed` runs once per utterance (envelope smoothing and "
+        "the timeline), not per frame.",
+    ]
+    return "\n".join(lines)
