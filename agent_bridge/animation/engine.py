@@ -120,7 +120,7 @@ class EngineConfig:
     envelope_range_db: float = 30.0
     mouth_attack_s: float = 0.03
     mouth_release_s: float = 0.08
-    mouth_region_limit: float = 0.3
+    mouth_region_limit: float = 0.5
     on_new_utterance: Literal["interrupt", "queue"] = "interrupt"
     blend_s: float = 0.2
     max_utterances: int = 16
