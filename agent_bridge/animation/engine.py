@@ -267,16 +267,23 @@ class Engine:
         while len(self._fed) > self.config.max_utterances:
             self._drop_leading(1)
 
-    def set_start(self, utterance_id: str, start: float) -> None:
+    def set_start(self, utterance_id: str, start: float) -> bool:
         """Re-time a fed utterance, e.g. when its playback event arrives after the analysis.
 
+        Returns:
+            True if the utterance was re-timed; False if none with that id is held (never fed,
+            or already pruned or dropped) - a late playback event is normal, not an error.
+
         Raises:
-            KeyError: no utterance with that id is held (never fed, or already pruned).
             ValueError: ``start`` is not finite.
         """
-        fed = self._fed[utterance_id]
-        fed.start = _finite(start, "start")
+        start = _finite(start, "start")
+        fed = self._fed.get(utterance_id)
+        if fed is None:
+            return False
+        fed.start = start
         self._timeline = None
+        return True
 
     def prune(self, t: float) -> None:
         """Forget what cannot affect any time from ``t`` on, keeping memory bounded.

@@ -6,8 +6,8 @@ Exception tree::
     ├── ConfigError(ValueError)    an EngineConfig value out of range (a caller's mistake)
     └── ProfileError(ValueError)   a rig profile file that is malformed or names unknown targets
 
-Misuse of the engine API (an unknown utterance id in ``set_start``) raises the standard
-``KeyError``/``TypeError`` instead: those are bugs in the caller, not bad data.
+Misuse of the engine API (feeding something that is not an Analysis, asking ``start_of`` an
+unknown id) raises the standard ``TypeError``/``KeyError``: bugs in the caller, not bad data.
 """
 
 from __future__ import annotations

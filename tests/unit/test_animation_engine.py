@@ -345,12 +345,12 @@ def test_set_start_retimes_an_utterance() -> None:
     engine = Engine()
     engine.feed(analysis, 100.0)
     before = [engine.channels_at(100.0 + k / 30) for k in range(120)]
-    engine.set_start("u1", 250.0)
+    assert engine.set_start("u1", 250.0)
     after = [engine.channels_at(250.0 + k / 30) for k in range(120)]
     for x, y in zip(before, after, strict=True):
         np.testing.assert_allclose(x.as_tuple(), y.as_tuple(), atol=1e-9)
-    with pytest.raises(KeyError):
-        engine.set_start("never-fed", 1.0)
+    assert not engine.set_start("never-fed", 1.0)
+    assert "never-fed" not in engine
 
 
 @settings(max_examples=30, deadline=None)

@@ -78,6 +78,24 @@ def test_envelope_mouth_correlates_with_the_voice_envelope(ravdess: Path) -> Non
     assert min(correlations) >= 0.8, f"lowest r = {min(correlations):.3f}"
 
 
+@pytest.mark.slow
+def test_envelope_mouth_correlation_over_the_whole_corpus(ravdess: Path) -> None:
+    """Over all 1,200 files: median r >= 0.9 and 95% of files at r >= 0.85."""
+    with (ravdess / "labels.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    correlations = []
+    for row in rows:
+        analysis = load_analysis(ravdess, row)
+        engine = Engine()
+        engine.feed(analysis, 0.0)
+        times = np.arange(len(analysis.envelope_db)) / analysis.envelope_rate
+        mouth = np.array([engine.channels_at(t).mouthOpen for t in times])
+        correlations.append(np.corrcoef(mouth, analysis.envelope_db)[0, 1])
+    assert len(correlations) == 1200
+    assert np.median(correlations) >= 0.9
+    assert np.percentile(correlations, 5) >= 0.85
+
+
 def test_rigs_are_driven_by_real_analyses(ravdess: Path) -> None:
     """Emotion, ARKit and VRM rigs show the labelled emotion, talk, and come back to rest."""
     rigs = {name: load_profile(name).rig() for name in ("emotion", "arkit", "vrm")}
