@@ -90,7 +90,8 @@ class EngineConfig:
 
     Attributes:
         fps: frame rate the oscillator step is defined at (the paper's 30 fps); used only to
-            derive :attr:`oscillator_rate`, never to step time.
+            derive :attr:`oscillator_rate`, never to step time. It is *not* the caller's tick
+            rate: leave it at 30 for the paper's mouth speed whatever rate frames are taken at.
         oscillator_step: mouth change per frame of the oscillator at ``fps`` (the paper's 0.05).
         attack_s: time for an emotion channel to reach a higher sentence magnitude.
         release_s: time for an emotion channel to reach a lower sentence magnitude.
@@ -334,9 +335,15 @@ class Engine:
     # Querying
 
     def channels_at(self, t: float) -> Channels:
-        """The channels at time ``t`` (seconds, the caller's clock); any order of calls."""
+        """The channels at time ``t`` (seconds, the caller's clock); any order of calls.
+
+        Raises:
+            ValueError: ``t`` is NaN or infinite (a broken clock in the caller).
+        """
         tl = self._timeline or self._get_timeline()
         t = float(t)
+        if not -math.inf < t < math.inf:
+            raise ValueError(f"t must be finite, got {t!r}")
         if not tl.utts or t >= tl.rest:
             return NEUTRAL_CHANNELS
         i = bisect_right(tl.event_times, t) - 1

@@ -35,6 +35,18 @@ def imported_modules(path: Path) -> set[str]:
     return names
 
 
+#: The engine core also does no file I/O (profiles.py reads profile files, plot.py writes figures).
+CORE = ("engine.py", "channels.py", "mouth.py", "rig.py", "errors.py")
+IO_MODULES = {"os", "pathlib", "io", "json", "importlib", "shutil", "tempfile", "subprocess"}
+
+
+def test_engine_core_does_no_io() -> None:
+    """engine, channels, mouth, rig and errors import nothing that reads or writes files."""
+    for name in CORE:
+        roots = {module.split(".")[0] for module in imported_modules(PACKAGE / name)}
+        assert not roots & IO_MODULES, f"{name} imports {sorted(roots & IO_MODULES)}"
+
+
 def test_animation_imports_no_clock_loop_or_network() -> None:
     """No module of agent_bridge.animation imports asyncio, websockets, aiomqtt, time or kin."""
     sources = sorted(PACKAGE.rglob("*.py"))

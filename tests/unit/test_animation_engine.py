@@ -444,3 +444,6 @@ def test_feed_rejects_what_is_not_an_analysis() -> None:
         engine.feed({"utterance": "x"}, 0.0)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="start"):
         engine.feed(make_analysis("u", 1.0, []), math.nan)
+    engine.feed(make_analysis("u", 1.0, []), 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        engine.channels_at(math.nan)
