@@ -45,7 +45,8 @@ after the last sample it closes over ``mouth_release_s``. ``mouth="oscillator"``
 triangle wave, a step of ``oscillator_step`` per frame at ``fps`` expressed as a rate (0.05 x 30 =
 1.5 per second), reversing at 0 and 1, running during each sentence from the value the mouth has
 when it starts, and closing at the same rate after it. At a handover the mouth cross-fades from the
-value the previous utterance left over ``blend_s``.
+value the previous utterance left over ``mouth_release_s`` (the mouth is a fast articulator:
+a longer fade would damp the first syllable).
 
 Rest. When the last utterance's ramps and mouth are finished (:meth:`Engine.rest_time`) every
 channel is exactly 0 and ``utterance`` is ``None``.
@@ -102,7 +103,7 @@ class EngineConfig:
         envelope_range_db: level span mapped to 0..1, measured down from the utterance's peak.
         mouth_attack_s: time constant of the mouth opening on a rising envelope.
         mouth_release_s: time constant of the mouth closing on a falling envelope; also how long
-            it takes to close after the envelope ends.
+            it takes to close after the envelope ends, and the mouth's cross-fade at a handover.
         mouth_region_limit: while talking, the most emotion adds to a mouth-region target
             (0 = speech owns the mouth entirely, 1 = no limit).
         on_new_utterance: ``"interrupt"`` (a new utterance cuts the current one, with a blend) or
@@ -435,8 +436,8 @@ class Engine:
                     value = triangle(rest + cfg.oscillator_rate * (tau - s0))
                 else:
                     value = max(0.0, at_end - cfg.oscillator_rate * (tau - e0))
-        if tau < cfg.blend_s:
-            value = entry + (value - entry) * _smoothstep(tau / cfg.blend_s)
+        if tau < cfg.mouth_release_s:
+            value = entry + (value - entry) * _smoothstep(tau / cfg.mouth_release_s)
         return min(1.0, max(0.0, value))
 
     def _mouth_done(self, fed: _Fed) -> float:
@@ -526,7 +527,7 @@ class Engine:
                 timeline.event_ramps.append(tuple(ramps))
         last = len(utts) - 1
         ramp_done = max(t0 + (1.0 / inv if inv > 0 else 0.0) for t0, _, _, inv in ramps)
-        mouth_done = starts[last] + max(self._mouth_done(utts[last]), cfg.blend_s)
+        mouth_done = starts[last] + max(self._mouth_done(utts[last]), cfg.mouth_release_s)
         # The last handover's blend and the end event bound this from below as well.
         timeline.rest = max(ramp_done, mouth_done, starts[last] + utts[last].end)
         return timeline

@@ -144,7 +144,7 @@ def test_per_frame_change_is_bounded(
         mouth_rate = max(rise, fall, 1.5 / config.mouth_release_s)
     else:
         mouth_rate = config.oscillator_rate
-    assert np.abs(np.diff(mouth)).max() <= (mouth_rate + 1.5 / config.blend_s) * dt + 1e-9
+    assert np.abs(np.diff(mouth)).max() <= (mouth_rate + 1.5 / config.mouth_release_s) * dt + 1e-9
 
 
 @settings(max_examples=40, deadline=None)
