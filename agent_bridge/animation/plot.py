@@ -53,10 +53,11 @@ def plot_utterance(
     Raises:
         ModuleNotFoundError: matplotlib is not installed (``pip install emomorph[plot]``).
     """
-    import matplotlib as mpl  # noqa: PLC0415 - optional dependency, imported when drawing
+    # matplotlib is an optional dependency (the plot extra), imported only when drawing.
+    import matplotlib as mpl
 
     mpl.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     prof = profile if isinstance(profile, Profile) else load_profile(profile)
     rig = prof.rig()
@@ -94,20 +95,28 @@ def plot_utterance(
         emotions_ax.plot(times, channels[:, e], color=EMOTION_COLOURS[name], lw=1.8, label=name)
     emotions_ax.plot(times, limits, color="0.3", lw=1, ls="--", label="mouth-region limit")
     emotions_ax.set_ylabel("emotion channel")
-    emotions_ax.legend(loc="upper right", fontsize=8, ncol=3)
+    emotions_ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     emotions_ax.set_title("channels (grey: sentence spans; dotted: end of audio)", fontsize=9)
 
     env_t = np.arange(len(analysis.envelope_db)) / analysis.envelope_rate
-    level.plot(env_t, analysis.envelope_db, color="#56B4E9", lw=1.2, label="voice envelope")
+    (envelope_line,) = level.plot(
+        env_t, analysis.envelope_db, color="#56B4E9", lw=1.2, label="voice envelope"
+    )
     level.set_ylabel("voice envelope, dBFS", color="#3a8fc0")
     level.set_ylim(max(-100.0, engine.config.envelope_floor_db - 20.0), 5.0)
-    mouth_ax.plot(
+    (mouth_line,) = mouth_ax.plot(
         times, channels[:, CHANNELS.index("mouthOpen")], color="black", lw=1.4, label="mouthOpen"
     )
     mouth_ax.set_zorder(level.get_zorder() + 1)
     mouth_ax.patch.set_visible(False)
     mouth_ax.set_ylabel("mouthOpen")
-    mouth_ax.legend(loc="upper right", fontsize=8)
+    mouth_ax.legend(
+        [mouth_line, envelope_line],
+        ["mouthOpen", "voice envelope"],
+        loc="upper left",
+        bbox_to_anchor=(1.08, 1.0),
+        fontsize=8,
+    )
 
     _draw_weights(weights_ax, times, weights, rig.targets)
     weights_ax.set_xlabel("time since playback start, s")
@@ -151,7 +160,7 @@ def _draw_magnitudes(ax: Any, analysis: Analysis) -> None:
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("magnitude")
     ax.set_title("predicted magnitudes per sentence", fontsize=9)
-    ax.legend(loc="upper right", fontsize=8, ncol=5)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     ax.grid(axis="y", alpha=0.3)
 
 
