@@ -447,3 +447,70 @@ def test_feed_rejects_what_is_not_an_analysis() -> None:
     engine.feed(make_analysis("u", 1.0, []), 0.0)
     with pytest.raises(ValueError, match="finite"):
         engine.channels_at(math.nan)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    items=st.lists(analyses(), min_size=1, max_size=5),
+    starts=st.lists(st.floats(0.0, 10.0), min_size=5, max_size=5),
+    probes=st.lists(st.floats(-1.0, 30.0), min_size=1, max_size=20),
+)
+def test_interrupt_shows_the_latest_started_utterance(
+    items: list[Analysis], starts: list[float], probes: list[float]
+) -> None:
+    """Interrupt mode: at any t the shown utterance is the one that started last (ties by id)."""
+    engine = Engine()
+    fed = {}
+    for k, analysis in enumerate(items):
+        renamed = make_analysis(
+            f"u{k}",
+            analysis.duration,
+            [(s.start, s.end, s.magnitudes.as_tuple()) for s in analysis.sentences],
+            seed=k,
+        )
+        engine.feed(renamed, starts[k])
+        fed[f"u{k}"] = starts[k]
+    rest = engine.rest_time()
+    assert rest is not None
+    for t in probes:
+        started = [(s, u) for u, s in fed.items() if s <= t]
+        expected = max(started)[1] if started and t < rest else None
+        assert engine.channels_at(t).utterance == expected
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    items=st.lists(analyses(), min_size=1, max_size=5),
+    starts=st.lists(st.floats(0.0, 10.0), min_size=5, max_size=5),
+)
+def test_queue_plays_utterances_back_to_back_in_start_order(
+    items: list[Analysis], starts: list[float]
+) -> None:
+    """Queue mode: each starts at its own start or when the previous one ends, if that is later."""
+    engine = Engine(EngineConfig(on_new_utterance="queue"))
+    ends = {}
+    for k, analysis in enumerate(items):
+        engine.feed(analysis_named(analysis, f"u{k}"), starts[k])
+        ends[f"u{k}"] = max([analysis.duration] + [s.end for s in analysis.sentences])
+    order = sorted(ends, key=lambda u: (starts[int(u[1:])], u))
+    assert engine.utterances == tuple(order)
+    previous_end = -math.inf
+    for u in order:
+        begin = engine.start_of(u)
+        assert begin == max(starts[int(u[1:])], previous_end)
+        if ends[u] > 1e-6:
+            assert engine.channels_at(begin + 1e-6).utterance == u
+        previous_end = begin + ends[u]
+
+
+def analysis_named(analysis: Analysis, utterance: str) -> Analysis:
+    """The same analysis under another utterance id."""
+    return Analysis(
+        analysis.agent,
+        utterance,
+        analysis.duration,
+        analysis.sentences,
+        analysis.envelope_rate,
+        analysis.envelope_db,
+        analysis.model,
+    )
