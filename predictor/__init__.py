@@ -1,1 +1,37 @@
-"""Speech to emotion magnitudes: audio decoding, sentences, Praat features, the SVR model."""
+"""Speech to emotion magnitudes: audio decoding, sentences, Praat features, the SVR model.
+
+The bridge-facing API::
+
+    extraction = extract_audio(wav_bytes, spans=None, limits=None, name="utt-1")  # worker process
+    analysis = predict(extraction, agent="eca", utterance="utt-1", adapter=adapter)  # main process
+
+Errors are :class:`PredictorError` subclasses carrying a :data:`schemas.ERROR_CODES` code.
+"""
+
+from predictor.adapt import SpeakerAdapter
+from predictor.api import load_default_model, new_adapter, predict
+from predictor.audio import ANALYSIS_RATE, AudioLimits
+from predictor.errors import AudioLimitError, BadAudioError, ModelFileError, PredictorError
+from predictor.extract import Extraction, extract_audio, extract_samples
+from predictor.model import Model, load_model
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ANALYSIS_RATE",
+    "AudioLimitError",
+    "AudioLimits",
+    "BadAudioError",
+    "Extraction",
+    "Model",
+    "ModelFileError",
+    "PredictorError",
+    "SpeakerAdapter",
+    "__version__",
+    "extract_audio",
+    "extract_samples",
+    "load_default_model",
+    "load_model",
+    "new_adapter",
+    "predict",
+]

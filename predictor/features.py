@@ -114,7 +114,22 @@ EXTRA_FEATURES: tuple[str, ...] = (
     "f3_std_hz",
     # MFCC dynamics: spread of the frame-to-frame change.
     *(f"mfcc{k}_delta_std" for k in range(1, 13)),
+    # Vowel quality: formants of voiced frames only (unvoiced frames give noise resonances).
+    "f1_voiced_mean_hz",
+    "f2_voiced_mean_hz",
+    "f3_voiced_mean_hz",
+    # Long-term average spectrum of voiced frames: band levels relative to the 0-8 kHz total.
+    *(f"ltas_{lo}_{hi}_db" for lo, hi in ((0, 250), (250, 500), (500, 1000), (1000, 2000),
+                                           (2000, 4000), (4000, 8000))),
+    # Loudness distribution of voiced frames.
+    "intensity_voiced_p10_db",
+    "intensity_voiced_p50_db",
+    "intensity_voiced_p90_db",
 )
+
+#: Bands of the ``ltas_*`` features, Hz.
+LTAS_BANDS: tuple[tuple[int, int], ...] = ((0, 250), (250, 500), (500, 1000), (1000, 2000),
+                                           (2000, 4000), (4000, 8000))
 
 EXTENDED_FEATURES: tuple[str, ...] = PAPER_FEATURES + EXTRA_FEATURES
 
@@ -258,10 +273,22 @@ def _nanstat(fn: Any, x: FloatArray) -> float:
     return float(fn(x)) if len(x) else float("nan")
 
 
+def _near(t: FloatArray, ref: FloatArray, tol: float) -> npt.NDArray[np.bool_]:
+    """Which of the times ``t`` lie within ``tol`` of some time in sorted ``ref``."""
+    if len(ref) == 0 or len(t) == 0:
+        return np.zeros(len(t), dtype=bool)
+    i = np.clip(np.searchsorted(ref, t), 1, len(ref) - 1) if len(ref) > 1 else np.zeros(
+        len(t), dtype=np.intp)
+    d = np.abs(t - ref[i])
+    if len(ref) > 1:
+        d = np.minimum(d, np.abs(t - ref[i - 1]))
+    return np.asarray(d <= tol + 1e-9)
+
+
 def _spectral(tracks: Tracks, span: tuple[float, float], voiced_t: FloatArray) -> list[float]:
     m = (tracks.spectrum_t >= span[0]) & (tracks.spectrum_t <= span[1])
     power = tracks.power[:, m]
-    nan = [float("nan")] * 6
+    nan = [float("nan")] * (6 + len(LTAS_BANDS))
     if power.shape[1] == 0:
         return nan
     flux_frames = np.sqrt(power)
@@ -289,8 +316,10 @@ def _spectral(tracks: Tracks, span: tuple[float, float], voiced_t: FloatArray) -
         sel = (freqs >= lo) & (freqs <= hi)
         return _slope(freqs[sel] / 1000.0, log_power[sel])  # dB per kHz
 
+    total = mean_power.sum()
+    ltas = [float(10 * np.log10(band(lo, hi).sum() / total)) for lo, hi in LTAS_BANDS]
     return [float(alpha), float(hammarberg), centroid, band_slope(0, 500),
-            band_slope(500, 1500), flux]
+            band_slope(500, 1500), flux, *ltas]
 
 
 def _syllable_rate(t: FloatArray, db: FloatArray, voiced_t: FloatArray, length: float) -> float:
@@ -362,6 +391,11 @@ def sentence_features(tracks: Tracks, span: tuple[float, float],
             shimmer = call([tracks.sound, tracks.point_process], "Get shimmer (local)", ra, rb,
                            0.0001, 0.02, 1.3, 1.6)
         db_t = tracks.intensity_t[im][db_all > SILENT_DB]
+        spectral = _spectral(tracks, span, voiced_t)
+        # Formant and intensity frames nearest to a voiced pitch frame count as voiced.
+        voiced_formant = _near(tracks.formant_t[fmask], voiced_t, FORMANT_TIME_STEP / 2)
+        db_voiced = db_all[_near(tracks.intensity_t[im], voiced_t, PITCH_TIME_STEP / 2)]
+        db_voiced = db_voiced[db_voiced > SILENT_DB]
         voiced_runs = int(np.count_nonzero(np.diff(np.concatenate(([0], voiced.astype(int)))) == 1))
         length = b - a
         values += [
@@ -375,12 +409,15 @@ def sentence_features(tracks: Tracks, span: tuple[float, float],
             float(db.std()) if len(db) else nan,
             float(np.subtract(*np.percentile(db, [95, 5]))) if len(db) else nan,
             _slope(db_t, db),
-            *_spectral(tracks, span, voiced_t),
+            *spectral[:6],
             _syllable_rate(db_t, db, voiced_t, length),
             voiced_runs / length if length > 0 else 0.0,
             length,
             *(_nanstat(np.std, formants[k]) for k in range(3)),
             *(np.diff(cc, axis=1).std(axis=1) if cc.shape[1] > 1 else [nan] * MFCC_COUNT),
+            *(_nanstat(np.mean, formants[k][voiced_formant]) for k in range(3)),
+            *spectral[6:],
+            *(np.percentile(db_voiced, [10, 50, 90]) if len(db_voiced) else [nan] * 3),
         ]
     out = np.asarray(values, dtype=np.float64)
     if len(out) != len(names):  # pragma: no cover - a bug in this file, not in the input

@@ -1,0 +1,239 @@
+"""Training and evaluation with speaker-grouped cross-validation.
+
+Protocol (never a single split):
+
+- Hyperparameters (C, gamma, epsilon; shared by the five SVRs so one kernel serves all) are chosen
+  by grid search with ``GroupKFold`` by speaker, scored by mean Pearson r over the five emotions
+  (the paper's Table 1 measure), ties broken by mean RMSE.
+- Accuracy on unseen speakers is nested: outer ``GroupKFold`` by speaker; on each outer training
+  part the grid search runs again (inner ``GroupKFold``), the tuned model is fitted on it and
+  evaluated on the outer test speakers, who took no part in training or tuning.
+- With speaker adaptation, training speakers are z-normalised with their full statistics (shrunk
+  with the warm-up, :mod:`predictor.adapt`), and each test speaker is adapted *online*: their
+  files in a fixed shuffled order, each normalised with the statistics of the files before it and
+  itself, as the bridge does live.
+- The baseline predicts the training part's mean magnitudes.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from predictor.adapt import DEFAULT_WARMUP, RunningStats, SpeakerAdapter, shrunk_moments
+from predictor.model import Model
+from schemas import EMOTIONS
+
+FloatArray = npt.NDArray[np.float64]
+Progress = Callable[[int, int], None]
+
+#: The default search grid. gamma around scikit-learn's "scale" (1 / n_features on standardised
+#: data) for both feature sets; epsilon below the 0.5 label step.
+DEFAULT_GRID: dict[str, tuple[float, ...]] = {
+    "C": (0.3, 1.0, 3.0),
+    "gamma": (0.005, 0.01, 0.02),
+    "epsilon": (0.05, 0.1),
+}
+QUICK_GRID: dict[str, tuple[float, ...]] = {"C": (1.0,), "gamma": (0.01,), "epsilon": (0.1,)}
+SHUFFLE_SEED = 20181  # fixed: the online-adaptation order of test files is reproducible
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Per-emotion Pearson r and RMSE (five values each, :data:`schemas.EMOTIONS` order)."""
+
+    r: tuple[float, ...]
+    rmse: tuple[float, ...]
+
+    @property
+    def mean_r(self) -> float:
+        """Mean of the per-emotion correlations."""
+        return float(np.mean(self.r))
+
+    @property
+    def mean_rmse(self) -> float:
+        """Mean of the per-emotion RMSEs."""
+        return float(np.mean(self.rmse))
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON: per emotion and means, rounded to 4 digits."""
+        return {
+            "r": {e: round(v, 4) for e, v in zip(EMOTIONS, self.r, strict=True)},
+            "rmse": {e: round(v, 4) for e, v in zip(EMOTIONS, self.rmse, strict=True)},
+            "mean_r": round(self.mean_r, 4),
+            "mean_rmse": round(self.mean_rmse, 4),
+        }
+
+
+def metrics(pred: FloatArray, truth: FloatArray) -> Metrics:
+    """Pearson r (0 where a prediction is constant) and RMSE per emotion."""
+    r, rmse = [], []
+    for k in range(truth.shape[1]):
+        p, t = pred[:, k], truth[:, k]
+        r.append(float(np.corrcoef(p, t)[0, 1]) if p.std() > 0 and t.std() > 0 else 0.0)
+        rmse.append(float(np.sqrt(np.mean((p - t) ** 2))))
+    return Metrics(tuple(r), tuple(rmse))
+
+
+def population_prior(X: FloatArray, speakers: Sequence[str]) -> tuple[FloatArray, FloatArray]:
+    """Mean of the speakers' means and mean of their variances (the adapter's prior)."""
+    g = np.asarray(speakers)
+    names = sorted(set(speakers))
+    means = np.vstack([X[g == s].mean(axis=0) for s in names])
+    variances = np.vstack([X[g == s].var(axis=0) for s in names])
+    return means.mean(axis=0), variances.mean(axis=0)
+
+
+def normalise_speakers(X: FloatArray, speakers: Sequence[str], prior: tuple[FloatArray, FloatArray],
+                       warmup: float = DEFAULT_WARMUP) -> FloatArray:
+    """Z-scores of each speaker's rows against all of that speaker's rows (training form)."""
+    g = np.asarray(speakers)
+    Z = np.empty_like(X)
+    for s in sorted(set(speakers)):
+        rows = g == s
+        stats = RunningStats(int(rows.sum()), X[rows].mean(axis=0),
+                             X[rows].var(axis=0) * rows.sum())
+        mean, var = shrunk_moments(stats, prior[0], prior[1], warmup)
+        Z[rows] = (X[rows] - mean) / np.sqrt(var)
+    return Z
+
+
+def online_normalise(X: FloatArray, speakers: Sequence[str], prior: tuple[FloatArray, FloatArray],
+                     warmup: float = DEFAULT_WARMUP, seed: int = SHUFFLE_SEED) -> FloatArray:
+    """Z-scores as a live adapter gives them: each speaker's files in a shuffled order."""
+    g = np.asarray(speakers)
+    rng = np.random.default_rng(seed)
+    adapter = SpeakerAdapter(tuple(str(i) for i in range(X.shape[1])), warmup=warmup)
+    Z = np.empty_like(X)
+    for s in sorted(set(speakers)):
+        for i in rng.permutation(np.flatnonzero(g == s)):
+            adapter.update(s, X[i:i + 1])
+            Z[i] = adapter.normalise(s, X[i:i + 1], prior[0], prior[1])[0]
+    return Z
+
+
+def _fit(X: FloatArray, Y: FloatArray, params: dict[str, float]) -> Any:
+    from predictor.estimator import EmotionSVR  # noqa: PLC0415
+
+    return EmotionSVR(C=params["C"], gamma=params["gamma"], epsilon=params["epsilon"]).fit(X, Y)
+
+
+def _grid(grid: dict[str, tuple[float, ...]]) -> list[dict[str, float]]:
+    keys = sorted(grid)
+    return [dict(zip(keys, values, strict=True))
+            for values in itertools.product(*(grid[k] for k in keys))]
+
+
+def grid_search(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *,
+                grid: dict[str, tuple[float, ...]] = DEFAULT_GRID, n_splits: int = 5,
+                progress: Progress | None = None) -> tuple[dict[str, float], list[dict[str, Any]]]:
+    """Best hyperparameters by ``GroupKFold`` by speaker (X already normalised as wanted).
+
+    Returns:
+        The best parameters and every candidate's scores.
+    """
+    from sklearn.model_selection import GroupKFold  # noqa: PLC0415
+
+    groups = np.asarray(speakers)
+    folds = list(GroupKFold(n_splits=min(n_splits, len(set(speakers)))).split(X, Y, groups))
+    candidates = _grid(grid)
+    results: list[dict[str, Any]] = []
+    done, total = 0, len(candidates) * len(folds)
+    for params in candidates:
+        pred = np.zeros_like(Y)
+        for train, test in folds:
+            pred[test] = _fit(X[train], Y[train], params).predict(X[test])
+            done += 1
+            if progress is not None:
+                progress(done, total)
+        m = metrics(pred, Y)
+        results.append({"params": params, "mean_r": m.mean_r, "mean_rmse": m.mean_rmse})
+    best = max(results, key=lambda r: (round(r["mean_r"], 4), -r["mean_rmse"]))
+    return dict(best["params"]), results
+
+
+@dataclass(frozen=True)
+class CVResult:
+    """Outer-fold predictions of a nested cross-validation.
+
+    Attributes:
+        model: metrics of the tuned model on unseen speakers.
+        baseline: metrics of predicting the training mean.
+        params: the hyperparameters each outer fold chose.
+    """
+
+    model: Metrics
+    baseline: Metrics
+    params: tuple[dict[str, float], ...]
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON."""
+        return {"model": self.model.to_json(), "baseline": self.baseline.to_json(),
+                "fold_params": list(self.params)}
+
+
+def nested_cv(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *, adapt: bool,
+              grid: dict[str, tuple[float, ...]] = DEFAULT_GRID, outer_splits: int = 5,
+              inner_splits: int = 4, warmup: float = DEFAULT_WARMUP,
+              progress: Progress | None = None) -> CVResult:
+    """Accuracy on speakers never used in training or tuning (see the module docstring)."""
+    from sklearn.model_selection import GroupKFold  # noqa: PLC0415
+
+    groups = np.asarray(speakers)
+    outer = list(GroupKFold(n_splits=outer_splits).split(X, Y, groups))
+    pred = np.zeros_like(Y)
+    base = np.zeros_like(Y)
+    chosen = []
+    for i, (train, test) in enumerate(outer):
+        tr_speakers = [speakers[j] for j in train]
+        te_speakers = [speakers[j] for j in test]
+        if adapt:
+            prior = population_prior(X[train], tr_speakers)
+            x_train = normalise_speakers(X[train], tr_speakers, prior, warmup)
+            x_test = online_normalise(X[test], te_speakers, prior, warmup)
+        else:
+            x_train, x_test = X[train], X[test]
+
+        def inner_progress(done: int, total: int, fold: int = i) -> None:
+            if progress is not None:
+                progress(fold * total + done, outer_splits * total)
+
+        params, _ = grid_search(x_train, Y[train], tr_speakers, grid=grid,
+                                n_splits=inner_splits, progress=inner_progress)
+        chosen.append(params)
+        pred[test] = _fit(x_train, Y[train], params).predict(x_test)
+        base[test] = Y[train].mean(axis=0)
+    return CVResult(metrics(pred, Y), metrics(base, Y), tuple(chosen))
+
+
+def evaluate_model(model: Model, X: FloatArray, Y: FloatArray, speakers: Sequence[str], *,
+                   adapt: bool) -> Metrics:
+    """Metrics of a trained model on rows of its feature order (adaptation online per speaker)."""
+    if model.speaker_normalised:
+        prior = (model.arrays["prior_mean"], model.arrays["prior_var"])
+        if adapt:
+            Z = online_normalise(X, speakers, prior, model.warmup)
+        else:
+            Z = (X - prior[0]) / np.sqrt(np.maximum(prior[1], 1e-12))
+        return metrics(model.predict_features(Z), Y)
+    return metrics(model.predict_features(X), Y)
+
+
+def train_model(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *, feature_set: str,
+                feature_names: Sequence[str], adapt: bool, params: dict[str, float],
+                warmup: float = DEFAULT_WARMUP, extra_meta: dict[str, Any] | None = None) -> Model:
+    """Fit on all rows and export a :class:`Model`."""
+    if adapt:
+        prior = population_prior(X, speakers)
+        est = _fit(normalise_speakers(X, speakers, prior, warmup), Y, params)
+        return Model.from_estimator(est, feature_set=feature_set, feature_names=feature_names,
+                                    prior_mean=prior[0], prior_var=prior[1],
+                                    speaker_normalised=True, warmup=warmup, extra_meta=extra_meta)
+    est = _fit(X, Y, params)
+    return Model.from_estimator(est, feature_set=feature_set, feature_names=feature_names,
+                                extra_meta=extra_meta)
