@@ -237,3 +237,74 @@ def train_model(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *, featur
     est = _fit(X, Y, params)
     return Model.from_estimator(est, feature_set=feature_set, feature_names=feature_names,
                                 extra_meta=extra_meta)
+
+
+RAVDESS_NOTICE = {
+    "license": "CC BY-NC-SA 4.0 (https://creativecommons.org/licenses/by-nc-sa/4.0/): this model "
+               "is trained on RAVDESS and carries its license; non-commercial use, share alike, "
+               "with attribution. The emomorph code is GPL-3.0-or-later.",
+    "attribution": "Livingstone S. R., Russo F. A. (2018). The Ryerson Audio-Visual Database of "
+                   "Emotional Speech and Song (RAVDESS). PLoS ONE 13(5): e0196391. "
+                   "doi:10.1371/journal.pone.0196391. Data: doi:10.5281/zenodo.1188976.",
+}
+
+
+def grid_by_name(name: str) -> dict[str, tuple[float, ...]]:
+    """``full`` (:data:`DEFAULT_GRID`) or ``quick`` (:data:`QUICK_GRID`)."""
+    grids = {"full": DEFAULT_GRID, "quick": QUICK_GRID}
+    if name not in grids:
+        raise ValueError(f"unknown grid {name!r}; use one of {', '.join(grids)}")
+    return grids[name]
+
+
+def train_from_features(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *,
+                        feature_set: str, feature_names: Sequence[str], adapt: bool,
+                        grid: dict[str, tuple[float, ...]] = DEFAULT_GRID, nested: bool = False,
+                        warmup: float = DEFAULT_WARMUP, progress: Progress | None = None,
+                        extra_meta: dict[str, Any] | None = None) -> Model:
+    """Search hyperparameters with ``GroupKFold`` by speaker, then fit on every row.
+
+    With ``nested`` the metrics of a nested cross-validation (tuned model on unseen speakers) go
+    into the model's ``cv_metrics``; otherwise the best grid-search scores.
+    """
+    n_grid = len(_grid(grid))
+    steps_search = n_grid * min(5, len(set(speakers)))
+    steps_nested = 5 * n_grid * 4 if nested else 0
+    total = steps_search + steps_nested
+
+    def stage(offset: int, size: int) -> Progress:
+        def report(done: int, n: int) -> None:
+            if progress is not None:
+                progress(offset + round(done * size / max(n, 1)), total)
+        return report
+
+    cv_metrics: dict[str, Any] = {}
+    if nested:
+        result = nested_cv(X, Y, speakers, adapt=adapt, grid=grid, warmup=warmup,
+                           progress=stage(0, steps_nested))
+        cv_metrics = {"protocol": "nested GroupKFold by speaker: outer 5, inner 4; online "
+                      "adaptation of test speakers" if adapt else
+                      "nested GroupKFold by speaker: outer 5, inner 4", **result.to_json()}
+    if adapt:
+        prior = population_prior(X, speakers)
+        x_search = normalise_speakers(X, speakers, prior, warmup)
+    else:
+        x_search = X
+    params, results = grid_search(x_search, Y, speakers, grid=grid,
+                                  progress=stage(steps_nested, steps_search))
+    best = max(results, key=lambda r: (round(r["mean_r"], 4), -r["mean_rmse"]))
+    cv_metrics["grid_search"] = {"protocol": "GroupKFold by speaker, 5 folds",
+                                 "best_mean_r": round(best["mean_r"], 4),
+                                 "best_mean_rmse": round(best["mean_rmse"], 4)}
+    meta = {"cv_metrics": cv_metrics, **(extra_meta or {})}
+    return train_model(X, Y, speakers, feature_set=feature_set, feature_names=feature_names,
+                       adapt=adapt, params=params, warmup=warmup, extra_meta=meta)
+
+
+def grouped_cv_fixed(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *, adapt: bool,
+                     params: dict[str, float], warmup: float = DEFAULT_WARMUP,
+                     n_splits: int = 5) -> CVResult:
+    """``GroupKFold`` by speaker with fixed hyperparameters (a model's recipe, re-fitted per
+    fold); test speakers adapted online when ``adapt``."""
+    return nested_cv(X, Y, speakers, adapt=adapt, grid={k: (v,) for k, v in params.items()},
+                     outer_splits=n_splits, warmup=warmup)

@@ -1,0 +1,100 @@
+"""``emomorph evaluate MANIFEST.csv --model MODEL``: per-emotion r and RMSE on unseen speakers."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+NAME = "evaluate"
+HELP = "per-emotion Pearson r and RMSE with speaker-grouped folds, beside a mean baseline"
+ORDER = 41
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``emomorph evaluate``."""
+    parser.add_argument("manifest", metavar="MANIFEST.csv")
+    parser.add_argument("--model", metavar="MODEL",
+                        help="model whose recipe (features, hyperparameters, adaptation) is "
+                        "cross-validated (default: the shipped model)")
+    parser.add_argument("--mode", default="nested", choices=("nested", "fixed", "as-is"),
+                        help="nested: re-tune in every fold (unseen speakers, the benchmark); "
+                        "fixed: the model's hyperparameters re-fitted per fold; as-is: apply the "
+                        "model unchanged (for a corpus it was not trained on)")
+    parser.add_argument("--no-adapt", action="store_true",
+                        help="evaluate without speaker adaptation")
+    parser.add_argument("--json", metavar="OUT.json", help="also write the metrics as JSON")
+    parser.add_argument("--cache", default=".cache", metavar="DIR")
+    parser.add_argument("--workers", type=int, default=2)
+
+
+def format_table(rows: dict[str, dict[str, object]]) -> str:
+    """The paper's Table 1 form: one row per emotion, r and RMSE per system, then means."""
+    from schemas import EMOTIONS  # noqa: PLC0415
+
+    names = list(rows)
+    head = f"{'emotion':<11}" + "".join(f"{n + ' r':>16}{n + ' RMSE':>16}" for n in names)
+    lines = [head]
+    for e in (*EMOTIONS, "mean"):
+        cells = ""
+        for n in names:
+            m = rows[n]
+            r = m["mean_r"] if e == "mean" else m["r"][e]  # type: ignore[index]
+            rmse = m["mean_rmse"] if e == "mean" else m["rmse"][e]  # type: ignore[index]
+            cells += f"{r:>16.3f}{rmse:>16.3f}"
+        lines.append(f"{e:<11}{cells}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Cross-validate and print the table."""
+    from agent_bridge.commands._progress import ProgressBar  # noqa: PLC0415
+    from predictor import PredictorError, load_model  # noqa: PLC0415
+    from predictor.api import load_default_model  # noqa: PLC0415
+    from predictor.corpus import corpus_features, read_manifest  # noqa: PLC0415
+    from predictor.train import (  # noqa: PLC0415
+        DEFAULT_GRID,
+        evaluate_model,
+        grouped_cv_fixed,
+        metrics,
+        nested_cv,
+    )
+
+    try:
+        model = load_model(args.model) if args.model else load_default_model()
+        manifest = read_manifest(args.manifest)
+        X = corpus_features(manifest, model.feature_set, cache_dir=Path(args.cache),
+                            workers=args.workers, progress=ProgressBar("features"))
+    except PredictorError as exc:
+        print(f"emomorph evaluate: {exc}", file=sys.stderr)
+        return 2
+    keep = ~(X != X).any(axis=1)
+    X, Y = X[keep], manifest.targets[keep]
+    speakers = [s for s, k in zip(manifest.speakers, keep, strict=True) if k]
+    adapt = model.speaker_normalised and not args.no_adapt
+    hp = model.meta["hyperparameters"]
+    params = {"C": float(hp["C"]), "gamma": float(model.meta["gamma"]),
+              "epsilon": float(hp["epsilon"])}
+    if args.mode == "as-is":
+        # The baseline knows the evaluated corpus's own mean: a generous baseline.
+        baseline = metrics(Y * 0 + Y.mean(axis=0), Y)
+        result = {"model": evaluate_model(model, X, Y, speakers, adapt=adapt).to_json(),
+                  "baseline": baseline.to_json()}
+    else:
+        if args.mode == "nested":
+            cv = nested_cv(X, Y, speakers, adapt=adapt, grid=DEFAULT_GRID,
+                           warmup=model.warmup, progress=ProgressBar("cross-validation"))
+        else:
+            cv = grouped_cv_fixed(X, Y, speakers, adapt=adapt,
+                                  params=params, warmup=model.warmup)
+        result = cv.to_json()
+    report = {"model": model.id, "manifest": str(args.manifest), "mode": args.mode,
+              "adaptation": adapt, "files": int(keep.sum()), "speakers": len(set(speakers)),
+              "metrics": result}
+    print(f"{model.id} on {report['files']} files of {report['speakers']} speakers, "
+          f"mode {args.mode}, adaptation {'on' if adapt else 'off'}")
+    print(format_table({"model": result["model"], "mean baseline": result["baseline"]}))
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+    return 0
