@@ -33,6 +33,7 @@ and ``attribution``.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import math
 import zipfile
@@ -252,7 +253,8 @@ def load_model(path: str | Path) -> Model:
             isinstance(n, str) for n in meta["feature_names"]):
         raise ModelFileError(str(js), "feature_names must be a list of strings")
     try:
-        with np.load(npz, allow_pickle=False) as z:
+        # Read the bytes first: np.load on a path leaks the handle when the zip is damaged.
+        with np.load(io.BytesIO(npz.read_bytes()), allow_pickle=False) as z:
             missing = [k for k in ARRAYS if k not in z.files]
             if missing:
                 raise ModelFileError(str(npz), f"arrays missing: {', '.join(missing)}")

@@ -1,0 +1,134 @@
+"""The estimator contract, numpy inference, and the pickle-free model file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sklearn.utils.estimator_checks import parametrize_with_checks
+
+from predictor import ModelFileError, load_default_model, load_model
+from predictor.estimator import EmotionSVR
+from predictor.features import EXTENDED_FEATURES, PAPER_FEATURES
+from predictor.model import FORMAT_VERSION, Model
+from schemas import EMOTIONS
+
+
+@parametrize_with_checks([EmotionSVR(), EmotionSVR(C=3.0, gamma=0.05, epsilon=0.05)])
+def test_sklearn_estimator_contract(estimator: EmotionSVR, check: object) -> None:
+    """EmotionSVR passes scikit-learn's estimator checks."""
+    check(estimator)  # type: ignore[operator]
+
+
+def _data(n: int = 120, d: int = 33, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, d)) * rng.uniform(0.1, 50, size=d) + rng.uniform(-100, 100, size=d)
+    Y = np.clip(0.5 + 0.3 * np.tanh(X[:, :5] / X[:, :5].std(axis=0)), 0, 1)
+    return X, Y
+
+
+@pytest.fixture(scope="module")
+def fitted() -> tuple[EmotionSVR, Model, np.ndarray]:
+    """A small fitted estimator, its exported model and test rows."""
+    X, Y = _data()
+    est = EmotionSVR(C=2.0, gamma=0.02, epsilon=0.05).fit(X, Y)
+    model = Model.from_estimator(est, feature_set="paper33", feature_names=PAPER_FEATURES)
+    return est, model, _data(40, seed=1)[0]
+
+
+def test_numpy_inference_equals_sklearn(fitted: tuple[EmotionSVR, Model, np.ndarray]) -> None:
+    """One shared kernel over the union of support vectors gives sklearn's outputs within 1e-9."""
+    est, model, X = fitted
+    assert np.abs(model.predict_features(X) - est.predict(X)).max() < 1e-9
+    assert model.arrays["dual_coef"].shape == (len(model.arrays["support_vectors"]), 5)
+
+
+def test_outputs_are_clipped_magnitudes(fitted: tuple[EmotionSVR, Model, np.ndarray]) -> None:
+    """Extreme inputs still give magnitudes in [0, 1]."""
+    _, model, X = fitted
+    out = model.predict_features(X * 1e3)
+    assert out.shape == (len(X), 5) and (out >= 0).all() and (out <= 1).all()
+
+
+def test_round_trip(fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    """save then load gives the same id, metadata and predictions."""
+    _, model, X = fitted
+    npz, js = model.save(tmp_path / "m")
+    assert npz.name == "m.npz" and js.name == "m.json"
+    loaded = load_model(tmp_path / "m.npz")
+    assert loaded.id == model.id and loaded.feature_names == PAPER_FEATURES
+    assert loaded.emotions == EMOTIONS
+    np.testing.assert_array_equal(loaded.predict_features(X), model.predict_features(X))
+    with np.load(npz, allow_pickle=False) as z:
+        assert all(z[k].dtype == np.float64 for k in z.files)
+
+
+def _saved(model: Model, tmp_path: Path) -> tuple[Path, Path]:
+    return model.save(tmp_path / "m")
+
+
+def test_truncated_arrays_fail_naming_the_file(
+        fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    """A truncated .npz is a ModelFileError naming it."""
+    npz, _ = _saved(fitted[1], tmp_path)
+    npz.write_bytes(npz.read_bytes()[:200])
+    with pytest.raises(ModelFileError, match=r"m\.npz: corrupt or truncated"):
+        load_model(npz)
+
+
+def test_flipped_bytes_fail_the_checksum(
+        fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    """Arrays from another model (or silently corrupted) fail the metadata checksum."""
+    npz, _ = _saved(fitted[1], tmp_path)
+    other = EmotionSVR(C=1.0, gamma=0.01).fit(*_data(seed=5))
+    Model.from_estimator(other, feature_set="paper33", feature_names=PAPER_FEATURES).save(
+        tmp_path / "other")
+    npz.write_bytes((tmp_path / "other.npz").read_bytes())
+    with pytest.raises(ModelFileError, match="checksum"):
+        load_model(npz)
+
+
+def test_foreign_and_garbage_metadata_fail(
+        fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    """Metadata that is not JSON, or JSON of another format, is refused by name."""
+    _, js = _saved(fitted[1], tmp_path)
+    js.write_text("{not json", encoding="utf-8")
+    with pytest.raises(ModelFileError, match=r"m\.json: not a model metadata file"):
+        load_model(js)
+    js.write_text(json.dumps({"format": "keras", "layers": []}), encoding="utf-8")
+    with pytest.raises(ModelFileError, match="not an emomorph-svr model"):
+        load_model(js)
+
+
+def test_other_format_version_fails(
+        fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    """A model of another format version says which version it has and which is read."""
+    _, js = _saved(fitted[1], tmp_path)
+    meta = json.loads(js.read_text(encoding="utf-8"))
+    meta["format_version"] = FORMAT_VERSION + 1
+    js.write_text(json.dumps(meta), encoding="utf-8")
+    with pytest.raises(ModelFileError, match=f"version {FORMAT_VERSION + 1}"):
+        load_model(js)
+
+
+def test_missing_file_and_pickled_npz_fail(
+        fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    """A missing file, or an .npz holding an object array, is refused (no pickle)."""
+    with pytest.raises(ModelFileError, match="nothing"):
+        load_model(tmp_path / "nothing")
+    npz, _ = _saved(fitted[1], tmp_path)
+    np.savez(npz, scaler_mean=np.array([{"a": 1}], dtype=object))
+    with pytest.raises(ModelFileError, match=r"m\.npz"):
+        load_model(npz)
+
+
+def test_shipped_model_loads_with_its_notice() -> None:
+    """The default model loads without pickle and carries the RAVDESS license notice."""
+    model = load_default_model()
+    assert model.feature_names == EXTENDED_FEATURES
+    assert "CC BY-NC-SA 4.0" in model.meta["license"]
+    assert "Livingstone" in model.meta["attribution"]
+    assert model.meta["cv_metrics"]["model"]["mean_r"] > 0.5
+    assert load_default_model() is model
