@@ -73,8 +73,9 @@ class RunningStats:
         return self.m2 / self.count if self.count > 1 else np.zeros_like(self.mean)
 
 
-def shrunk_moments(stats: RunningStats, prior_mean: FloatArray, prior_var: FloatArray,
-                   warmup: float) -> tuple[FloatArray, FloatArray]:
+def shrunk_moments(
+    stats: RunningStats, prior_mean: FloatArray, prior_var: FloatArray, warmup: float
+) -> tuple[FloatArray, FloatArray]:
     """Mean and variance of ``stats`` shrunk towards the prior with ``warmup`` pseudo-counts."""
     n = float(stats.count)
     if n + warmup <= 0:
@@ -113,8 +114,9 @@ class SpeakerAdapter:
         while len(self.speakers) > MAX_SPEAKERS:
             del self.speakers[next(iter(self.speakers))]
 
-    def normalise(self, speaker: str, rows: FloatArray, prior_mean: FloatArray,
-                  prior_var: FloatArray) -> FloatArray:
+    def normalise(
+        self, speaker: str, rows: FloatArray, prior_mean: FloatArray, prior_var: FloatArray
+    ) -> FloatArray:
         """Z-scores of ``rows`` against the speaker's shrunk statistics."""
         mean, var = shrunk_moments(self.stats(speaker), prior_mean, prior_var, self.warmup)
         return (np.asarray(rows, np.float64) - mean) / np.sqrt(var)
@@ -147,8 +149,7 @@ class SpeakerAdapter:
         """
         try:
             if obj["version"] != STATE_VERSION:
-                raise ValueError(f"adapter state version {obj['version']!r} is not "
-                                 f"{STATE_VERSION}")
+                raise ValueError(f"adapter state version {obj['version']!r} is not {STATE_VERSION}")
             names = tuple(str(n) for n in obj["feature_names"])
             warmup = float(obj["warmup"])
             speakers: dict[str, RunningStats] = {}
@@ -156,8 +157,12 @@ class SpeakerAdapter:
                 mean = np.asarray(s["mean"], np.float64)
                 m2 = np.asarray(s["m2"], np.float64)
                 count = int(s["count"])
-                if mean.shape != (len(names),) or m2.shape != (len(names),) or count < 0 \
-                        or not (np.isfinite(mean).all() and np.isfinite(m2).all()):
+                if (
+                    mean.shape != (len(names),)
+                    or m2.shape != (len(names),)
+                    or count < 0
+                    or not (np.isfinite(mean).all() and np.isfinite(m2).all())
+                ):
                     raise ValueError(f"speaker {name!r}: inconsistent statistics")
                 speakers[str(name)] = RunningStats(count, mean, m2)
         except (KeyError, TypeError, AttributeError) as exc:

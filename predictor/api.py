@@ -54,13 +54,19 @@ def model_inputs(extraction: Extraction, model: Model) -> npt.NDArray[np.float64
     index = {n: i for i, n in enumerate(names)}
     missing = [n for n in model.feature_names if n not in index]
     if missing:
-        raise ValueError(f"feature set {extraction.feature_set!r} lacks {missing[:3]} needed by "
-                         f"model {model.id}")
+        raise ValueError(
+            f"feature set {extraction.feature_set!r} lacks {missing[:3]} needed by model {model.id}"
+        )
     return extraction.features[:, [index[n] for n in model.feature_names]]
 
 
-def predict_rows(rows: npt.NDArray[np.float64], model: Model, *, speaker: str | None = None,
-                 adapter: SpeakerAdapter | None = None) -> npt.NDArray[np.float64]:
+def predict_rows(
+    rows: npt.NDArray[np.float64],
+    model: Model,
+    *,
+    speaker: str | None = None,
+    adapter: SpeakerAdapter | None = None,
+) -> npt.NDArray[np.float64]:
     """Magnitudes ``(n, 5)`` of model-input rows, adapting to ``speaker`` when given an adapter.
 
     The adapter is updated with ``rows`` first, so a sentence counts towards its own speaker's
@@ -80,8 +86,14 @@ def predict_rows(rows: npt.NDArray[np.float64], model: Model, *, speaker: str | 
     return model.predict_features(z)
 
 
-def predict(extraction: Extraction, *, agent: str, utterance: str, model: Model | None = None,
-            adapter: SpeakerAdapter | None = None) -> Analysis:
+def predict(
+    extraction: Extraction,
+    *,
+    agent: str,
+    utterance: str,
+    model: Model | None = None,
+    adapter: SpeakerAdapter | None = None,
+) -> Analysis:
     """Per-sentence magnitudes of one utterance as a :class:`schemas.Analysis`.
 
     Args:
@@ -100,9 +112,15 @@ def predict(extraction: Extraction, *, agent: str, utterance: str, model: Model 
         mags = predict_rows(model_inputs(extraction, m), m, speaker=agent, adapter=adapter)
         sentences = tuple(
             SentenceAnalysis(i, float(a), float(b), Magnitudes.from_sequence(row.tolist()))
-            for i, ((a, b), row) in enumerate(zip(extraction.spans, mags, strict=True)))
+            for i, ((a, b), row) in enumerate(zip(extraction.spans, mags, strict=True))
+        )
     return Analysis(
-        agent=agent, utterance=utterance, duration=float(extraction.duration),
-        sentences=sentences, envelope_rate=ENVELOPE_RATE_HZ,
-        envelope_db=tuple(float(v) for v in extraction.envelope_db), model=m.id,
-        no_speech=not sentences)
+        agent=agent,
+        utterance=utterance,
+        duration=float(extraction.duration),
+        sentences=sentences,
+        envelope_rate=ENVELOPE_RATE_HZ,
+        envelope_db=tuple(float(v) for v in extraction.envelope_db),
+        model=m.id,
+        no_speech=not sentences,
+    )

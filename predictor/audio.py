@@ -72,8 +72,8 @@ def _data_chunk_offset(data: bytes) -> int:
     """Offset of the ``data`` chunk body (the header was already checked to contain one)."""
     pos = 12
     while pos + 8 <= len(data):
-        size = int.from_bytes(data[pos + 4:pos + 8], "little")
-        if data[pos:pos + 4] == b"data":
+        size = int.from_bytes(data[pos + 4 : pos + 8], "little")
+        if data[pos : pos + 4] == b"data":
             return pos + 8
         pos += 8 + size + (size & 1)
     return len(data)
@@ -90,12 +90,13 @@ def _decode_wav(data: bytes, name: str, limits: AudioLimits) -> tuple[npt.NDArra
         raise BadAudioError(name, f"{header.channels} channels; at most {limits.max_channels}")
     if header.duration > limits.max_duration_s:
         raise AudioLimitError(
-            name, f"{header.duration:.1f} s of audio, over the {limits.max_duration_s:g} s limit")
+            name, f"{header.duration:.1f} s of audio, over the {limits.max_duration_s:g} s limit"
+        )
     width = header.bits // 8
     frame = width * header.channels
     n_frames = header.data_bytes // frame
     start = _data_chunk_offset(data)
-    raw = data[start:start + n_frames * frame]
+    raw = data[start : start + n_frames * frame]
     if header.float_samples:
         x = np.frombuffer(raw, dtype="<f4").astype(np.float64)
     elif width == 1:  # 8-bit WAV is unsigned, centred on 128 (Microsoft RIFF spec).
@@ -124,16 +125,18 @@ def _decode_soundfile(
                 raise BadAudioError(name, f"{channels} channels; at most {limits.max_channels}")
             if rate > 0 and frames / rate > limits.max_duration_s:
                 raise AudioLimitError(
-                    name, f"{frames / rate:.1f} s of audio, over the {limits.max_duration_s:g} s "
-                    "limit")
+                    name,
+                    f"{frames / rate:.1f} s of audio, over the {limits.max_duration_s:g} s limit",
+                )
             x = f.read(dtype="float64", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, TypeError, ValueError) as exc:
         raise BadAudioError(name, f"not decodable audio ({exc})") from None
     return np.asarray(x, dtype=np.float64), rate
 
 
-def resample(samples: npt.NDArray[np.float64], source_rate: int,
-             target_rate: int = ANALYSIS_RATE) -> npt.NDArray[np.float64]:
+def resample(
+    samples: npt.NDArray[np.float64], source_rate: int, target_rate: int = ANALYSIS_RATE
+) -> npt.NDArray[np.float64]:
     """Polyphase resampling of mono ``samples`` from ``source_rate`` to ``target_rate``."""
     if source_rate == target_rate:
         return samples
@@ -143,8 +146,13 @@ def resample(samples: npt.NDArray[np.float64], source_rate: int,
     return np.asarray(resample_poly(samples, target_rate // g, source_rate // g), np.float64)
 
 
-def prepare_samples(samples: npt.ArrayLike, sample_rate: int, *, name: str = "utterance",
-                    limits: AudioLimits = DEFAULT_LIMITS) -> Audio:
+def prepare_samples(
+    samples: npt.ArrayLike,
+    sample_rate: int,
+    *,
+    name: str = "utterance",
+    limits: AudioLimits = DEFAULT_LIMITS,
+) -> Audio:
     """Check, mix down and resample float samples, mono ``(n,)`` or ``(n, channels)``.
 
     Raises:
@@ -157,7 +165,8 @@ def prepare_samples(samples: npt.ArrayLike, sample_rate: int, *, name: str = "ut
     rate = int(sample_rate)
     if not MIN_SAMPLE_RATE <= rate <= MAX_SAMPLE_RATE:
         raise BadAudioError(
-            name, f"sample rate {rate} Hz is outside {MIN_SAMPLE_RATE}..{MAX_SAMPLE_RATE} Hz")
+            name, f"sample rate {rate} Hz is outside {MIN_SAMPLE_RATE}..{MAX_SAMPLE_RATE} Hz"
+        )
     if x.ndim == 2:
         if not 1 <= x.shape[1] <= limits.max_channels:
             raise BadAudioError(name, f"{x.shape[1]} channels; at most {limits.max_channels}")
@@ -168,14 +177,16 @@ def prepare_samples(samples: npt.ArrayLike, sample_rate: int, *, name: str = "ut
         raise BadAudioError(name, "the audio has no samples")
     if len(x) / rate > limits.max_duration_s:
         raise AudioLimitError(
-            name, f"{len(x) / rate:.1f} s of audio, over the {limits.max_duration_s:g} s limit")
+            name, f"{len(x) / rate:.1f} s of audio, over the {limits.max_duration_s:g} s limit"
+        )
     if not np.isfinite(x).all():
         raise BadAudioError(name, "the audio holds NaN or infinite samples")
     return Audio(resample(x, rate), ANALYSIS_RATE, rate)
 
 
-def decode_audio(data: bytes, *, name: str = "utterance",
-                 limits: AudioLimits = DEFAULT_LIMITS) -> Audio:
+def decode_audio(
+    data: bytes, *, name: str = "utterance", limits: AudioLimits = DEFAULT_LIMITS
+) -> Audio:
     """Decode encoded audio bytes (WAV, FLAC, ...) to :class:`Audio`.
 
     Raises:

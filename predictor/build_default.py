@@ -16,12 +16,22 @@ from pathlib import Path
 
 from predictor.api import default_model_path
 
+
+def _say(text: str, err: bool = False) -> None:
+    """One line to stdout (or stderr), flushed so piped JSON lines arrive as they are made."""
+    stream = sys.stderr if err else sys.stdout
+    stream.write(text + "\n")
+    stream.flush()
+
+
 #: The corpus beside a checkout (../shared/data/ravdess).
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ravdess"
 
 
 def main(argv: list[str] | None = None) -> int:
     """Build the default model; returns the exit status."""
+    import numpy as np  # noqa: PLC0415
+
     from agent_bridge.commands._progress import ProgressBar  # noqa: PLC0415
     from predictor.corpus import corpus_features, read_manifest  # noqa: PLC0415
     from predictor.features import FEATURE_SETS  # noqa: PLC0415
@@ -34,14 +44,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--feature-set", default="extended", choices=sorted(FEATURE_SETS))
     args = parser.parse_args(argv)
     manifest = read_manifest(args.data / "labels.csv")
-    X = corpus_features(manifest, args.feature_set, cache_dir=args.cache,
-                        progress=ProgressBar("features"))
-    if (X != X).any():
-        print("build_default: a corpus file gave no speech", file=sys.stderr)
+    x = corpus_features(
+        manifest, args.feature_set, cache_dir=args.cache, progress=ProgressBar("features")
+    )
+    if np.isnan(x).any():
+        _say("build_default: a corpus file gave no speech", err=True)
         return 1
     model = train_from_features(
-        X, manifest.targets, manifest.speakers, feature_set=args.feature_set,
-        feature_names=FEATURE_SETS[args.feature_set], adapt=True, nested=True,
+        x,
+        manifest.targets,
+        manifest.speakers,
+        feature_set=args.feature_set,
+        feature_names=FEATURE_SETS[args.feature_set],
+        adapt=True,
+        nested=True,
         progress=ProgressBar("training"),
         extra_meta={
             **RAVDESS_NOTICE,
@@ -50,17 +66,20 @@ def main(argv: list[str] | None = None) -> int:
                 "files": len(manifest.paths),
                 "speakers": len(set(manifest.speakers)),
                 "labels": "labelled emotion 0.5 (normal) / 1.0 (strong), others 0; neutral and "
-                          "calm 0 for all; disgust left out; the duplicate "
-                          "Actor_07/03-01-03-01-02-02-07 left out",
+                "calm 0 for all; disgust left out; the duplicate "
+                "Actor_07/03-01-03-01-02-02-07 left out",
                 "command": "python -m predictor.build_default",
             },
-        })
+        },
+    )
     npz, js = model.save(args.out)
     cv = model.meta["cv_metrics"]
-    print(f"{model.id}: {npz}, {js}")
-    print(f"nested CV (unseen actors, online adaptation): mean r {cv['model']['mean_r']:.3f}, "
-          f"mean RMSE {cv['model']['mean_rmse']:.3f}; baseline RMSE "
-          f"{cv['baseline']['mean_rmse']:.3f}")
+    _say(f"{model.id}: {npz}, {js}")
+    _say(
+        f"nested CV (unseen actors, online adaptation): mean r {cv['model']['mean_r']:.3f}, "
+        f"mean RMSE {cv['model']['mean_rmse']:.3f}; baseline RMSE "
+        f"{cv['baseline']['mean_rmse']:.3f}"
+    )
     return 0
 
 

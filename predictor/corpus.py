@@ -33,8 +33,13 @@ from schemas import EMOTIONS
 
 #: RAVDESS emotion words to our emotion names (RAVDESS says "fearful").
 RAVDESS_EMOTIONS: dict[str, str | None] = {
-    "neutral": None, "calm": None, "happy": "happy", "sad": "sad", "angry": "angry",
-    "fearful": "afraid", "surprised": "surprised",
+    "neutral": None,
+    "calm": None,
+    "happy": "happy",
+    "sad": "sad",
+    "angry": "angry",
+    "fearful": "afraid",
+    "surprised": "surprised",
 }
 SKIPPED_EMOTIONS = frozenset({"disgust"})
 INTENSITY_MAGNITUDE = {"normal": 0.5, "strong": 1.0}
@@ -107,7 +112,7 @@ def read_manifest(path: str | Path) -> Manifest:
             if direct:
                 t = np.array([float(row[e]) for e in EMOTIONS])
                 if not (np.isfinite(t).all() and (t >= 0).all() and (t <= 1).all()):
-                    raise ValueError("magnitudes must be in 0..1")
+                    raise ValueError("magnitudes must be in 0..1")  # noqa: TRY301
             else:
                 maybe = ravdess_targets(row["emotion"], row["intensity"])
                 if maybe is None:
@@ -155,7 +160,11 @@ def _cache_key(paths: Iterable[Path], feature_set: str) -> str:
 
 
 def corpus_features(
-    manifest: Manifest, feature_set: str, *, cache_dir: Path | None = None, workers: int = 2,
+    manifest: Manifest,
+    feature_set: str,
+    *,
+    cache_dir: Path | None = None,
+    workers: int = 2,
     progress: Callable[[int, int], None] | None = None,
 ) -> npt.NDArray[np.float64]:
     """Feature matrix of every manifest file (rows may be NaN where a file had no speech).

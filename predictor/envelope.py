@@ -32,7 +32,7 @@ def voice_envelope_db(
     n_out = int(np.ceil(len(x) * rate / sample_rate)) if len(x) else 0
     if n_out == 0:
         return np.zeros(0)
-    half = max(1, int(round(WINDOW_S * sample_rate / 2)))
+    half = max(1, round(WINDOW_S * sample_rate / 2))
     power = np.concatenate(([0.0], np.cumsum(x * x)))
     centres = np.round(np.arange(n_out) * sample_rate / rate).astype(np.int64)
     lo = np.clip(centres - half, 0, len(x))
@@ -41,4 +41,6 @@ def voice_envelope_db(
     mean_power = (power[hi] - power[lo]) / count
     with np.errstate(divide="ignore"):
         db = 10.0 * np.log10(np.maximum(mean_power, 0.0))
-    return np.maximum(np.nan_to_num(db, nan=FLOOR_DB, neginf=FLOOR_DB), FLOOR_DB)
+    return np.asarray(
+        np.maximum(np.nan_to_num(db, nan=FLOOR_DB, neginf=FLOOR_DB), FLOOR_DB), np.float64
+    )

@@ -29,8 +29,13 @@ class EmotionSVR(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     ``n_outputs_``, ``n_features_in_``.
     """
 
-    def __init__(self, C: float = 1.0, gamma: float | str = "scale", epsilon: float = 0.1,
-                 clip: bool = True) -> None:
+    def __init__(
+        self,
+        C: float = 1.0,  # noqa: N803 - scikit-learn's SVR name
+        gamma: float | str = "scale",
+        epsilon: float = 0.1,
+        clip: bool = True,
+    ) -> None:
         self.C = C
         self.gamma = gamma
         self.epsilon = epsilon
@@ -44,29 +49,33 @@ class EmotionSVR(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         tags.regressor_tags.poor_score = True
         return tags
 
-    def fit(self, X: Any, y: Any) -> EmotionSVR:
+    def fit(self, X: Any, y: Any) -> EmotionSVR:  # noqa: N803 - scikit-learn names
         """Fit the scaler and one SVR per column of ``y`` (1-D ``y`` is one output)."""
-        X, y = validate_data(self, X, y, multi_output=True, y_numeric=True, dtype=np.float64)
+        X, y = validate_data(  # noqa: N806
+            self, X, y, multi_output=True, y_numeric=True, dtype=np.float64
+        )
         y2 = y.reshape(len(y), -1)
         self.n_outputs_ = y2.shape[1]
         self._y_1d = y.ndim == 1
         self.scaler_ = StandardScaler().fit(X)
-        Z = self.scaler_.transform(X)
+        z = self.scaler_.transform(X)
         if self.gamma == "scale":
-            var = float(Z.var())
-            self.gamma_ = 1.0 / (Z.shape[1] * var) if var > 0 else 1.0
+            var = float(z.var())
+            self.gamma_ = 1.0 / (z.shape[1] * var) if var > 0 else 1.0
         else:
             self.gamma_ = float(self.gamma)
-        self.svrs_ = [SVR(kernel="rbf", C=self.C, gamma=self.gamma_, epsilon=self.epsilon)
-                      .fit(Z, y2[:, k]) for k in range(self.n_outputs_)]
+        self.svrs_ = [
+            SVR(kernel="rbf", C=self.C, gamma=self.gamma_, epsilon=self.epsilon).fit(z, y2[:, k])
+            for k in range(self.n_outputs_)
+        ]
         return self
 
-    def predict(self, X: Any) -> FloatArray:
+    def predict(self, X: Any) -> FloatArray:  # noqa: N803
         """Predictions, ``(n,)`` for 1-D training targets else ``(n, n_outputs)``."""
         check_is_fitted(self)
-        X = validate_data(self, X, reset=False, dtype=np.float64)
-        Z = self.scaler_.transform(X)
-        out = np.column_stack([s.predict(Z) for s in self.svrs_])
+        X = validate_data(self, X, reset=False, dtype=np.float64)  # noqa: N806
+        z = self.scaler_.transform(X)
+        out = np.column_stack([s.predict(z) for s in self.svrs_])
         if self.clip:
             out = np.clip(out, 0.0, 1.0)
         return out[:, 0] if self._y_1d else out

@@ -68,8 +68,12 @@ def find_sentences(audio: Audio) -> tuple[tuple[float, float], ...]:
     return pause_split(t, db, float(t[1] - t[0]) if len(t) > 1 else 0.008)
 
 
-def extract(audio: Audio, *, spans: Sequence[tuple[float, float]] | None = None,
-            feature_set: str = DEFAULT_FEATURE_SET) -> Extraction:
+def extract(
+    audio: Audio,
+    *,
+    spans: Sequence[tuple[float, float]] | None = None,
+    feature_set: str = DEFAULT_FEATURE_SET,
+) -> Extraction:
     """Sentences and features of decoded audio (see :func:`extract_audio`)."""
     import parselmouth  # noqa: PLC0415 - loaded in worker processes only
 
@@ -88,21 +92,29 @@ def extract(audio: Audio, *, spans: Sequence[tuple[float, float]] | None = None,
     kept: list[tuple[float, float]] = []
     rows: list[npt.NDArray[np.float64]] = []
     if found:
-        region = (max(0.0, found[0][0] - ANALYSIS_MARGIN_S),
-                  min(audio.duration, found[-1][1] + ANALYSIS_MARGIN_S))
+        region = (
+            max(0.0, found[0][0] - ANALYSIS_MARGIN_S),
+            min(audio.duration, found[-1][1] + ANALYSIS_MARGIN_S),
+        )
         tracks = analyse(sound, intensity, region, feature_set)
         for span in found:
             if voiced_frames(tracks, span) >= MIN_VOICED_FRAMES:
                 kept.append(span)
                 rows.append(sentence_features(tracks, span, feature_set))
     features = np.vstack(rows) if rows else np.zeros((0, len(names)))
-    return Extraction(audio.duration, tuple(kept), features, feature_set, envelope,
-                      no_speech=not kept)
+    return Extraction(
+        audio.duration, tuple(kept), features, feature_set, envelope, no_speech=not kept
+    )
 
 
-def extract_audio(data: bytes, *, spans: Sequence[tuple[float, float]] | None = None,
-                  limits: AudioLimits | None = None, name: str = "utterance",
-                  feature_set: str = DEFAULT_FEATURE_SET) -> Extraction:
+def extract_audio(
+    data: bytes,
+    *,
+    spans: Sequence[tuple[float, float]] | None = None,
+    limits: AudioLimits | None = None,
+    name: str = "utterance",
+    feature_set: str = DEFAULT_FEATURE_SET,
+) -> Extraction:
     """Decode encoded audio (WAV, FLAC, ...), find its sentences, compute their features.
 
     Args:
@@ -120,10 +132,15 @@ def extract_audio(data: bytes, *, spans: Sequence[tuple[float, float]] | None = 
     return extract(audio, spans=spans, feature_set=feature_set)
 
 
-def extract_samples(samples: npt.ArrayLike, sample_rate: int, *,
-                    spans: Sequence[tuple[float, float]] | None = None,
-                    name: str = "utterance", limits: AudioLimits | None = None,
-                    feature_set: str = DEFAULT_FEATURE_SET) -> Extraction:
+def extract_samples(
+    samples: npt.ArrayLike,
+    sample_rate: int,
+    *,
+    spans: Sequence[tuple[float, float]] | None = None,
+    name: str = "utterance",
+    limits: AudioLimits | None = None,
+    feature_set: str = DEFAULT_FEATURE_SET,
+) -> Extraction:
     """As :func:`extract_audio` for float samples (full scale 1.0), ``(n,)`` or ``(n, ch)``.
 
     Raises:

@@ -119,8 +119,10 @@ EXTRA_FEATURES: tuple[str, ...] = (
     "f2_voiced_mean_hz",
     "f3_voiced_mean_hz",
     # Long-term average spectrum of voiced frames: band levels relative to the 0-8 kHz total.
-    *(f"ltas_{lo}_{hi}_db" for lo, hi in ((0, 250), (250, 500), (500, 1000), (1000, 2000),
-                                           (2000, 4000), (4000, 8000))),
+    *(
+        f"ltas_{lo}_{hi}_db"
+        for lo, hi in ((0, 250), (250, 500), (500, 1000), (1000, 2000), (2000, 4000), (4000, 8000))
+    ),
     # Loudness distribution of voiced frames.
     "intensity_voiced_p10_db",
     "intensity_voiced_p50_db",
@@ -128,8 +130,14 @@ EXTRA_FEATURES: tuple[str, ...] = (
 )
 
 #: Bands of the ``ltas_*`` features, Hz.
-LTAS_BANDS: tuple[tuple[int, int], ...] = ((0, 250), (250, 500), (500, 1000), (1000, 2000),
-                                           (2000, 4000), (4000, 8000))
+LTAS_BANDS: tuple[tuple[int, int], ...] = (
+    (0, 250),
+    (250, 500),
+    (500, 1000),
+    (1000, 2000),
+    (2000, 4000),
+    (4000, 8000),
+)
 
 EXTENDED_FEATURES: tuple[str, ...] = PAPER_FEATURES + EXTRA_FEATURES
 
@@ -187,8 +195,8 @@ def intensity_contour(sound: Any) -> tuple[FloatArray, FloatArray]:
 
 
 def _power_spectrum(x: FloatArray, rate: int) -> tuple[FloatArray, FloatArray]:
-    win = int(round(SPECTRUM_WINDOW_S * rate))
-    hop = int(round(SPECTRUM_STEP_S * rate))
+    win = round(SPECTRUM_WINDOW_S * rate)
+    hop = round(SPECTRUM_STEP_S * rate)
     if len(x) < win:
         return np.zeros(0), np.zeros((SPECTRUM_FFT // 2 + 1, 0))
     n = 1 + (len(x) - win) // hop
@@ -199,8 +207,12 @@ def _power_spectrum(x: FloatArray, rate: int) -> tuple[FloatArray, FloatArray]:
     return times, power.T
 
 
-def analyse(sound: Any, intensity: tuple[FloatArray, FloatArray], region: tuple[float, float],
-            feature_set: str = DEFAULT_FEATURE_SET) -> Tracks:
+def analyse(
+    sound: Any,
+    intensity: tuple[FloatArray, FloatArray],
+    region: tuple[float, float],
+    feature_set: str = DEFAULT_FEATURE_SET,
+) -> Tracks:
     """Run the Praat analyses over ``region`` (seconds) of ``sound`` (a ``parselmouth.Sound``).
 
     ``intensity`` is :func:`intensity_contour` of the whole sound (already computed for
@@ -209,26 +221,34 @@ def analyse(sound: Any, intensity: tuple[FloatArray, FloatArray], region: tuple[
     import parselmouth  # noqa: PLC0415 - the Praat library loads in worker processes only
 
     extended = feature_set == "extended"
-    part = sound.extract_part(from_time=region[0], to_time=region[1],
-                              preserve_times=False)
+    part = sound.extract_part(from_time=region[0], to_time=region[1], preserve_times=False)
     off = region[0]
-    pitch = part.to_pitch(time_step=PITCH_TIME_STEP, pitch_floor=PITCH_FLOOR_HZ,
-                          pitch_ceiling=PITCH_CEILING_HZ)
+    pitch = part.to_pitch(
+        time_step=PITCH_TIME_STEP, pitch_floor=PITCH_FLOOR_HZ, pitch_ceiling=PITCH_CEILING_HZ
+    )
     sel = pitch.selected_array
     formant = part.to_formant_burg(
-        time_step=FORMANT_TIME_STEP, max_number_of_formants=FORMANT_COUNT,
-        maximum_formant=FORMANT_CEILING_HZ, window_length=FORMANT_WINDOW_S,
-        pre_emphasis_from=FORMANT_PRE_EMPHASIS_HZ)
+        time_step=FORMANT_TIME_STEP,
+        max_number_of_formants=FORMANT_COUNT,
+        maximum_formant=FORMANT_CEILING_HZ,
+        window_length=FORMANT_WINDOW_S,
+        pre_emphasis_from=FORMANT_PRE_EMPHASIS_HZ,
+    )
     call = parselmouth.praat.call
     fm = np.vstack([call(formant, "To Matrix", k).values[0] for k in range(1, FORMANT_COUNT + 1)])
     fm = np.where(fm > 0, fm, np.nan)  # Praat's matrix form writes 0 for an undefined formant
-    mfcc = part.to_mfcc(number_of_coefficients=MFCC_COUNT, window_length=MFCC_WINDOW_S,
-                        time_step=MFCC_TIME_STEP, firstFilterFreqency=MFCC_FIRST_FILTER_MEL,
-                        distance_between_filters=MFCC_FILTER_DISTANCE_MEL)
+    mfcc = part.to_mfcc(
+        number_of_coefficients=MFCC_COUNT,
+        window_length=MFCC_WINDOW_S,
+        time_step=MFCC_TIME_STEP,
+        firstFilterFreqency=MFCC_FIRST_FILTER_MEL,
+        distance_between_filters=MFCC_FILTER_DISTANCE_MEL,
+    )
     mfcc_values = np.asarray(mfcc.to_array(), np.float64)[1:]  # row 0 is c0
     if extended:
-        spec_t, power = _power_spectrum(np.asarray(part.values[0], np.float64),
-                                        int(part.sampling_frequency))
+        spec_t, power = _power_spectrum(
+            np.asarray(part.values[0], np.float64), int(part.sampling_frequency)
+        )
         point_process = call([part, pitch], "To PointProcess (cc)")
     else:
         spec_t, power, point_process = np.zeros(0), np.zeros((SPECTRUM_FFT // 2 + 1, 0)), None
@@ -277,8 +297,11 @@ def _near(t: FloatArray, ref: FloatArray, tol: float) -> npt.NDArray[np.bool_]:
     """Which of the times ``t`` lie within ``tol`` of some time in sorted ``ref``."""
     if len(ref) == 0 or len(t) == 0:
         return np.zeros(len(t), dtype=bool)
-    i = np.clip(np.searchsorted(ref, t), 1, len(ref) - 1) if len(ref) > 1 else np.zeros(
-        len(t), dtype=np.intp)
+    i = (
+        np.clip(np.searchsorted(ref, t), 1, len(ref) - 1)
+        if len(ref) > 1
+        else np.zeros(len(t), dtype=np.intp)
+    )
     d = np.abs(t - ref[i])
     if len(ref) > 1:
         d = np.minimum(d, np.abs(t - ref[i - 1]))
@@ -293,8 +316,7 @@ def _spectral(tracks: Tracks, span: tuple[float, float], voiced_t: FloatArray) -
         return nan
     flux_frames = np.sqrt(power)
     norm = flux_frames / np.maximum(flux_frames.sum(axis=0, keepdims=True), 1e-12)
-    flux = float(np.mean(np.sum(np.diff(norm, axis=1) ** 2, axis=0))) if power.shape[1] > 1 \
-        else 0.0
+    flux = float(np.mean(np.sum(np.diff(norm, axis=1) ** 2, axis=0))) if power.shape[1] > 1 else 0.0
     # Voiced frames only for the balance measures (eGeMAPS computes them on voiced regions).
     if len(voiced_t):
         nearest = np.abs(tracks.spectrum_t[m][:, None] - voiced_t[None, :]).min(axis=1)
@@ -305,7 +327,7 @@ def _spectral(tracks: Tracks, span: tuple[float, float], voiced_t: FloatArray) -
     mean_power = power.mean(axis=1) + 1e-12
 
     def band(lo: float, hi: float) -> FloatArray:
-        return mean_power[(freqs >= lo) & (freqs < hi)]
+        return np.asarray(mean_power[(freqs >= lo) & (freqs < hi)], np.float64)
 
     alpha = 10 * np.log10(band(50, 1000).sum() / band(1000, 5000).sum())
     hammarberg = 10 * np.log10(band(0, 2000).max() / band(2000, 5000).max())
@@ -314,12 +336,19 @@ def _spectral(tracks: Tracks, span: tuple[float, float], voiced_t: FloatArray) -
 
     def band_slope(lo: float, hi: float) -> float:
         sel = (freqs >= lo) & (freqs <= hi)
-        return _slope(freqs[sel] / 1000.0, log_power[sel])  # dB per kHz
+        return _slope(np.asarray(freqs[sel] / 1000.0, np.float64), log_power[sel])  # dB per kHz
 
     total = mean_power.sum()
     ltas = [float(10 * np.log10(band(lo, hi).sum() / total)) for lo, hi in LTAS_BANDS]
-    return [float(alpha), float(hammarberg), centroid, band_slope(0, 500),
-            band_slope(500, 1500), flux, *ltas]
+    return [
+        float(alpha),
+        float(hammarberg),
+        centroid,
+        band_slope(0, 500),
+        band_slope(500, 1500),
+        flux,
+        *ltas,
+    ]
 
 
 def _syllable_rate(t: FloatArray, db: FloatArray, voiced_t: FloatArray, length: float) -> float:
@@ -338,8 +367,9 @@ def _syllable_rate(t: FloatArray, db: FloatArray, voiced_t: FloatArray, length: 
     return float(np.count_nonzero(near)) / length
 
 
-def sentence_features(tracks: Tracks, span: tuple[float, float],
-                      feature_set: str = DEFAULT_FEATURE_SET) -> FloatArray:
+def sentence_features(
+    tracks: Tracks, span: tuple[float, float], feature_set: str = DEFAULT_FEATURE_SET
+) -> FloatArray:
     """The feature vector of one sentence, in the order of ``FEATURE_SETS[feature_set]``.
 
     Never NaN: undefined statistics get :func:`impute_value`.
@@ -388,8 +418,16 @@ def sentence_features(tracks: Tracks, span: tuple[float, float],
             call = parselmouth.praat.call
             ra, rb = a - tracks.offset, b - tracks.offset
             jitter = call(tracks.point_process, "Get jitter (local)", ra, rb, 0.0001, 0.02, 1.3)
-            shimmer = call([tracks.sound, tracks.point_process], "Get shimmer (local)", ra, rb,
-                           0.0001, 0.02, 1.3, 1.6)
+            shimmer = call(
+                [tracks.sound, tracks.point_process],
+                "Get shimmer (local)",
+                ra,
+                rb,
+                0.0001,
+                0.02,
+                1.3,
+                1.6,
+            )
         db_t = tracks.intensity_t[im][db_all > SILENT_DB]
         spectral = _spectral(tracks, span, voiced_t)
         # Formant and intensity frames nearest to a voiced pitch frame count as voiced.
@@ -400,12 +438,17 @@ def sentence_features(tracks: Tracks, span: tuple[float, float],
         length = b - a
         values += [
             float(f0.min()) if len(f0) else nan,
-            float(p10), float(p50), float(p90), float(p90 - p10),
+            float(p10),
+            float(p50),
+            float(p90),
+            float(p90 - p10),
             float(st.std()) if len(st) else nan,
             _slope(voiced_t, st),
             float(delta.mean()) if len(delta) else 0.0,
             float(np.mean(voiced)) if len(voiced) else 0.0,
-            hnr, float(jitter), float(shimmer),
+            hnr,
+            float(jitter),
+            float(shimmer),
             float(db.std()) if len(db) else nan,
             float(np.subtract(*np.percentile(db, [95, 5]))) if len(db) else nan,
             _slope(db_t, db),

@@ -2,8 +2,9 @@
 
 :class:`predictor.estimator.EmotionSVR` is the scikit-learn estimator used for training and
 search (it passes ``sklearn.utils.estimator_checks.parametrize_with_checks``). :class:`Model` is
-what ships and runs, numpy only (scikit-learn is not imported to predict): the same function in plain numpy arrays, saved without pickle as ``NAME.npz`` (arrays) plus
-``NAME.json`` (metadata), and loaded with ``np.load(allow_pickle=False)``.
+what ships and runs, numpy only (scikit-learn is not imported to predict): the same function in
+plain arrays, saved without pickle as ``NAME.npz`` (arrays) plus ``NAME.json`` (metadata), and
+loaded with ``np.load(allow_pickle=False)``.
 
 Inference shares one kernel computation across the five emotions: the support vectors of all five
 SVRs are stored once as their union ``V`` (rows of the standardised feature space), their dual
@@ -44,6 +45,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
 from predictor.errors import ModelFileError
 from schemas import EMOTIONS
 
@@ -51,8 +53,15 @@ FloatArray = npt.NDArray[np.float64]
 
 FORMAT = "emomorph-svr"
 FORMAT_VERSION = 1
-ARRAYS = ("scaler_mean", "scaler_scale", "support_vectors", "dual_coef", "intercept",
-          "prior_mean", "prior_var")
+ARRAYS = (
+    "scaler_mean",
+    "scaler_scale",
+    "support_vectors",
+    "dual_coef",
+    "intercept",
+    "prior_mean",
+    "prior_var",
+)
 #: Largest model file accepted, bytes (a security limit: the file is read into memory).
 MAX_MODEL_BYTES = 256 << 20
 
@@ -110,10 +119,18 @@ class Model:
         return float(self.meta.get("warmup", 0.0))
 
     @classmethod
-    def from_estimator(cls, est: Any, *, feature_set: str,
-                       feature_names: Sequence[str], prior_mean: FloatArray | None = None,
-                       prior_var: FloatArray | None = None, speaker_normalised: bool = False,
-                       warmup: float = 0.0, extra_meta: dict[str, Any] | None = None) -> Model:
+    def from_estimator(
+        cls,
+        est: Any,
+        *,
+        feature_set: str,
+        feature_names: Sequence[str],
+        prior_mean: FloatArray | None = None,
+        prior_var: FloatArray | None = None,
+        speaker_normalised: bool = False,
+        warmup: float = 0.0,
+        extra_meta: dict[str, Any] | None = None,
+    ) -> Model:
         """Export a fitted :class:`predictor.estimator.EmotionSVR` with five outputs."""
         if est.n_outputs_ != len(EMOTIONS):
             raise ValueError(f"the estimator has {est.n_outputs_} outputs, not {len(EMOTIONS)}")
@@ -125,8 +142,7 @@ class Model:
         vectors = np.zeros((len(union), n_feat))
         dual = np.zeros((len(union), len(EMOTIONS)))
         for k, s in enumerate(est.svrs_):
-            for row, idx, coef in zip(s.support_vectors_, s.support_, s.dual_coef_[0],
-                                      strict=True):
+            for row, idx, coef in zip(s.support_vectors_, s.support_, s.dual_coef_[0], strict=True):
                 vectors[pos[int(idx)]] = row
                 dual[pos[int(idx)], k] = coef
         arrays = {
@@ -160,14 +176,19 @@ class Model:
         a, n_feat = self.arrays, len(self.feature_names)
         n_sv = a["support_vectors"].shape[0] if a["support_vectors"].ndim == 2 else -1
         shapes = {
-            "scaler_mean": (n_feat,), "scaler_scale": (n_feat,),
-            "support_vectors": (n_sv, n_feat), "dual_coef": (n_sv, len(self.emotions)),
-            "intercept": (len(self.emotions),), "prior_mean": (n_feat,), "prior_var": (n_feat,),
+            "scaler_mean": (n_feat,),
+            "scaler_scale": (n_feat,),
+            "support_vectors": (n_sv, n_feat),
+            "dual_coef": (n_sv, len(self.emotions)),
+            "intercept": (len(self.emotions),),
+            "prior_mean": (n_feat,),
+            "prior_var": (n_feat,),
         }
         for key, shape in shapes.items():
             if a[key].shape != shape:
-                raise ModelFileError(name, f"array {key} has shape {a[key].shape}, expected "
-                                     f"{shape}")
+                raise ModelFileError(
+                    name, f"array {key} has shape {a[key].shape}, expected {shape}"
+                )
             if not np.isfinite(a[key]).all():
                 raise ModelFileError(name, f"array {key} holds NaN or infinite values")
         if (a["scaler_scale"] <= 0).any() or (a["prior_var"] < 0).any():
@@ -185,10 +206,10 @@ class Model:
     def predict_standardised(self, z: FloatArray) -> FloatArray:
         """Magnitudes ``(n, 5)`` in [0, 1] of already standardised rows; one kernel for all."""
         v = self.arrays["support_vectors"]
-        d2 = (np.sum(z * z, axis=1)[:, None] + np.sum(v * v, axis=1)[None, :]
-              - 2.0 * (z @ v.T))
+        d2 = np.sum(z * z, axis=1)[:, None] + np.sum(v * v, axis=1)[None, :] - 2.0 * (z @ v.T)
         kernel = np.exp(-float(self.meta["gamma"]) * np.maximum(d2, 0.0))
-        return np.clip(kernel @ self.arrays["dual_coef"] + self.arrays["intercept"], 0.0, 1.0)
+        out = kernel @ self.arrays["dual_coef"] + self.arrays["intercept"]
+        return np.asarray(np.clip(out, 0.0, 1.0), np.float64)
 
     def predict_features(self, features: FloatArray) -> FloatArray:
         """Magnitudes ``(n, 5)`` in [0, 1] of model-input rows ``(n, n_features)``."""
@@ -200,7 +221,10 @@ class Model:
         npz, js = model_paths(path)
         npz.parent.mkdir(parents=True, exist_ok=True)
         with npz.open("wb") as f:
-            np.savez(f, **{k: np.ascontiguousarray(self.arrays[k], "<f8") for k in ARRAYS})
+            arrays: dict[str, Any] = {
+                k: np.ascontiguousarray(self.arrays[k], "<f8") for k in ARRAYS
+            }
+            np.savez(f, **arrays)
         js.write_text(json.dumps(self.meta, indent=1, sort_keys=True) + "\n", encoding="utf-8")
         return npz, js
 
@@ -240,32 +264,47 @@ def load_model(path: str | Path) -> Model:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelFileError(str(js), f"not a model metadata file ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ModelFileError(str(js), f"not an {FORMAT} model (format field is "
-                             f"{meta.get('format') if isinstance(meta, dict) else None!r})")
+        raise ModelFileError(
+            str(js),
+            f"not an {FORMAT} model (format field is "
+            f"{meta.get('format') if isinstance(meta, dict) else None!r})",
+        )
     if meta.get("format_version") != FORMAT_VERSION:
-        raise ModelFileError(str(js), f"model format version {meta.get('format_version')!r}; "
-                             f"this emomorph reads version {FORMAT_VERSION}")
-    for key in ("feature_set", "feature_names", "emotions", "gamma", "arrays_sha256",
-                "speaker_normalised"):
+        raise ModelFileError(
+            str(js),
+            f"model format version {meta.get('format_version')!r}; "
+            f"this emomorph reads version {FORMAT_VERSION}",
+        )
+    for key in (
+        "feature_set",
+        "feature_names",
+        "emotions",
+        "gamma",
+        "arrays_sha256",
+        "speaker_normalised",
+    ):
         if key not in meta:
             raise ModelFileError(str(js), f"metadata lacks {key!r}")
     if not isinstance(meta["feature_names"], list) or not all(
-            isinstance(n, str) for n in meta["feature_names"]):
+        isinstance(n, str) for n in meta["feature_names"]
+    ):
         raise ModelFileError(str(js), "feature_names must be a list of strings")
     try:
         # Read the bytes first: np.load on a path leaks the handle when the zip is damaged.
         with np.load(io.BytesIO(npz.read_bytes()), allow_pickle=False) as z:
             missing = [k for k in ARRAYS if k not in z.files]
             if missing:
-                raise ModelFileError(str(npz), f"arrays missing: {', '.join(missing)}")
+                raise ModelFileError(str(npz), f"arrays missing: {', '.join(missing)}")  # noqa: TRY301
             arrays = {k: np.asarray(z[k], dtype=np.float64) for k in ARRAYS}
     except ModelFileError:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise ModelFileError(str(npz), f"corrupt or truncated model arrays ({exc})") from None
     if _sha256(arrays) != meta["arrays_sha256"]:
-        raise ModelFileError(str(npz), "arrays do not match the checksum in the metadata "
-                             "(corrupt, or from another model)")
+        raise ModelFileError(
+            str(npz),
+            "arrays do not match the checksum in the metadata (corrupt, or from another model)",
+        )
     model = Model(arrays, meta)
     model._check(str(npz))
     return model

@@ -80,59 +80,77 @@ def metrics(pred: FloatArray, truth: FloatArray) -> Metrics:
     return Metrics(tuple(r), tuple(rmse))
 
 
-def population_prior(X: FloatArray, speakers: Sequence[str]) -> tuple[FloatArray, FloatArray]:
+def population_prior(x: FloatArray, speakers: Sequence[str]) -> tuple[FloatArray, FloatArray]:
     """Mean of the speakers' means and mean of their variances (the adapter's prior)."""
     g = np.asarray(speakers)
     names = sorted(set(speakers))
-    means = np.vstack([X[g == s].mean(axis=0) for s in names])
-    variances = np.vstack([X[g == s].var(axis=0) for s in names])
+    means = np.vstack([x[g == s].mean(axis=0) for s in names])
+    variances = np.vstack([x[g == s].var(axis=0) for s in names])
     return means.mean(axis=0), variances.mean(axis=0)
 
 
-def normalise_speakers(X: FloatArray, speakers: Sequence[str], prior: tuple[FloatArray, FloatArray],
-                       warmup: float = DEFAULT_WARMUP) -> FloatArray:
-    """Z-scores of each speaker's rows against all of that speaker's rows (training form)."""
+def normalise_speakers(
+    x: FloatArray,
+    speakers: Sequence[str],
+    prior: tuple[FloatArray, FloatArray],
+    warmup: float = DEFAULT_WARMUP,
+) -> FloatArray:
+    """z-scores of each speaker's rows against all of that speaker's rows (training form)."""
     g = np.asarray(speakers)
-    Z = np.empty_like(X)
+    z = np.empty_like(x)
     for s in sorted(set(speakers)):
         rows = g == s
-        stats = RunningStats(int(rows.sum()), X[rows].mean(axis=0),
-                             X[rows].var(axis=0) * rows.sum())
+        stats = RunningStats(
+            int(rows.sum()), x[rows].mean(axis=0), x[rows].var(axis=0) * rows.sum()
+        )
         mean, var = shrunk_moments(stats, prior[0], prior[1], warmup)
-        Z[rows] = (X[rows] - mean) / np.sqrt(var)
-    return Z
+        z[rows] = (x[rows] - mean) / np.sqrt(var)
+    return z
 
 
-def online_normalise(X: FloatArray, speakers: Sequence[str], prior: tuple[FloatArray, FloatArray],
-                     warmup: float = DEFAULT_WARMUP, seed: int = SHUFFLE_SEED) -> FloatArray:
-    """Z-scores as a live adapter gives them: each speaker's files in a shuffled order."""
+def online_normalise(
+    x: FloatArray,
+    speakers: Sequence[str],
+    prior: tuple[FloatArray, FloatArray],
+    warmup: float = DEFAULT_WARMUP,
+    seed: int = SHUFFLE_SEED,
+) -> FloatArray:
+    """z-scores as a live adapter gives them: each speaker's files in a shuffled order."""
     g = np.asarray(speakers)
     rng = np.random.default_rng(seed)
-    adapter = SpeakerAdapter(tuple(str(i) for i in range(X.shape[1])), warmup=warmup)
-    Z = np.empty_like(X)
+    adapter = SpeakerAdapter(tuple(str(i) for i in range(x.shape[1])), warmup=warmup)
+    z = np.empty_like(x)
     for s in sorted(set(speakers)):
         for i in rng.permutation(np.flatnonzero(g == s)):
-            adapter.update(s, X[i:i + 1])
-            Z[i] = adapter.normalise(s, X[i:i + 1], prior[0], prior[1])[0]
-    return Z
+            adapter.update(s, x[i : i + 1])
+            z[i] = adapter.normalise(s, x[i : i + 1], prior[0], prior[1])[0]
+    return z
 
 
-def _fit(X: FloatArray, Y: FloatArray, params: dict[str, float]) -> Any:
+def _fit(x: FloatArray, y: FloatArray, params: dict[str, float]) -> Any:
     from predictor.estimator import EmotionSVR  # noqa: PLC0415
 
-    return EmotionSVR(C=params["C"], gamma=params["gamma"], epsilon=params["epsilon"]).fit(X, Y)
+    return EmotionSVR(C=params["C"], gamma=params["gamma"], epsilon=params["epsilon"]).fit(x, y)
 
 
 def _grid(grid: dict[str, tuple[float, ...]]) -> list[dict[str, float]]:
     keys = sorted(grid)
-    return [dict(zip(keys, values, strict=True))
-            for values in itertools.product(*(grid[k] for k in keys))]
+    return [
+        dict(zip(keys, values, strict=True))
+        for values in itertools.product(*(grid[k] for k in keys))
+    ]
 
 
-def grid_search(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *,
-                grid: dict[str, tuple[float, ...]] = DEFAULT_GRID, n_splits: int = 5,
-                progress: Progress | None = None) -> tuple[dict[str, float], list[dict[str, Any]]]:
-    """Best hyperparameters by ``GroupKFold`` by speaker (X already normalised as wanted).
+def grid_search(
+    x: FloatArray,
+    y: FloatArray,
+    speakers: Sequence[str],
+    *,
+    grid: dict[str, tuple[float, ...]] = DEFAULT_GRID,
+    n_splits: int = 5,
+    progress: Progress | None = None,
+) -> tuple[dict[str, float], list[dict[str, Any]]]:
+    """Best hyperparameters by ``GroupKFold`` by speaker (x already normalised as wanted).
 
     Returns:
         The best parameters and every candidate's scores.
@@ -140,18 +158,18 @@ def grid_search(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *,
     from sklearn.model_selection import GroupKFold  # noqa: PLC0415
 
     groups = np.asarray(speakers)
-    folds = list(GroupKFold(n_splits=min(n_splits, len(set(speakers)))).split(X, Y, groups))
+    folds = list(GroupKFold(n_splits=min(n_splits, len(set(speakers)))).split(x, y, groups))
     candidates = _grid(grid)
     results: list[dict[str, Any]] = []
     done, total = 0, len(candidates) * len(folds)
     for params in candidates:
-        pred = np.zeros_like(Y)
+        pred = np.zeros_like(y)
         for train, test in folds:
-            pred[test] = _fit(X[train], Y[train], params).predict(X[test])
+            pred[test] = _fit(x[train], y[train], params).predict(x[test])
             done += 1
             if progress is not None:
                 progress(done, total)
-        m = metrics(pred, Y)
+        m = metrics(pred, y)
         results.append({"params": params, "mean_r": m.mean_r, "mean_rmse": m.mean_rmse})
     best = max(results, key=lambda r: (round(r["mean_r"], 4), -r["mean_rmse"]))
     return dict(best["params"]), results
@@ -173,79 +191,114 @@ class CVResult:
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON."""
-        return {"model": self.model.to_json(), "baseline": self.baseline.to_json(),
-                "fold_params": list(self.params)}
+        return {
+            "model": self.model.to_json(),
+            "baseline": self.baseline.to_json(),
+            "fold_params": list(self.params),
+        }
 
 
-def nested_cv(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *, adapt: bool,
-              grid: dict[str, tuple[float, ...]] = DEFAULT_GRID, outer_splits: int = 5,
-              inner_splits: int = 4, warmup: float = DEFAULT_WARMUP,
-              progress: Progress | None = None) -> CVResult:
+def nested_cv(
+    x: FloatArray,
+    y: FloatArray,
+    speakers: Sequence[str],
+    *,
+    adapt: bool,
+    grid: dict[str, tuple[float, ...]] = DEFAULT_GRID,
+    outer_splits: int = 5,
+    inner_splits: int = 4,
+    warmup: float = DEFAULT_WARMUP,
+    progress: Progress | None = None,
+) -> CVResult:
     """Accuracy on speakers never used in training or tuning (see the module docstring)."""
     from sklearn.model_selection import GroupKFold  # noqa: PLC0415
 
     groups = np.asarray(speakers)
-    outer = list(GroupKFold(n_splits=outer_splits).split(X, Y, groups))
-    pred = np.zeros_like(Y)
-    base = np.zeros_like(Y)
+    outer = list(GroupKFold(n_splits=outer_splits).split(x, y, groups))
+    pred = np.zeros_like(y)
+    base = np.zeros_like(y)
     chosen = []
     for i, (train, test) in enumerate(outer):
         tr_speakers = [speakers[j] for j in train]
         te_speakers = [speakers[j] for j in test]
         if adapt:
-            prior = population_prior(X[train], tr_speakers)
-            x_train = normalise_speakers(X[train], tr_speakers, prior, warmup)
-            x_test = online_normalise(X[test], te_speakers, prior, warmup)
+            prior = population_prior(x[train], tr_speakers)
+            x_train = normalise_speakers(x[train], tr_speakers, prior, warmup)
+            x_test = online_normalise(x[test], te_speakers, prior, warmup)
         else:
-            x_train, x_test = X[train], X[test]
+            x_train, x_test = x[train], x[test]
 
         def inner_progress(done: int, total: int, fold: int = i) -> None:
             if progress is not None:
                 progress(fold * total + done, outer_splits * total)
 
-        params, _ = grid_search(x_train, Y[train], tr_speakers, grid=grid,
-                                n_splits=inner_splits, progress=inner_progress)
+        params, _ = grid_search(
+            x_train,
+            y[train],
+            tr_speakers,
+            grid=grid,
+            n_splits=inner_splits,
+            progress=inner_progress,
+        )
         chosen.append(params)
-        pred[test] = _fit(x_train, Y[train], params).predict(x_test)
-        base[test] = Y[train].mean(axis=0)
-    return CVResult(metrics(pred, Y), metrics(base, Y), tuple(chosen))
+        pred[test] = _fit(x_train, y[train], params).predict(x_test)
+        base[test] = y[train].mean(axis=0)
+    return CVResult(metrics(pred, y), metrics(base, y), tuple(chosen))
 
 
-def evaluate_model(model: Model, X: FloatArray, Y: FloatArray, speakers: Sequence[str], *,
-                   adapt: bool) -> Metrics:
+def evaluate_model(
+    model: Model, x: FloatArray, y: FloatArray, speakers: Sequence[str], *, adapt: bool
+) -> Metrics:
     """Metrics of a trained model on rows of its feature order (adaptation online per speaker)."""
     if model.speaker_normalised:
         prior = (model.arrays["prior_mean"], model.arrays["prior_var"])
         if adapt:
-            Z = online_normalise(X, speakers, prior, model.warmup)
+            z = online_normalise(x, speakers, prior, model.warmup)
         else:
-            Z = (X - prior[0]) / np.sqrt(np.maximum(prior[1], 1e-12))
-        return metrics(model.predict_features(Z), Y)
-    return metrics(model.predict_features(X), Y)
+            z = (x - prior[0]) / np.sqrt(np.maximum(prior[1], 1e-12))
+        return metrics(model.predict_features(z), y)
+    return metrics(model.predict_features(x), y)
 
 
-def train_model(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *, feature_set: str,
-                feature_names: Sequence[str], adapt: bool, params: dict[str, float],
-                warmup: float = DEFAULT_WARMUP, extra_meta: dict[str, Any] | None = None) -> Model:
+def train_model(
+    x: FloatArray,
+    y: FloatArray,
+    speakers: Sequence[str],
+    *,
+    feature_set: str,
+    feature_names: Sequence[str],
+    adapt: bool,
+    params: dict[str, float],
+    warmup: float = DEFAULT_WARMUP,
+    extra_meta: dict[str, Any] | None = None,
+) -> Model:
     """Fit on all rows and export a :class:`Model`."""
     if adapt:
-        prior = population_prior(X, speakers)
-        est = _fit(normalise_speakers(X, speakers, prior, warmup), Y, params)
-        return Model.from_estimator(est, feature_set=feature_set, feature_names=feature_names,
-                                    prior_mean=prior[0], prior_var=prior[1],
-                                    speaker_normalised=True, warmup=warmup, extra_meta=extra_meta)
-    est = _fit(X, Y, params)
-    return Model.from_estimator(est, feature_set=feature_set, feature_names=feature_names,
-                                extra_meta=extra_meta)
+        prior = population_prior(x, speakers)
+        est = _fit(normalise_speakers(x, speakers, prior, warmup), y, params)
+        return Model.from_estimator(
+            est,
+            feature_set=feature_set,
+            feature_names=feature_names,
+            prior_mean=prior[0],
+            prior_var=prior[1],
+            speaker_normalised=True,
+            warmup=warmup,
+            extra_meta=extra_meta,
+        )
+    est = _fit(x, y, params)
+    return Model.from_estimator(
+        est, feature_set=feature_set, feature_names=feature_names, extra_meta=extra_meta
+    )
 
 
 RAVDESS_NOTICE = {
     "license": "CC BY-NC-SA 4.0 (https://creativecommons.org/licenses/by-nc-sa/4.0/): this model "
-               "is trained on RAVDESS and carries its license; non-commercial use, share alike, "
-               "with attribution. The emomorph code is GPL-3.0-or-later.",
+    "is trained on RAVDESS and carries its license; non-commercial use, share alike, "
+    "with attribution. The emomorph code is GPL-3.0-or-later.",
     "attribution": "Livingstone S. R., Russo F. A. (2018). The Ryerson Audio-Visual Database of "
-                   "Emotional Speech and Song (RAVDESS). PLoS ONE 13(5): e0196391. "
-                   "doi:10.1371/journal.pone.0196391. Data: doi:10.5281/zenodo.1188976.",
+    "Emotional Speech and Song (RAVDESS). PLoS ONE 13(5): e0196391. "
+    "doi:10.1371/journal.pone.0196391. Data: doi:10.5281/zenodo.1188976.",
 }
 
 
@@ -257,11 +310,20 @@ def grid_by_name(name: str) -> dict[str, tuple[float, ...]]:
     return grids[name]
 
 
-def train_from_features(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *,
-                        feature_set: str, feature_names: Sequence[str], adapt: bool,
-                        grid: dict[str, tuple[float, ...]] = DEFAULT_GRID, nested: bool = False,
-                        warmup: float = DEFAULT_WARMUP, progress: Progress | None = None,
-                        extra_meta: dict[str, Any] | None = None) -> Model:
+def train_from_features(
+    x: FloatArray,
+    y: FloatArray,
+    speakers: Sequence[str],
+    *,
+    feature_set: str,
+    feature_names: Sequence[str],
+    adapt: bool,
+    grid: dict[str, tuple[float, ...]] = DEFAULT_GRID,
+    nested: bool = False,
+    warmup: float = DEFAULT_WARMUP,
+    progress: Progress | None = None,
+    extra_meta: dict[str, Any] | None = None,
+) -> Model:
     """Search hyperparameters with ``GroupKFold`` by speaker, then fit on every row.
 
     With ``nested`` the metrics of a nested cross-validation (tuned model on unseen speakers) go
@@ -276,35 +338,67 @@ def train_from_features(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *
         def report(done: int, n: int) -> None:
             if progress is not None:
                 progress(offset + round(done * size / max(n, 1)), total)
+
         return report
 
     cv_metrics: dict[str, Any] = {}
     if nested:
-        result = nested_cv(X, Y, speakers, adapt=adapt, grid=grid, warmup=warmup,
-                           progress=stage(0, steps_nested))
-        cv_metrics = {"protocol": "nested GroupKFold by speaker: outer 5, inner 4; online "
-                      "adaptation of test speakers" if adapt else
-                      "nested GroupKFold by speaker: outer 5, inner 4", **result.to_json()}
+        result = nested_cv(
+            x, y, speakers, adapt=adapt, grid=grid, warmup=warmup, progress=stage(0, steps_nested)
+        )
+        cv_metrics = {
+            "protocol": "nested GroupKFold by speaker: outer 5, inner 4; online "
+            "adaptation of test speakers"
+            if adapt
+            else "nested GroupKFold by speaker: outer 5, inner 4",
+            **result.to_json(),
+        }
     if adapt:
-        prior = population_prior(X, speakers)
-        x_search = normalise_speakers(X, speakers, prior, warmup)
+        prior = population_prior(x, speakers)
+        x_search = normalise_speakers(x, speakers, prior, warmup)
     else:
-        x_search = X
-    params, results = grid_search(x_search, Y, speakers, grid=grid,
-                                  progress=stage(steps_nested, steps_search))
+        x_search = x
+    params, results = grid_search(
+        x_search, y, speakers, grid=grid, progress=stage(steps_nested, steps_search)
+    )
     best = max(results, key=lambda r: (round(r["mean_r"], 4), -r["mean_rmse"]))
-    cv_metrics["grid_search"] = {"protocol": "GroupKFold by speaker, 5 folds",
-                                 "best_mean_r": round(best["mean_r"], 4),
-                                 "best_mean_rmse": round(best["mean_rmse"], 4)}
+    cv_metrics["grid_search"] = {
+        "protocol": "GroupKFold by speaker, 5 folds",
+        "best_mean_r": round(best["mean_r"], 4),
+        "best_mean_rmse": round(best["mean_rmse"], 4),
+    }
     meta = {"cv_metrics": cv_metrics, **(extra_meta or {})}
-    return train_model(X, Y, speakers, feature_set=feature_set, feature_names=feature_names,
-                       adapt=adapt, params=params, warmup=warmup, extra_meta=meta)
+    return train_model(
+        x,
+        y,
+        speakers,
+        feature_set=feature_set,
+        feature_names=feature_names,
+        adapt=adapt,
+        params=params,
+        warmup=warmup,
+        extra_meta=meta,
+    )
 
 
-def grouped_cv_fixed(X: FloatArray, Y: FloatArray, speakers: Sequence[str], *, adapt: bool,
-                     params: dict[str, float], warmup: float = DEFAULT_WARMUP,
-                     n_splits: int = 5) -> CVResult:
+def grouped_cv_fixed(
+    x: FloatArray,
+    y: FloatArray,
+    speakers: Sequence[str],
+    *,
+    adapt: bool,
+    params: dict[str, float],
+    warmup: float = DEFAULT_WARMUP,
+    n_splits: int = 5,
+) -> CVResult:
     """``GroupKFold`` by speaker with fixed hyperparameters (a model's recipe, re-fitted per
     fold); test speakers adapted online when ``adapt``."""
-    return nested_cv(X, Y, speakers, adapt=adapt, grid={k: (v,) for k, v in params.items()},
-                     outer_splits=n_splits, warmup=warmup)
+    return nested_cv(
+        x,
+        y,
+        speakers,
+        adapt=adapt,
+        grid={k: (v,) for k, v in params.items()},
+        outer_splits=n_splits,
+        warmup=warmup,
+    )

@@ -35,10 +35,9 @@ class ProgressBar:
                 return
             self._last_tenth = tenth
         self._last_draw = now
-        filled = int(round(frac * self.width))
+        filled = round(frac * self.width)
         bar = "#" * filled + "." * (self.width - filled)
-        line = (f"{self.label} [{bar}] {frac:4.0%} {done}/{total} "
-                f"{now - self.start:.1f} s")
+        line = f"{self.label} [{bar}] {frac:4.0%} {done}/{total} {now - self.start:.1f} s"
         end = "\n" if done >= total or not self._tty else ""
         self.stream.write(("\r" if self._tty else "") + line + end)
         self.stream.flush()

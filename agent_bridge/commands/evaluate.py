@@ -12,18 +12,33 @@ HELP = "per-emotion Pearson r and RMSE with speaker-grouped folds, beside a mean
 ORDER = 41
 
 
+def _say(text: str, err: bool = False) -> None:
+    """One line to stdout (or stderr), flushed so piped JSON lines arrive as they are made."""
+    stream = sys.stderr if err else sys.stdout
+    stream.write(text + "\n")
+    stream.flush()
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``emomorph evaluate``."""
     parser.add_argument("manifest", metavar="MANIFEST.csv")
-    parser.add_argument("--model", metavar="MODEL",
-                        help="model whose recipe (features, hyperparameters, adaptation) is "
-                        "cross-validated (default: the shipped model)")
-    parser.add_argument("--mode", default="nested", choices=("nested", "fixed", "as-is"),
-                        help="nested: re-tune in every fold (unseen speakers, the benchmark); "
-                        "fixed: the model's hyperparameters re-fitted per fold; as-is: apply the "
-                        "model unchanged (for a corpus it was not trained on)")
-    parser.add_argument("--no-adapt", action="store_true",
-                        help="evaluate without speaker adaptation")
+    parser.add_argument(
+        "--model",
+        metavar="MODEL",
+        help="model whose recipe (features, hyperparameters, adaptation) is "
+        "cross-validated (default: the shipped model)",
+    )
+    parser.add_argument(
+        "--mode",
+        default="nested",
+        choices=("nested", "fixed", "as-is"),
+        help="nested: re-tune in every fold (unseen speakers, the benchmark); "
+        "fixed: the model's hyperparameters re-fitted per fold; as-is: apply the "
+        "model unchanged (for a corpus it was not trained on)",
+    )
+    parser.add_argument(
+        "--no-adapt", action="store_true", help="evaluate without speaker adaptation"
+    )
     parser.add_argument("--json", metavar="OUT.json", help="also write the metrics as JSON")
     parser.add_argument("--cache", default=".cache", metavar="DIR")
     parser.add_argument("--workers", type=int, default=2)
@@ -49,6 +64,8 @@ def format_table(rows: dict[str, dict[str, object]]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Cross-validate and print the table."""
+    import numpy as np  # noqa: PLC0415
+
     from agent_bridge.commands._progress import ProgressBar  # noqa: PLC0415
     from predictor import PredictorError, load_model  # noqa: PLC0415
     from predictor.api import load_default_model  # noqa: PLC0415
@@ -64,37 +81,61 @@ def run(args: argparse.Namespace) -> int:
     try:
         model = load_model(args.model) if args.model else load_default_model()
         manifest = read_manifest(args.manifest)
-        X = corpus_features(manifest, model.feature_set, cache_dir=Path(args.cache),
-                            workers=args.workers, progress=ProgressBar("features"))
+        x = corpus_features(
+            manifest,
+            model.feature_set,
+            cache_dir=Path(args.cache),
+            workers=args.workers,
+            progress=ProgressBar("features"),
+        )
     except PredictorError as exc:
-        print(f"emomorph evaluate: {exc}", file=sys.stderr)
+        _say(f"emomorph evaluate: {exc}", err=True)
         return 2
-    keep = ~(X != X).any(axis=1)
-    X, Y = X[keep], manifest.targets[keep]
+    keep: list[bool] = np.isfinite(x).all(axis=1).tolist()
+    x, y = x[np.asarray(keep)], manifest.targets[np.asarray(keep)]
     speakers = [s for s, k in zip(manifest.speakers, keep, strict=True) if k]
     adapt = model.speaker_normalised and not args.no_adapt
     hp = model.meta["hyperparameters"]
-    params = {"C": float(hp["C"]), "gamma": float(model.meta["gamma"]),
-              "epsilon": float(hp["epsilon"])}
+    params = {
+        "C": float(hp["C"]),
+        "gamma": float(model.meta["gamma"]),
+        "epsilon": float(hp["epsilon"]),
+    }
     if args.mode == "as-is":
         # The baseline knows the evaluated corpus's own mean: a generous baseline.
-        baseline = metrics(Y * 0 + Y.mean(axis=0), Y)
-        result = {"model": evaluate_model(model, X, Y, speakers, adapt=adapt).to_json(),
-                  "baseline": baseline.to_json()}
+        baseline = metrics(y * 0 + y.mean(axis=0), y)
+        result = {
+            "model": evaluate_model(model, x, y, speakers, adapt=adapt).to_json(),
+            "baseline": baseline.to_json(),
+        }
     else:
         if args.mode == "nested":
-            cv = nested_cv(X, Y, speakers, adapt=adapt, grid=DEFAULT_GRID,
-                           warmup=model.warmup, progress=ProgressBar("cross-validation"))
+            cv = nested_cv(
+                x,
+                y,
+                speakers,
+                adapt=adapt,
+                grid=DEFAULT_GRID,
+                warmup=model.warmup,
+                progress=ProgressBar("cross-validation"),
+            )
         else:
-            cv = grouped_cv_fixed(X, Y, speakers, adapt=adapt,
-                                  params=params, warmup=model.warmup)
+            cv = grouped_cv_fixed(x, y, speakers, adapt=adapt, params=params, warmup=model.warmup)
         result = cv.to_json()
-    report = {"model": model.id, "manifest": str(args.manifest), "mode": args.mode,
-              "adaptation": adapt, "files": int(keep.sum()), "speakers": len(set(speakers)),
-              "metrics": result}
-    print(f"{model.id} on {report['files']} files of {report['speakers']} speakers, "
-          f"mode {args.mode}, adaptation {'on' if adapt else 'off'}")
-    print(format_table({"model": result["model"], "mean baseline": result["baseline"]}))
+    report = {
+        "model": model.id,
+        "manifest": str(args.manifest),
+        "mode": args.mode,
+        "adaptation": adapt,
+        "files": sum(keep),
+        "speakers": len(set(speakers)),
+        "metrics": result,
+    }
+    _say(
+        f"{model.id} on {report['files']} files of {report['speakers']} speakers, "
+        f"mode {args.mode}, adaptation {'on' if adapt else 'off'}"
+    )
+    _say(format_table({"model": result["model"], "mean baseline": result["baseline"]}))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
     return 0

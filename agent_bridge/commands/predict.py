@@ -13,15 +13,30 @@ HELP = "per-sentence and per-file emotion magnitudes of audio files"
 ORDER = 30
 
 
+def _say(text: str, err: bool = False) -> None:
+    """One line to stdout (or stderr), flushed so piped JSON lines arrive as they are made."""
+    stream = sys.stderr if err else sys.stdout
+    stream.write(text + "\n")
+    stream.flush()
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``emomorph predict``."""
     parser.add_argument("files", nargs="+", metavar="FILE", help="audio files (WAV, FLAC, ...)")
-    parser.add_argument("--json", action="store_true",
-                        help="one JSON object per line per file, in input order")
-    parser.add_argument("--speaker", default="speaker", metavar="NAME",
-                        help="speaker of the files, for --adapt (default: one speaker)")
-    parser.add_argument("--adapt", action="store_true",
-                        help="adapt to the speaker: statistics accumulate over the files in order")
+    parser.add_argument(
+        "--json", action="store_true", help="one JSON object per line per file, in input order"
+    )
+    parser.add_argument(
+        "--speaker",
+        default="speaker",
+        metavar="NAME",
+        help="speaker of the files, for --adapt (default: one speaker)",
+    )
+    parser.add_argument(
+        "--adapt",
+        action="store_true",
+        help="adapt to the speaker: statistics accumulate over the files in order",
+    )
     parser.add_argument("--model", metavar="PATH", help="model file (default: the shipped one)")
 
 
@@ -29,15 +44,32 @@ def file_result(path: str, analysis: Any) -> dict[str, Any]:
     """The JSON line of one file: sentences and the duration-weighted mean magnitudes."""
     from schemas import EMOTIONS  # noqa: PLC0415
 
-    sentences = [{"start": round(s.start, 3), "end": round(s.end, 3),
-                  "magnitudes": s.magnitudes.to_json()} for s in analysis.sentences]
+    sentences = [
+        {"start": round(s.start, 3), "end": round(s.end, 3), "magnitudes": s.magnitudes.to_json()}
+        for s in analysis.sentences
+    ]
     weights = [s.end - s.start for s in analysis.sentences]
     total = sum(weights)
-    overall = {e: round(sum(w * getattr(s.magnitudes, e)
-                            for w, s in zip(weights, analysis.sentences, strict=True)) / total, 4)
-               if total > 0 else 0.0 for e in EMOTIONS}
-    return {"file": path, "duration": round(analysis.duration, 3),
-            "no_speech": analysis.no_speech, "sentences": sentences, "magnitudes": overall}
+    overall = {
+        e: round(
+            sum(
+                w * getattr(s.magnitudes, e)
+                for w, s in zip(weights, analysis.sentences, strict=True)
+            )
+            / total,
+            4,
+        )
+        if total > 0
+        else 0.0
+        for e in EMOTIONS
+    }
+    return {
+        "file": path,
+        "duration": round(analysis.duration, 3),
+        "no_speech": analysis.no_speech,
+        "sentences": sentences,
+        "magnitudes": overall,
+    }
 
 
 def _table_rows(result: dict[str, Any]) -> list[str]:
@@ -48,10 +80,13 @@ def _table_rows(result: dict[str, Any]) -> list[str]:
         cells = "".join(f"{mags[e]:>10.2f}" for e in EMOTIONS)
         return f"  {label:<16}{cells}   {top if mags[top] > 0 else '-'}"
 
-    lines = [f"{result['file']}  ({result['duration']:.2f} s"
-             + (", no speech)" if result["no_speech"] else ")")]
-    for s in result["sentences"]:
-        lines.append(row(f"{s['start']:.2f}-{s['end']:.2f} s", s["magnitudes"]))
+    lines = [
+        f"{result['file']}  ({result['duration']:.2f} s"
+        + (", no speech)" if result["no_speech"] else ")")
+    ]
+    lines += [
+        row(f"{s['start']:.2f}-{s['end']:.2f} s", s["magnitudes"]) for s in result["sentences"]
+    ]
     lines.append(row("file", result["magnitudes"]))
     return lines
 
@@ -65,36 +100,42 @@ def run(args: argparse.Namespace) -> int:
     try:
         model = load_model(args.model) if args.model else load_default_model()
     except PredictorError as exc:
-        print(f"emomorph predict: {exc}", file=sys.stderr)
+        _say(f"emomorph predict: {exc}", err=True)
         return 2
     adapter = new_adapter(model) if args.adapt else None
     status = 0
     if not args.json:
-        print(f"model {model.id}" + (f", adapting to {args.speaker!r}" if adapter else ""))
-        print(f"  {'sentence':<16}" + "".join(f"{e:>10}" for e in EMOTIONS) + "   top")
+        _say(f"model {model.id}" + (f", adapting to {args.speaker!r}" if adapter else ""))
+        _say(f"  {'sentence':<16}" + "".join(f"{e:>10}" for e in EMOTIONS) + "   top")
     for index, path in enumerate(args.files):
         try:
             data = Path(path).read_bytes()
             extraction = extract_audio(data, name=path)
-            analysis = predict(extraction, agent=args.speaker, utterance=f"file-{index}",
-                               model=model, adapter=adapter)
+            analysis = predict(
+                extraction,
+                agent=args.speaker,
+                utterance=f"file-{index}",
+                model=model,
+                adapter=adapter,
+            )
         except OSError as exc:
             status = 1
-            err: dict[str, Any] = {"file": path, "error": {"code": "bad_audio",
-                                                           "message": f"{path}: {exc.strerror}"}}
+            err: dict[str, Any] = {
+                "file": path,
+                "error": {"code": "bad_audio", "message": f"{path}: {exc.strerror}"},
+            }
         except PredictorError as exc:
             status = 1
             err = {"file": path, "error": {"code": exc.code, "message": str(exc)}}
         else:
             result = file_result(path, analysis)
             if args.json:
-                print(json.dumps(result), flush=True)
+                _say(json.dumps(result))
             else:
-                print("\n".join(_table_rows(result)), flush=True)
+                _say("\n".join(_table_rows(result)))
             continue
         if args.json:
-            print(json.dumps(err), flush=True)
+            _say(json.dumps(err))
         else:
-            print(f"{path}: error ({err['error']['code']}): {err['error']['message']}",
-                  file=sys.stderr)
+            _say(f"{path}: error ({err['error']['code']}): {err['error']['message']}", err=True)
     return status

@@ -11,26 +11,53 @@ HELP = "train an emotion model on a manifest, hyperparameters by speaker-grouped
 ORDER = 40
 
 
+def _say(text: str, err: bool = False) -> None:
+    """One line to stdout (or stderr), flushed so piped JSON lines arrive as they are made."""
+    stream = sys.stderr if err else sys.stdout
+    stream.write(text + "\n")
+    stream.flush()
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``emomorph train``."""
-    parser.add_argument("manifest", metavar="MANIFEST.csv",
-                        help="CSV: path, speaker, and happy..surprised or emotion + intensity")
-    parser.add_argument("--out", required=True, metavar="MODEL",
-                        help="model path stem; writes MODEL.npz and MODEL.json")
+    parser.add_argument(
+        "manifest",
+        metavar="MANIFEST.csv",
+        help="CSV: path, speaker, and happy..surprised or emotion + intensity",
+    )
+    parser.add_argument(
+        "--out",
+        required=True,
+        metavar="MODEL",
+        help="model path stem; writes MODEL.npz and MODEL.json",
+    )
     parser.add_argument("--feature-set", default="extended", choices=("extended", "paper33"))
-    parser.add_argument("--no-adapt", action="store_true",
-                        help="train on raw features (no per-speaker normalisation)")
-    parser.add_argument("--grid", default="full", choices=("full", "quick"),
-                        help="hyperparameter grid (quick: one candidate, for trials)")
-    parser.add_argument("--nested", action="store_true",
-                        help="also run a nested CV and store its unseen-speaker metrics")
-    parser.add_argument("--cache", default=".cache", metavar="DIR",
-                        help="feature cache folder (default .cache)")
+    parser.add_argument(
+        "--no-adapt",
+        action="store_true",
+        help="train on raw features (no per-speaker normalisation)",
+    )
+    parser.add_argument(
+        "--grid",
+        default="full",
+        choices=("full", "quick"),
+        help="hyperparameter grid (quick: one candidate, for trials)",
+    )
+    parser.add_argument(
+        "--nested",
+        action="store_true",
+        help="also run a nested CV and store its unseen-speaker metrics",
+    )
+    parser.add_argument(
+        "--cache", default=".cache", metavar="DIR", help="feature cache folder (default .cache)"
+    )
     parser.add_argument("--workers", type=int, default=2, help="feature extraction processes")
 
 
 def run(args: argparse.Namespace) -> int:
     """Extract (cached), search, fit, save."""
+    import numpy as np  # noqa: PLC0415
+
     from agent_bridge.commands._progress import ProgressBar  # noqa: PLC0415
     from predictor import PredictorError  # noqa: PLC0415
     from predictor.corpus import corpus_features, read_manifest  # noqa: PLC0415
@@ -39,28 +66,50 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         manifest = read_manifest(args.manifest)
-        X = corpus_features(manifest, args.feature_set, cache_dir=Path(args.cache),
-                            workers=args.workers, progress=ProgressBar("features"))
+        x = corpus_features(
+            manifest,
+            args.feature_set,
+            cache_dir=Path(args.cache),
+            workers=args.workers,
+            progress=ProgressBar("features"),
+        )
     except PredictorError as exc:
-        print(f"emomorph train: {exc}", file=sys.stderr)
+        _say(f"emomorph train: {exc}", err=True)
         return 2
-    keep = ~(X != X).any(axis=1)  # files without speech have NaN rows; they cannot be trained on
-    if not keep.all():
-        print(f"emomorph train: {int((~keep).sum())} files without speech left out",
-              file=sys.stderr)
+    keep = [
+        not row for row in np.isnan(x).any(axis=1)
+    ]  # files without speech have NaN rows; they cannot be trained on
+    if not all(keep):
+        _say(f"emomorph train: {keep.count(False)} files without speech left out", err=True)
     speakers = [s for s, k in zip(manifest.speakers, keep, strict=True) if k]
     model = train_from_features(
-        X[keep], manifest.targets[keep], speakers, feature_set=args.feature_set,
-        feature_names=FEATURE_SETS[args.feature_set], adapt=not args.no_adapt,
-        grid=grid_by_name(args.grid), nested=args.nested, progress=ProgressBar("training"),
-        extra_meta={"training": {"manifest": Path(args.manifest).name,
-                                 "files": int(keep.sum()), "speakers": len(set(speakers))}})
+        x[np.asarray(keep)],
+        manifest.targets[np.asarray(keep)],
+        speakers,
+        feature_set=args.feature_set,
+        feature_names=FEATURE_SETS[args.feature_set],
+        adapt=not args.no_adapt,
+        grid=grid_by_name(args.grid),
+        nested=args.nested,
+        progress=ProgressBar("training"),
+        extra_meta={
+            "training": {
+                "manifest": Path(args.manifest).name,
+                "files": sum(keep),
+                "speakers": len(set(speakers)),
+            }
+        },
+    )
     npz, js = model.save(args.out)
     cv = model.meta["cv_metrics"]
-    print(f"model {model.id}: {npz} + {js.name}; hyperparameters "
-          f"{model.meta['hyperparameters']}; grid-search mean r "
-          f"{cv['grid_search']['best_mean_r']:.3f}, RMSE {cv['grid_search']['best_mean_rmse']:.3f}")
+    _say(
+        f"model {model.id}: {npz} + {js.name}; hyperparameters "
+        f"{model.meta['hyperparameters']}; grid-search mean r "
+        f"{cv['grid_search']['best_mean_r']:.3f}, RMSE {cv['grid_search']['best_mean_rmse']:.3f}"
+    )
     if "model" in cv:
-        print(f"nested CV on unseen speakers: mean r {cv['model']['mean_r']:.3f}, "
-              f"RMSE {cv['model']['mean_rmse']:.3f}")
+        _say(
+            f"nested CV on unseen speakers: mean r {cv['model']['mean_r']:.3f}, "
+            f"RMSE {cv['model']['mean_rmse']:.3f}"
+        )
     return 0

@@ -39,7 +39,8 @@ def test_speakers_are_independent() -> None:
     """Updating one speaker leaves another untouched."""
     ad = SpeakerAdapter(NAMES)
     ad.update("x", np.ones((4, 3)))
-    assert ad.stats("y").count == 0 and ad.stats("x").count == 4
+    assert ad.stats("y").count == 0
+    assert ad.stats("x").count == 4
 
 
 def test_json_round_trip_and_bad_state() -> None:
@@ -48,7 +49,8 @@ def test_json_round_trip_and_bad_state() -> None:
     ad.update("x", np.random.default_rng(2).normal(size=(9, 3)))
     back = SpeakerAdapter.from_json(json.loads(json.dumps(ad.to_json())))
     np.testing.assert_allclose(back.stats("x").mean, ad.stats("x").mean)
-    assert back.warmup == 4 and back.stats("x").count == 9
+    assert back.warmup == 4
+    assert back.stats("x").count == 9
     state = ad.to_json()
     state["speakers"]["x"]["mean"] = [1.0]
     with pytest.raises(ValueError, match="inconsistent"):

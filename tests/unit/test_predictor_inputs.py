@@ -29,8 +29,12 @@ def _check_result(data: bytes, name: str) -> None:
     try:
         ex = extract_audio(data, name=name)
     except PredictorError as exc:
-        assert exc.code in ERROR_CODES
-        assert name in str(exc)
+        error = exc
+    else:
+        error = None
+    if error is not None:
+        assert error.code in ERROR_CODES
+        assert name in str(error)
         return
     assert np.isfinite(ex.features).all()
     analysis = predict(ex, agent="a", utterance="u")
@@ -40,7 +44,7 @@ def _check_result(data: bytes, name: str) -> None:
 
 def test_not_audio_is_a_named_bad_audio_error() -> None:
     """Text bytes give BadAudioError with the bad_audio code and the input's name."""
-    with pytest.raises(BadAudioError, match="greeting.wav") as info:
+    with pytest.raises(BadAudioError, match=r"greeting\.wav") as info:
         extract_audio(b"hello, this is not a sound file at all" * 10, name="greeting.wav")
     assert info.value.code == "bad_audio"
 
@@ -48,7 +52,7 @@ def test_not_audio_is_a_named_bad_audio_error() -> None:
 def test_truncated_header_is_a_bad_audio_error() -> None:
     """A WAV cut inside its fmt chunk is rejected by the header check."""
     data = wav_bytes(SPEECH)[:30]
-    with pytest.raises(BadAudioError, match="cut.wav: WAV fmt chunk is truncated"):
+    with pytest.raises(BadAudioError, match=r"cut\.wav: WAV fmt chunk is truncated"):
         extract_audio(data, name="cut.wav")
 
 
@@ -72,10 +76,13 @@ def test_non_finite_samples_are_rejected(bad: float) -> None:
 def test_all_silence_is_no_speech_with_zero_magnitudes() -> None:
     """Digital silence gives no_speech, no sentences and a neutral analysis."""
     ex = extract_audio(wav_bytes(np.zeros(16_000)), name="silence.wav")
-    assert ex.no_speech and ex.spans == () and ex.features.shape[0] == 0
+    assert ex.no_speech
+    assert ex.spans == ()
+    assert ex.features.shape[0] == 0
     assert len(ex.envelope_db) == 100
     analysis = predict(ex, agent="a", utterance="u")
-    assert analysis.no_speech and analysis.sentences == ()
+    assert analysis.no_speech
+    assert analysis.sentences == ()
 
 
 def test_quiet_noise_is_no_speech() -> None:
@@ -123,11 +130,13 @@ def test_clipped_noise_never_gives_nan() -> None:
     assert ex.no_speech or np.isfinite(ex.features).all()
 
 
-@pytest.mark.parametrize(("bits", "float_samples", "tol"),
-                         [(8, False, 2e-2), (16, False, 1e-4), (24, False, 1e-6),
-                          (32, False, 1e-8), (32, True, 1e-7)])
-def test_wav_sample_formats_decode_to_the_same_signal(bits: int, float_samples: bool,
-                                                      tol: float) -> None:
+@pytest.mark.parametrize(
+    ("bits", "float_samples", "tol"),
+    [(8, False, 2e-2), (16, False, 1e-4), (24, False, 1e-6), (32, False, 1e-8), (32, True, 1e-7)],
+)
+def test_wav_sample_formats_decode_to_the_same_signal(
+    bits: int, float_samples: bool, tol: float
+) -> None:
     """8/16/24/32-bit PCM and 32-bit float WAV decode to the signal within quantisation."""
     audio = decode_audio(wav_bytes(SPEECH, bits=bits, float_samples=float_samples))
     assert audio.sample_rate == 16_000
@@ -146,7 +155,8 @@ def test_44k_input_is_resampled_to_16k() -> None:
     """44.1 kHz input comes out at the analysis rate with the same duration."""
     x = with_silence(vowel(1.0, rate=44_100), rate=44_100)
     audio = decode_audio(wav_bytes(x, rate=44_100))
-    assert audio.sample_rate == 16_000 and audio.source_rate == 44_100
+    assert audio.sample_rate == 16_000
+    assert audio.source_rate == 44_100
     assert audio.duration == pytest.approx(len(x) / 44_100, abs=1e-3)
 
 
@@ -178,9 +188,11 @@ def test_speech_gives_one_sentence_with_magnitudes() -> None:
     ex = extract_samples(SPEECH, 16_000)
     assert len(ex.spans) == 1
     start, end = ex.spans[0]
-    assert start == pytest.approx(0.5, abs=0.05) and end == pytest.approx(1.7, abs=0.05)
+    assert start == pytest.approx(0.5, abs=0.05)
+    assert end == pytest.approx(1.7, abs=0.05)
     analysis = predict(ex, agent="a", utterance="u")
-    assert len(analysis.sentences) == 1 and not analysis.no_speech
+    assert len(analysis.sentences) == 1
+    assert not analysis.no_speech
     assert all(0.0 <= v <= 1.0 for v in analysis.sentences[0].magnitudes.as_tuple())
     assert analysis.model.startswith("emomorph-svr-")
     assert len(analysis.envelope_db) == len(ex.envelope_db)

@@ -24,43 +24,47 @@ def test_sklearn_estimator_contract(estimator: EmotionSVR, check: object) -> Non
 
 def _data(n: int = 120, d: int = 33, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
-    X = rng.normal(size=(n, d)) * rng.uniform(0.1, 50, size=d) + rng.uniform(-100, 100, size=d)
-    Y = np.clip(0.5 + 0.3 * np.tanh(X[:, :5] / X[:, :5].std(axis=0)), 0, 1)
-    return X, Y
+    x = rng.normal(size=(n, d)) * rng.uniform(0.1, 50, size=d) + rng.uniform(-100, 100, size=d)
+    y = np.clip(0.5 + 0.3 * np.tanh(x[:, :5] / x[:, :5].std(axis=0)), 0, 1)
+    return x, y
 
 
 @pytest.fixture(scope="module")
 def fitted() -> tuple[EmotionSVR, Model, np.ndarray]:
     """A small fitted estimator, its exported model and test rows."""
-    X, Y = _data()
-    est = EmotionSVR(C=2.0, gamma=0.02, epsilon=0.05).fit(X, Y)
+    x, y = _data()
+    est = EmotionSVR(C=2.0, gamma=0.02, epsilon=0.05).fit(x, y)
     model = Model.from_estimator(est, feature_set="paper33", feature_names=PAPER_FEATURES)
     return est, model, _data(40, seed=1)[0]
 
 
 def test_numpy_inference_equals_sklearn(fitted: tuple[EmotionSVR, Model, np.ndarray]) -> None:
     """One shared kernel over the union of support vectors gives sklearn's outputs within 1e-9."""
-    est, model, X = fitted
-    assert np.abs(model.predict_features(X) - est.predict(X)).max() < 1e-9
+    est, model, x = fitted
+    assert np.abs(model.predict_features(x) - est.predict(x)).max() < 1e-9
     assert model.arrays["dual_coef"].shape == (len(model.arrays["support_vectors"]), 5)
 
 
 def test_outputs_are_clipped_magnitudes(fitted: tuple[EmotionSVR, Model, np.ndarray]) -> None:
     """Extreme inputs still give magnitudes in [0, 1]."""
-    _, model, X = fitted
-    out = model.predict_features(X * 1e3)
-    assert out.shape == (len(X), 5) and (out >= 0).all() and (out <= 1).all()
+    _, model, x = fitted
+    out = model.predict_features(x * 1e3)
+    assert out.shape == (len(x), 5)
+    assert (out >= 0).all()
+    assert (out <= 1).all()
 
 
 def test_round_trip(fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
     """save then load gives the same id, metadata and predictions."""
-    _, model, X = fitted
+    _, model, x = fitted
     npz, js = model.save(tmp_path / "m")
-    assert npz.name == "m.npz" and js.name == "m.json"
+    assert npz.name == "m.npz"
+    assert js.name == "m.json"
     loaded = load_model(tmp_path / "m.npz")
-    assert loaded.id == model.id and loaded.feature_names == PAPER_FEATURES
+    assert loaded.id == model.id
+    assert loaded.feature_names == PAPER_FEATURES
     assert loaded.emotions == EMOTIONS
-    np.testing.assert_array_equal(loaded.predict_features(X), model.predict_features(X))
+    np.testing.assert_array_equal(loaded.predict_features(x), model.predict_features(x))
     with np.load(npz, allow_pickle=False) as z:
         assert all(z[k].dtype == np.float64 for k in z.files)
 
@@ -70,7 +74,8 @@ def _saved(model: Model, tmp_path: Path) -> tuple[Path, Path]:
 
 
 def test_truncated_arrays_fail_naming_the_file(
-        fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path
+) -> None:
     """A truncated .npz is a ModelFileError naming it."""
     npz, _ = _saved(fitted[1], tmp_path)
     npz.write_bytes(npz.read_bytes()[:200])
@@ -79,19 +84,22 @@ def test_truncated_arrays_fail_naming_the_file(
 
 
 def test_flipped_bytes_fail_the_checksum(
-        fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path
+) -> None:
     """Arrays from another model (or silently corrupted) fail the metadata checksum."""
     npz, _ = _saved(fitted[1], tmp_path)
     other = EmotionSVR(C=1.0, gamma=0.01).fit(*_data(seed=5))
     Model.from_estimator(other, feature_set="paper33", feature_names=PAPER_FEATURES).save(
-        tmp_path / "other")
+        tmp_path / "other"
+    )
     npz.write_bytes((tmp_path / "other.npz").read_bytes())
     with pytest.raises(ModelFileError, match="checksum"):
         load_model(npz)
 
 
 def test_foreign_and_garbage_metadata_fail(
-        fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path
+) -> None:
     """Metadata that is not JSON, or JSON of another format, is refused by name."""
     _, js = _saved(fitted[1], tmp_path)
     js.write_text("{not json", encoding="utf-8")
@@ -103,7 +111,8 @@ def test_foreign_and_garbage_metadata_fail(
 
 
 def test_other_format_version_fails(
-        fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path
+) -> None:
     """A model of another format version says which version it has and which is read."""
     _, js = _saved(fitted[1], tmp_path)
     meta = json.loads(js.read_text(encoding="utf-8"))
@@ -114,7 +123,8 @@ def test_other_format_version_fails(
 
 
 def test_missing_file_and_pickled_npz_fail(
-        fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path) -> None:
+    fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path
+) -> None:
     """A missing file, or an .npz holding an object array, is refused (no pickle)."""
     with pytest.raises(ModelFileError, match="nothing"):
         load_model(tmp_path / "nothing")
