@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     except PredictorError as exc:
         _say(f"emomorph evaluate: {exc}", err=True)
         return 2
-    keep: list[bool] = np.isfinite(x).all(axis=1).tolist()
+    keep = [bool(v) for v in np.asarray(np.isfinite(x).all(axis=1), dtype=bool)]
     x, y = x[np.asarray(keep)], manifest.targets[np.asarray(keep)]
     speakers = [s for s, k in zip(manifest.speakers, keep, strict=True) if k]
     adapt = model.speaker_normalised and not args.no_adapt

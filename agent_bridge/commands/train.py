@@ -76,9 +76,8 @@ def run(args: argparse.Namespace) -> int:
     except PredictorError as exc:
         _say(f"emomorph train: {exc}", err=True)
         return 2
-    keep = [
-        not row for row in np.isnan(x).any(axis=1)
-    ]  # files without speech have NaN rows; they cannot be trained on
+    # Files without speech have NaN rows; they cannot be trained on.
+    keep = [bool(v) for v in np.asarray(np.isfinite(x).all(axis=1), dtype=bool)]
     if not all(keep):
         _say(f"emomorph train: {keep.count(False)} files without speech left out", err=True)
     speakers = [s for s, k in zip(manifest.speakers, keep, strict=True) if k]
