@@ -1,0 +1,157 @@
+"""Predictor benchmark: accuracy on unseen speakers, feature speed, prediction time, openSMILE.
+
+Accuracy: nested speaker-grouped CV on RAVDESS actors 1-20 (outer GroupKFold 5 by actor, inner
+GroupKFold 4 for the grid search), the label mapping of the data README, disgust left out. The
+extended/adapted row is the recipe of the shipped model (`python -m predictor.build_default`), and
+`emomorph evaluate ravdess/labels.csv` reproduces it.
+
+Speed: one process, BLAS limited to one thread, RAVDESS files at 16 kHz; real-time factor = time to
+decode nothing (samples already in memory), segment, analyse and build features / audio seconds.
+openSMILE's eGeMAPSv02 functionals (the `opensmile` package, a benchmark peer only, installed with
+the `bench` extra) run on the same samples in the same run.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+TITLE = "Predictor: emotion magnitudes from speech"
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data")) / "ravdess"
+CACHE = ROOT / ".cache"
+
+
+def _cv_rows(quick: bool) -> tuple[list[tuple[str, dict[str, object]]], dict[str, object]]:
+    from predictor.corpus import corpus_features, read_manifest
+    from predictor.train import DEFAULT_GRID, QUICK_GRID, nested_cv
+
+    manifest = read_manifest(DATA / "labels.csv")
+    grid = QUICK_GRID if quick else DEFAULT_GRID
+    rows: list[tuple[str, dict[str, object]]] = []
+    baseline: dict[str, object] = {}
+    for feature_set, label in (("paper33", "paper 33"), ("extended", "extended")):
+        x = corpus_features(manifest, feature_set, cache_dir=CACHE)
+        for adapt in (False, True):
+            cv = nested_cv(x, manifest.targets, manifest.speakers, adapt=adapt, grid=grid)
+            name = f"{label}, {'online speaker adaptation' if adapt else 'no adaptation'}"
+            rows.append((name, cv.model.to_json()))
+            baseline = cv.baseline.to_json()
+    return rows, baseline
+
+
+def _cv_table(rows: list[tuple[str, dict[str, object]]], baseline: dict[str, object]) -> str:
+    from schemas import EMOTIONS
+
+    head = "| system | " + " | ".join(EMOTIONS) + " | mean r | mean RMSE |"
+    lines = [head, "|" + " --- |" * (len(EMOTIONS) + 3)]
+    for name, m in [*rows, ("mean predictor (baseline)", baseline)]:
+        r, rmse = m["r"], m["rmse"]
+        assert isinstance(r, dict)
+        assert isinstance(rmse, dict)
+        cells = " | ".join(f"{r[e]:.3f} / {rmse[e]:.3f}" for e in EMOTIONS)
+        lines.append(f"| {name} | {cells} | {m['mean_r']:.3f} | {m['mean_rmse']:.3f} |")
+    return "\n".join(lines)
+
+
+def _speed(quick: bool) -> str:
+    from threadpoolctl import threadpool_limits
+
+    from predictor import extract_samples, load_default_model, predict
+    from predictor.audio import read_audio
+
+    files = sorted(DATA.glob("Actor_*/*.flac"))[:: (60 if quick else 20)]
+    audios = [read_audio(f) for f in files]
+    seconds = sum(a.duration for a in audios)
+    results: dict[str, float] = {}
+    with threadpool_limits(1):
+        extract_samples(audios[0].samples, 16_000)  # warm imports
+        for feature_set in ("paper33", "extended"):
+            t0 = time.perf_counter()
+            for a in audios:
+                extract_samples(a.samples, a.sample_rate, feature_set=feature_set)
+            results[feature_set] = (time.perf_counter() - t0) / seconds
+        smile_note = ""
+        try:
+            import opensmile
+
+            smile = opensmile.Smile(feature_set=opensmile.FeatureSet.eGeMAPSv02,
+                                    feature_level=opensmile.FeatureLevel.Functionals)
+            smile.process_signal(audios[0].samples, 16_000)
+            t0 = time.perf_counter()
+            for a in audios:
+                smile.process_signal(a.samples, a.sample_rate)
+            results["egemaps"] = (time.perf_counter() - t0) / seconds
+        except ImportError as exc:
+            smile_note = f"openSMILE not measured: {exc} (install the `bench` extra)."
+        model = load_default_model()
+        ex = extract_samples(audios[0].samples, 16_000)
+        n_sent = len(ex.spans)
+        predict(ex, agent="a", utterance="u", model=model)
+        times = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(200):
+                predict(ex, agent="a", utterance="u", model=model)
+            times.append((time.perf_counter() - t0) / 200 / max(n_sent, 1))
+        per_sentence_ms = statistics.median(times) * 1e3
+        rows = np.vstack([ex.features[0]] * 1)
+        t0 = time.perf_counter()
+        for _ in range(2000):
+            model.predict_features(rows)
+        kernel_ms = (time.perf_counter() - t0) / 2000 * 1e3
+    lines = [
+        f"{len(files)} RAVDESS files, {seconds:.0f} s of audio, one core (BLAS 1 thread), 16 kHz.",
+        "",
+        "| extraction | real-time factor | seconds per audio minute |",
+        "| --- | --- | --- |",
+        f"| paper 33 (Praat) | {results['paper33']:.4f} | {results['paper33'] * 60:.2f} |",
+        f"| extended {len(load_default_model().feature_names)} (Praat + numpy) | "
+        f"{results['extended']:.4f} | {results['extended'] * 60:.2f} |",
+    ]
+    if "egemaps" in results:
+        lines.append(f"| openSMILE eGeMAPSv02 functionals (peer) | {results['egemaps']:.4f} | "
+                     f"{results['egemaps'] * 60:.2f} |")
+        lines += ["", f"Ratio paper 33 / openSMILE: {results['paper33'] / results['egemaps']:.2f}; "
+                  f"extended / openSMILE: {results['extended'] / results['egemaps']:.2f} "
+                  "(below 1 = faster than openSMILE)."]
+    else:
+        lines += ["", smile_note]
+    lines += ["", f"Prediction (`predictor.predict`, five emotions, default model with "
+              f"{len(model.arrays['support_vectors'])} support vectors, Analysis built): "
+              f"{per_sentence_ms:.3f} ms per sentence; the kernel product alone "
+              f"{kernel_ms:.3f} ms per sentence."]
+    return "\n".join(lines)
+
+
+def run(quick: bool) -> str:
+    """The Markdown section."""
+    if not (DATA / "labels.csv").exists():
+        return f"RAVDESS not found at {DATA}; nothing measured."
+    t0 = time.perf_counter()
+    rows, baseline = _cv_rows(quick)
+    cv_s = time.perf_counter() - t0
+    grid = "one-candidate grid (--quick)" if quick else "full grid (C 0.3/1/3, gamma " \
+        "0.005/0.01/0.02, epsilon 0.05/0.1)"
+    return "\n".join([
+        "### Accuracy on unseen speakers (Pearson r / RMSE per emotion)",
+        "",
+        f"RAVDESS actors 1-20, 1,039 files (disgust and one duplicate left out); nested CV, outer "
+        f"GroupKFold 5 by actor, inner GroupKFold 4, {grid}; {cv_s:.0f} s. Online adaptation: "
+        "each test actor's files in a fixed shuffled order, each normalised with the running "
+        "statistics of the actor's files so far (warm-up 10 pseudo-counts of the population "
+        "prior).",
+        "",
+        _cv_table(rows, baseline),
+        "",
+        "The baseline always predicts the training folds' mean magnitudes (its r is ~0 by "
+        "construction). Paper (own corpus): r 0.66-0.78, RMSE 0.16-0.20.",
+        "",
+        "### Speed",
+        "",
+        _speed(quick),
+    ])

@@ -1,0 +1,86 @@
+"""The predictor on real RAVDESS speech: the CLI, the shipped model, train and evaluate."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent_bridge.cli import main
+from predictor import extract_audio, load_default_model, new_adapter, predict
+from schemas import EMOTIONS
+
+pytestmark = pytest.mark.data
+
+
+def test_predict_json_on_angry_strong_actor_01(ravdess: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """`emomorph predict --json` on Actor_01's strong angry files: angry is the top emotion of
+    most of them (chance is 1 in 5), one JSON line per file in order, magnitudes in 0..1."""
+    files = sorted(str(p) for p in (ravdess / "Actor_01").glob("03-01-05-02-*.flac"))
+    assert len(files) == 4
+    assert main(["predict", "--json", *files]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [line["file"] for line in lines] == files
+    tops = []
+    for line in lines:
+        assert not line["no_speech"]
+        assert set(line["magnitudes"]) == set(EMOTIONS)
+        assert all(0.0 <= v <= 1.0 for v in line["magnitudes"].values())
+        assert line["sentences"]
+        tops.append(max(EMOTIONS, key=lambda e: line["magnitudes"][e]))
+    assert tops.count("angry") >= 3
+
+
+def test_predict_table_and_bad_file(ravdess: Path, tmp_path: Path,
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """The readable table names every file; a non-audio file is one error line, exit status 1."""
+    bad = tmp_path / "notes.wav"
+    bad.write_text("not audio")
+    good = str(ravdess / "Actor_01" / "03-01-01-01-01-01-01.flac")
+    assert main(["predict", "--adapt", "--speaker", "a1", good, str(bad)]) == 1
+    captured = capsys.readouterr()
+    assert good in captured.out and "happy" in captured.out
+    assert "notes.wav" in captured.err and "bad_audio" in captured.err
+
+
+def test_adaptation_accumulates_over_files(ravdess: Path) -> None:
+    """With an adapter, each utterance updates its speaker's statistics."""
+    model = load_default_model()
+    adapter = new_adapter(model)
+    for i, path in enumerate(sorted((ravdess / "Actor_02").glob("*.flac"))[:3]):
+        ex = extract_audio(path.read_bytes(), name=str(path))
+        analysis = predict(ex, agent="a2", utterance=f"u{i}", model=model, adapter=adapter)
+        assert analysis.sentences
+    assert adapter.stats("a2").count >= 3
+
+
+def test_train_and_evaluate_commands(ravdess: Path, tmp_path: Path,
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """`emomorph train` (quick grid) on a small manifest writes a loadable model; `evaluate
+    --mode fixed` prints the per-emotion table and writes the metrics JSON."""
+    with (ravdess / "labels.csv").open(newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["actor"]) <= 6 and r["repetition"] == "1"
+                and r["statement"].startswith("Kids")]
+    manifest = tmp_path / "m.csv"
+    with manifest.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["path", "speaker", "emotion", "intensity"])
+        for r in rows:
+            w.writerow([str(ravdess / r["path"]), r["actor"], r["emotion"], r["intensity"]])
+    out = tmp_path / "model"
+    cache = str(tmp_path / "cache")
+    assert main(["train", str(manifest), "--out", str(out), "--grid", "quick",
+                 "--cache", cache, "--workers", "1"]) == 0
+    assert (tmp_path / "model.npz").exists()
+    report = tmp_path / "metrics.json"
+    assert main(["evaluate", str(manifest), "--model", str(out), "--mode", "fixed",
+                 "--cache", cache, "--json", str(report)]) == 0
+    text = capsys.readouterr().out
+    assert "mean baseline" in text and "angry" in text
+    metrics = json.loads(report.read_text())["metrics"]
+    assert set(metrics["model"]["r"]) == set(EMOTIONS)
+    assert np.isfinite(metrics["model"]["mean_rmse"])
