@@ -19,6 +19,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
+
+from predictor import extract_samples, load_default_model, predict
+from predictor.audio import read_audio
+from predictor.corpus import corpus_features, read_manifest
+from predictor.train import DEFAULT_GRID, QUICK_GRID, nested_cv
+from schemas import EMOTIONS
 
 TITLE = "Predictor: emotion magnitudes from speech"
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,9 +34,6 @@ CACHE = ROOT / ".cache"
 
 
 def _cv_rows(quick: bool) -> tuple[list[tuple[str, dict[str, object]]], dict[str, object]]:
-    from predictor.corpus import corpus_features, read_manifest
-    from predictor.train import DEFAULT_GRID, QUICK_GRID, nested_cv
-
     manifest = read_manifest(DATA / "labels.csv")
     grid = QUICK_GRID if quick else DEFAULT_GRID
     rows: list[tuple[str, dict[str, object]]] = []
@@ -45,8 +49,6 @@ def _cv_rows(quick: bool) -> tuple[list[tuple[str, dict[str, object]]], dict[str
 
 
 def _cv_table(rows: list[tuple[str, dict[str, object]]], baseline: dict[str, object]) -> str:
-    from schemas import EMOTIONS
-
     head = "| system | " + " | ".join(EMOTIONS) + " | mean r | mean RMSE |"
     lines = [head, "|" + " --- |" * (len(EMOTIONS) + 3)]
     for name, m in [*rows, ("mean predictor (baseline)", baseline)]:
@@ -59,11 +61,6 @@ def _cv_table(rows: list[tuple[str, dict[str, object]]], baseline: dict[str, obj
 
 
 def _speed(quick: bool) -> str:
-    from threadpoolctl import threadpool_limits
-
-    from predictor import extract_samples, load_default_model, predict
-    from predictor.audio import read_audio
-
     files = sorted(DATA.glob("Actor_*/*.flac"))[:: (60 if quick else 20)]
     audios = [read_audio(f) for f in files]
     seconds = sum(a.duration for a in audios)
@@ -77,10 +74,12 @@ def _speed(quick: bool) -> str:
             results[feature_set] = (time.perf_counter() - t0) / seconds
         smile_note = ""
         try:
-            import opensmile
+            import opensmile  # noqa: PLC0415 - optional benchmark peer
 
-            smile = opensmile.Smile(feature_set=opensmile.FeatureSet.eGeMAPSv02,
-                                    feature_level=opensmile.FeatureLevel.Functionals)
+            smile = opensmile.Smile(
+                feature_set=opensmile.FeatureSet.eGeMAPSv02,
+                feature_level=opensmile.FeatureLevel.Functionals,
+            )
             smile.process_signal(audios[0].samples, 16_000)
             t0 = time.perf_counter()
             for a in audios:
@@ -114,17 +113,25 @@ def _speed(quick: bool) -> str:
         f"{results['extended']:.4f} | {results['extended'] * 60:.2f} |",
     ]
     if "egemaps" in results:
-        lines.append(f"| openSMILE eGeMAPSv02 functionals (peer) | {results['egemaps']:.4f} | "
-                     f"{results['egemaps'] * 60:.2f} |")
-        lines += ["", f"Ratio paper 33 / openSMILE: {results['paper33'] / results['egemaps']:.2f}; "
-                  f"extended / openSMILE: {results['extended'] / results['egemaps']:.2f} "
-                  "(below 1 = faster than openSMILE)."]
+        lines.append(
+            f"| openSMILE eGeMAPSv02 functionals (peer) | {results['egemaps']:.4f} | "
+            f"{results['egemaps'] * 60:.2f} |"
+        )
+        lines += [
+            "",
+            f"Ratio paper 33 / openSMILE: {results['paper33'] / results['egemaps']:.2f}; "
+            f"extended / openSMILE: {results['extended'] / results['egemaps']:.2f} "
+            "(below 1 = faster than openSMILE).",
+        ]
     else:
         lines += ["", smile_note]
-    lines += ["", f"Prediction (`predictor.predict`, five emotions, default model with "
-              f"{len(model.arrays['support_vectors'])} support vectors, Analysis built): "
-              f"{per_sentence_ms:.3f} ms per sentence; the kernel product alone "
-              f"{kernel_ms:.3f} ms per sentence."]
+    lines += [
+        "",
+        f"Prediction (`predictor.predict`, five emotions, default model with "
+        f"{len(model.arrays['support_vectors'])} support vectors, Analysis built): "
+        f"{per_sentence_ms:.3f} ms per sentence; the kernel product alone "
+        f"{kernel_ms:.3f} ms per sentence.",
+    ]
     return "\n".join(lines)
 
 
@@ -135,23 +142,28 @@ def run(quick: bool) -> str:
     t0 = time.perf_counter()
     rows, baseline = _cv_rows(quick)
     cv_s = time.perf_counter() - t0
-    grid = "one-candidate grid (--quick)" if quick else "full grid (C 0.3/1/3, gamma " \
-        "0.005/0.01/0.02, epsilon 0.05/0.1)"
-    return "\n".join([
-        "### Accuracy on unseen speakers (Pearson r / RMSE per emotion)",
-        "",
-        f"RAVDESS actors 1-20, 1,039 files (disgust and one duplicate left out); nested CV, outer "
-        f"GroupKFold 5 by actor, inner GroupKFold 4, {grid}; {cv_s:.0f} s. Online adaptation: "
-        "each test actor's files in a fixed shuffled order, each normalised with the running "
-        "statistics of the actor's files so far (warm-up 10 pseudo-counts of the population "
-        "prior).",
-        "",
-        _cv_table(rows, baseline),
-        "",
-        "The baseline always predicts the training folds' mean magnitudes (its r is ~0 by "
-        "construction). Paper (own corpus): r 0.66-0.78, RMSE 0.16-0.20.",
-        "",
-        "### Speed",
-        "",
-        _speed(quick),
-    ])
+    grid = (
+        "one-candidate grid (--quick)"
+        if quick
+        else "full grid (C 0.3/1/3, gamma 0.005/0.01/0.02, epsilon 0.05/0.1)"
+    )
+    return "\n".join(
+        [
+            "### Accuracy on unseen speakers (Pearson r / RMSE per emotion)",
+            "",
+            "RAVDESS actors 1-20, 1,039 files (disgust and one duplicate left out); "
+            f"nested CV, outer GroupKFold 5 by actor, inner GroupKFold 4, {grid}; "
+            f"{cv_s:.0f} s. Online adaptation: each test actor's files in a fixed "
+            "shuffled order, each normalised with the running statistics of the actor's "
+            "files so far (warm-up: 10 pseudo-counts of the population prior).",
+            "",
+            _cv_table(rows, baseline),
+            "",
+            "The baseline always predicts the training folds' mean magnitudes (its r is ~0 by "
+            "construction). Paper (own corpus): r 0.66-0.78, RMSE 0.16-0.20.",
+            "",
+            "### Speed",
+            "",
+            _speed(quick),
+        ]
+    )

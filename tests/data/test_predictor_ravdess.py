@@ -16,8 +16,9 @@ from schemas import EMOTIONS
 pytestmark = pytest.mark.data
 
 
-def test_predict_json_on_angry_strong_actor_01(ravdess: Path,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
+def test_predict_json_on_angry_strong_actor_01(
+    ravdess: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`emomorph predict --json` on Actor_01's strong angry files: angry is the top emotion of
     most of them (chance is 1 in 5), one JSON line per file in order, magnitudes in 0..1."""
     files = sorted(str(p) for p in (ravdess / "Actor_01").glob("03-01-05-02-*.flac"))
@@ -35,16 +36,19 @@ def test_predict_json_on_angry_strong_actor_01(ravdess: Path,
     assert tops.count("angry") >= 3
 
 
-def test_predict_table_and_bad_file(ravdess: Path, tmp_path: Path,
-                                    capsys: pytest.CaptureFixture[str]) -> None:
+def test_predict_table_and_bad_file(
+    ravdess: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """The readable table names every file; a non-audio file is one error line, exit status 1."""
     bad = tmp_path / "notes.wav"
     bad.write_text("not audio")
     good = str(ravdess / "Actor_01" / "03-01-01-01-01-01-01.flac")
     assert main(["predict", "--adapt", "--speaker", "a1", good, str(bad)]) == 1
     captured = capsys.readouterr()
-    assert good in captured.out and "happy" in captured.out
-    assert "notes.wav" in captured.err and "bad_audio" in captured.err
+    assert good in captured.out
+    assert "happy" in captured.out
+    assert "notes.wav" in captured.err
+    assert "bad_audio" in captured.err
 
 
 def test_adaptation_accumulates_over_files(ravdess: Path) -> None:
@@ -58,13 +62,17 @@ def test_adaptation_accumulates_over_files(ravdess: Path) -> None:
     assert adapter.stats("a2").count >= 3
 
 
-def test_train_and_evaluate_commands(ravdess: Path, tmp_path: Path,
-                                     capsys: pytest.CaptureFixture[str]) -> None:
+def test_train_and_evaluate_commands(
+    ravdess: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`emomorph train` (quick grid) on a small manifest writes a loadable model; `evaluate
     --mode fixed` prints the per-emotion table and writes the metrics JSON."""
     with (ravdess / "labels.csv").open(newline="") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["actor"]) <= 6 and r["repetition"] == "1"
-                and r["statement"].startswith("Kids")]
+        rows = [
+            r
+            for r in csv.DictReader(f)
+            if int(r["actor"]) <= 6 and r["repetition"] == "1" and r["statement"].startswith("Kids")
+        ]
     manifest = tmp_path / "m.csv"
     with manifest.open("w", newline="") as f:
         w = csv.writer(f)
@@ -73,14 +81,45 @@ def test_train_and_evaluate_commands(ravdess: Path, tmp_path: Path,
             w.writerow([str(ravdess / r["path"]), r["actor"], r["emotion"], r["intensity"]])
     out = tmp_path / "model"
     cache = str(tmp_path / "cache")
-    assert main(["train", str(manifest), "--out", str(out), "--grid", "quick",
-                 "--cache", cache, "--workers", "1"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                str(manifest),
+                "--out",
+                str(out),
+                "--grid",
+                "quick",
+                "--cache",
+                cache,
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "model.npz").exists()
     report = tmp_path / "metrics.json"
-    assert main(["evaluate", str(manifest), "--model", str(out), "--mode", "fixed",
-                 "--cache", cache, "--json", str(report)]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                str(manifest),
+                "--model",
+                str(out),
+                "--mode",
+                "fixed",
+                "--cache",
+                cache,
+                "--json",
+                str(report),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
-    assert "mean baseline" in text and "angry" in text
+    assert "mean baseline" in text
+    assert "angry" in text
     metrics = json.loads(report.read_text())["metrics"]
     assert set(metrics["model"]["r"]) == set(EMOTIONS)
     assert np.isfinite(metrics["model"]["mean_rmse"])
