@@ -38,6 +38,12 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="adapt to the speaker: statistics accumulate over the files in order",
     )
     parser.add_argument("--model", metavar="PATH", help="model file (default: the shipped one)")
+    parser.add_argument(
+        "--xml",
+        choices=("emotionml", "tags"),
+        help="instead of the table: a W3C EmotionML document per file, or the paper's "
+        "<emotion sent=... .../> tags",
+    )
 
 
 def file_result(path: str, analysis: Any) -> dict[str, Any]:
@@ -95,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     """Predict every file; errors are reported per file and make the exit status 1."""
     from predictor import PredictorError, extract_audio, load_model, new_adapter, predict  # noqa: PLC0415
     from predictor.api import load_default_model  # noqa: PLC0415
-    from schemas import EMOTIONS  # noqa: PLC0415
+    from schemas import EMOTIONS, EmotionMLDocument, paper_tags  # noqa: PLC0415
 
     try:
         model = load_model(args.model) if args.model else load_default_model()
@@ -104,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     adapter = new_adapter(model) if args.adapt else None
     status = 0
-    if not args.json:
+    if not args.json and not args.xml:
         _say(f"model {model.id}" + (f", adapting to {args.speaker!r}" if adapter else ""))
         _say(f"  {'sentence':<16}" + "".join(f"{e:>10}" for e in EMOTIONS) + "   top")
     for index, path in enumerate(args.files):
@@ -131,6 +137,11 @@ def run(args: argparse.Namespace) -> int:
             result = file_result(path, analysis)
             if args.json:
                 _say(json.dumps(result))
+            elif args.xml == "emotionml":
+                doc = EmotionMLDocument(args.speaker, f"file-{index}", analysis.sentences)
+                _say(doc.encode().decode("utf-8"))
+            elif args.xml == "tags":
+                _say(f"<!-- {path} -->\n{paper_tags(analysis.sentences)}")
             else:
                 _say("\n".join(_table_rows(result)))
             continue

@@ -11,7 +11,7 @@ import pytest
 
 from agent_bridge.cli import main
 from predictor import extract_audio, load_default_model, new_adapter, predict
-from schemas import EMOTIONS
+from schemas import EMOTIONS, EmotionMLDocument
 
 pytestmark = pytest.mark.data
 
@@ -123,3 +123,14 @@ def test_train_and_evaluate_commands(
     metrics = json.loads(report.read_text())["metrics"]
     assert set(metrics["model"]["r"]) == set(EMOTIONS)
     assert np.isfinite(metrics["model"]["mean_rmse"])
+
+
+def test_predict_xml_outputs(ravdess: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`--xml emotionml` prints a big6 EmotionML document that decodes; `--xml tags` the
+    paper's tag per sentence."""
+    path = str(ravdess / "Actor_01" / "03-01-08-02-01-01-01.flac")
+    assert main(["predict", "--xml", "emotionml", path]) == 0
+    doc = EmotionMLDocument.decode(capsys.readouterr().out.strip().encode())
+    assert len(doc.sentences) >= 1
+    assert main(["predict", "--xml", "tags", path]) == 0
+    assert '<emotion sent="1" happy="' in capsys.readouterr().out
