@@ -41,6 +41,7 @@ def voice_envelope_db(
     mean_power = (power[hi] - power[lo]) / count
     with np.errstate(divide="ignore"):
         db = 10.0 * np.log10(np.maximum(mean_power, 0.0))
-    return np.asarray(
-        np.maximum(np.nan_to_num(db, nan=FLOOR_DB, neginf=FLOOR_DB), FLOOR_DB), np.float64
+    floored: npt.NDArray[np.float64] = np.maximum(
+        np.nan_to_num(db, nan=FLOOR_DB, neginf=FLOOR_DB), FLOOR_DB
     )
+    return floored
