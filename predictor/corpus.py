@@ -143,8 +143,11 @@ def file_features(path: Path, feature_set: str) -> npt.NDArray[np.float64]:
     return np.asarray(ex.features[0], np.float64)
 
 
+def _lower_priority() -> None:
+    os.nice(10)  # corpus extraction is background work on a shared machine (once per worker)
+
+
 def _worker(args: tuple[str, str]) -> npt.NDArray[np.float64]:
-    os.nice(10)  # corpus extraction is background work on a shared machine
     return file_features(Path(args[0]), args[1])
 
 
@@ -185,7 +188,7 @@ def corpus_features(
                 return np.asarray(z["features"], np.float64)[:, columns]
     jobs = [(str(p), "extended") for p in manifest.paths]
     rows: list[npt.NDArray[np.float64]] = []
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+    with ProcessPoolExecutor(max_workers=max(1, workers), initializer=_lower_priority) as pool:
         for i, row in enumerate(pool.map(_worker, jobs, chunksize=8), start=1):
             rows.append(row)
             if progress is not None:
