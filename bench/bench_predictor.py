@@ -74,7 +74,7 @@ def _speed(quick: bool) -> str:
             results[feature_set] = (time.perf_counter() - t0) / seconds
         smile_note = ""
         try:
-            import opensmile  # noqa: PLC0415 - optional benchmark peer
+            import opensmile
 
             smile = opensmile.Smile(
                 feature_set=opensmile.FeatureSet.eGeMAPSv02,

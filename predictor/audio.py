@@ -116,7 +116,7 @@ def _decode_wav(data: bytes, name: str, limits: AudioLimits) -> tuple[npt.NDArra
 def _decode_soundfile(
     data: bytes, name: str, limits: AudioLimits
 ) -> tuple[npt.NDArray[np.float64], int]:
-    import soundfile as sf  # noqa: PLC0415 - libsndfile is loaded only for non-WAV input
+    import soundfile as sf
 
     try:
         with sf.SoundFile(io.BytesIO(data)) as f:
@@ -140,7 +140,7 @@ def resample(
     """Polyphase resampling of mono ``samples`` from ``source_rate`` to ``target_rate``."""
     if source_rate == target_rate:
         return samples
-    from scipy.signal import resample_poly  # noqa: PLC0415 - scipy import is slow; only if needed
+    from scipy.signal import resample_poly
 
     g = math.gcd(source_rate, target_rate)
     return np.asarray(resample_poly(samples, target_rate // g, source_rate // g), np.float64)

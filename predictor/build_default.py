@@ -30,12 +30,12 @@ DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ravdes
 
 def main(argv: list[str] | None = None) -> int:
     """Build the default model; returns the exit status."""
-    import numpy as np  # noqa: PLC0415
+    import numpy as np
 
-    from agent_bridge.commands._progress import ProgressBar  # noqa: PLC0415
-    from predictor.corpus import corpus_features, read_manifest  # noqa: PLC0415
-    from predictor.features import FEATURE_SETS  # noqa: PLC0415
-    from predictor.train import RAVDESS_NOTICE, train_from_features  # noqa: PLC0415
+    from agent_bridge.commands._progress import ProgressBar
+    from predictor.corpus import corpus_features, read_manifest
+    from predictor.features import FEATURE_SETS
+    from predictor.train import RAVDESS_NOTICE, train_from_features
 
     parser = argparse.ArgumentParser(prog="python -m predictor.build_default")
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="RAVDESS folder")

@@ -129,8 +129,8 @@ def read_manifest(path: str | Path) -> Manifest:
 
 def file_features(path: Path, feature_set: str) -> npt.NDArray[np.float64]:
     """One feature vector for one file: the trimmed utterance as one sentence."""
-    from predictor.extract import extract, find_sentences  # noqa: PLC0415
-    from predictor.features import FEATURE_SETS  # noqa: PLC0415
+    from predictor.extract import extract, find_sentences
+    from predictor.features import FEATURE_SETS
 
     audio = read_audio(path)
     found = find_sentences(audio)
@@ -152,7 +152,7 @@ def _worker(args: tuple[str, str]) -> npt.NDArray[np.float64]:
 
 
 def _cache_key(paths: Iterable[Path], feature_set: str) -> str:
-    from predictor.features import FEATURE_SETS  # noqa: PLC0415
+    from predictor.features import FEATURE_SETS
 
     h = hashlib.sha256(feature_set.encode())
     h.update(",".join(FEATURE_SETS[feature_set]).encode())
@@ -176,7 +176,7 @@ def corpus_features(
     ``feature_set`` returned. Cached in ``cache_dir`` as ``.npz`` keyed by the file list, sizes,
     mtimes and feature names.
     """
-    from predictor.features import EXTENDED_FEATURES, FEATURE_SETS  # noqa: PLC0415
+    from predictor.features import EXTENDED_FEATURES, FEATURE_SETS
 
     columns = [EXTENDED_FEATURES.index(n) for n in FEATURE_SETS[feature_set]]
     cache_file = None

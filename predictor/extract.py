@@ -61,7 +61,7 @@ class Extraction:
 
 def find_sentences(audio: Audio) -> tuple[tuple[float, float], ...]:
     """Pause-split sentence spans of decoded audio (no features)."""
-    import parselmouth  # noqa: PLC0415
+    import parselmouth
 
     sound = parselmouth.Sound(audio.samples, sampling_frequency=audio.sample_rate)
     t, db = intensity_contour(sound)
@@ -75,7 +75,7 @@ def extract(
     feature_set: str = DEFAULT_FEATURE_SET,
 ) -> Extraction:
     """Sentences and features of decoded audio (see :func:`extract_audio`)."""
-    import parselmouth  # noqa: PLC0415 - loaded in worker processes only
+    import parselmouth
 
     if feature_set not in FEATURE_SETS:
         raise ValueError(f"unknown feature set {feature_set!r}")

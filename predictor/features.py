@@ -218,7 +218,7 @@ def analyse(
     ``intensity`` is :func:`intensity_contour` of the whole sound (already computed for
     segmentation, so it is reused rather than recomputed).
     """
-    import parselmouth  # noqa: PLC0415 - the Praat library loads in worker processes only
+    import parselmouth
 
     extended = feature_set == "extended"
     part = sound.extract_part(from_time=region[0], to_time=region[1], preserve_times=False)
@@ -355,7 +355,7 @@ def _syllable_rate(t: FloatArray, db: FloatArray, voiced_t: FloatArray, length: 
     # Syllable nuclei as intensity peaks standing 2 dB above their surroundings, within 25 dB of
     # the sentence maximum and on voiced frames (after de Jong & Wempe 2009, Behav. Res. Methods
     # 41(2)).
-    from scipy.signal import find_peaks  # noqa: PLC0415
+    from scipy.signal import find_peaks
 
     if len(db) < 3 or length <= 0:
         return 0.0
@@ -374,7 +374,7 @@ def sentence_features(
 
     Never NaN: undefined statistics get :func:`impute_value`.
     """
-    import parselmouth  # noqa: PLC0415
+    import parselmouth
 
     names = FEATURE_SETS[feature_set]
     a, b = span

@@ -230,9 +230,9 @@ class Model:
 
 
 def _versions() -> dict[str, str]:
-    import sklearn  # noqa: PLC0415
+    import sklearn
 
-    from predictor import __version__  # noqa: PLC0415
+    from predictor import __version__
 
     return {"emomorph": __version__, "numpy": np.__version__, "scikit-learn": sklearn.__version__}
 

@@ -128,7 +128,7 @@ def online_normalise(
 
 
 def _fit(x: FloatArray, y: FloatArray, params: dict[str, float]) -> Any:
-    from predictor.estimator import EmotionSVR  # noqa: PLC0415
+    from predictor.estimator import EmotionSVR
 
     return EmotionSVR(C=params["C"], gamma=params["gamma"], epsilon=params["epsilon"]).fit(x, y)
 
@@ -155,7 +155,7 @@ def grid_search(
     Returns:
         The best parameters and every candidate's scores.
     """
-    from sklearn.model_selection import GroupKFold  # noqa: PLC0415
+    from sklearn.model_selection import GroupKFold
 
     groups = np.asarray(speakers)
     folds = list(GroupKFold(n_splits=min(n_splits, len(set(speakers)))).split(x, y, groups))
@@ -211,7 +211,7 @@ def nested_cv(
     progress: Progress | None = None,
 ) -> CVResult:
     """Accuracy on speakers never used in training or tuning (see the module docstring)."""
-    from sklearn.model_selection import GroupKFold  # noqa: PLC0415
+    from sklearn.model_selection import GroupKFold
 
     groups = np.asarray(speakers)
     outer = list(GroupKFold(n_splits=outer_splits).split(x, y, groups))

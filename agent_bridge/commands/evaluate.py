@@ -46,7 +46,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def format_table(rows: dict[str, dict[str, object]]) -> str:
     """The paper's Table 1 form: one row per emotion, r and RMSE per system, then means."""
-    from schemas import EMOTIONS  # noqa: PLC0415
+    from schemas import EMOTIONS
 
     names = list(rows)
     head = f"{'emotion':<11}" + "".join(f"{n + ' r':>16}{n + ' RMSE':>16}" for n in names)
@@ -64,13 +64,13 @@ def format_table(rows: dict[str, dict[str, object]]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Cross-validate and print the table."""
-    import numpy as np  # noqa: PLC0415
+    import numpy as np
 
-    from agent_bridge.commands._progress import ProgressBar  # noqa: PLC0415
-    from predictor import PredictorError, load_model  # noqa: PLC0415
-    from predictor.api import load_default_model  # noqa: PLC0415
-    from predictor.corpus import corpus_features, read_manifest  # noqa: PLC0415
-    from predictor.train import (  # noqa: PLC0415
+    from agent_bridge.commands._progress import ProgressBar
+    from predictor import PredictorError, load_model
+    from predictor.api import load_default_model
+    from predictor.corpus import corpus_features, read_manifest
+    from predictor.train import (
         DEFAULT_GRID,
         evaluate_model,
         grouped_cv_fixed,

@@ -48,7 +48,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def file_result(path: str, analysis: Any) -> dict[str, Any]:
     """The JSON line of one file: sentences and the duration-weighted mean magnitudes."""
-    from schemas import EMOTIONS  # noqa: PLC0415
+    from schemas import EMOTIONS
 
     sentences = [
         {"start": round(s.start, 3), "end": round(s.end, 3), "magnitudes": s.magnitudes.to_json()}
@@ -79,7 +79,7 @@ def file_result(path: str, analysis: Any) -> dict[str, Any]:
 
 
 def _table_rows(result: dict[str, Any]) -> list[str]:
-    from schemas import EMOTIONS  # noqa: PLC0415
+    from schemas import EMOTIONS
 
     def row(label: str, mags: dict[str, float]) -> str:
         top = max(EMOTIONS, key=lambda e: mags[e])
@@ -99,9 +99,9 @@ def _table_rows(result: dict[str, Any]) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     """Predict every file; errors are reported per file and make the exit status 1."""
-    from predictor import PredictorError, extract_audio, load_model, new_adapter, predict  # noqa: PLC0415
-    from predictor.api import load_default_model  # noqa: PLC0415
-    from schemas import EMOTIONS, EmotionMLDocument, paper_tags  # noqa: PLC0415
+    from predictor import PredictorError, extract_audio, load_model, new_adapter, predict
+    from predictor.api import load_default_model
+    from schemas import EMOTIONS, EmotionMLDocument, paper_tags
 
     try:
         model = load_model(args.model) if args.model else load_default_model()

@@ -56,13 +56,13 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Extract (cached), search, fit, save."""
-    import numpy as np  # noqa: PLC0415
+    import numpy as np
 
-    from agent_bridge.commands._progress import ProgressBar  # noqa: PLC0415
-    from predictor import PredictorError  # noqa: PLC0415
-    from predictor.corpus import corpus_features, read_manifest  # noqa: PLC0415
-    from predictor.features import FEATURE_SETS  # noqa: PLC0415
-    from predictor.train import grid_by_name, train_from_features  # noqa: PLC0415
+    from agent_bridge.commands._progress import ProgressBar
+    from predictor import PredictorError
+    from predictor.corpus import corpus_features, read_manifest
+    from predictor.features import FEATURE_SETS
+    from predictor.train import grid_by_name, train_from_features
 
     try:
         manifest = read_manifest(args.manifest)
