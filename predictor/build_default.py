@@ -32,9 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     """Build the default model; returns the exit status."""
     import numpy as np
 
-    from agent_bridge.commands._progress import ProgressBar
     from predictor.corpus import corpus_features, read_manifest
     from predictor.features import FEATURE_SETS
+    from predictor.progress import ProgressBar
     from predictor.train import RAVDESS_NOTICE, train_from_features
 
     parser = argparse.ArgumentParser(prog="python -m predictor.build_default")

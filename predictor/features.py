@@ -22,8 +22,9 @@ Intensity     ``To Intensity``: minimum pitch 100 Hz, time step auto (0.008 s), 
               Means are energy means (Praat's ``Get mean`` default averaging "energy").
 Formant       ``To Formant (burg)``: 5 formants, maximum formant 5500 Hz, window 0.025 s,
               pre-emphasis from 50 Hz (Praat defaults); time step 0.01 s instead of the auto
-              0.00625 s (same frame rate as Pitch; ~35 % less time, means unchanged). Undefined
-              formants (NaN; 0 in Praat's matrix form) are skipped per frame.
+              0.00625 s (same frame rate as Pitch; ~35 % less time, means unchanged); input
+              resampled to 11 kHz beforehand (see ``_formant_sound``). Undefined formants
+              (NaN; 0 in Praat's matrix form) are skipped per frame.
 MFCC          ``To MFCC``: 12 coefficients, window 0.015 s, time step 0.005 s, first filter
               100 mel, filter distance 100 mel, maximum frequency Nyquist (Praat defaults;
               parselmouth spells the keyword ``firstFilterFreqency``).
@@ -38,6 +39,7 @@ without enough periods) is replaced by its documented default in :data:`IMPUTE`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -207,6 +209,23 @@ def _power_spectrum(x: FloatArray, rate: int) -> tuple[FloatArray, FloatArray]:
     return times, power.T
 
 
+def _formant_sound(part: Any) -> Any:
+    """``part`` at twice the formant ceiling, the rate Burg's method works at.
+
+    Praat's ``To Formant (burg)`` resamples to 2 x ceiling itself with sinc interpolation, which
+    costs as much as the analysis; a polyphase filter (scipy) does the same band-limiting for a
+    fraction of it, and Praat then skips its own resampling. Formant means agree within ~1 %.
+    """
+    import parselmouth
+    from scipy.signal import resample_poly
+
+    rate = int(part.sampling_frequency)
+    target = int(2 * FORMANT_CEILING_HZ)
+    g = math.gcd(rate, target)
+    x = resample_poly(np.asarray(part.values[0], np.float64), target // g, rate // g)
+    return parselmouth.Sound(x, sampling_frequency=target, start_time=part.xmin)
+
+
 def analyse(
     sound: Any,
     intensity: tuple[FloatArray, FloatArray],
@@ -227,7 +246,7 @@ def analyse(
         time_step=PITCH_TIME_STEP, pitch_floor=PITCH_FLOOR_HZ, pitch_ceiling=PITCH_CEILING_HZ
     )
     sel = pitch.selected_array
-    formant = part.to_formant_burg(
+    formant = _formant_sound(part).to_formant_burg(
         time_step=FORMANT_TIME_STEP,
         max_number_of_formants=FORMANT_COUNT,
         maximum_formant=FORMANT_CEILING_HZ,

@@ -87,6 +87,13 @@ class Model:
 
     arrays: dict[str, FloatArray]
     meta: dict[str, Any] = field(hash=False)
+    _sv_norms: FloatArray = field(init=False, repr=False, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        # ||v||^2 of every support vector, computed once: the per-call kernel needs only z @ V.T.
+        v = self.arrays["support_vectors"]
+        norms = np.sum(v * v, axis=1) if v.ndim == 2 else np.zeros(0)
+        object.__setattr__(self, "_sv_norms", norms)
 
     @property
     def id(self) -> str:
@@ -206,7 +213,7 @@ class Model:
     def predict_standardised(self, z: FloatArray) -> FloatArray:
         """Magnitudes ``(n, 5)`` in [0, 1] of already standardised rows; one kernel for all."""
         v = self.arrays["support_vectors"]
-        d2 = np.sum(z * z, axis=1)[:, None] + np.sum(v * v, axis=1)[None, :] - 2.0 * (z @ v.T)
+        d2 = np.sum(z * z, axis=1)[:, None] + self._sv_norms[None, :] - 2.0 * (z @ v.T)
         kernel = np.exp(-float(self.meta["gamma"]) * np.maximum(d2, 0.0))
         out = kernel @ self.arrays["dual_coef"] + self.arrays["intercept"]
         return np.asarray(np.clip(out, 0.0, 1.0), np.float64)

@@ -66,10 +66,10 @@ def run(args: argparse.Namespace) -> int:
     """Cross-validate and print the table."""
     import numpy as np
 
-    from agent_bridge.commands._progress import ProgressBar
     from predictor import PredictorError, load_model
     from predictor.api import load_default_model
     from predictor.corpus import corpus_features, read_manifest
+    from predictor.progress import ProgressBar
     from predictor.train import (
         DEFAULT_GRID,
         evaluate_model,

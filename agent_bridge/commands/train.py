@@ -58,10 +58,10 @@ def run(args: argparse.Namespace) -> int:
     """Extract (cached), search, fit, save."""
     import numpy as np
 
-    from agent_bridge.commands._progress import ProgressBar
     from predictor import PredictorError
     from predictor.corpus import corpus_features, read_manifest
     from predictor.features import FEATURE_SETS
+    from predictor.progress import ProgressBar
     from predictor.train import grid_by_name, train_from_features
 
     try:

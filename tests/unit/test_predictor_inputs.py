@@ -7,7 +7,6 @@ import io
 import numpy as np
 import pytest
 import soundfile as sf
-from _predictor_audio_fixtures import vowel, wav_bytes, with_silence
 
 from predictor import (
     AudioLimitError,
@@ -20,6 +19,7 @@ from predictor import (
 )
 from predictor.audio import decode_audio
 from schemas import ERROR_CODES
+from tests.unit._predictor_audio_fixtures import vowel, wav_bytes, with_silence
 
 SPEECH = with_silence(vowel(1.2))
 
