@@ -152,9 +152,9 @@ def _worker(args: tuple[str, str]) -> npt.NDArray[np.float64]:
 
 
 def _cache_key(paths: Iterable[Path], feature_set: str) -> str:
-    from predictor.features import FEATURE_SETS
+    from predictor.features import FEATURE_SETS, FEATURES_VERSION
 
-    h = hashlib.sha256(feature_set.encode())
+    h = hashlib.sha256(f"{feature_set}|v{FEATURES_VERSION}".encode())
     h.update(",".join(FEATURE_SETS[feature_set]).encode())
     for p in paths:
         st = p.stat()

@@ -48,6 +48,9 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
+#: Bumped whenever a feature's computation changes, so cached corpus features are recomputed.
+FEATURES_VERSION = 2
+
 #: Praat analysis settings (see the module docstring for the sources).
 PITCH_TIME_STEP = 0.01
 PITCH_FLOOR_HZ = 75.0
