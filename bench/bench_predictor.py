@@ -16,9 +16,9 @@ from __future__ import annotations
 import os
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 from threadpoolctl import threadpool_limits
 
 from predictor import extract_samples, load_default_model, predict
@@ -60,19 +60,30 @@ def _cv_table(rows: list[tuple[str, dict[str, object]]], baseline: dict[str, obj
     return "\n".join(lines)
 
 
+def _timed(fn: Callable[[], object]) -> tuple[float, float]:
+    """CPU seconds of this process and wall seconds of one call of ``fn``."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    fn()
+    return time.process_time() - c0, time.perf_counter() - w0
+
+
 def _speed(quick: bool) -> str:
     files = sorted(DATA.glob("Actor_*/*.flac"))[:: (60 if quick else 20)]
     audios = [read_audio(f) for f in files]
     seconds = sum(a.duration for a in audios)
-    results: dict[str, float] = {}
+    cpu: dict[str, float] = {}
+    wall: dict[str, float] = {}
+    smile_note = ""
     with threadpool_limits(1):
         extract_samples(audios[0].samples, 16_000)  # warm imports
         for feature_set in ("paper33", "extended"):
-            t0 = time.perf_counter()
-            for a in audios:
-                extract_samples(a.samples, a.sample_rate, feature_set=feature_set)
-            results[feature_set] = (time.perf_counter() - t0) / seconds
-        smile_note = ""
+
+            def run_set(fs: str = feature_set) -> None:
+                for a in audios:
+                    extract_samples(a.samples, a.sample_rate, feature_set=fs)
+
+            c, w = _timed(run_set)
+            cpu[feature_set], wall[feature_set] = c / seconds, w / seconds
         try:
             import opensmile
 
@@ -81,54 +92,63 @@ def _speed(quick: bool) -> str:
                 feature_level=opensmile.FeatureLevel.Functionals,
             )
             smile.process_signal(audios[0].samples, 16_000)
-            t0 = time.perf_counter()
-            for a in audios:
-                smile.process_signal(a.samples, a.sample_rate)
-            results["egemaps"] = (time.perf_counter() - t0) / seconds
+
+            def run_smile() -> None:
+                for a in audios:
+                    smile.process_signal(a.samples, a.sample_rate)
+
+            c, w = _timed(run_smile)
+            cpu["egemaps"], wall["egemaps"] = c / seconds, w / seconds
         except ImportError as exc:
             smile_note = f"openSMILE not measured: {exc} (install the `bench` extra)."
         model = load_default_model()
         ex = extract_samples(audios[0].samples, 16_000)
-        n_sent = len(ex.spans)
+        n_sent = max(len(ex.spans), 1)
         predict(ex, agent="a", utterance="u", model=model)
-        times = []
+        per_call = []
         for _ in range(5):
-            t0 = time.perf_counter()
-            for _ in range(200):
-                predict(ex, agent="a", utterance="u", model=model)
-            times.append((time.perf_counter() - t0) / 200 / max(n_sent, 1))
-        per_sentence_ms = statistics.median(times) * 1e3
-        rows = np.vstack([ex.features[0]] * 1)
-        t0 = time.perf_counter()
-        for _ in range(2000):
-            model.predict_features(rows)
-        kernel_ms = (time.perf_counter() - t0) / 2000 * 1e3
+
+            def run_predict() -> None:
+                for _ in range(200):
+                    predict(ex, agent="a", utterance="u", model=model)
+
+            per_call.append(_timed(run_predict)[0] / 200 / n_sent)
+        per_sentence_ms = statistics.median(per_call) * 1e3
+        rows = ex.features[:1]
+
+        def run_kernel() -> None:
+            for _ in range(2000):
+                model.predict_features(rows)
+
+        kernel_ms = _timed(run_kernel)[0] / 2000 * 1e3
+    n_ext = len(load_default_model().feature_names)
+    names = {
+        "paper33": "paper 33 (Praat)",
+        "extended": f"extended {n_ext} (Praat + numpy)",
+        "egemaps": "openSMILE eGeMAPSv02 functionals (peer)",
+    }
     lines = [
-        f"{len(files)} RAVDESS files, {seconds:.0f} s of audio, one core (BLAS 1 thread), 16 kHz.",
+        f"{len(files)} RAVDESS files (every 20th), {seconds:.0f} s of audio, 16 kHz, one process, "
+        f"BLAS limited to 1 thread; samples already decoded. CPU = process CPU time (the cost on "
+        f"one core, robust to other load on the machine); wall = elapsed time on a shared machine "
+        f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the end).",
         "",
-        "| extraction | real-time factor | seconds per audio minute |",
+        "| extraction | real-time factor (CPU) | real-time factor (wall) |",
         "| --- | --- | --- |",
-        f"| paper 33 (Praat) | {results['paper33']:.4f} | {results['paper33'] * 60:.2f} |",
-        f"| extended {len(load_default_model().feature_names)} (Praat + numpy) | "
-        f"{results['extended']:.4f} | {results['extended'] * 60:.2f} |",
     ]
-    if "egemaps" in results:
-        lines.append(
-            f"| openSMILE eGeMAPSv02 functionals (peer) | {results['egemaps']:.4f} | "
-            f"{results['egemaps'] * 60:.2f} |"
-        )
+    lines += [f"| {names[k]} | {cpu[k]:.4f} | {wall[k]:.4f} |" for k in cpu]
+    if "egemaps" in cpu:
         lines += [
             "",
-            f"Ratio paper 33 / openSMILE: {results['paper33'] / results['egemaps']:.2f}; "
-            f"extended / openSMILE: {results['extended'] / results['egemaps']:.2f} "
-            "(below 1 = faster than openSMILE).",
+            f"Ratio to openSMILE (CPU time): paper 33 {cpu['paper33'] / cpu['egemaps']:.2f}, "
+            f"extended {cpu['extended'] / cpu['egemaps']:.2f} (below 1 = faster than openSMILE).",
         ]
     else:
         lines += ["", smile_note]
     lines += [
         "",
         f"Prediction (`predictor.predict`, five emotions, default model with "
-        f"{len(model.arrays['support_vectors'])} support vectors, Analysis built): "
+        f"{len(model.arrays['support_vectors'])} support vectors, Analysis built), CPU time: "
         f"{per_sentence_ms:.3f} ms per sentence; the kernel product alone "
         f"{kernel_ms:.3f} ms per sentence.",
     ]
