@@ -49,7 +49,7 @@ def format_table(rows: dict[str, dict[str, object]]) -> str:
     from schemas import EMOTIONS
 
     names = list(rows)
-    head = f"{'emotion':<11}" + "".join(f"{n + ' r':>16}{n + ' RMSE':>16}" for n in names)
+    head = f"{'emotion':<11}" + "".join(f"{n + ' r':>20}{n + ' RMSE':>20}" for n in names)
     lines = [head]
     for e in (*EMOTIONS, "mean"):
         cells = ""
@@ -57,7 +57,7 @@ def format_table(rows: dict[str, dict[str, object]]) -> str:
             m = rows[n]
             r = m["mean_r"] if e == "mean" else m["r"][e]  # type: ignore[index]
             rmse = m["mean_rmse"] if e == "mean" else m["rmse"][e]  # type: ignore[index]
-            cells += f"{r:>16.3f}{rmse:>16.3f}"
+            cells += f"{r:>20.3f}{rmse:>20.3f}"
         lines.append(f"{e:<11}{cells}")
     return "\n".join(lines)
 
