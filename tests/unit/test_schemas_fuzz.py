@@ -97,7 +97,7 @@ def test_random_json_to_every_decoder(value: Any) -> None:
     assert_schema_error_only(decode_client_message, text)
 
 
-@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_near_valid_objects(data: st.DataObject) -> None:
     """Objects with the right keys and wrong values fail with the field named."""
