@@ -44,6 +44,19 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="instead of the table: a W3C EmotionML document per file, or the paper's "
         "<emotion sent=... .../> tags",
     )
+    parser.add_argument(
+        "--plot",
+        metavar="OUT.png",
+        help="also draw each file's sentence magnitudes and animation curves (needs matplotlib); "
+        "with several files their number is added: OUT-1.png, OUT-2.png, ...",
+    )
+    parser.add_argument(
+        "--profile",
+        default="arkit",
+        metavar="NAME|FILE",
+        help="rig profile whose weights --plot draws: emotion, arkit, vrm or a profile file "
+        "(default: arkit)",
+    )
 
 
 def file_result(path: str, analysis: Any) -> dict[str, Any]:
@@ -97,6 +110,14 @@ def _table_rows(result: dict[str, Any]) -> list[str]:
     return lines
 
 
+def plot_path(out: str, index: int, count: int) -> Path:
+    """Where ``--plot OUT`` draws file ``index`` of ``count``: OUT itself for a single file."""
+    path = Path(out)
+    if count == 1:
+        return path
+    return path.with_name(f"{path.stem}-{index + 1}{path.suffix or '.png'}")
+
+
 def run(args: argparse.Namespace) -> int:
     """Predict every file; errors are reported per file and make the exit status 1."""
     from predictor import PredictorError, extract_audio, load_model, new_adapter, predict
@@ -109,6 +130,22 @@ def run(args: argparse.Namespace) -> int:
         _say(f"emomorph predict: {exc}", err=True)
         return 2
     adapter = new_adapter(model) if args.adapt else None
+    plot_profile = None
+    if args.plot:
+        import importlib.util
+
+        from agent_bridge.animation import ProfileError, load_profile
+
+        if importlib.util.find_spec("matplotlib") is None:
+            _say(
+                "emomorph predict: --plot needs matplotlib (pip install 'emomorph[plot]')", err=True
+            )
+            return 2
+        try:
+            plot_profile = load_profile(args.profile)
+        except ProfileError as exc:
+            _say(f"emomorph predict: --profile: {exc}", err=True)
+            return 2
     status = 0
     if not args.json and not args.xml:
         _say(f"model {model.id}" + (f", adapting to {args.speaker!r}" if adapter else ""))
@@ -144,6 +181,17 @@ def run(args: argparse.Namespace) -> int:
                 _say(f"<!-- {path} -->\n{paper_tags(analysis.sentences)}")
             else:
                 _say("\n".join(_table_rows(result)))
+            if plot_profile is not None:
+                from agent_bridge.animation.plot import plot_utterance
+
+                out = plot_path(args.plot, index, len(args.files))
+                try:
+                    plot_utterance(analysis, out, plot_profile)
+                except OSError as exc:
+                    status = 1
+                    _say(f"{path}: cannot write the plot {out}: {exc.strerror}", err=True)
+                else:
+                    _say(f"{path}: plot written to {out}", err=True)
             continue
         if args.json:
             _say(json.dumps(err))
