@@ -10,8 +10,9 @@ target ``j`` is::
 
 which is the paper's ``M = Mn + sum_q w_q (Mt_q - Mn)`` with each emotion spread over the targets
 that express it, plus the rule that speech owns the mouth while talking. Weights are computed in
-plain Python floats over a precomputed sparse table (for 52 targets this is several times faster
-than numpy on arrays this small; ``bench/bench_animation.py`` measures both).
+plain Python floats over a precomputed sparse table: on arrays this small numpy's per-call
+overhead dominates, so the float loop is as fast as numpy for the 52 ARKit targets and two to
+three times faster for the 6- and 18-target rigs (``bench/bench_animation.py`` measures both).
 """
 
 from __future__ import annotations
