@@ -1,0 +1,136 @@
+"""Animation engine: the cost of one frame (channels, then rig weights) on one core.
+
+Target: one frame of a 52-target ARKit rig in at most 20 us on one core, so one process can
+animate thousands of agents at 30 fps. Run: ``python -m bench animation [--quick]``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import timeit
+from collections.abc import Callable
+
+import numpy as np
+
+from agent_bridge.animation import Engine, EngineConfig, load_profile
+from schemas import Analysis, Magnitudes, SentenceAnalysis
+
+TITLE = "Animation engine: one frame"
+TARGET_US = 20.0
+
+
+def _utterance(utterance: str, duration: float, seed: int) -> Analysis:
+    """A speech-like utterance: three sentences and a 4 Hz syllable envelope at 100 Hz."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(math.ceil(duration * 100)) / 100
+    env = -50 + 25 * np.sin(2 * np.pi * 4 * t) + rng.normal(0, 2, len(t))
+    third = duration / 3
+    sentences = tuple(
+        SentenceAnalysis(
+            i, i * third + 0.1, (i + 1) * third - 0.1, Magnitudes(*rng.uniform(0, 1, 5))
+        )
+        for i in range(3)
+    )
+    return Analysis(
+        "bench",
+        utterance,
+        duration,
+        sentences,
+        100.0,
+        tuple(float(v) for v in np.clip(env, -100, 0)),
+        "bench",
+    )
+
+
+def _per_call_us(fn: Callable[[], object], number: int, repeat: int) -> tuple[float, float]:
+    """(best, median) microseconds per call over ``repeat`` runs of ``number`` calls.
+
+    The best run is the figure least disturbed by other processes on a shared machine (timeit's
+    own advice); the median shows how much the load moved it.
+    """
+    runs = timeit.repeat(fn, number=number, repeat=repeat)
+    return min(runs) / number * 1e6, statistics.median(runs) / number * 1e6
+
+
+def _load() -> str:
+    try:
+        one, five, _ = os.getloadavg()
+    except OSError:
+        return "load unknown"
+    return f"load average {one:.1f} (1 min), {five:.1f} (5 min) on {os.cpu_count()} CPUs"
+
+
+def _pin_one_core() -> str:
+    try:
+        cpu = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})
+    except (AttributeError, OSError):
+        return "not pinned (no sched_setaffinity)"
+    return f"pinned to CPU {cpu}"
+
+
+def _row(label: str, targets: str, timing: tuple[float, float], bold: bool = False) -> str:
+    best, median = timing
+    cell = f"**{best:.2f}**" if bold else f"{best:.2f}"
+    return f"| {label} | {targets} | {cell} | {median:.2f} |"
+
+
+def run(quick: bool) -> str:
+    pinned = _pin_one_core()
+    number, repeat = (2_000, 3) if quick else (50_000, 7)
+    lines = [
+        f"One process, {pinned}; {repeat} runs of {number:,} calls, microseconds per call "
+        f"(best run, and median run); {_load()} when it started. The engine holds two fed 6 s "
+        "utterances (interrupt mode); frames are taken while talking, so every ramp, the "
+        "envelope mouth and the mouth-region limit are live.",
+        "",
+        "| measurement | rig targets | us per call (best) | us per call (median) |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    times = [5.5 + k / 30 for k in range(90)]  # spread over the timeline's events
+    for mouth in ("envelope", "oscillator"):
+        engine = Engine(EngineConfig(mouth=mouth))  # type: ignore[arg-type]
+        engine.feed(_utterance("u1", 6.0, 1), 0.0)
+        engine.feed(_utterance("u2", 6.0, 2), 5.0)
+        cycle = iter(times * (number * repeat // len(times) + 2))
+        timing = _per_call_us(lambda e=engine, c=cycle: e.channels_at(next(c)), number, repeat)
+        lines.append(_row(f"`engine.channels_at(t)`, {mouth} mouth", "-", timing))
+    engine = Engine()
+    engine.feed(_utterance("u1", 6.0, 1), 0.0)
+    engine.feed(_utterance("u2", 6.0, 2), 5.0)
+    channels = engine.channels_at(6.0)
+    if not (channels.talking and channels.mouth_limit < 1.0):
+        raise RuntimeError("the weights benchmark must run on a talking frame")
+    for name in ("arkit", "vrm", "emotion"):
+        rig = load_profile(name).rig()
+        sparse = _per_call_us(lambda r=rig: r.weights(channels), number, repeat)
+        dense = _per_call_us(lambda r=rig: r.weights_numpy(channels), number, repeat)
+        lines.append(
+            _row(f"`rig.weights(ch)`, floats over a sparse table, {name}", str(len(rig)), sparse)
+        )
+        lines.append(
+            _row(f"`rig.weights_numpy(ch)`, numpy matrix product, {name}", str(len(rig)), dense)
+        )
+    arkit = load_profile("arkit").rig()
+    cycle = iter(times * (number * repeat // len(times) + 2))
+    frame = _per_call_us(lambda: engine.frame_at(next(cycle), arkit), number, repeat)
+    lines.append(_row("**`engine.frame_at(t, rig)`**, ARKit", str(len(arkit)), frame, bold=True))
+    feed_engine = Engine()
+    long_utterance = _utterance("long", 60.0, 3)
+    feed = _per_call_us(lambda: feed_engine.feed(long_utterance, 0.0), 5 if quick else 20, 3)
+    lines.append(
+        f"| `engine.feed(analysis, start)`, 60 s utterance (6,000 envelope points) | - | "
+        f"{feed[0]:,.0f} | {feed[1]:,.0f} |"
+    )
+    best = frame[0]
+    lines += [
+        "",
+        f"One ARKit frame (channels + 52 weights): **{best:.1f} us** best, {frame[1]:.1f} us "
+        f"median (target <= {TARGET_US:.0f} us: {'met' if best <= TARGET_US else 'NOT met'}); "
+        f"about {1e6 / best / 30:,.0f} agents at 30 fps per core. `Rig.weights` uses the float "
+        "loop; the numpy path is the reference it is tested against. `feed` runs once per "
+        "utterance (envelope smoothing and the timeline), not per frame.",
+    ]
+    return "\n".join(lines)
