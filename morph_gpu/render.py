@@ -1,0 +1,495 @@
+"""Headless moderngl renderer: morph targets blended on the GPU, lit, antialiased, read back.
+
+Theory of operation
+-------------------
+The paper passes each morph target to its GLSL shader as a vertex attribute, so the target count
+is capped by ``GL_MAX_VERTEX_ATTRIBS`` (16 on most drivers). Here every primitive's deltas live in
+two float textures (positions, normals), texel ``target * N + vertex``; a small texture lists only
+the targets whose weight is non-zero as (index, weight) pairs. The vertex shader walks that list,
+so the count is bounded by texture size alone and a frame costs O(active targets).
+
+The same morph code runs in a second, rasteriser-free program that writes blended positions and
+normals by transform feedback: :meth:`Renderer.blended` reads them back so tests can compare the
+GPU with :mod:`morph_gpu.blend` (within 1e-5).
+
+Frames are drawn into a multisampled framebuffer (MSAA, 4 samples by default), resolved, and read
+back as W x H RGBA, top row first. The context is a standalone EGL context (no display needed);
+Mesa's llvmpipe is enough. Weights follow :mod:`morph_gpu.blend`'s rule: NaN or infinity is a
+:class:`~morph_gpu.errors.WeightError`, finite values are clamped into [0, 1].
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from morph_gpu.blend import sanitize_weights
+from morph_gpu.errors import RenderError, RenderUnavailable
+from morph_gpu.model import F32, MorphModel, Primitive
+
+#: Width of the delta textures in texels; 4096 is within every GL 3.3 driver's limit.
+_DELTA_ROW = 4096
+#: Largest frame side we allocate (a security limit for sizes from the network).
+MAX_SIDE = 4096
+
+_MORPH_GLSL = """
+uniform sampler2D u_pos_deltas;
+uniform sampler2D u_nrm_deltas;
+uniform sampler2D u_active;   // (target index, weight) for each active target
+uniform int u_active_count;
+uniform int u_vertex_count;
+
+in vec3 in_pos;
+in vec3 in_nrm;
+
+vec3 fetch_delta(sampler2D tex, int texel) {
+    return texelFetch(tex, ivec2(texel % %ROW%, texel / %ROW%), 0).xyz;
+}
+
+void morph(out vec3 pos, out vec3 nrm) {
+    pos = in_pos;
+    nrm = in_nrm;
+    for (int k = 0; k < u_active_count; ++k) {
+        vec2 tw = texelFetch(u_active, ivec2(k, 0), 0).xy;
+        int texel = int(tw.x + 0.5) * u_vertex_count + gl_VertexID;
+        pos += tw.y * fetch_delta(u_pos_deltas, texel);
+        nrm += tw.y * fetch_delta(u_nrm_deltas, texel);
+    }
+    float len = length(nrm);
+    nrm = len > 1e-12 ? nrm / len : in_nrm;
+}
+""".replace("%ROW%", str(_DELTA_ROW))
+
+_DRAW_VS = (
+    "#version 330\n"
+    + _MORPH_GLSL
+    + """
+uniform mat4 u_view_proj;
+in vec3 in_col;
+out vec3 v_pos;
+out vec3 v_nrm;
+out vec3 v_col;
+void main() {
+    vec3 pos; vec3 nrm;
+    morph(pos, nrm);
+    v_pos = pos;
+    v_nrm = nrm;
+    v_col = in_col;
+    gl_Position = u_view_proj * vec4(pos, 1.0);
+}
+"""
+)
+
+_FEEDBACK_VS = (
+    "#version 330\n"
+    + _MORPH_GLSL
+    + """
+out vec3 out_pos;
+out vec3 out_nrm;
+void main() { morph(out_pos, out_nrm); }
+"""
+)
+
+# Three-point lighting (key, fill, rim) with a sky/ground ambient; Blinn-Phong specular whose
+# exponent follows roughness, Schlick Fresnel with F0 = 0.04 (dielectric), wrap diffuse on skin
+# as a cheap stand-in for subsurface scattering; Reinhard tone map, then the sRGB curve.
+_DRAW_FS = """
+#version 330
+uniform vec4 u_base_color;
+uniform float u_roughness;
+uniform float u_wrap;
+uniform int u_double_sided;
+uniform vec3 u_eye;
+in vec3 v_pos;
+in vec3 v_nrm;
+in vec3 v_col;
+out vec4 frag;
+
+vec3 light(vec3 n, vec3 v, vec3 albedo, vec3 l, vec3 radiance) {
+    float ndl = max((dot(n, l) + u_wrap) / (1.0 + u_wrap), 0.0);
+    vec3 h = normalize(l + v);
+    float shin = max(2.0 / max(pow(u_roughness, 4.0), 1e-4) - 2.0, 1.0);
+    float fres = 0.04 + 0.96 * pow(1.0 - max(dot(h, v), 0.0), 5.0);
+    float spec = fres * (shin + 8.0) / 25.13 * pow(max(dot(n, h), 0.0), shin);
+    return radiance * (albedo * ndl + spec * max(dot(n, l), 0.0));
+}
+
+void main() {
+    vec3 n = normalize(v_nrm);
+    vec3 albedo = u_base_color.rgb * v_col;
+    if (!gl_FrontFacing) {
+        n = -n;
+        // The inside of a closed surface (seen through an open mouth) is in shadow.
+        if (u_double_sided == 0) albedo *= vec3(0.10, 0.04, 0.04);
+    }
+    vec3 v = normalize(u_eye - v_pos);
+    vec3 c = vec3(0.0);
+    c += light(n, v, albedo, normalize(vec3(-0.55, 0.55, 0.75)), vec3(2.4, 2.3, 2.15));
+    c += light(n, v, albedo, normalize(vec3(0.75, 0.10, 0.55)), vec3(0.55, 0.60, 0.70));
+    c += light(n, v, albedo, normalize(vec3(0.2, 0.5, -0.9)), vec3(0.9, 0.9, 1.0));
+    vec3 sky = mix(vec3(0.10, 0.09, 0.08), vec3(0.24, 0.26, 0.30), 0.5 + 0.5 * n.y);
+    c += albedo * sky;
+    c = c / (1.0 + c);
+    c = pow(c, vec3(1.0 / 2.2));
+    frag = vec4(c, u_base_color.a);
+}
+"""
+
+
+def create_context() -> Any:
+    """A standalone OpenGL 3.3+ context through EGL (no display, works on Mesa llvmpipe).
+
+    Returns:
+        A ``moderngl.Context``; release it with ``.release()`` when done.
+
+    Raises:
+        RenderUnavailable: moderngl or EGL is missing, or the driver offers no GL 3.3.
+    """
+    try:
+        import moderngl  # noqa: PLC0415 - optional at import time of morph_gpu
+    except ImportError as exc:
+        raise RenderUnavailable(f"moderngl is not installed: {exc}") from exc
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl", require=330)
+    except Exception as exc:
+        raise RenderUnavailable(
+            "cannot create an EGL OpenGL 3.3 context (install libegl1, libegl-mesa0 and "
+            f"libgl1-mesa-dri, or a GPU driver with EGL): {exc}"
+        ) from exc
+    return ctx
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A perspective camera looking at `target` from `distance` metres.
+
+    Attributes:
+        target: the point looked at (world space, metres).
+        distance: metres from target to the eye.
+        fov_y: vertical field of view, degrees.
+        yaw: degrees about +y (positive turns the camera toward +x).
+        pitch: degrees above the horizontal.
+    """
+
+    target: tuple[float, float, float]
+    distance: float
+    fov_y: float = 24.0
+    yaw: float = 0.0
+    pitch: float = 4.0
+
+    @classmethod
+    def framing(cls, model: MorphModel, margin: float = 1.12, **kwargs: float) -> Camera:
+        """Frame the part of the model that morphs (a face), widened by `margin`.
+
+        Vertices with a non-zero delta in any target are what moves; that is the face on a full
+        avatar. A model without any moving vertex is framed whole.
+        """
+        moving = []
+        for mesh in model.meshes:
+            for prim in mesh.primitives:
+                if prim.target_count:
+                    mask = np.any(np.abs(prim.target_positions) > 2e-4, axis=(0, 2))
+                    moving.append(prim.positions[mask])
+        lo, hi = model.bounds()
+        if moving and sum(m.shape[0] for m in moving):
+            # Everything above the lowest moving vertex: the whole head, not the neck or body.
+            pts = np.concatenate(moving)
+            floor = float(pts[:, 1].min())
+            every = np.concatenate([p.positions for m in model.meshes for p in m.primitives])
+            every = every[every[:, 1] >= floor]
+            lo, hi = every.min(axis=0), every.max(axis=0)
+        centre = 0.5 * (lo + hi)
+        half = float(max(hi[0] - lo[0], hi[1] - lo[1])) * 0.5 * margin
+        fov = kwargs.get("fov_y", 24.0)
+        # Distance to the front of the box, so the half extent fills half the view.
+        distance = half / math.tan(math.radians(fov) / 2.0) + float(hi[2] - centre[2])
+        target = (float(centre[0]), float(centre[1]), float(centre[2]))
+        return cls(target=target, distance=distance, **kwargs)
+
+    def eye(self) -> npt.NDArray[np.float64]:
+        """Eye position in world space."""
+        yaw, pitch = math.radians(self.yaw), math.radians(self.pitch)
+        direction = np.array(
+            [math.cos(pitch) * math.sin(yaw), math.sin(pitch), math.cos(pitch) * math.cos(yaw)]
+        )
+        return np.asarray(self.target) + self.distance * direction
+
+    def view_projection(self, aspect: float) -> npt.NDArray[np.float32]:
+        """Column-major 4x4 view-projection matrix as GLSL expects (bytes in column order)."""
+        eye = self.eye()
+        forward = np.asarray(self.target) - eye
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, [0.0, 1.0, 0.0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        view = np.eye(4)
+        view[0, :3], view[1, :3], view[2, :3] = right, up, -forward
+        view[:3, 3] = -view[:3, :3] @ eye
+        near, far = self.distance * 0.2, self.distance * 5.0
+        f = 1.0 / math.tan(math.radians(self.fov_y) / 2.0)
+        proj = np.zeros((4, 4))
+        proj[0, 0], proj[1, 1] = f / aspect, f
+        proj[2, 2] = (far + near) / (near - far)
+        proj[2, 3] = 2 * far * near / (near - far)
+        proj[3, 2] = -1.0
+        return np.ascontiguousarray((proj @ view).T, dtype=np.float32)
+
+
+@dataclass
+class _GpuPrimitive:
+    prim: Primitive
+    mesh_targets: npt.NDArray[np.int64]  # global weight index of each of the mesh's targets
+    vao: Any
+    feedback_vao: Any
+    active: Any
+    resources: list[Any]
+
+
+class Renderer:
+    """Draws a :class:`~morph_gpu.model.MorphModel` at given weights into RGBA images.
+
+    Use as a context manager, or call :meth:`close`. One renderer may be used from one thread at a
+    time (the thread that owns its GL context).
+
+    Args:
+        model: what to draw; weights are indexed by ``model.target_names``.
+        width, height: frame size in pixels (1 to :data:`MAX_SIDE`).
+        samples: MSAA samples (clamped to the driver's maximum; 0 or 1 turns MSAA off).
+        camera: defaults to :meth:`Camera.framing` of the model.
+        background: linear-free sRGB RGBA clear colour in 0..1.
+        context: a moderngl context to share (e.g. one per test session); by default the renderer
+            creates and owns its own.
+
+    Raises:
+        RenderUnavailable: no context can be created.
+        RenderError: the size is out of range or the model does not fit the GPU's limits.
+    """
+
+    def __init__(
+        self,
+        model: MorphModel,
+        width: int = 512,
+        height: int = 512,
+        *,
+        samples: int = 4,
+        camera: Camera | None = None,
+        background: tuple[float, float, float, float] = (0.17, 0.18, 0.21, 1.0),
+        context: Any | None = None,
+    ) -> None:
+        if not (1 <= width <= MAX_SIDE and 1 <= height <= MAX_SIDE):
+            raise RenderError(f"frame size {width}x{height} outside 1..{MAX_SIDE}")
+        self.model = model
+        self.target_names = model.target_names
+        self.width, self.height = width, height
+        self.camera = camera or Camera.framing(model)
+        self.background = background
+        self._owns_context = context is None
+        self.ctx = create_context() if context is None else context
+        self._resources: list[Any] = []
+        try:
+            self._build(samples)
+        except RenderError:
+            self.close()
+            raise
+        except Exception as exc:
+            self.close()
+            raise RenderError(f"GL setup failed: {exc}") from exc
+
+    # --- setup ----------------------------------------------------------------------------------
+    def _keep(self, obj: Any) -> Any:
+        self._resources.append(obj)
+        return obj
+
+    def _build(self, samples: int) -> None:
+        ctx = self.ctx
+        self._draw = self._keep(ctx.program(vertex_shader=_DRAW_VS, fragment_shader=_DRAW_FS))
+        self._feedback = self._keep(
+            ctx.program(vertex_shader=_FEEDBACK_VS, varyings=["out_pos", "out_nrm"])
+        )
+        for prog in (self._draw, self._feedback):
+            for name, unit in (("u_pos_deltas", 0), ("u_nrm_deltas", 1), ("u_active", 2)):
+                if name in prog:
+                    prog[name].value = unit
+        max_samples = int(ctx.max_samples)
+        self.samples = 0 if samples <= 1 else min(samples, max_samples)
+        size = (self.width, self.height)
+        self._fbo_ms = self._keep(
+            ctx.framebuffer(
+                color_attachments=[self._keep(ctx.renderbuffer(size, 4, samples=self.samples))],
+                depth_attachment=self._keep(ctx.depth_renderbuffer(size, samples=self.samples)),
+            )
+        )
+        self._fbo = (
+            self._keep(ctx.framebuffer(color_attachments=[self._keep(ctx.renderbuffer(size, 4))]))
+            if self.samples
+            else self._fbo_ms
+        )
+        index = {name: i for i, name in enumerate(self.target_names)}
+        self._prims: list[_GpuPrimitive] = []
+        for mesh in self.model.meshes:
+            mesh_targets = np.array([index[n] for n in mesh.target_names], dtype=np.int64)
+            for prim in mesh.primitives:
+                self._prims.append(self._upload(prim, mesh_targets))
+
+    def _delta_texture(self, deltas: F32) -> Any:
+        texels = deltas.reshape(-1, 3)
+        rows = max(1, -(-texels.shape[0] // _DELTA_ROW))
+        limit = int(self.ctx.info.get("GL_MAX_TEXTURE_SIZE", 8192))
+        if rows > limit:
+            raise RenderError(
+                f"{texels.shape[0]} morph texels need {rows} rows, over GL_MAX_TEXTURE_SIZE {limit}"
+            )
+        padded = np.zeros((rows * _DELTA_ROW, 3), dtype=np.float32)
+        padded[: texels.shape[0]] = texels
+        tex = self.ctx.texture((_DELTA_ROW, rows), 3, padded.tobytes(), dtype="f4")
+        tex.filter = (self.ctx.NEAREST, self.ctx.NEAREST)
+        return self._keep(tex)
+
+    def _upload(self, prim: Primitive, mesh_targets: npt.NDArray[np.int64]) -> _GpuPrimitive:
+        ctx = self.ctx
+        n = prim.vertex_count
+        colors = prim.colors if prim.colors is not None else np.ones((n, 3), np.float32)
+        pos = self._keep(ctx.buffer(np.ascontiguousarray(prim.positions, np.float32).tobytes()))
+        nrm = self._keep(ctx.buffer(np.ascontiguousarray(prim.normals, np.float32).tobytes()))
+        col = self._keep(ctx.buffer(np.ascontiguousarray(colors, np.float32).tobytes()))
+        ibo = self._keep(ctx.buffer(np.ascontiguousarray(prim.indices, np.uint32).tobytes()))
+        t = max(prim.target_count, 1)
+        shape = (t, n, 3)
+        tp = prim.target_positions if prim.target_count else np.zeros(shape, np.float32)
+        tn = prim.target_normals if prim.target_count else np.zeros(shape, np.float32)
+        pos_tex = self._delta_texture(tp)
+        nrm_tex = self._delta_texture(tn)
+        active = self._keep(ctx.texture((t, 1), 2, dtype="f4"))
+        active.filter = (ctx.NEAREST, ctx.NEAREST)
+        vao = self._keep(
+            ctx.vertex_array(
+                self._draw,
+                [(pos, "3f", "in_pos"), (nrm, "3f", "in_nrm"), (col, "3f", "in_col")],
+                index_buffer=ibo,
+                index_element_size=4,
+            )
+        )
+        feedback_vao = self._keep(
+            ctx.vertex_array(self._feedback, [(pos, "3f", "in_pos"), (nrm, "3f", "in_nrm")])
+        )
+        return _GpuPrimitive(prim, mesh_targets, vao, feedback_vao, active, [pos_tex, nrm_tex])
+
+    # --- per frame ------------------------------------------------------------------------------
+    def _bind_weights(self, gp: _GpuPrimitive, weights: F32, prog: Any) -> None:
+        local = weights[gp.mesh_targets] if gp.mesh_targets.size else np.zeros(0, np.float32)
+        active = np.flatnonzero(local)
+        pairs = np.zeros((max(gp.prim.target_count, 1), 2), dtype=np.float32)
+        pairs[: active.size, 0] = active
+        pairs[: active.size, 1] = local[active]
+        gp.active.write(pairs.tobytes())
+        gp.resources[0].use(0)
+        gp.resources[1].use(1)
+        gp.active.use(2)
+        prog["u_active_count"].value = int(active.size)
+        prog["u_vertex_count"].value = gp.prim.vertex_count
+
+    def _weights(self, weights: npt.ArrayLike | None) -> F32:
+        if weights is None:
+            return np.zeros(len(self.target_names), dtype=np.float32)
+        return sanitize_weights(weights, len(self.target_names))
+
+    def weights_by_name(self, named: dict[str, float]) -> F32:
+        """A weight vector from a name -> weight mapping; unknown names are ignored."""
+        w = np.zeros(len(self.target_names), dtype=np.float32)
+        for i, name in enumerate(self.target_names):
+            if name in named:
+                w[i] = named[name]
+        return w
+
+    def draw(self, weights: npt.ArrayLike | None = None) -> None:
+        """Draw one frame into the framebuffer without reading it back (see :meth:`read`)."""
+        w = self._weights(weights)
+        ctx = self.ctx
+        self._fbo_ms.use()
+        ctx.viewport = (0, 0, self.width, self.height)
+        r, g, b, a = self.background
+        self._fbo_ms.clear(r, g, b, a, depth=1.0)
+        ctx.enable(ctx.DEPTH_TEST)
+        ctx.disable(ctx.CULL_FACE)
+        self._draw["u_view_proj"].write(self.camera.view_projection(self.width / self.height))
+        self._draw["u_eye"].value = tuple(float(v) for v in self.camera.eye())
+        for gp in self._prims:
+            mat = gp.prim.material
+            self._draw["u_base_color"].value = mat.base_color
+            self._draw["u_roughness"].value = float(mat.roughness)
+            self._draw["u_wrap"].value = 0.35 if mat.name == "skin" else 0.0
+            self._draw["u_double_sided"].value = int(mat.double_sided)
+            self._bind_weights(gp, w, self._draw)
+            gp.vao.render(ctx.TRIANGLES)
+        if self.samples:
+            ctx.copy_framebuffer(self._fbo, self._fbo_ms)
+
+    def read(self) -> npt.NDArray[np.uint8]:
+        """The last drawn frame as (H, W, 4) RGBA, top row first."""
+        data = self._fbo.read(components=4, alignment=1)
+        img = np.frombuffer(data, dtype=np.uint8).reshape(self.height, self.width, 4)
+        return np.ascontiguousarray(img[::-1])
+
+    def render(self, weights: npt.ArrayLike | None = None) -> npt.NDArray[np.uint8]:
+        """Draw and read back one frame at `weights` (by ``target_names``; None = neutral)."""
+        self.draw(weights)
+        return self.read()
+
+    def render_batch(self, weights: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+        """Render F frames from an (F, T) weight array into an (F, H, W, 4) array."""
+        w = np.asarray(weights, dtype=np.float64)
+        if w.ndim != 2:
+            raise RenderError(f"expected an (F, T) weight array, got shape {w.shape}")
+        out = np.empty((w.shape[0], self.height, self.width, 4), dtype=np.uint8)
+        for i, row in enumerate(w):
+            out[i] = self.render(row)
+        return out
+
+    def blended(self, weights: npt.ArrayLike | None = None) -> list[tuple[F32, F32]]:
+        """GPU-blended (positions, normals) per primitive, read back by transform feedback."""
+        w = self._weights(weights)
+        out = []
+        for gp in self._prims:
+            n = gp.prim.vertex_count
+            buf = self.ctx.buffer(reserve=n * 6 * 4)
+            try:
+                self._bind_weights(gp, w, self._feedback)
+                gp.feedback_vao.transform(buf, self.ctx.POINTS, vertices=n)
+                data = np.frombuffer(buf.read(), dtype=np.float32).reshape(n, 6)
+            finally:
+                buf.release()
+            out.append((data[:, :3].copy(), data[:, 3:].copy()))
+        return out
+
+    def close(self) -> None:
+        """Release every GL object (and the context when the renderer created it)."""
+        for obj in reversed(self._resources):
+            obj.release()
+        self._resources.clear()
+        if self._owns_context and self.ctx is not None:
+            self.ctx.release()
+            self.ctx = None
+
+    def __enter__(self) -> Renderer:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def save_png(image: npt.NDArray[np.uint8], path: str | Sequence[str]) -> None:
+    """Write an (H, W, 4) RGBA frame as PNG (Pillow)."""
+    from PIL import Image  # noqa: PLC0415 - Pillow only where images are written
+
+    Image.fromarray(image, "RGBA").save(str(path), optimize=True)
