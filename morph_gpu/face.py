@@ -111,6 +111,10 @@ _JAW_OPEN_RAD = 0.30  # about 17 degrees, a wide-open jaw
 _ROWS = 150
 _COLS = 176
 
+#: Deltas below these are stored as exact zeros: 10 micrometres, and 0.002 of a unit normal.
+_POSITION_EPS = 1e-5
+_NORMAL_EPS = 2e-3
+
 _SKIN_SRGB = (0.87, 0.66, 0.55)
 _LIP_SRGB = (0.74, 0.40, 0.40)
 
@@ -613,6 +617,9 @@ def build_face() -> MorphModel:
         t_nrm = np.stack(
             [_vertex_normals(part.positions + d, part.triangles) - normals for d in deltas]
         )
+        # Exact zeros where nothing visible moves, so the file can store targets sparsely.
+        t_pos[np.abs(t_pos) < _POSITION_EPS] = 0.0
+        t_nrm[np.abs(t_nrm) < _NORMAL_EPS] = 0.0
         primitives.append(
             Primitive(
                 positions=part.positions.astype(np.float32),

@@ -8,8 +8,9 @@ two float textures (positions, normals), texel ``target * N + vertex``; a small 
 the targets whose weight is non-zero as (index, weight) pairs. The vertex shader walks that list,
 so the count is bounded by texture size alone and a frame costs O(active targets).
 
-The same morph code runs in a second, rasteriser-free program that writes blended positions and
-normals by transform feedback: :meth:`Renderer.blended` reads them back so tests can compare the
+The same morph code runs in a second program that writes each vertex's blended position and
+normal to its own texel of two float render targets (transform feedback returned zeros on
+Mesa 22.3 llvmpipe through moderngl 5.13, so we read pixels instead): :meth:`Renderer.blended` reads them back so tests can compare the
 GPU with :mod:`morph_gpu.blend` (within 1e-5).
 
 Frames are drawn into a multisampled framebuffer (MSAA, 4 samples by default), resolved, and read
@@ -86,15 +87,35 @@ void main() {
 """
 )
 
-_FEEDBACK_VS = (
+# Read-back pass: each vertex becomes one point on the pixel (id % row, id / row) of two float
+# render targets, so blended positions and normals come back exactly as the shader computed them.
+_READBACK_VS = (
     "#version 330\n"
     + _MORPH_GLSL
     + """
-out vec3 out_pos;
-out vec3 out_nrm;
-void main() { morph(out_pos, out_nrm); }
+uniform ivec2 u_target_size;
+flat out vec3 v_pos;
+flat out vec3 v_nrm;
+void main() {
+    morph(v_pos, v_nrm);
+    ivec2 pixel = ivec2(gl_VertexID % u_target_size.x, gl_VertexID / u_target_size.x);
+    gl_Position = vec4((vec2(pixel) + 0.5) / vec2(u_target_size) * 2.0 - 1.0, 0.0, 1.0);
+    gl_PointSize = 1.0;
+}
 """
 )
+
+_READBACK_FS = """
+#version 330
+flat in vec3 v_pos;
+flat in vec3 v_nrm;
+layout(location = 0) out vec4 out_pos;
+layout(location = 1) out vec4 out_nrm;
+void main() {
+    out_pos = vec4(v_pos, 1.0);
+    out_nrm = vec4(v_nrm, 1.0);
+}
+"""
 
 # Three-point lighting (key, fill, rim) with a sky/ground ambient; Blinn-Phong specular whose
 # exponent follows roughness, Schlick Fresnel with F0 = 0.04 (dielectric), wrap diffuse on skin
@@ -310,7 +331,7 @@ class Renderer:
         ctx = self.ctx
         self._draw = self._keep(ctx.program(vertex_shader=_DRAW_VS, fragment_shader=_DRAW_FS))
         self._feedback = self._keep(
-            ctx.program(vertex_shader=_FEEDBACK_VS, varyings=["out_pos", "out_nrm"])
+            ctx.program(vertex_shader=_READBACK_VS, fragment_shader=_READBACK_FS)
         )
         for prog in (self._draw, self._feedback):
             for name, unit in (("u_pos_deltas", 0), ("u_nrm_deltas", 1), ("u_active", 2)):
@@ -452,19 +473,38 @@ class Renderer:
         return out
 
     def blended(self, weights: npt.ArrayLike | None = None) -> list[tuple[F32, F32]]:
-        """GPU-blended (positions, normals) per primitive, read back by transform feedback."""
+        """GPU-blended (positions, normals) per primitive, read back from float render targets.
+
+        The same shader code as :meth:`draw` writes each vertex's result to its own texel, so
+        this is what the GPU draws, for comparison with :mod:`morph_gpu.blend`.
+        """
         w = self._weights(weights)
+        ctx = self.ctx
         out = []
         for gp in self._prims:
             n = gp.prim.vertex_count
-            buf = self.ctx.buffer(reserve=n * 6 * 4)
+            size = (min(n, _DELTA_ROW), -(-n // _DELTA_ROW))
+            targets = [ctx.texture(size, 4, dtype="f4") for _ in range(2)]
+            fbo = ctx.framebuffer(color_attachments=targets)
             try:
+                fbo.use()
+                ctx.viewport = (0, 0, *size)
+                fbo.clear(0.0, 0.0, 0.0, 0.0)
+                ctx.disable(ctx.DEPTH_TEST | ctx.BLEND)
                 self._bind_weights(gp, w, self._feedback)
-                gp.feedback_vao.transform(buf, self.ctx.POINTS, vertices=n)
-                data = np.frombuffer(buf.read(), dtype=np.float32).reshape(n, 6)
+                self._feedback["u_target_size"].value = size
+                gp.feedback_vao.render(ctx.POINTS, vertices=n)
+                pos, nrm = (
+                    np.frombuffer(fbo.read(components=4, attachment=i, dtype="f4"), np.float32)
+                    .reshape(-1, 4)[:n, :3]
+                    .copy()
+                    for i in range(2)
+                )
             finally:
-                buf.release()
-            out.append((data[:, :3].copy(), data[:, 3:].copy()))
+                fbo.release()
+                for tex in targets:
+                    tex.release()
+            out.append((pos, nrm))
         return out
 
     def close(self) -> None:

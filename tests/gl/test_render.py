@@ -1,0 +1,114 @@
+"""The moderngl renderer: GPU blend equals the numpy reference, images match a golden frame."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from morph_gpu import blend_normals, blend_positions, default_face
+from morph_gpu.errors import RenderError, WeightError
+from morph_gpu.face import TARGET_NAMES
+from morph_gpu.render import Renderer
+
+pytestmark = pytest.mark.gl
+
+GOLDEN = Path(__file__).parent / "golden" / "face_happy_128.png"
+
+
+@pytest.fixture(scope="module")
+def renderer(gl_context: Any) -> Any:
+    """A 128x128 renderer of the default face on the shared context."""
+    with Renderer(default_face(), 128, 128, context=gl_context) as r:
+        yield r
+
+
+def _weights(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    w = rng.uniform(0.0, 1.0, len(TARGET_NAMES)).astype(np.float32)
+    w[rng.uniform(size=w.size) < 0.4] = 0.0
+    return w
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_gpu_blend_matches_numpy(renderer: Renderer, seed: int) -> None:
+    """Transform-feedback positions and normals equal the numpy blend within 1e-5."""
+    w = _weights(seed)
+    gpu = renderer.blended(w)
+    prims = default_face().meshes[0].primitives
+    assert len(gpu) == len(prims)
+    for (pos, nrm), prim in zip(gpu, prims, strict=True):
+        ref_pos = blend_positions(prim.positions, prim.target_positions, w)
+        ref_nrm = blend_normals(prim.normals, prim.target_normals, w)
+        np.testing.assert_allclose(pos, ref_pos, atol=1e-5, rtol=0)
+        np.testing.assert_allclose(nrm, ref_nrm, atol=1e-5, rtol=0)
+
+
+def test_neutral_blend_is_identity(renderer: Renderer) -> None:
+    """With no weights the GPU returns the neutral mesh exactly."""
+    for (pos, _), prim in zip(renderer.blended(None), default_face().meshes[0].primitives,
+                              strict=True):
+        np.testing.assert_array_equal(pos, prim.positions)
+
+
+def test_golden_image(renderer: Renderer) -> None:
+    """The happy face at 128x128 matches the committed golden PNG within a tolerance."""
+    from PIL import Image
+
+    img = renderer.render(renderer.weights_by_name({"happy": 1.0}))
+    assert img.shape == (128, 128, 4)
+    if os.environ.get("EMOMORPH_REGEN_GOLDEN") == "1":
+        Image.fromarray(img, "RGBA").save(GOLDEN, optimize=True)
+    golden = np.asarray(Image.open(GOLDEN).convert("RGBA"))
+    diff = np.abs(img.astype(np.int16) - golden.astype(np.int16))
+    assert diff.mean() < 1.0
+    assert np.mean(diff.max(axis=2) > 24) < 0.005
+
+
+def test_expression_changes_pixels(renderer: Renderer) -> None:
+    """Each emotion target at weight 1 changes the picture against neutral."""
+    neutral = renderer.render(None).astype(np.int16)
+    for name in ("happy", "sad", "angry", "afraid", "surprised", "mouthOpen"):
+        img = renderer.render(renderer.weights_by_name({name: 1.0})).astype(np.int16)
+        changed = np.mean(np.abs(img - neutral).max(axis=2) > 16)
+        assert changed > 0.002, name
+
+
+def test_face_is_framed_and_opaque(renderer: Renderer) -> None:
+    """The head fills a good part of the frame and stays off the left and right borders."""
+    img = renderer.render(None)
+    bg = np.array([round(c * 255) for c in renderer.background[:3]])
+    face = np.abs(img[..., :3].astype(int) - bg).max(axis=2) > 12
+    assert 0.25 < face.mean() < 0.8
+    assert not face[:, 0].any() and not face[:, -1].any()
+
+
+def test_batch_equals_single_frames(renderer: Renderer) -> None:
+    """render_batch gives the same frames as render, in order."""
+    ws = np.stack([_weights(3), _weights(4)])
+    batch = renderer.render_batch(ws)
+    assert batch.shape == (2, 128, 128, 4)
+    np.testing.assert_array_equal(batch[1], renderer.render(ws[1]))
+
+
+def test_nan_weight_is_rejected_and_out_of_range_clamped(renderer: Renderer) -> None:
+    """NaN raises WeightError; 2.0 renders like 1.0 (clamped)."""
+    w = np.zeros(len(TARGET_NAMES), np.float32)
+    w[0] = np.nan
+    with pytest.raises(WeightError):
+        renderer.render(w)
+    w[0] = 2.0
+    one = w.copy()
+    one[0] = 1.0
+    np.testing.assert_array_equal(renderer.render(w), renderer.render(one))
+
+
+def test_bad_size_is_a_render_error(gl_context: Any) -> None:
+    """A zero or huge frame size is refused before any GL allocation."""
+    with pytest.raises(RenderError):
+        Renderer(default_face(), 0, 10, context=gl_context)
+    with pytest.raises(RenderError):
+        Renderer(default_face(), 100_000, 10, context=gl_context)
