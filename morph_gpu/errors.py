@@ -27,7 +27,7 @@ class WeightError(MorphError, ValueError):
     """A weight vector has the wrong length or contains NaN or infinity."""
 
 
-class RenderUnavailable(MorphError):
+class RenderUnavailable(MorphError):  # noqa: N818 - the name the design uses
     """No OpenGL context can be created on this machine (see the message for what is missing)."""
 
 

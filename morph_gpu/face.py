@@ -13,11 +13,12 @@ mouth can open. Eyeballs, brows, teeth and the mouth's inside are separate primi
 
 Morph targets are displacement fields over space (Gaussian falloffs around facial landmarks,
 rotations of the jaw about the temporomandibular axis and of the lids about the eyeball centre),
-evaluated on every primitive's vertices. ARKit names follow Apple's ``ARFaceAnchor.BlendShapeLocation``
-(Left = the character's left, +x here). The emotion targets are Ekman's prototypes (FACS, Ekman &
-Friesen 1978) as sums of the AU-style fields: happy = AU6+AU12, sad = AU1+AU4+AU15, angry =
-AU4+AU5+AU7+AU23, afraid = AU1+AU2+AU4+AU5+AU20+AU26, surprised = AU1+AU2+AU5+AU26. Everything is
-plain float64 numpy, so the output is bit-for-bit deterministic.
+evaluated on every primitive's vertices. ARKit names follow Apple's
+``ARFaceAnchor.BlendShapeLocation`` (Left = the character's left, +x here). The emotion targets
+are Ekman's prototypes (FACS, Ekman & Friesen 1978) as sums of the AU-style fields:
+happy = AU6+AU12, sad = AU1+AU4+AU15, angry = AU4+AU5+AU7+AU23, afraid =
+AU1+AU2+AU4+AU5+AU20+AU26, surprised = AU1+AU2+AU5+AU26. Everything is plain float64 numpy, so
+the output is bit-for-bit deterministic.
 
 Coordinates: metres, +y up, +z out of the face (glTF 2.0 section 3.4), the head centred near the
 origin.
@@ -32,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from morph_gpu.model import F32, Material, MorphMesh, MorphModel, Primitive
+from morph_gpu.model import Material, MorphMesh, MorphModel, Primitive
 
 F64 = npt.NDArray[np.float64]
 
@@ -72,34 +73,63 @@ TARGET_NAMES: tuple[str, ...] = ARKIT_TARGETS + EMOTION_TARGETS
 #: Emotion targets as weighted sums of the AU-style fields (FACS prototypes, see module doc).
 EMOTION_RECIPES: dict[str, dict[str, float]] = {
     "happy": {
-        "mouthSmileLeft": 1.0, "mouthSmileRight": 1.0, "cheekSquintLeft": 1.0,
-        "cheekSquintRight": 1.0, "eyeSquintLeft": 0.35, "eyeSquintRight": 0.35, "jawOpen": 0.12,
+        "mouthSmileLeft": 1.0,
+        "mouthSmileRight": 1.0,
+        "cheekSquintLeft": 1.0,
+        "cheekSquintRight": 1.0,
+        "eyeSquintLeft": 0.35,
+        "eyeSquintRight": 0.35,
+        "jawOpen": 0.12,
     },
     "sad": {
-        "browInnerUp": 1.0, "_browTogether": 0.6, "mouthFrownLeft": 1.0, "mouthFrownRight": 1.0,
-        "_lidDroop": 0.5, "_chinRaise": 0.7,
+        "browInnerUp": 1.0,
+        "_browTogether": 0.6,
+        "mouthFrownLeft": 1.0,
+        "mouthFrownRight": 1.0,
+        "_lidDroop": 0.5,
+        "_chinRaise": 0.7,
     },
     "angry": {
-        "browDownLeft": 1.0, "browDownRight": 1.0, "_browTogether": 0.5,
-        "eyeSquintLeft": 0.8, "eyeSquintRight": 0.8, "eyeWideLeft": 0.3, "eyeWideRight": 0.3,
-        "mouthPressLeft": 1.0, "mouthPressRight": 1.0, "noseSneerLeft": 0.7,
-        "noseSneerRight": 0.7, "mouthFrownLeft": 0.35, "mouthFrownRight": 0.35,
+        "browDownLeft": 1.0,
+        "browDownRight": 1.0,
+        "_browTogether": 0.5,
+        "eyeSquintLeft": 0.8,
+        "eyeSquintRight": 0.8,
+        "eyeWideLeft": 0.3,
+        "eyeWideRight": 0.3,
+        "mouthPressLeft": 1.0,
+        "mouthPressRight": 1.0,
+        "noseSneerLeft": 0.7,
+        "noseSneerRight": 0.7,
+        "mouthFrownLeft": 0.35,
+        "mouthFrownRight": 0.35,
     },
     "afraid": {
-        "browInnerUp": 1.0, "browOuterUpLeft": 0.5, "browOuterUpRight": 0.5,
-        "_browTogether": 1.0, "eyeWideLeft": 1.0, "eyeWideRight": 1.0,
-        "mouthStretchLeft": 1.0, "mouthStretchRight": 1.0, "jawOpen": 0.3,
+        "browInnerUp": 1.0,
+        "browOuterUpLeft": 0.5,
+        "browOuterUpRight": 0.5,
+        "_browTogether": 1.0,
+        "eyeWideLeft": 1.0,
+        "eyeWideRight": 1.0,
+        "mouthStretchLeft": 1.0,
+        "mouthStretchRight": 1.0,
+        "jawOpen": 0.3,
     },
     "surprised": {
-        "browInnerUp": 1.0, "browOuterUpLeft": 1.0, "browOuterUpRight": 1.0,
-        "eyeWideLeft": 1.0, "eyeWideRight": 1.0, "jawOpen": 0.85, "mouthFunnel": 0.2,
+        "browInnerUp": 1.0,
+        "browOuterUpLeft": 1.0,
+        "browOuterUpRight": 1.0,
+        "eyeWideLeft": 1.0,
+        "eyeWideRight": 1.0,
+        "jawOpen": 0.85,
+        "mouthFunnel": 0.2,
     },
     "mouthOpen": {"jawOpen": 0.9, "_upperLipRaise": 0.4},
 }
 
 # --- landmarks (metres) --------------------------------------------------------------------------
 _RAY_ORIGIN = np.array([0.0, -0.005, 0.0])
-_EYE_CENTRE = np.array([0.031, 0.014, 0.060])  # left eye; the right one mirrors x
+_EYE_CENTRE = np.array([0.031, 0.0145, 0.0692])  # left eye; the right one mirrors x
 _EYE_RADIUS = 0.0125
 _LIP_Y = -0.047  # the lip line at the front
 _LIP_Z = 0.0945
@@ -107,8 +137,8 @@ _MOUTH_HALF_WIDTH = 0.0245
 _JAW_PIVOT = np.array([0.0, 0.0, -0.005])  # temporomandibular axis, parallel to x
 _JAW_OPEN_RAD = 0.30  # about 17 degrees, a wide-open jaw
 
-# Grid resolution: rows (elevation) x columns (azimuth); 150 x 176 = 26,400 skin vertices.
-_ROWS = 150
+# Grid resolution: rows (elevation) x columns (azimuth); 160 x 176 = 28,160 skin vertices.
+_ROWS = 160
 _COLS = 176
 
 #: Deltas below these are stored as exact zeros: 10 micrometres, and 0.002 of a unit normal.
@@ -126,7 +156,9 @@ def _linear(srgb: tuple[float, float, float]) -> F64:
 
 
 # --- signed distance field ------------------------------------------------------------------------
-def _ellipsoid(p: F64, centre: tuple[float, float, float], radii: tuple[float, float, float]) -> F64:
+def _ellipsoid(
+    p: F64, centre: tuple[float, float, float], radii: tuple[float, float, float]
+) -> F64:
     """Approximate ellipsoid SDF (Quilez's bound: k0 * (k0 - 1) / k1)."""
     q = (p - np.asarray(centre)) / np.asarray(radii)
     k0 = np.linalg.norm(q, axis=-1)
@@ -179,8 +211,8 @@ def head_sdf(p: F64) -> F64:
     d = _smin(d, _ellipsoid(m, (0.073, 0.004, -0.006), (0.010, 0.030, 0.018)), 0.010)  # ear
     d = _smin(d, _capsule(p, (0.0, -0.060, -0.030), (0.0, -0.180, -0.040), 0.052), 0.02)  # neck
     # Eye sockets: a flattened ellipsoid in front of each eyeball, carved out of the skin.
-    socket = _ellipsoid(m, (0.031, 0.0145, 0.070), (0.0165, 0.0082, 0.014))
-    d = _smax(d, -socket, 0.0025)
+    socket = _ellipsoid(m, (0.031, 0.0150, 0.0730), (0.0185, 0.0080, 0.0125))
+    d = _smax(d, -socket, 0.0015)
     # Nostrils and the lip crease.
     d = _smax(d, -_ellipsoid(m, (0.0088, -0.0215, 0.099), (0.0035, 0.002, 0.004)), 0.002)
     crease = _ellipsoid(p, (0.0, _LIP_Y, _LIP_Z + 0.0045), (_MOUTH_HALF_WIDTH, 0.0009, 0.0068))
@@ -219,10 +251,12 @@ def _direction(elevation: F64, azimuth: F64) -> F64:
     return np.stack([c * np.sin(azimuth), np.sin(elevation), c * np.cos(azimuth)], axis=-1)
 
 
-def _warped(n: int, lo: float, hi: float, focus: float, width: float, gain: float) -> F64:
-    """n samples of [lo, hi], `gain` times denser within `width` of `focus` (smooth density)."""
+def _warped(n: int, lo: float, hi: float, *foci: tuple[float, float, float]) -> F64:
+    """n samples of [lo, hi], denser near each (focus, width, gain): a smooth density."""
     fine = np.linspace(lo, hi, 4096)
-    density = 1.0 + (gain - 1.0) * np.exp(-(((fine - focus) / width) ** 2))
+    density = np.ones_like(fine)
+    for focus, width, gain in foci:
+        density += (gain - 1.0) * np.exp(-(((fine - focus) / width) ** 2))
     cdf = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(fine))])
     return np.asarray(np.interp(np.linspace(0.0, cdf[-1], n), cdf, fine))
 
@@ -257,11 +291,14 @@ class _Part:
 def _skin() -> tuple[_Part, float]:
     """The skin sheet with the doubled lip row; also returns the lip row's elevation."""
     lip_elev = float(np.arctan2(_LIP_Y - _RAY_ORIGIN[1], _LIP_Z - _RAY_ORIGIN[2]))
-    below = _warped(_ROWS // 2, -1.35, lip_elev, lip_elev, 0.30, 4.0)
-    above = _warped(_ROWS - _ROWS // 2 + 1, lip_elev, 1.5, lip_elev, 0.9, 3.0)[1:]
+    eye_elev = float(np.arctan2(_EYE_CENTRE[1] - _RAY_ORIGIN[1], 0.083))
+    below = _warped(_ROWS // 2, -1.35, lip_elev, (lip_elev, 0.30, 4.0))
+    above = _warped(
+        _ROWS - _ROWS // 2 + 1, lip_elev, 1.5, (lip_elev, 0.9, 3.0), (eye_elev, 0.08, 3.0)
+    )[1:]
     elev = np.concatenate([below, above])
     lip_row = _ROWS // 2 - 1
-    azim = _warped(_COLS + 1, -np.pi, np.pi, 0.0, 0.7, 3.5)[:-1]
+    azim = _warped(_COLS + 1, -np.pi, np.pi, (0.0, 0.7, 3.5))[:-1]
     el, az = np.meshgrid(elev, azim, indexing="ij")
     dirs = _direction(el.ravel(), az.ravel())
     pos = _cast(dirs)
@@ -291,7 +328,12 @@ def _skin() -> tuple[_Part, float]:
     bottom = n_grid + slit.size
     top = bottom + 1
     pos_all = np.concatenate(
-        [pos, pos[slit], [_cast(np.array([[0.0, -1.0, 0.0]]))[0]], [_cast(np.array([[0, 1.0, 0]]))[0]]]
+        [
+            pos,
+            pos[slit],
+            [_cast(np.array([[0.0, -1.0, 0.0]]))[0]],
+            [_cast(np.array([[0, 1.0, 0]]))[0]],
+        ]
     )
     tris.append(np.stack([np.full(_COLS, bottom), idx[0, (cols + 1) % _COLS], idx[0, cols]], 1))
     tris.append(np.stack([np.full(_COLS, top), idx[-1, cols], idx[-1, (cols + 1) % _COLS]], 1))
@@ -308,14 +350,23 @@ def _skin() -> tuple[_Part, float]:
     blush = np.exp(-(((np.abs(x) - 0.042) / 0.016) ** 2) - (((y + 0.018) / 0.014) ** 2)) * (z > 0)
     skin = _linear(_SKIN_SRGB)
     colours = skin[None] * (1 - lip[:, None]) + _linear(_LIP_SRGB)[None] * lip[:, None]
-    colours = colours * (1 - 0.10 * blush[:, None]) + np.array([0.9, 0.2, 0.2]) * 0.10 * blush[
-        :, None
-    ] * skin[None]
+    colours = (
+        colours * (1 - 0.10 * blush[:, None])
+        + np.array([0.9, 0.2, 0.2]) * 0.10 * blush[:, None] * skin[None]
+    )
     # Hair: a cap above a hairline that is high on the forehead and low at the nape.
     azimuth = np.arctan2(x, z)
-    hairline = 0.072 - 0.085 * (1 - np.cos(azimuth)) / 2 - 0.018 * np.exp(-((np.abs(azimuth) - 1.6) / 0.35) ** 2)
+    hairline = (
+        0.072
+        - 0.085 * (1 - np.cos(azimuth)) / 2
+        - 0.018 * np.exp(-(((np.abs(azimuth) - 1.6) / 0.35) ** 2))
+    )
     hair = np.clip((y - hairline) / 0.012 + 0.5, 0.0, 1.0)
-    ear = np.exp(-((np.abs(x) - 0.075) / 0.012) ** 2 - ((y - 0.004) / 0.03) ** 2 - ((z + 0.006) / 0.02) ** 2)
+    ear = np.exp(
+        -(((np.abs(x) - 0.075) / 0.012) ** 2)
+        - ((y - 0.004) / 0.03) ** 2
+        - ((z + 0.006) / 0.02) ** 2
+    )
     hair = hair * (1 - np.clip(ear * 3, 0, 1))
     colours = colours * (1 - hair[:, None]) + _linear((0.16, 0.10, 0.07))[None] * hair[:, None]
     jaw = _jaw_weight(pos_all)
@@ -338,7 +389,9 @@ def _jaw_weight(p: F64) -> F64:
     ramp = ramp * ramp * (3 - 2 * ramp)
     front = np.clip((p[:, 2] + 0.01) / 0.05, 0.0, 1.0)
     # The chin moves whole; under the jaw the weight fades into the neck, which stays.
-    neck = np.maximum(np.clip((p[:, 1] + 0.105) / 0.03, 0.0, 1.0), np.clip((p[:, 2] - 0.03) / 0.03, 0, 1))
+    neck = np.maximum(
+        np.clip((p[:, 1] + 0.105) / 0.03, 0.0, 1.0), np.clip((p[:, 2] - 0.03) / 0.03, 0, 1)
+    )
     return np.asarray(ramp * front * neck)
 
 
@@ -383,8 +436,13 @@ def _eyes() -> _Part:
         offset += pos.shape[0]
     pos_all = np.concatenate(positions)
     return _Part(
-        "eyes", pos_all, np.concatenate(triangles), np.concatenate(colours),
-        Material("eye", (1.0, 1.0, 1.0, 1.0), roughness=0.12), np.zeros(pos_all.shape[0]), False,
+        "eyes",
+        pos_all,
+        np.concatenate(triangles),
+        np.concatenate(colours),
+        Material("eye", (1.0, 1.0, 1.0, 1.0), roughness=0.12),
+        np.zeros(pos_all.shape[0]),
+        False,
     )
 
 
@@ -430,9 +488,13 @@ def _brows() -> _Part:
     pos_all = np.concatenate(positions)
     colour = np.tile(_linear((0.23, 0.15, 0.10)), (pos_all.shape[0], 1))
     return _Part(
-        "brows", pos_all, np.concatenate(triangles), colour,
+        "brows",
+        pos_all,
+        np.concatenate(triangles),
+        colour,
         Material("brow", (1.0, 1.0, 1.0, 1.0), roughness=0.9, double_sided=True),
-        np.zeros(pos_all.shape[0]), True,
+        np.zeros(pos_all.shape[0]),
+        True,
     )
 
 
@@ -441,32 +503,46 @@ def _teeth_and_mouth() -> list[_Part]:
     parts = []
     n_x, n_y = 40, 6
     xs = np.linspace(-0.019, 0.019, n_x)
-    for name, y0, y1, jaw in (("teethUpper", -0.0395, -0.0475, 0.0), ("teethLower", -0.0478, -0.0555, 1.0)):
+    for name, y0, y1, follows_jaw in (
+        ("teethUpper", -0.0395, -0.0475, 0.0),
+        ("teethLower", -0.0478, -0.0555, 1.0),
+    ):
         ys = np.linspace(y0, y1, n_y)
         xx, yy = np.meshgrid(xs, ys, indexing="ij")
         zz = 0.0835 - 38.0 * xx**2
         pos = np.stack([xx, yy, zz], axis=-1).reshape(-1, 3)
         idx = np.arange(n_x * n_y).reshape(n_x, n_y)
-        tri = []
+        quads: list[tuple[int, int, int]] = []
         for i in range(n_x - 1):
             for j in range(n_y - 1):
                 a, b, c, d = idx[i, j], idx[i + 1, j], idx[i + 1, j + 1], idx[i, j + 1]
-                tri += [(a, d, c), (a, c, b)]
+                quads += [(a, d, c), (a, c, b)]
         colour = np.tile(_linear((0.93, 0.91, 0.85)), (pos.shape[0], 1))
         shade = 1.0 - 0.5 * (np.abs(xx.ravel()) / 0.019) ** 2  # darker toward the molars
         parts.append(
             _Part(
-                name, pos, np.array(tri, dtype=np.int64), colour * shade[:, None],
+                name,
+                pos,
+                np.array(quads, dtype=np.int64),
+                colour * shade[:, None],
                 Material("teeth", (1.0, 1.0, 1.0, 1.0), roughness=0.35, double_sided=True),
-                np.full(pos.shape[0], jaw), False,
+                np.full(pos.shape[0], follows_jaw),
+                False,
             )
         )
     pos, tri = _uv_sphere(np.array([0.0, -0.049, 0.068]), np.array([0.021, 0.014, 0.020]), 16, 24)
     jaw = np.clip((-0.046 - pos[:, 1]) / 0.01, 0, 1)
     colour = np.tile(_linear((0.10, 0.025, 0.03)), (pos.shape[0], 1))
     parts.append(
-        _Part("mouthInside", pos, tri, colour, Material("mouth", (1, 1, 1, 1), roughness=0.8),
-              jaw, False)
+        _Part(
+            "mouthInside",
+            pos,
+            tri,
+            colour,
+            Material("mouth", (1, 1, 1, 1), roughness=0.8),
+            jaw,
+            False,
+        )
     )
     return parts
 
@@ -497,7 +573,9 @@ def _lid_rotation(p: F64, side: float, upper: float, lower: float) -> F64:
     """Rotate lid skin about the eyeball centre: `upper`/`lower` radians, positive opens."""
     eye = _EYE_CENTRE * np.array([side, 1.0, 1.0])
     rel = p - eye
-    near = np.exp(-(((rel[:, 0]) / 0.017) ** 2) - ((np.linalg.norm(rel[:, 1:], axis=1) - 0.013) / 0.008) ** 2)
+    near = np.exp(
+        -(((rel[:, 0]) / 0.017) ** 2) - ((np.linalg.norm(rel[:, 1:], axis=1) - 0.013) / 0.008) ** 2
+    )
     near = near * (rel[:, 2] > -0.004)
     above = np.clip(rel[:, 1] / 0.004 + 0.5, 0.0, 1.0)
     above = above * above * (3 - 2 * above)
@@ -544,7 +622,7 @@ def _fields(part: _Part) -> dict[str, F64]:
             squint = _lid_rotation(p, side, -0.08, -0.30) * front[:, None]
             cheek_push = _bump(p, (side * 0.034, -0.002, 0.065), (0.016, 0.010, 0.05)) * front
             out[f"eyeSquint{suffix}"] = squint + vec(0.0, 0.0012 * cheek_push, 0.0008 * cheek_push)
-            out[f"eyeBlink{suffix}"] = _lid_rotation(p, side, -0.62, -0.10) * front[:, None]
+            out[f"eyeBlink{suffix}"] = _lid_rotation(p, side, -0.95, -0.12) * front[:, None]
             out[f"_lidDroop{suffix}"] = _lid_rotation(p, side, -0.18, 0.0) * front[:, None]
         else:
             for k in ("eyeWide", "eyeSquint", "eyeBlink", "_lidDroop"):
@@ -569,9 +647,7 @@ def _fields(part: _Part) -> dict[str, F64]:
         out[f"noseSneer{suffix}"] = vec(0.0, 0.0030 * g + 0.0015 * gl, 0.0006 * g)
     g = _bump(p, (0.0, _LIP_Y, 0.085), (0.032, 0.014, 0.04)) * front
     out["mouthPucker"] = vec(-0.40 * p[:, 0] * g, -0.0004 * g, 0.0075 * g)
-    out["mouthFunnel"] = vec(
-        -0.25 * p[:, 0] * g, (0.0035 * upper - 0.0045 * lower) * g, 0.0055 * g
-    )
+    out["mouthFunnel"] = vec(-0.25 * p[:, 0] * g, (0.0035 * upper - 0.0045 * lower) * g, 0.0055 * g)
     g = _bump(p, (0.0, -0.040, 0.09), (0.020, 0.008, 0.04)) * front
     out["_upperLipRaise"] = vec(0.0, 0.0025 * g * upper, 0.0)
     g = _bump(p, (0.0, -0.068, 0.07), (0.022, 0.016, 0.05)) * front

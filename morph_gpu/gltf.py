@@ -76,15 +76,24 @@ def to_glb(model: MorphModel) -> bytes:
         data = np.ascontiguousarray(array)
         while len(blob) % 4:
             blob.append(0)
-        views.append(g.BufferView(buffer=0, byteOffset=len(blob), byteLength=data.nbytes,
-                                  target=target))
+        views.append(
+            g.BufferView(buffer=0, byteOffset=len(blob), byteLength=data.nbytes, target=target)
+        )
         blob.extend(data.tobytes())
         flat = data.reshape(data.shape[0], -1)
         is_float = component == 5126
         lo = [float(v) if is_float else int(v) for v in flat.min(axis=0)]
         hi = [float(v) if is_float else int(v) for v in flat.max(axis=0)]
-        accessors.append(g.Accessor(bufferView=len(views) - 1, componentType=component,
-                                    count=int(data.shape[0]), type=kind, min=lo, max=hi))
+        accessors.append(
+            g.Accessor(
+                bufferView=len(views) - 1,
+                componentType=component,
+                count=int(data.shape[0]),
+                type=kind,
+                min=lo,
+                max=hi,
+            )
+        )
         return len(accessors) - 1
 
     def add_target(deltas: npt.NDArray[np.float32]) -> int:
@@ -106,12 +115,22 @@ def to_glb(model: MorphModel) -> bytes:
         hi = [float(v) for v in deltas.max(axis=0)]
         sparse = g.Sparse(
             count=int(moving.size),
-            indices=g.AccessorSparseIndices(bufferView=views_at[0],
-                                            componentType=5123 if small else 5125),
+            indices=g.AccessorSparseIndices(
+                bufferView=views_at[0], componentType=5123 if small else 5125
+            ),
             values=g.AccessorSparseValues(bufferView=views_at[1]),
         )
-        accessors.append(g.Accessor(componentType=5126, count=int(deltas.shape[0]), type="VEC3", byteOffset=None,
-                                    min=lo, max=hi, sparse=sparse))
+        accessors.append(
+            g.Accessor(
+                componentType=5126,
+                count=int(deltas.shape[0]),
+                type="VEC3",
+                byteOffset=None,
+                min=lo,
+                max=hi,
+                sparse=sparse,
+            )
+        )
         return len(accessors) - 1
 
     materials: list[Any] = []
@@ -123,12 +142,17 @@ def to_glb(model: MorphModel) -> bytes:
             mat = prim.material
             if mat not in material_index:
                 material_index[mat] = len(materials)
-                materials.append(g.Material(
-                    name=mat.name, doubleSided=mat.double_sided,
-                    pbrMetallicRoughness=g.PbrMetallicRoughness(
-                        baseColorFactor=list(mat.base_color), metallicFactor=mat.metallic,
-                        roughnessFactor=mat.roughness),
-                ))
+                materials.append(
+                    g.Material(
+                        name=mat.name,
+                        doubleSided=mat.double_sided,
+                        pbrMetallicRoughness=g.PbrMetallicRoughness(
+                            baseColorFactor=list(mat.base_color),
+                            metallicFactor=mat.metallic,
+                            roughnessFactor=mat.roughness,
+                        ),
+                    )
+                )
             attrs = g.Attributes(
                 POSITION=add(prim.positions.astype(np.float32), "VEC3", 5126, _ARRAY_BUFFER),
                 NORMAL=add(prim.normals.astype(np.float32), "VEC3", 5126, _ARRAY_BUFFER),
@@ -136,17 +160,33 @@ def to_glb(model: MorphModel) -> bytes:
             if prim.colors is not None:
                 attrs.COLOR_0 = add(prim.colors.astype(np.float32), "VEC3", 5126, _ARRAY_BUFFER)
             targets = [
-                {"POSITION": add_target(tp.astype(np.float32)),
-                 "NORMAL": add_target(tn.astype(np.float32))}
+                {
+                    "POSITION": add_target(tp.astype(np.float32)),
+                    "NORMAL": add_target(tn.astype(np.float32)),
+                }
                 for tp, tn in zip(prim.target_positions, prim.target_normals, strict=True)
             ]
-            indices = add(prim.indices.astype(np.uint32).reshape(-1), "SCALAR", 5125,
-                          _ELEMENT_ARRAY_BUFFER)
-            prims.append(g.Primitive(attributes=attrs, indices=indices, mode=4,
-                                     material=material_index[mat], targets=targets or None))
+            indices = add(
+                prim.indices.astype(np.uint32).reshape(-1), "SCALAR", 5125, _ELEMENT_ARRAY_BUFFER
+            )
+            prims.append(
+                g.Primitive(
+                    attributes=attrs,
+                    indices=indices,
+                    mode=4,
+                    material=material_index[mat],
+                    targets=targets or None,
+                )
+            )
         weights = [0.0] * len(mesh.target_names) if mesh.target_names else None
-        meshes.append(g.Mesh(name=mesh.name, primitives=prims, weights=weights,
-                             extras={"targetNames": list(mesh.target_names)}))
+        meshes.append(
+            g.Mesh(
+                name=mesh.name,
+                primitives=prims,
+                weights=weights,
+                extras={"targetNames": list(mesh.target_names)},
+            )
+        )
     while len(blob) % 4:
         blob.append(0)
     gltf = g.GLTF2(
@@ -186,8 +226,18 @@ def read_glb_or_gltf(data: bytes, *, base_dir: Path | None = None) -> MorphModel
         return _Reader(doc, binary, base_dir).model()
     except GltfError:
         raise
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError,
-            struct.error, binascii.Error, RecursionError, MemoryError) as exc:
+    except (
+        KeyError,
+        TypeError,
+        ValueError,
+        IndexError,
+        AttributeError,
+        OverflowError,
+        struct.error,
+        binascii.Error,
+        RecursionError,
+        MemoryError,
+    ) as exc:
         raise GltfError(f"malformed glTF: {type(exc).__name__}: {exc}") from exc
 
 
@@ -314,8 +364,9 @@ class _Reader:
         except OSError as exc:
             raise GltfError(f"cannot read buffer {uri!r}: {exc}") from exc
 
-    def _view_bytes(self, view_index: Any, offset: int, count: int, elem_bytes: int,
-                    comp_bytes: int) -> tuple[bytes, int, int]:
+    def _view_bytes(
+        self, view_index: Any, offset: int, count: int, elem_bytes: int, comp_bytes: int
+    ) -> tuple[bytes, int, int]:
         view = _item(self.doc, "bufferViews", view_index)
         data = self.buffer(_int(view.get("buffer"), "bufferView.buffer"))
         v_off = _int(view.get("byteOffset", 0), "bufferView.byteOffset")
@@ -348,22 +399,39 @@ class _Reader:
         elem_bytes = comp_bytes * width
         if "bufferView" in acc:
             offset = _int(acc.get("byteOffset", 0), "accessor.byteOffset")
-            data, start, stride = self._view_bytes(acc["bufferView"], offset, count, elem_bytes,
-                                                   comp_bytes)
-            raw = np.ndarray((count, width), dtype=np.dtype(dtype).newbyteorder("<"),
-                             buffer=data, offset=start, strides=(stride, comp_bytes))
+            data, start, stride = self._view_bytes(
+                acc["bufferView"], offset, count, elem_bytes, comp_bytes
+            )
+            raw = np.ndarray(
+                (count, width),
+                dtype=np.dtype(dtype).newbyteorder("<"),
+                buffer=data,
+                offset=start,
+                strides=(stride, comp_bytes),
+            )
             out = raw.astype(np.float64 if component != 5125 else np.int64)
         else:
             out = np.zeros((count, width), dtype=np.float64)
         if acc.get("normalized") and component != 5126:
             out = np.maximum(out / scale, -1.0)
         if "sparse" in acc:
-            out = self._sparse(_obj(acc["sparse"], "accessor.sparse"), out, dtype, scale,
-                               bool(acc.get("normalized")))
+            out = self._sparse(
+                _obj(acc["sparse"], "accessor.sparse"),
+                out,
+                dtype,
+                scale,
+                bool(acc.get("normalized")),
+            )
         return out
 
-    def _sparse(self, sparse: dict[str, Any], out: npt.NDArray[Any], dtype: Any, scale: float,
-                normalized: bool) -> npt.NDArray[Any]:
+    def _sparse(
+        self,
+        sparse: dict[str, Any],
+        out: npt.NDArray[Any],
+        dtype: Any,
+        scale: float,
+        normalized: bool,
+    ) -> npt.NDArray[Any]:
         count = _int(sparse.get("count"), "sparse.count", 1, out.shape[0])
         idx_info = _obj(sparse.get("indices"), "sparse.indices")
         idx_comp = idx_info.get("componentType")
@@ -371,21 +439,35 @@ class _Reader:
             raise GltfError("sparse.indices.componentType must be an unsigned integer type")
         idx_dtype = _COMPONENT[idx_comp][0]
         isz = np.dtype(idx_dtype).itemsize
-        data, start, _ = self._view_bytes(idx_info.get("bufferView"),
-                                          _int(idx_info.get("byteOffset", 0), "byteOffset"),
-                                          count, isz, isz)
-        indices = np.frombuffer(data, dtype=np.dtype(idx_dtype).newbyteorder("<"), count=count,
-                                offset=start).astype(np.int64)
+        data, start, _ = self._view_bytes(
+            idx_info.get("bufferView"),
+            _int(idx_info.get("byteOffset", 0), "byteOffset"),
+            count,
+            isz,
+            isz,
+        )
+        indices = np.frombuffer(
+            data, dtype=np.dtype(idx_dtype).newbyteorder("<"), count=count, offset=start
+        ).astype(np.int64)
         if indices.size and (indices.max() >= out.shape[0]):
             raise GltfError("sparse index out of range")
         val_info = _obj(sparse.get("values"), "sparse.values")
         width = out.shape[1]
         csz = np.dtype(dtype).itemsize
-        data, start, _ = self._view_bytes(val_info.get("bufferView"),
-                                          _int(val_info.get("byteOffset", 0), "byteOffset"),
-                                          count, csz * width, csz)
-        values = np.frombuffer(data, dtype=np.dtype(dtype).newbyteorder("<"), count=count * width,
-                               offset=start).reshape(count, width).astype(np.float64)
+        data, start, _ = self._view_bytes(
+            val_info.get("bufferView"),
+            _int(val_info.get("byteOffset", 0), "byteOffset"),
+            count,
+            csz * width,
+            csz,
+        )
+        values = (
+            np.frombuffer(
+                data, dtype=np.dtype(dtype).newbyteorder("<"), count=count * width, offset=start
+            )
+            .reshape(count, width)
+            .astype(np.float64)
+        )
         if normalized and scale != 1.0:
             values = np.maximum(values / scale, -1.0)
         out = out.astype(np.float64, copy=True)
@@ -426,8 +508,13 @@ class _Reader:
             if not isinstance(roots, list):
                 raise GltfError("scene.nodes must be a list")
             return [_int(r, "scene node", 0, len(nodes) - 1) for r in roots]
-        children = {c for n in nodes if isinstance(n, dict)
-                    for c in n.get("children", []) if isinstance(c, int)}
+        children = {
+            c
+            for n in nodes
+            if isinstance(n, dict)
+            for c in n.get("children", [])
+            if isinstance(c, int)
+        }
         return [i for i in range(len(nodes)) if i not in children]
 
     def mesh(self, index: Any, world: npt.NDArray[np.float64]) -> MorphMesh:
@@ -447,8 +534,11 @@ class _Reader:
         count = counts.pop() if counts else 0
         extras = mesh.get("extras")
         names_json = extras.get("targetNames") if isinstance(extras, dict) else None
-        if (isinstance(names_json, list) and len(names_json) == count
-                and all(isinstance(n, str) for n in names_json)):
+        if (
+            isinstance(names_json, list)
+            and len(names_json) == count
+            and all(isinstance(n, str) for n in names_json)
+        ):
             names = tuple(names_json)
         else:
             names = tuple(f"target{i}" for i in range(count))
@@ -471,18 +561,23 @@ class _Reader:
         if not np.all(np.isfinite(pos)):
             raise GltfError("POSITION contains NaN or infinity")
         tris = self.triangles(prim, n, mode)
-        normals = (self._same_count(attrs, "NORMAL", n, ("VEC3",)) if "NORMAL" in attrs
-                   else _smooth_normals(pos, tris))
+        normals = (
+            self._same_count(attrs, "NORMAL", n, ("VEC3",))
+            if "NORMAL" in attrs
+            else _smooth_normals(pos, tris)
+        )
         colors = None
         if "COLOR_0" in attrs:
             colors = self._same_count(attrs, "COLOR_0", n, ("VEC3", "VEC4"))[:, :3]
         targets_json = prim.get("targets", [])
         if not isinstance(targets_json, list) or len(targets_json) > MAX_TARGETS:
-            raise GltfError(f"primitive.targets must be a list of at most MAX_TARGETS={MAX_TARGETS}")
+            raise GltfError(
+                f"primitive.targets must be a list of at most MAX_TARGETS={MAX_TARGETS}"
+            )
         t_pos = np.zeros((len(targets_json), n, 3))
         t_nrm = np.zeros((len(targets_json), n, 3))
-        for t, target in enumerate(targets_json):
-            target = _obj(target, "morph target")
+        for t, target_json in enumerate(targets_json):
+            target = _obj(target_json, "morph target")
             if "POSITION" in target:
                 t_pos[t] = self._same_count(target, "POSITION", n, ("VEC3",))
             if "NORMAL" in target:
@@ -493,8 +588,9 @@ class _Reader:
             raise GltfError("NORMAL contains NaN or infinity")
         return _baked(pos, normals, tris, t_pos, t_nrm, colors, self.material(prim), world)
 
-    def _same_count(self, attrs: dict[str, Any], name: str, n: int,
-                    expect: tuple[str, ...]) -> npt.NDArray[np.float64]:
+    def _same_count(
+        self, attrs: dict[str, Any], name: str, n: int, expect: tuple[str, ...]
+    ) -> npt.NDArray[np.float64]:
         values = self.accessor(attrs[name], expect=expect).astype(np.float64)
         if values.shape[0] != n:
             raise GltfError(f"{name} has {values.shape[0]} elements, POSITION has {n}")
@@ -527,8 +623,11 @@ class _Reader:
         pbr = mat.get("pbrMetallicRoughness", {})
         pbr = pbr if isinstance(pbr, dict) else {}
         base = pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])
-        if not (isinstance(base, list) and len(base) == 4
-                and all(isinstance(v, int | float) and math.isfinite(v) for v in base)):
+        if not (
+            isinstance(base, list)
+            and len(base) == 4
+            and all(isinstance(v, int | float) and math.isfinite(v) for v in base)
+        ):
             base = [1.0, 1.0, 1.0, 1.0]
         rough = pbr.get("roughnessFactor", 1.0)
         metal = pbr.get("metallicFactor", 1.0)
@@ -558,11 +657,13 @@ def _node_matrix(node: dict[str, Any]) -> npt.NDArray[np.float64]:
         raise GltfError("node transform is not finite")
     norm = float(np.linalg.norm(r))
     x, y, z, w = r / norm if norm > 0 else (0.0, 0.0, 0.0, 1.0)
-    rot = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    rot = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
     m = np.eye(4)
     m[:3, :3] = rot * s[None, :]
     m[:3, 3] = t
@@ -583,10 +684,16 @@ def _smooth_normals(pos: npt.NDArray[np.float64], tris: npt.NDArray[np.int64]) -
     return np.asarray(_unit(normals), dtype=np.float32)
 
 
-def _baked(pos: npt.NDArray[np.float64], normals: npt.NDArray[Any], tris: npt.NDArray[np.int64],
-           t_pos: npt.NDArray[np.float64], t_nrm: npt.NDArray[np.float64],
-           colors: npt.NDArray[np.float64] | None, material: Material,
-           world: npt.NDArray[np.float64]) -> Primitive:
+def _baked(  # noqa: PLR0917 - one call site, every array is a distinct role
+    pos: npt.NDArray[np.float64],
+    normals: npt.NDArray[Any],
+    tris: npt.NDArray[np.int64],
+    t_pos: npt.NDArray[np.float64],
+    t_nrm: npt.NDArray[np.float64],
+    colors: npt.NDArray[np.float64] | None,
+    material: Material,
+    world: npt.NDArray[np.float64],
+) -> Primitive:
     """Bake the node's world matrix into positions, normals and both kinds of delta."""
     linear = world[:3, :3]
     normal_matrix = np.linalg.inv(linear).T if abs(np.linalg.det(linear)) > 1e-30 else linear

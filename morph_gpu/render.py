@@ -10,8 +10,8 @@ so the count is bounded by texture size alone and a frame costs O(active targets
 
 The same morph code runs in a second program that writes each vertex's blended position and
 normal to its own texel of two float render targets (transform feedback returned zeros on
-Mesa 22.3 llvmpipe through moderngl 5.13, so we read pixels instead): :meth:`Renderer.blended` reads them back so tests can compare the
-GPU with :mod:`morph_gpu.blend` (within 1e-5).
+Mesa 22.3 llvmpipe through moderngl 5.13, so we read pixels instead): :meth:`Renderer.blended`
+reads them back so tests can compare the GPU with :mod:`morph_gpu.blend` (within 1e-5).
 
 Frames are drawn into a multisampled framebuffer (MSAA, 4 samples by default), resolved, and read
 back as W x H RGBA, top row first. The context is a standalone EGL context (no display needed);
@@ -177,7 +177,7 @@ def create_context() -> Any:
     except ImportError as exc:
         raise RenderUnavailable(f"moderngl is not installed: {exc}") from exc
     try:
-        ctx = moderngl.create_standalone_context(backend="egl", require=330)
+        ctx = moderngl.create_standalone_context(backend="egl", require=330)  # type: ignore[arg-type]
     except Exception as exc:
         raise RenderUnavailable(
             "cannot create an EGL OpenGL 3.3 context (install libegl1, libegl-mesa0 and "

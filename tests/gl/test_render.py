@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from morph_gpu import blend_normals, blend_positions, default_face
 from morph_gpu.errors import RenderError, WeightError
@@ -49,15 +50,14 @@ def test_gpu_blend_matches_numpy(renderer: Renderer, seed: int) -> None:
 
 def test_neutral_blend_is_identity(renderer: Renderer) -> None:
     """With no weights the GPU returns the neutral mesh exactly."""
-    for (pos, _), prim in zip(renderer.blended(None), default_face().meshes[0].primitives,
-                              strict=True):
+    for (pos, _), prim in zip(
+        renderer.blended(None), default_face().meshes[0].primitives, strict=True
+    ):
         np.testing.assert_array_equal(pos, prim.positions)
 
 
 def test_golden_image(renderer: Renderer) -> None:
     """The happy face at 128x128 matches the committed golden PNG within a tolerance."""
-    from PIL import Image
-
     img = renderer.render(renderer.weights_by_name({"happy": 1.0}))
     assert img.shape == (128, 128, 4)
     if os.environ.get("EMOMORPH_REGEN_GOLDEN") == "1":
@@ -83,7 +83,8 @@ def test_face_is_framed_and_opaque(renderer: Renderer) -> None:
     bg = np.array([round(c * 255) for c in renderer.background[:3]])
     face = np.abs(img[..., :3].astype(int) - bg).max(axis=2) > 12
     assert 0.25 < face.mean() < 0.8
-    assert not face[:, 0].any() and not face[:, -1].any()
+    assert not face[:, 0].any()
+    assert not face[:, -1].any()
 
 
 def test_batch_equals_single_frames(renderer: Renderer) -> None:

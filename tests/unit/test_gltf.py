@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import struct
 from pathlib import Path
@@ -24,20 +25,27 @@ def _tri_prim(offset: float, targets: int, name: str = "m") -> Primitive:
     tp = np.zeros((targets, 3, 3), np.float32)
     for t in range(targets):
         tp[t, t % 3] = [0.0, 0.0, 0.1 * (t + 1)]
-    return Primitive(pos, nrm, np.array([[0, 1, 2]], np.uint32), tp, np.zeros_like(tp),
-                     material=Material(name))
+    return Primitive(
+        pos, nrm, np.array([[0, 1, 2]], np.uint32), tp, np.zeros_like(tp), material=Material(name)
+    )
 
 
 def _two_mesh_model() -> MorphModel:
-    return MorphModel((
-        MorphMesh("head", ("a", "b"), (_tri_prim(0, 2, "skin"), _tri_prim(2, 2, "eye"))),
-        MorphMesh("teeth", ("b", "c", "d"), (_tri_prim(5, 3),)),
-    ))
+    return MorphModel(
+        (
+            MorphMesh("head", ("a", "b"), (_tri_prim(0, 2, "skin"), _tri_prim(2, 2, "eye"))),
+            MorphMesh("teeth", ("b", "c", "d"), (_tri_prim(5, 3),)),
+        )
+    )
 
 
 def _gltf_json(doc: dict[str, Any], blob: bytes) -> bytes:
-    doc["buffers"] = [{"byteLength": len(blob),
-                       "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}]
+    doc["buffers"] = [
+        {
+            "byteLength": len(blob),
+            "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode(),
+        }
+    ]
     return json.dumps(doc).encode()
 
 
@@ -51,20 +59,38 @@ def _sparse_doc() -> tuple[dict[str, Any], bytes]:
         "asset": {"version": "2.0"},
         "scene": 0,
         "scenes": [{"nodes": [0]}],
-        "nodes": [{"children": [1], "translation": [0, 0, 1]},
-                  {"mesh": 0, "scale": [2, 2, 2]}],
-        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "targets": [{"POSITION": 1}]}],
-                    "extras": {"targetNames": ["jawOpen"]}}],
-        "accessors": [
-            {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3",
-             "min": [0, 0, 0], "max": [1, 1, 0]},
-            {"componentType": 5126, "count": 3, "type": "VEC3",
-             "sparse": {"count": 1, "indices": {"bufferView": 1, "componentType": 5123},
-                        "values": {"bufferView": 2}}},
+        "nodes": [{"children": [1], "translation": [0, 0, 1]}, {"mesh": 0, "scale": [2, 2, 2]}],
+        "meshes": [
+            {
+                "primitives": [{"attributes": {"POSITION": 0}, "targets": [{"POSITION": 1}]}],
+                "extras": {"targetNames": ["jawOpen"]},
+            }
         ],
-        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36},
-                        {"buffer": 0, "byteOffset": 36, "byteLength": 2},
-                        {"buffer": 0, "byteOffset": 40, "byteLength": 12}],
+        "accessors": [
+            {
+                "bufferView": 0,
+                "componentType": 5126,
+                "count": 3,
+                "type": "VEC3",
+                "min": [0, 0, 0],
+                "max": [1, 1, 0],
+            },
+            {
+                "componentType": 5126,
+                "count": 3,
+                "type": "VEC3",
+                "sparse": {
+                    "count": 1,
+                    "indices": {"bufferView": 1, "componentType": 5123},
+                    "values": {"bufferView": 2},
+                },
+            },
+        ],
+        "bufferViews": [
+            {"buffer": 0, "byteOffset": 0, "byteLength": 36},
+            {"buffer": 0, "byteOffset": 36, "byteLength": 2},
+            {"buffer": 0, "byteOffset": 40, "byteLength": 12},
+        ],
     }
     return doc, blob
 
@@ -122,13 +148,20 @@ def test_external_buffer_beside_the_file(tmp_path: Path) -> None:
         (lambda d: d["meshes"][0]["primitives"][0].pop("targets"), "no morph targets"),
         (lambda d: d["accessors"][0].update(count=4), "needs"),
         (lambda d: d["accessors"][1].update(count=2), "sparse index out of range"),
-        (lambda d: d["accessors"].append(dict(d["accessors"][0]))
-         or d["meshes"][0]["primitives"][0]["attributes"].update(NORMAL=2)
-         or d["accessors"][2].update(count=2), "NORMAL has 2 elements"),
+        (
+            lambda d: (
+                d["accessors"].append(dict(d["accessors"][0]))
+                or d["meshes"][0]["primitives"][0]["attributes"].update(NORMAL=2)
+                or d["accessors"][2].update(count=2)
+            ),
+            "NORMAL has 2 elements",
+        ),
         (lambda d: d["accessors"][0].update(count=10**9), "integer"),
         (lambda d: d["nodes"][1].update(children=[0]), "cyclic"),
-        (lambda d: d["meshes"][0]["primitives"][0].update(targets=[{}] * (MAX_TARGETS + 1)),
-         "MAX_TARGETS"),
+        (
+            lambda d: d["meshes"][0]["primitives"][0].update(targets=[{}] * (MAX_TARGETS + 1)),
+            "MAX_TARGETS",
+        ),
         (lambda d: d["asset"].update(version="1.0"), "version"),
         (lambda d: d["accessors"][0].update(type="VEC9"), "type"),
     ],
@@ -165,10 +198,8 @@ _VALID_GLB = to_glb(_two_mesh_model())
 def test_fuzz_random_bytes(data: bytes) -> None:
     """Random bytes (also behind a GLB magic) only ever raise MorphError subclasses."""
     for blob in (data, b"glTF" + data):
-        try:
+        with contextlib.suppress(MorphError):
             read_glb_or_gltf(blob)
-        except MorphError:
-            pass
 
 
 @settings(max_examples=150, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
@@ -177,24 +208,32 @@ def test_fuzz_mutated_glb(position: int, value: int, cut: int) -> None:
     """A GLB with one byte changed and a truncation reads or raises MorphError, nothing else."""
     data = bytearray(_VALID_GLB)
     data[position] = value
-    try:
+    with contextlib.suppress(MorphError):
         read_glb_or_gltf(bytes(data[: max(cut, position + 1)]))
-    except MorphError:
-        pass
 
 
 def _json_values() -> st.SearchStrategy[Any]:
     return st.recursive(
-        st.none() | st.booleans() | st.integers(-(2**40), 2**40) | st.floats() | st.text(max_size=8),
-        lambda children: st.lists(children, max_size=4)
-        | st.dictionaries(st.text(max_size=8), children, max_size=4),
+        st.none()
+        | st.booleans()
+        | st.integers(-(2**40), 2**40)
+        | st.floats()
+        | st.text(max_size=8),
+        lambda children: (
+            st.lists(children, max_size=4)
+            | st.dictionaries(st.text(max_size=8), children, max_size=4)
+        ),
         max_leaves=12,
     )
 
 
 @settings(max_examples=200, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(["accessors", "bufferViews", "meshes", "nodes", "scenes"]),
-       st.integers(0, 2), st.text(max_size=12), _json_values())
+@given(
+    st.sampled_from(["accessors", "bufferViews", "meshes", "nodes", "scenes"]),
+    st.integers(0, 2),
+    st.text(max_size=12),
+    _json_values(),
+)
 def test_fuzz_mutated_json(section: str, index: int, key: str, value: Any) -> None:
     """Replacing a field of the JSON chunk with arbitrary JSON raises only MorphError."""
     doc, blob = _sparse_doc()
@@ -205,7 +244,5 @@ def test_fuzz_mutated_json(section: str, index: int, key: str, value: Any) -> No
         target[keys[len(key) % len(keys)]] = value
     else:
         doc[section] = value
-    try:
+    with contextlib.suppress(MorphError):
         read_glb_or_gltf(_gltf_json(doc, blob))
-    except MorphError:
-        pass
