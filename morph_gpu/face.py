@@ -160,9 +160,11 @@ def _ellipsoid(
     p: F64, centre: tuple[float, float, float], radii: tuple[float, float, float]
 ) -> F64:
     """Approximate ellipsoid SDF (Quilez's bound: k0 * (k0 - 1) / k1)."""
-    q = (p - np.asarray(centre)) / np.asarray(radii)
-    k0 = np.linalg.norm(q, axis=-1)
-    k1 = np.linalg.norm(q / np.asarray(radii), axis=-1)
+    r = np.asarray(radii)
+    q = (p - np.asarray(centre)) / r
+    k0 = np.sqrt(np.einsum("...i,...i->...", q, q))
+    q1 = q / r
+    k1 = np.sqrt(np.einsum("...i,...i->...", q1, q1))
     return np.asarray(k0 * (k0 - 1.0) / np.maximum(k1, 1e-12))
 
 
@@ -232,12 +234,16 @@ def _sdf_normal(p: F64) -> F64:
 def _cast(directions: F64, origin: F64 = _RAY_ORIGIN) -> F64:
     """Outermost skin point along each ray (sphere tracing inward from 0.4 m, then bisection)."""
     t = np.full(directions.shape[0], 0.4)
-    for _ in range(160):
-        d = head_sdf(origin + t[:, None] * directions)
-        t -= np.maximum(d, 2e-5) * 0.7
+    active = np.arange(directions.shape[0])
+    for _ in range(200):  # march only the rays still outside the surface
+        if not active.size:
+            break
+        d = head_sdf(origin + t[active, None] * directions[active])
+        t[active] -= np.maximum(d, 2e-5) * 0.7
+        active = active[d > 5e-5]
     lo = t - 2e-3
     hi = t + 2e-3
-    for _ in range(30):  # bracket the crossing: inside at lo, outside at hi
+    for _ in range(22):  # bracket the crossing: inside at lo, outside at hi
         mid = 0.5 * (lo + hi)
         inside = head_sdf(origin + mid[:, None] * directions) < 0
         lo = np.where(inside, mid, lo)
