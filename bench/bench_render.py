@@ -1,0 +1,253 @@
+"""Renderer throughput: frames per second at 512x512, ours beside a raw moderngl loop.
+
+Synthetic spheres of 10k and 100k vertices with 6 and 52 morph targets, every target active (the
+worst case for our active-target list). Three loops on the same EGL context, mesh, 4x MSAA
+framebuffer and read-back mode:
+
+- ``raw static``: a minimal Lambert shader, no morphing (the floor any renderer pays);
+- ``raw attributes`` (6 targets only): deltas as vertex attributes, the paper's approach, which
+  GL_MAX_VERTEX_ATTRIBS (16) caps;
+- ``morph_gpu``: :class:`morph_gpu.render.Renderer` (deltas in textures, lit, tone mapped).
+
+Overhead is morph_gpu's frame time over the raw loop's, for the same target count where the raw
+loop can do it. numpy blend time is the reference blend at 100k vertices.
+"""
+
+from __future__ import annotations
+
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from morph_gpu.blend import blend_normals, blend_positions
+from morph_gpu.model import Material, MorphMesh, MorphModel, Primitive
+from morph_gpu.render import Camera, Renderer, create_context
+
+TITLE = "Renderer (morph_gpu)"
+SIZE = 512
+
+_RAW_VS = """
+#version 330
+uniform mat4 u_view_proj;
+uniform float u_w[16];
+in vec3 in_pos;
+in vec3 in_nrm;
+%DECL%
+out vec3 v_nrm;
+void main() {
+    vec3 p = in_pos;
+    %SUM%
+    v_nrm = in_nrm;
+    gl_Position = u_view_proj * vec4(p, 1.0);
+}
+"""
+_RAW_FS = """
+#version 330
+in vec3 v_nrm;
+out vec4 frag;
+void main() { frag = vec4(vec3(0.2 + 0.8 * max(dot(normalize(v_nrm), vec3(0.3, 0.5, 0.8)), 0.0)), 1.0); }
+"""
+
+
+def sphere_model(vertices: int, targets: int, seed: int = 0) -> MorphModel:
+    """A UV sphere of about `vertices` vertices with `targets` smooth random morph targets."""
+    rows = int(np.sqrt(vertices / 2))
+    cols = vertices // rows
+    th, ph = np.meshgrid(
+        np.linspace(0.01, np.pi - 0.01, rows),
+        np.linspace(0, 2 * np.pi, cols, endpoint=False),
+        indexing="ij",
+    )
+    nrm = np.stack([np.sin(th) * np.cos(ph), np.cos(th), np.sin(th) * np.sin(ph)], -1).reshape(
+        -1, 3
+    )
+    pos = nrm * 0.1
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    c = np.arange(cols)
+    tris = np.concatenate(
+        [
+            np.stack([idx[r, c], idx[r + 1, c], idx[r + 1, (c + 1) % cols]], 1)
+            for r in range(rows - 1)
+        ]
+        + [
+            np.stack([idx[r, c], idx[r + 1, (c + 1) % cols], idx[r, (c + 1) % cols]], 1)
+            for r in range(rows - 1)
+        ]
+    )
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(targets, 3))
+    centres /= np.linalg.norm(centres, axis=1, keepdims=True)
+    bumps = np.exp(-np.sum((nrm[None] - centres[:, None]) ** 2, -1) / 0.1)
+    t_pos = (bumps[..., None] * nrm[None] * 0.02).astype(np.float32)
+    t_nrm = np.zeros_like(t_pos)
+    prim = Primitive(
+        pos.astype(np.float32),
+        nrm.astype(np.float32),
+        tris.astype(np.uint32),
+        t_pos,
+        t_nrm,
+        material=Material("bench"),
+    )
+    return MorphModel((MorphMesh("sphere", tuple(f"t{i}" for i in range(targets)), (prim,)),))
+
+
+def _fps(step: Callable[[], None], seconds: float) -> float:
+    step()  # warm-up: shader compile, first allocation
+    times = []
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end or len(times) < 5:
+        t0 = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t0)
+    return 1.0 / statistics.median(times)
+
+
+class _RawLoop:
+    """A minimal moderngl draw loop on the same context and framebuffer setup."""
+
+    def __init__(self, ctx: Any, model: MorphModel, targets: int) -> None:
+        prim = model.meshes[0].primitives[0]
+        decl = "\n".join(f"in vec3 in_t{i};" for i in range(targets))
+        total = "\n    ".join(f"p += u_w[{i}] * in_t{i};" for i in range(targets))
+        self.ctx = ctx
+        self.prog = ctx.program(
+            vertex_shader=_RAW_VS.replace("%DECL%", decl).replace("%SUM%", total),
+            fragment_shader=_RAW_FS,
+        )
+        self.buffers = [ctx.buffer(prim.positions.tobytes()), ctx.buffer(prim.normals.tobytes())]
+        content = [(self.buffers[0], "3f", "in_pos"), (self.buffers[1], "3f", "in_nrm")]
+        for i in range(targets):
+            self.buffers.append(ctx.buffer(prim.target_positions[i].tobytes()))
+            content.append((self.buffers[-1], "3f", f"in_t{i}"))
+        self.ibo = ctx.buffer(prim.indices.tobytes())
+        self.vao = ctx.vertex_array(self.prog, content, index_buffer=self.ibo, index_element_size=4)
+        size = (SIZE, SIZE)
+        self.color = ctx.renderbuffer(size, 4, samples=4)
+        self.depth = ctx.depth_renderbuffer(size, samples=4)
+        self.fbo_ms = ctx.framebuffer([self.color], self.depth)
+        self.resolve_rb = ctx.renderbuffer(size, 4)
+        self.fbo = ctx.framebuffer([self.resolve_rb])
+        cam = Camera.framing(model)
+        self.prog["u_view_proj"].write(cam.view_projection(1.0))
+        if targets:
+            self.prog["u_w"].value = [0.5] * self.prog["u_w"].array_length
+
+    def frame(self, read: bool) -> None:
+        self.fbo_ms.use()
+        self.fbo_ms.clear(0.1, 0.1, 0.1, 1.0, depth=1.0)
+        self.ctx.enable(self.ctx.DEPTH_TEST)
+        self.vao.render()
+        self.ctx.copy_framebuffer(self.fbo, self.fbo_ms)
+        if read:
+            self.fbo.read(components=4)
+        else:
+            self.ctx.finish()
+
+    def release(self) -> None:
+        for obj in [
+            self.vao,
+            self.ibo,
+            *self.buffers,
+            self.prog,
+            self.fbo_ms,
+            self.fbo,
+            self.color,
+            self.depth,
+            self.resolve_rb,
+        ]:
+            obj.release()
+
+
+def run(quick: bool) -> str:
+    """Measure and return the Markdown section."""
+    seconds = 0.4 if quick else 1.5
+    ctx = create_context()
+    renderer_name = ctx.info.get("GL_RENDERER", "unknown")
+    rows = []
+    try:
+        for vertices in (10_000, 100_000):
+            for targets in (6, 52):
+                model = sphere_model(vertices, targets)
+                weights = np.full(targets, 0.5, np.float32)
+                static = _RawLoop(ctx, model, 0)
+                attrib = _RawLoop(ctx, model, targets) if targets <= 14 else None
+                with Renderer(model, SIZE, SIZE, samples=4, context=ctx) as ours:
+                    for read in (False, True):
+
+                        def ours_step(read: bool = read) -> None:
+                            if read:
+                                ours.render(weights)
+                            else:
+                                ours.draw(weights)
+                                ctx.finish()
+
+                        f_static = _fps(lambda read=read: static.frame(read), seconds)
+                        f_attr = (
+                            _fps(lambda read=read: attrib.frame(read), seconds) if attrib else None
+                        )
+                        f_ours = _fps(ours_step, seconds)
+                        peer = f_attr if f_attr is not None else f_static
+                        overhead = (peer / f_ours - 1.0) * 100.0
+                        rows.append(
+                            (
+                                vertices,
+                                targets,
+                                "yes" if read else "no",
+                                f_static,
+                                f_attr,
+                                f_ours,
+                                overhead,
+                                "raw attributes" if f_attr else "raw static",
+                            )
+                        )
+                static.release()
+                if attrib:
+                    attrib.release()
+        blend_rows = []
+        for targets in (6, 52):
+            prim = sphere_model(100_000, targets).meshes[0].primitives[0]
+            w = np.full(targets, 0.5, np.float32)
+            times = []
+            for _ in range(5 if quick else 20):
+                t0 = time.perf_counter()
+                blend_positions(prim.positions, prim.target_positions, w)
+                times.append(time.perf_counter() - t0)
+            t_pos = statistics.median(times) * 1e3
+            times = []
+            for _ in range(5 if quick else 20):
+                t0 = time.perf_counter()
+                blend_normals(prim.normals, prim.target_normals, w)
+                times.append(time.perf_counter() - t0)
+            blend_rows.append((prim.vertex_count, targets, t_pos, statistics.median(times) * 1e3))
+    finally:
+        ctx.release()
+
+    lines = [
+        f"## {TITLE}",
+        "",
+        f"{time.strftime('%Y-%m-%d')}, GL renderer `{renderer_name}`, {platform.machine()}, "
+        f"{SIZE}x{SIZE}, 4x MSAA, every target active at weight 0.5, median frame time as fps"
+        f"{' (quick run)' if quick else ''}. Overhead: morph_gpu's frame time over the peer's.",
+        "",
+        "| vertices | targets | read-back | raw static fps | raw attributes fps | morph_gpu fps "
+        "| overhead vs peer | peer |",
+        "| ---: | ---: | :---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for v, t, read, fs, fa, fo, over, peer in rows:
+        fa_s = f"{fa:.1f}" if fa is not None else "n/a (over 16 attributes)"
+        lines.append(
+            f"| {v:,} | {t} | {read} | {fs:.1f} | {fa_s} | {fo:.1f} | {over:+.0f} % | {peer} |"
+        )
+    lines += [
+        "",
+        "numpy reference blend (`morph_gpu.blend`), all targets active:",
+        "",
+        "| vertices | targets | positions ms | normals (renormalised) ms |",
+        "| ---: | ---: | ---: | ---: |",
+    ]
+    lines += [f"| {v:,} | {t} | {p:.2f} | {n:.2f} |" for v, t, p, n in blend_rows]
+    return "\n".join(lines) + "\n"
