@@ -49,7 +49,10 @@ _RAW_FS = """
 #version 330
 in vec3 v_nrm;
 out vec4 frag;
-void main() { frag = vec4(vec3(0.2 + 0.8 * max(dot(normalize(v_nrm), vec3(0.3, 0.5, 0.8)), 0.0)), 1.0); }
+void main() {
+    float lambert = max(dot(normalize(v_nrm), vec3(0.3, 0.5, 0.8)), 0.0);
+    frag = vec4(vec3(0.2 + 0.8 * lambert), 1.0);
+}
 """
 
 
@@ -162,51 +165,58 @@ class _RawLoop:
             obj.release()
 
 
+def _measure(ctx: Any, vertices: int, targets: int, seconds: float) -> list[tuple[Any, ...]]:
+    """fps rows (without and with read-back) for one mesh size and target count."""
+    model = sphere_model(vertices, targets)
+    weights = np.full(targets, 0.5, np.float32)
+    static = _RawLoop(ctx, model, 0)
+    attrib = _RawLoop(ctx, model, targets) if targets <= 14 else None
+    rows = []
+    with Renderer(model, SIZE, SIZE, samples=4, context=ctx) as ours:
+        for read in (False, True):
+
+            def ours_step(read: bool = read) -> None:
+                if read:
+                    ours.render(weights)
+                else:
+                    ours.draw(weights)
+                    ctx.finish()
+
+            f_static = _fps(lambda read=read: static.frame(read), seconds)
+            f_attr = None
+            if attrib is not None:
+                f_attr = _fps(lambda read=read, loop=attrib: loop.frame(read), seconds)
+            f_ours = _fps(ours_step, seconds)
+            peer = f_attr if f_attr is not None else f_static
+            overhead = (peer / f_ours - 1.0) * 100.0
+            rows.append(
+                (
+                    vertices,
+                    targets,
+                    "yes" if read else "no",
+                    f_static,
+                    f_attr,
+                    f_ours,
+                    overhead,
+                    "raw attributes" if f_attr else "raw static",
+                )
+            )
+    static.release()
+    if attrib is not None:
+        attrib.release()
+    return rows
+
+
 def run(quick: bool) -> str:
     """Measure and return the Markdown section."""
     seconds = 0.4 if quick else 1.5
     ctx = create_context()
     renderer_name = ctx.info.get("GL_RENDERER", "unknown")
-    rows = []
+    rows: list[tuple[Any, ...]] = []
     try:
         for vertices in (10_000, 100_000):
             for targets in (6, 52):
-                model = sphere_model(vertices, targets)
-                weights = np.full(targets, 0.5, np.float32)
-                static = _RawLoop(ctx, model, 0)
-                attrib = _RawLoop(ctx, model, targets) if targets <= 14 else None
-                with Renderer(model, SIZE, SIZE, samples=4, context=ctx) as ours:
-                    for read in (False, True):
-
-                        def ours_step(read: bool = read) -> None:
-                            if read:
-                                ours.render(weights)
-                            else:
-                                ours.draw(weights)
-                                ctx.finish()
-
-                        f_static = _fps(lambda read=read: static.frame(read), seconds)
-                        f_attr = (
-                            _fps(lambda read=read: attrib.frame(read), seconds) if attrib else None
-                        )
-                        f_ours = _fps(ours_step, seconds)
-                        peer = f_attr if f_attr is not None else f_static
-                        overhead = (peer / f_ours - 1.0) * 100.0
-                        rows.append(
-                            (
-                                vertices,
-                                targets,
-                                "yes" if read else "no",
-                                f_static,
-                                f_attr,
-                                f_ours,
-                                overhead,
-                                "raw attributes" if f_attr else "raw static",
-                            )
-                        )
-                static.release()
-                if attrib:
-                    attrib.release()
+                rows += _measure(ctx, vertices, targets, seconds)
         blend_rows = []
         for targets in (6, 52):
             prim = sphere_model(100_000, targets).meshes[0].primitives[0]
