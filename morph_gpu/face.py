@@ -132,7 +132,7 @@ _RAY_ORIGIN = np.array([0.0, -0.005, 0.0])
 _EYE_CENTRE = np.array([0.031, 0.0145, 0.0692])  # left eye; the right one mirrors x
 _EYE_RADIUS = 0.0125
 _LIP_Y = -0.047  # the lip line at the front
-_LIP_Z = 0.0945
+_LIP_Z = 0.0925
 _MOUTH_HALF_WIDTH = 0.0245
 _JAW_PIVOT = np.array([0.0, 0.0, -0.005])  # temporomandibular axis, parallel to x
 _JAW_OPEN_RAD = 0.30  # about 17 degrees, a wide-open jaw
@@ -198,18 +198,18 @@ def head_sdf(p: F64) -> F64:
     """Signed distance (metres, approximate) to the skin surface; negative inside."""
     m = _mirror(p)
     d = _ellipsoid(p, (0.0, 0.034, -0.008), (0.073, 0.084, 0.090))  # cranium
-    d = _smin(d, _ellipsoid(p, (0.0, -0.022, 0.030), (0.058, 0.066, 0.060)), 0.03)  # face mass
+    d = _smin(d, _ellipsoid(p, (0.0, -0.022, 0.030), (0.058, 0.066, 0.057)), 0.03)  # face mass
     d = _smin(d, _ellipsoid(m, (0.046, -0.050, 0.004), (0.016, 0.026, 0.030)), 0.02)  # jaw angle
     d = _smin(d, _capsule(m, (0.046, -0.058, 0.010), (0.012, -0.086, 0.060), 0.010), 0.02)  # jaw
-    d = _smin(d, _ellipsoid(p, (0.0, -0.082, 0.062), (0.020, 0.016, 0.020)), 0.02)  # chin
+    d = _smin(d, _ellipsoid(p, (0.0, -0.084, 0.067), (0.020, 0.016, 0.019)), 0.02)  # chin
     d = _smin(d, _ellipsoid(m, (0.041, 0.000, 0.054), (0.022, 0.015, 0.020)), 0.02)  # cheekbone
     d = _smin(d, _ellipsoid(m, (0.031, -0.030, 0.062), (0.020, 0.020, 0.022)), 0.02)  # cheek
     d = _smin(d, _ellipsoid(p, (0.0, 0.037, 0.070), (0.050, 0.013, 0.015)), 0.02)  # brow ridge
     d = _smin(d, _capsule(p, (0.0, 0.026, 0.083), (0.0, -0.008, 0.108), 0.0068), 0.012)  # nose
     d = _smin(d, _ellipsoid(p, (0.0, -0.012, 0.106), (0.0115, 0.0105, 0.0115)), 0.008)  # tip
     d = _smin(d, _ellipsoid(m, (0.0130, -0.018, 0.095), (0.0088, 0.0078, 0.0088)), 0.006)  # ala
-    d = _smin(d, _ellipsoid(p, (0.0, -0.040, 0.089), (0.026, 0.0085, 0.011)), 0.010)  # upper lip
-    d = _smin(d, _ellipsoid(p, (0.0, -0.054, 0.086), (0.022, 0.0085, 0.012)), 0.010)  # lower lip
+    d = _smin(d, _ellipsoid(p, (0.0, -0.040, 0.087), (0.026, 0.0085, 0.011)), 0.010)  # upper lip
+    d = _smin(d, _ellipsoid(p, (0.0, -0.054, 0.084), (0.022, 0.0085, 0.012)), 0.010)  # lower lip
     d = _smin(d, _ellipsoid(m, (0.073, 0.004, -0.006), (0.010, 0.030, 0.018)), 0.010)  # ear
     d = _smin(d, _capsule(p, (0.0, -0.060, -0.030), (0.0, -0.180, -0.040), 0.052), 0.02)  # neck
     # Eye sockets: a flattened ellipsoid in front of each eyeball, carved out of the skin.
@@ -249,6 +249,39 @@ def _cast(directions: F64, origin: F64 = _RAY_ORIGIN) -> F64:
         lo = np.where(inside, mid, lo)
         hi = np.where(inside, hi, mid)
     return np.asarray(origin + (0.5 * (lo + hi))[:, None] * directions)
+
+
+def _project(p: F64, steps: int = 2) -> F64:
+    """Newton steps onto the zero set of :func:`head_sdf` along its gradient."""
+    for _ in range(steps):
+        p = p - head_sdf(p)[..., None] * _sdf_normal(p)
+    return p
+
+
+def _relax(grid: F64, fixed_row: int, iterations: int = 5) -> F64:
+    """Even out vertex spacing where rays graze the surface (nose sides, under the chin).
+
+    Each pass moves every vertex part-way toward the mean of its four grid neighbours within the
+    tangent plane, then projects it back onto the surface; the rows around the lip line stay where they
+    are so the doubled vertices and the mouth keep sitting in the crease, and the first and last rows (around the caps)
+    stay too.
+    """
+    p = grid.copy()
+    for _ in range(iterations):
+        mean = 0.25 * (
+            np.roll(p, 1, axis=1)
+            + np.roll(p, -1, axis=1)
+            + np.concatenate([p[:1], p[:-1]])
+            + np.concatenate([p[1:], p[-1:]])
+        )
+        move = mean - p
+        normal = _sdf_normal(p)
+        move -= np.sum(move * normal, axis=-1, keepdims=True) * normal
+        moved = _project(p + 0.6 * move)
+        keep = [0, -1, *range(fixed_row - 4, fixed_row + 5)]
+        moved[keep] = p[keep]
+        p = moved
+    return p
 
 
 def _direction(elevation: F64, azimuth: F64) -> F64:
@@ -307,8 +340,7 @@ def _skin() -> tuple[_Part, float]:
     azim = _warped(_COLS + 1, -np.pi, np.pi, (0.0, 0.7, 3.5))[:-1]
     el, az = np.meshgrid(elev, azim, indexing="ij")
     dirs = _direction(el.ravel(), az.ravel())
-    pos = _cast(dirs)
-    # Pin the lip row onto the crease line so the doubled vertices sit in the groove.
+    pos = _relax(_cast(dirs).reshape(_ROWS, _COLS, 3), fixed_row=_ROWS // 2 - 1).reshape(-1, 3)
     n_grid = _ROWS * _COLS
     idx = np.arange(n_grid).reshape(_ROWS, _COLS)
     corner_az = float(np.arctan2(_MOUTH_HALF_WIDTH * 0.97, _LIP_Z))
@@ -515,7 +547,7 @@ def _teeth_and_mouth() -> list[_Part]:
     ):
         ys = np.linspace(y0, y1, n_y)
         xx, yy = np.meshgrid(xs, ys, indexing="ij")
-        zz = 0.0835 - 38.0 * xx**2
+        zz = 0.0815 - 38.0 * xx**2
         pos = np.stack([xx, yy, zz], axis=-1).reshape(-1, 3)
         idx = np.arange(n_x * n_y).reshape(n_x, n_y)
         quads: list[tuple[int, int, int]] = []
@@ -536,7 +568,7 @@ def _teeth_and_mouth() -> list[_Part]:
                 False,
             )
         )
-    pos, tri = _uv_sphere(np.array([0.0, -0.049, 0.068]), np.array([0.021, 0.014, 0.020]), 16, 24)
+    pos, tri = _uv_sphere(np.array([0.0, -0.049, 0.066]), np.array([0.021, 0.014, 0.020]), 16, 24)
     jaw = np.clip((-0.046 - pos[:, 1]) / 0.01, 0, 1)
     colour = np.tile(_linear((0.10, 0.025, 0.03)), (pos.shape[0], 1))
     parts.append(
