@@ -262,9 +262,8 @@ def _relax(grid: F64, fixed_row: int, iterations: int = 5) -> F64:
     """Even out vertex spacing where rays graze the surface (nose sides, under the chin).
 
     Each pass moves every vertex part-way toward the mean of its four grid neighbours within the
-    tangent plane, then projects it back onto the surface; the rows around the lip line stay where they
-    are so the doubled vertices and the mouth keep sitting in the crease, and the first and last rows (around the caps)
-    stay too.
+    tangent plane, then projects it back onto the surface. The rows around the lip line stay, so
+    the doubled vertices and the mouth keep sitting in the crease; so do the rows at the caps.
     """
     p = grid.copy()
     for _ in range(iterations):
