@@ -71,4 +71,4 @@ def write_gallery(folder: Path) -> list[Path]:
 
 if __name__ == "__main__":
     for p in write_gallery(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/images")):
-        print(f"{p} {p.stat().st_size // 1024} KiB")
+        print(f"{p} {p.stat().st_size // 1024} KiB")  # noqa: T201 - script output
