@@ -1,0 +1,249 @@
+"""``emomorph render FILE --out OUT.mp4``: speech in, a rendered face video with the audio out.
+
+Audio -> :func:`predictor.extract_audio` -> :func:`predictor.predict` (sentence magnitudes and the
+voice envelope) -> :class:`agent_bridge.animation.Engine` (weights per frame, at the engine's
+30 fps unless ``--fps`` says otherwise) -> :class:`morph_gpu.render.Renderer` -> ffmpeg (H.264 +
+AAC with the original audio). When ``--out`` is a folder, or no ``ffmpeg`` is on PATH, frames
+are written as PNGs (``frame_00000.png`` ...) instead and the audio is not muxed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+NAME = "render"
+HELP = "render a face video from a speech file (predictor -> animation -> GL renderer)"
+ORDER = 61
+
+_VIDEO_SUFFIXES = {".mp4", ".mkv", ".mov", ".webm"}
+#: Largest frame side and frame count accepted from the command line.
+MAX_SIDE = 2048
+MAX_FRAMES = 30 * 60 * 10
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, _, h = text.lower().partition("x")
+        size = (int(w), int(h or w))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be N or WxH, got {text!r}") from None
+    if not all(16 <= v <= MAX_SIDE for v in size):
+        raise argparse.ArgumentTypeError(f"each side must be within 16..{MAX_SIDE}")
+    if any(v % 2 for v in size):
+        raise argparse.ArgumentTypeError("sides must be even (H.264 with yuv420p needs it)")
+    return size
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Add the command's arguments."""
+    parser.add_argument("file", type=Path, help="speech audio (WAV, FLAC, ...)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="OUT.mp4 (or .mkv/.mov/.webm) for a video, or a folder for PNGs",
+    )
+    parser.add_argument(
+        "--model", type=Path, default=None, help="predictor model (default: the shipped model)"
+    )
+    parser.add_argument(
+        "--profile",
+        default="emotion",
+        help="rig profile: emotion, arkit, vrm or a profile file (default emotion)",
+    )
+    parser.add_argument("--size", type=_size, default=(512, 512), help="N or WxH (default 512)")
+    parser.add_argument(
+        "--fps", type=float, default=None, help="frame rate (default: the engine's, 30)"
+    )
+    parser.add_argument(
+        "--face",
+        type=Path,
+        default=None,
+        help="a .glb/.gltf face to render (default: the built-in face)",
+    )
+    parser.add_argument(
+        "--mouth",
+        choices=("envelope", "oscillator"),
+        default="envelope",
+        help="talking mouth from the voice envelope or the paper's oscillator",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+class _Progress:
+    """A one-line progress bar on stderr."""
+
+    def __init__(self, total: int, quiet: bool) -> None:
+        self.total, self.quiet, self.start = total, quiet, time.perf_counter()
+
+    def update(self, done: int) -> None:
+        if self.quiet or (done % 5 and done != self.total):
+            return
+        width = 30
+        filled = int(width * done / max(self.total, 1))
+        rate = done / max(time.perf_counter() - self.start, 1e-9)
+        sys.stderr.write(
+            f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{self.total} frames, {rate:.1f} fps"
+        )
+        if done == self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _ffmpeg_command(
+    ffmpeg: str, size: tuple[int, int], fps: float, audio: Path, out: Path
+) -> list[str]:
+    return [
+        ffmpeg,
+        "-hide_banner",
+        "-loglevel",
+        "error",
+        "-y",
+        "-f",
+        "rawvideo",
+        "-pix_fmt",
+        "rgba",
+        "-s",
+        f"{size[0]}x{size[1]}",
+        "-r",
+        f"{fps:g}",
+        "-i",
+        "-",
+        "-i",
+        str(audio),
+        "-map",
+        "0:v",
+        "-map",
+        "1:a",
+        "-c:v",
+        "libx264",
+        "-pix_fmt",
+        "yuv420p",
+        "-preset",
+        "veryfast",
+        "-crf",
+        "20",
+        "-c:a",
+        "aac",
+        "-b:a",
+        "128k",
+        "-movflags",
+        "+faststart",
+        str(out),
+    ]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Analyse, animate, render and write; 1 with one line on stderr on bad input."""
+    import numpy as np  # noqa: PLC0415
+
+    import predictor  # noqa: PLC0415
+    from schemas import EMOTIONS  # noqa: PLC0415
+    from agent_bridge.animation import (  # noqa: PLC0415
+        AnimationError,
+        Engine,
+        EngineConfig,
+        load_profile,
+        retarget,
+    )
+    from morph_gpu import default_face, load  # noqa: PLC0415
+    from morph_gpu.errors import MorphError  # noqa: PLC0415
+    from morph_gpu.render import Renderer, save_png  # noqa: PLC0415
+
+    try:
+        data = args.file.read_bytes()
+        model = predictor.load_model(args.model) if args.model else None
+        extraction = predictor.extract_audio(data, name=args.file.name)
+        analysis = predictor.predict(
+            extraction, agent="render", utterance=args.file.stem, model=model
+        )
+        face = load(args.face) if args.face else default_face()
+        fitted = retarget(load_profile(args.profile), face.target_names)
+        config = EngineConfig(mouth=args.mouth)
+    except (OSError, predictor.PredictorError, MorphError, AnimationError, ValueError) as exc:
+        print(f"render: {exc}", file=sys.stderr)
+        return 1
+    if not fitted.rig.targets:
+        print(
+            f"render: profile {args.profile!r} drives none of the face's targets", file=sys.stderr
+        )
+        return 1
+    fps = float(args.fps or config.fps)
+    if not 1.0 <= fps <= 120.0:
+        print("render: --fps must be within 1..120", file=sys.stderr)
+        return 2
+    engine = Engine(config)
+    engine.feed(analysis, 0.0)
+    # Run past the audio until the face has relaxed to neutral.
+    duration = float(analysis.duration) + config.relax_s + config.blend_s
+    frames = min(math.ceil(duration * fps), MAX_FRAMES)
+    index = {name: i for i, name in enumerate(face.target_names)}
+    slots = np.array([index[name] for name in fitted.rig.targets], dtype=np.int64)
+    for s in analysis.sentences:
+        mags = ", ".join(
+            f"{k} {v:.2f}" for k, v in zip(EMOTIONS, s.magnitudes.as_tuple(), strict=True)
+        )
+        print(f"sentence {s.index}: {s.start:.2f}-{s.end:.2f} s: {mags}")
+
+    as_video = args.out.suffix.lower() in _VIDEO_SUFFIXES
+    ffmpeg = shutil.which("ffmpeg") if as_video else None
+    folder = args.out if not as_video else args.out.with_suffix("")
+    if as_video and ffmpeg is None:
+        print(
+            f"render: no ffmpeg on PATH; writing PNG frames to {folder}/ without audio",
+            file=sys.stderr,
+        )
+    progress = _Progress(frames, args.quiet)
+    weights = np.zeros(len(face.target_names), dtype=np.float32)
+    proc: subprocess.Popen[bytes] | None = None
+    try:
+        with Renderer(face, *args.size) as renderer:
+            if ffmpeg:
+                proc = subprocess.Popen(  # noqa: S603 - fixed argv, no shell
+                    _ffmpeg_command(ffmpeg, args.size, fps, args.file, args.out),
+                    stdin=subprocess.PIPE,
+                )
+            else:
+                folder.mkdir(parents=True, exist_ok=True)
+            for i in range(frames):
+                weights[:] = 0.0
+                weights[slots] = engine.frame_at(i / fps, fitted.rig)
+                image = renderer.render(weights)
+                if proc is not None and proc.stdin is not None:
+                    proc.stdin.write(image.tobytes())
+                else:
+                    save_png(image, str(folder / f"frame_{i:05d}.png"))
+                progress.update(i + 1)
+    except MorphError as exc:
+        print(f"render: {exc}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:
+        pass  # ffmpeg exited; its status below says why
+    finally:
+        if proc is not None:
+            _close(proc)
+    if proc is not None and proc.returncode != 0:
+        print(f"render: ffmpeg failed with status {proc.returncode}", file=sys.stderr)
+        return 1
+    where = args.out if proc is not None else f"{folder}/ ({frames} PNG frames)"
+    print(
+        f"wrote {where}: {frames} frames at {fps:g} fps, {args.size[0]}x{args.size[1]}, "
+        f"profile {fitted.rig.profile or args.profile}"
+    )
+    return 0
+
+
+def _close(proc: Any) -> None:
+    if proc.stdin is not None:
+        try:
+            proc.stdin.close()
+        except BrokenPipeError:
+            pass
+    proc.wait(timeout=120)

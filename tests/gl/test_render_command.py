@@ -1,0 +1,49 @@
+"""``emomorph render`` on a real RAVDESS utterance: a video with audio, or PNG frames."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from agent_bridge.cli import main
+
+pytestmark = [pytest.mark.gl, pytest.mark.data]
+
+#: Actor 3, happy, strong intensity, "Kids are talking by the door".
+CLIP = "Actor_03/03-01-03-02-01-01-03.flac"
+
+
+@pytest.mark.slow
+def test_render_writes_png_frames(ravdess: Path, tmp_path: Path) -> None:
+    """A folder --out gets one PNG per frame at 30 fps covering the audio and the relax tail."""
+    out = tmp_path / "frames"
+    assert main(["render", str(ravdess / CLIP), "--out", str(out), "--size", "48", "--quiet"]) == 0
+    frames = sorted(out.glob("frame_*.png"))
+    assert len(frames) >= 30 * 3  # the clip is about 3.9 s long
+
+
+def test_render_writes_mp4_with_audio(ravdess: Path, tmp_path: Path) -> None:
+    """An .mp4 --out holds an H.264 video stream and an AAC audio stream."""
+    if shutil.which("ffmpeg") is None or shutil.which("ffprobe") is None:
+        pytest.skip("ffmpeg not installed; the PNG path is tested instead")
+    out = tmp_path / "face.mp4"
+    assert main(["render", str(ravdess / CLIP), "--out", str(out), "--size", "64", "--quiet"]) == 0
+    probe = subprocess.run(
+        ["ffprobe", "-v", "error", "-show_entries", "stream=codec_name", "-of", "json", str(out)],
+        capture_output=True,
+        check=True,
+        timeout=60,
+    )
+    codecs = {s["codec_name"] for s in json.loads(probe.stdout)["streams"]}
+    assert codecs == {"h264", "aac"}
+
+
+def test_render_rejects_bad_audio(tmp_path: Path) -> None:
+    """A file that is not audio exits 1 with a message, no traceback."""
+    bad = tmp_path / "bad.wav"
+    bad.write_bytes(b"RIFF not really")
+    assert main(["render", str(bad), "--out", str(tmp_path / "x"), "--quiet"]) == 1
