@@ -10,6 +10,7 @@ are written as PNGs (``frame_00000.png`` ...) instead and the audio is not muxed
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import shutil
 import subprocess
@@ -21,6 +22,13 @@ from typing import Any
 NAME = "render"
 HELP = "render a face video from a speech file (predictor -> animation -> GL renderer)"
 ORDER = 61
+
+
+def _say(text: str, err: bool = False) -> None:
+    """One line to stdout, or stderr for errors."""
+    stream = sys.stderr if err else sys.stdout
+    stream.write(text + "\n")
+
 
 _VIDEO_SUFFIXES = {".mp4", ".mkv", ".mov", ".webm"}
 #: Largest frame side and frame count accepted from the command line.
@@ -145,7 +153,6 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np  # noqa: PLC0415
 
     import predictor  # noqa: PLC0415
-    from schemas import EMOTIONS  # noqa: PLC0415
     from agent_bridge.animation import (  # noqa: PLC0415
         AnimationError,
         Engine,
@@ -156,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
     from morph_gpu import default_face, load  # noqa: PLC0415
     from morph_gpu.errors import MorphError  # noqa: PLC0415
     from morph_gpu.render import Renderer, save_png  # noqa: PLC0415
+    from schemas import EMOTIONS  # noqa: PLC0415
 
     try:
         data = args.file.read_bytes()
@@ -168,16 +176,14 @@ def run(args: argparse.Namespace) -> int:
         fitted = retarget(load_profile(args.profile), face.target_names)
         config = EngineConfig(mouth=args.mouth)
     except (OSError, predictor.PredictorError, MorphError, AnimationError, ValueError) as exc:
-        print(f"render: {exc}", file=sys.stderr)
+        _say(f"render: {exc}", err=True)
         return 1
     if not fitted.rig.targets:
-        print(
-            f"render: profile {args.profile!r} drives none of the face's targets", file=sys.stderr
-        )
+        _say(f"render: profile {args.profile!r} drives none of the face's targets", err=True)
         return 1
     fps = float(args.fps or config.fps)
     if not 1.0 <= fps <= 120.0:
-        print("render: --fps must be within 1..120", file=sys.stderr)
+        _say("render: --fps must be within 1..120", err=True)
         return 2
     engine = Engine(config)
     engine.feed(analysis, 0.0)
@@ -190,15 +196,15 @@ def run(args: argparse.Namespace) -> int:
         mags = ", ".join(
             f"{k} {v:.2f}" for k, v in zip(EMOTIONS, s.magnitudes.as_tuple(), strict=True)
         )
-        print(f"sentence {s.index}: {s.start:.2f}-{s.end:.2f} s: {mags}")
+        _say(f"sentence {s.index}: {s.start:.2f}-{s.end:.2f} s: {mags}")
 
     as_video = args.out.suffix.lower() in _VIDEO_SUFFIXES
     ffmpeg = shutil.which("ffmpeg") if as_video else None
     folder = args.out if not as_video else args.out.with_suffix("")
     if as_video and ffmpeg is None:
-        print(
+        _say(
             f"render: no ffmpeg on PATH; writing PNG frames to {folder}/ without audio",
-            file=sys.stderr,
+            err=True,
         )
     progress = _Progress(frames, args.quiet)
     weights = np.zeros(len(face.target_names), dtype=np.float32)
@@ -222,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
                     save_png(image, str(folder / f"frame_{i:05d}.png"))
                 progress.update(i + 1)
     except MorphError as exc:
-        print(f"render: {exc}", file=sys.stderr)
+        _say(f"render: {exc}", err=True)
         return 1
     except BrokenPipeError:
         pass  # ffmpeg exited; its status below says why
@@ -230,10 +236,10 @@ def run(args: argparse.Namespace) -> int:
         if proc is not None:
             _close(proc)
     if proc is not None and proc.returncode != 0:
-        print(f"render: ffmpeg failed with status {proc.returncode}", file=sys.stderr)
+        _say(f"render: ffmpeg failed with status {proc.returncode}", err=True)
         return 1
     where = args.out if proc is not None else f"{folder}/ ({frames} PNG frames)"
-    print(
+    _say(
         f"wrote {where}: {frames} frames at {fps:g} fps, {args.size[0]}x{args.size[1]}, "
         f"profile {fitted.rig.profile or args.profile}"
     )
@@ -242,8 +248,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _close(proc: Any) -> None:
     if proc.stdin is not None:
-        try:
+        with contextlib.suppress(BrokenPipeError):
             proc.stdin.close()
-        except BrokenPipeError:
-            pass
     proc.wait(timeout=120)
