@@ -12,8 +12,8 @@ import argparse
 import datetime as dt
 import importlib
 import os
-import platform
 import pkgutil
+import platform
 import sys
 from importlib import metadata
 from pathlib import Path

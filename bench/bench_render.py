@@ -22,6 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from morph_gpu.blend import blend_normals, blend_positions
 from morph_gpu.model import Material, MorphMesh, MorphModel, Primitive
@@ -218,6 +219,8 @@ def run(quick: bool) -> str:
             for targets in (6, 52):
                 rows += _measure(ctx, vertices, targets, seconds)
         blend_rows = []
+        # One BLAS thread: on a shared 2-core machine OpenBLAS's threads only oversubscribe.
+        limits = threadpool_limits(limits=1)
         for targets in (6, 52):
             prim = sphere_model(100_000, targets).meshes[0].primitives[0]
             w = np.full(targets, 0.5, np.float32)
@@ -233,6 +236,7 @@ def run(quick: bool) -> str:
                 blend_normals(prim.normals, prim.target_normals, w)
                 times.append(time.perf_counter() - t0)
             blend_rows.append((prim.vertex_count, targets, t_pos, statistics.median(times) * 1e3))
+        limits.restore_original_limits()
     finally:
         ctx.release()
 
@@ -254,7 +258,7 @@ def run(quick: bool) -> str:
         )
     lines += [
         "",
-        "numpy reference blend (`morph_gpu.blend`), all targets active:",
+        "numpy reference blend (`morph_gpu.blend`), all targets active, one BLAS thread:",
         "",
         "| vertices | targets | positions ms | normals (renormalised) ms |",
         "| ---: | ---: | ---: | ---: |",

@@ -20,6 +20,8 @@ from morph_gpu.model import F32
 
 #: Normals shorter than this after blending keep the neutral normal (degenerate blend).
 _MIN_NORMAL_LENGTH = 1e-12
+#: Up to this many active targets are added one by one instead of gathered.
+_FEW_ACTIVE = 8
 
 
 def sanitize_weights(weights: npt.ArrayLike, target_count: int) -> F32:
@@ -58,8 +60,16 @@ def blend_positions(base: F32, deltas: F32, weights: npt.ArrayLike) -> F32:
     w = sanitize_weights(weights, deltas.shape[0])
     out = base.astype(np.float32, copy=True)
     active = np.flatnonzero(w)
-    if active.size:
-        out += np.tensordot(w[active], deltas[active], axes=1).astype(np.float32)
+    count = deltas.shape[0]
+    flat = out.reshape(-1)
+    if active.size == count and count:
+        # One matrix-vector product over (T, 3N): BLAS, no copy of the deltas.
+        flat += w @ deltas.reshape(count, -1)
+    elif active.size <= _FEW_ACTIVE:
+        for q in active:  # a few scaled adds beat gathering the active rows
+            flat += w[q] * deltas[q].reshape(-1)
+    else:
+        flat += w[active] @ deltas[active].reshape(active.size, -1)
     return out
 
 
@@ -72,8 +82,6 @@ def blend_normals(base: F32, deltas: F32, weights: npt.ArrayLike) -> F32:
         (N, 3) float32 unit normals.
     """
     n = blend_positions(base, deltas, weights)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    ok = length[:, 0] > _MIN_NORMAL_LENGTH
-    out = base.astype(np.float32, copy=True)
-    out[ok] = n[ok] / length[ok]
-    return out
+    length = np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
+    ok = length > _MIN_NORMAL_LENGTH
+    return np.where(ok, n / np.where(ok, length, 1.0), base).astype(np.float32)
