@@ -407,10 +407,16 @@ def _skin() -> tuple[_Part, float]:
     hair = hair * (1 - np.clip(ear * 3, 0, 1))
     colours = colours * (1 - hair[:, None]) + _linear((0.16, 0.10, 0.07))[None] * hair[:, None]
     jaw = _jaw_weight(pos_all)
-    jaw[lower_copy] = 1.0
+    jaw[lower_copy] = _mouth_lens(pos_all[lower_copy, 0])
     jaw[slit] = 0.0
     material = Material("skin", (1.0, 1.0, 1.0, 1.0), roughness=0.55)
     return _Part("skin", pos_all, triangles, colours, material, jaw, True), lip_elev
+
+
+def _mouth_lens(x: F64) -> F64:
+    """Share of the jaw's motion the lower lip takes across the mouth: 1 mid-lip, 0 at a corner."""
+    u = np.clip(np.abs(x) / _MOUTH_HALF_WIDTH, 0.0, 1.0)
+    return np.asarray(1.0 - u**2.2)
 
 
 def _jaw_weight(p: F64) -> F64:
@@ -420,10 +426,15 @@ def _jaw_weight(p: F64) -> F64:
     angle = np.arctan2(rel[:, 1], rel[:, 2])
     lip_angle = np.arctan2(_LIP_Y - _JAW_PIVOT[1], _LIP_Z - _JAW_PIVOT[2])
     ax = np.abs(p[:, 0])
-    width = 0.004 + 0.35 * np.clip((ax - 0.012) / 0.04, 0, 1) ** 1.5
+    width = 0.02 + 0.35 * np.clip((ax - 0.012) / 0.04, 0, 1) ** 1.5
     start = lip_angle - 0.002 + 0.2 * np.clip((ax - 0.02) / 0.04, 0, 1)
-    ramp = np.clip((start - angle) / width, 0.0, 1.0)
+    below = start - angle
+    ramp = np.clip(below / width, 0.0, 1.0)
     ramp = ramp * ramp * (3 - 2 * ramp)
+    # The lower lip itself drops by its lens profile (full in the middle, none at the corners),
+    # so the mouth opens as an oval; the skin under it blends toward the rigid chin.
+    lens = _mouth_lens(p[:, 0]) * np.clip(below / 0.002 + 1.0, 0.0, 1.0)
+    ramp = lens + (1.0 - lens) * ramp
     front = np.clip((p[:, 2] + 0.01) / 0.05, 0.0, 1.0)
     # The chin moves whole; under the jaw the weight fades into the neck, which stays.
     neck = np.maximum(
