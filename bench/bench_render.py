@@ -16,7 +16,6 @@ loop can do it. numpy blend time is the reference blend at 100k vertices.
 from __future__ import annotations
 
 import platform
-import statistics
 import time
 from collections.abc import Callable
 from typing import Any
@@ -107,7 +106,9 @@ def _fps(step: Callable[[], None], seconds: float) -> float:
         t0 = time.perf_counter()
         step()
         times.append(time.perf_counter() - t0)
-    return 1.0 / statistics.median(times)
+    # The fastest frame: on a shared machine other jobs only ever add time, so the minimum is
+    # the steadiest estimate of what a frame costs.
+    return 1.0 / min(times)
 
 
 class _RawLoop:
@@ -229,23 +230,22 @@ def run(quick: bool) -> str:
                 t0 = time.perf_counter()
                 blend_positions(prim.positions, prim.target_positions, w)
                 times.append(time.perf_counter() - t0)
-            t_pos = statistics.median(times) * 1e3
+            t_pos = min(times) * 1e3
             times = []
             for _ in range(5 if quick else 20):
                 t0 = time.perf_counter()
                 blend_normals(prim.normals, prim.target_normals, w)
                 times.append(time.perf_counter() - t0)
-            blend_rows.append((prim.vertex_count, targets, t_pos, statistics.median(times) * 1e3))
+            blend_rows.append((prim.vertex_count, targets, t_pos, min(times) * 1e3))
         limits.restore_original_limits()
     finally:
         ctx.release()
 
     lines = [
-        f"## {TITLE}",
-        "",
-        f"{time.strftime('%Y-%m-%d')}, GL renderer `{renderer_name}`, {platform.machine()}, "
-        f"{SIZE}x{SIZE}, 4x MSAA, every target active at weight 0.5, median frame time as fps"
-        f"{' (quick run)' if quick else ''}. Overhead: morph_gpu's frame time over the peer's.",
+        f"GL renderer `{renderer_name}`, {platform.machine()}, {SIZE}x{SIZE}, 4x MSAA, every "
+        "target active at weight 0.5; fps from the fastest frame of each loop (the machine is "
+        f"shared, other jobs only add time){' (quick run)' if quick else ''}. Overhead: "
+        "morph_gpu's frame time over the peer's.",
         "",
         "| vertices | targets | read-back | raw static fps | raw attributes fps | morph_gpu fps "
         "| overhead vs peer | peer |",
@@ -258,7 +258,8 @@ def run(quick: bool) -> str:
         )
     lines += [
         "",
-        "numpy reference blend (`morph_gpu.blend`), all targets active, one BLAS thread:",
+        "numpy reference blend (`morph_gpu.blend`), all targets active, one BLAS thread, "
+        "fastest of the runs:",
         "",
         "| vertices | targets | positions ms | normals (renormalised) ms |",
         "| ---: | ---: | ---: | ---: |",
