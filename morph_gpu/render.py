@@ -123,7 +123,8 @@ void main() {
 _DRAW_FS = """
 #version 330
 uniform vec4 u_base_color;
-uniform float u_roughness;
+uniform float u_shininess;    // Blinn-Phong exponent from roughness, computed per draw
+uniform float u_spec_norm;    // (shininess + 8) / (8 pi), energy normalisation
 uniform float u_wrap;
 uniform int u_double_sided;
 uniform vec3 u_eye;
@@ -132,13 +133,17 @@ in vec3 v_nrm;
 in vec3 v_col;
 out vec4 frag;
 
-vec3 light(vec3 n, vec3 v, vec3 albedo, vec3 l, vec3 radiance) {
-    float ndl = max((dot(n, l) + u_wrap) / (1.0 + u_wrap), 0.0);
+float diffuse(vec3 n, vec3 l) {
+    return max((dot(n, l) + u_wrap) / (1.0 + u_wrap), 0.0);
+}
+
+vec3 key_light(vec3 n, vec3 v, vec3 albedo, vec3 l, vec3 radiance) {
     vec3 h = normalize(l + v);
-    float shin = max(2.0 / max(pow(u_roughness, 4.0), 1e-4) - 2.0, 1.0);
-    float fres = 0.04 + 0.96 * pow(1.0 - max(dot(h, v), 0.0), 5.0);
-    float spec = fres * (shin + 8.0) / 25.13 * pow(max(dot(n, h), 0.0), shin);
-    return radiance * (albedo * ndl + spec * max(dot(n, l), 0.0));
+    float f = 1.0 - max(dot(h, v), 0.0);
+    float f2 = f * f;
+    float fres = 0.04 + 0.96 * f2 * f2 * f;
+    float spec = fres * u_spec_norm * pow(max(dot(n, h), 0.0), u_shininess);
+    return radiance * (albedo * diffuse(n, l) + spec * max(dot(n, l), 0.0));
 }
 
 void main() {
@@ -151,9 +156,10 @@ void main() {
     }
     vec3 v = normalize(u_eye - v_pos);
     vec3 c = vec3(0.0);
-    c += light(n, v, albedo, normalize(vec3(-0.55, 0.55, 0.75)), vec3(2.4, 2.3, 2.15));
-    c += light(n, v, albedo, normalize(vec3(0.75, 0.10, 0.55)), vec3(0.55, 0.60, 0.70));
-    c += light(n, v, albedo, normalize(vec3(0.2, 0.5, -0.9)), vec3(0.9, 0.9, 1.0));
+    // Only the key light is specular; fill and rim are diffuse (they barely show highlights).
+    c += key_light(n, v, albedo, vec3(-0.5090, 0.5090, 0.6941), vec3(2.4, 2.3, 2.15));
+    c += albedo * diffuse(n, vec3(0.8018, 0.1069, 0.5880)) * vec3(0.55, 0.60, 0.70);
+    c += albedo * diffuse(n, vec3(0.1907, 0.4767, -0.8581)) * vec3(0.9, 0.9, 1.0);
     vec3 sky = mix(vec3(0.10, 0.09, 0.08), vec3(0.24, 0.26, 0.30), 0.5 + 0.5 * n.y);
     c += albedo * sky;
     c = c / (1.0 + c);
@@ -443,7 +449,9 @@ class Renderer:
         for gp in self._prims:
             mat = gp.prim.material
             self._draw["u_base_color"].value = mat.base_color
-            self._draw["u_roughness"].value = float(mat.roughness)
+            shininess = max(2.0 / max(mat.roughness**4, 1e-4) - 2.0, 1.0)
+            self._draw["u_shininess"].value = shininess
+            self._draw["u_spec_norm"].value = (shininess + 8.0) / (8.0 * math.pi)
             self._draw["u_wrap"].value = 0.35 if mat.name == "skin" else 0.0
             self._draw["u_double_sided"].value = int(mat.double_sided)
             self._bind_weights(gp, w, self._draw)
