@@ -65,13 +65,17 @@ ARKIT_TARGETS: tuple[str, ...] = (
     "jawOpen",
     "mouthFunnel",
     "mouthPucker",
+    "mouthRollLower",
+    "mouthRollUpper",
 )
 #: The paper's per-emotion meshes (the ``emotion`` rig profile).
 EMOTION_TARGETS: tuple[str, ...] = ("happy", "sad", "angry", "afraid", "surprised", "mouthOpen")
-TARGET_NAMES: tuple[str, ...] = ARKIT_TARGETS + EMOTION_TARGETS
+#: VRM 1.0 expression presets beyond the emotions (visemes and blink), for the ``vrm`` profile.
+VRM_TARGETS: tuple[str, ...] = ("aa", "ih", "ou", "ee", "oh", "blink")
+TARGET_NAMES: tuple[str, ...] = ARKIT_TARGETS + EMOTION_TARGETS + VRM_TARGETS
 
-#: Emotion targets as weighted sums of the AU-style fields (FACS prototypes, see module doc).
-EMOTION_RECIPES: dict[str, dict[str, float]] = {
+#: Composed targets (emotions, VRM visemes) as weighted sums of the AU-style fields.
+RECIPES: dict[str, dict[str, float]] = {
     "happy": {
         "mouthSmileLeft": 1.0,
         "mouthSmileRight": 1.0,
@@ -125,6 +129,19 @@ EMOTION_RECIPES: dict[str, dict[str, float]] = {
         "mouthFunnel": 0.2,
     },
     "mouthOpen": {"jawOpen": 0.9, "_upperLipRaise": 0.4},
+    # VRM visemes, by lip shape: open, spread, rounded.
+    "aa": {"jawOpen": 1.0, "_upperLipRaise": 0.3},
+    "ih": {"jawOpen": 0.25, "mouthStretchLeft": 0.4, "mouthStretchRight": 0.4},
+    "ou": {"mouthPucker": 0.9, "jawOpen": 0.2},
+    "ee": {
+        "jawOpen": 0.15,
+        "mouthStretchLeft": 0.7,
+        "mouthStretchRight": 0.7,
+        "mouthSmileLeft": 0.2,
+        "mouthSmileRight": 0.2,
+    },
+    "oh": {"mouthFunnel": 0.8, "jawOpen": 0.45},
+    "blink": {"eyeBlinkLeft": 1.0, "eyeBlinkRight": 1.0},
 }
 
 # --- landmarks (metres) --------------------------------------------------------------------------
@@ -696,6 +713,13 @@ def _fields(part: _Part) -> dict[str, F64]:
     g = _bump(p, (0.0, _LIP_Y, 0.085), (0.032, 0.014, 0.04)) * front
     out["mouthPucker"] = vec(-0.40 * p[:, 0] * g, -0.0004 * g, 0.0075 * g)
     out["mouthFunnel"] = vec(-0.25 * p[:, 0] * g, (0.0035 * upper - 0.0045 * lower) * g, 0.0055 * g)
+    # Lips rolled in (AU28): the vermilion of one lip turns toward the lip line and back.
+    g = _bump(p, (0.0, _LIP_Y, 0.085), (0.030, 0.012, 0.03)) * front
+    lower_side = np.maximum(np.clip((_LIP_Y - p[:, 1]) / 0.002, 0.0, 1.0), lower)
+    upper_side = (1.0 - lower_side) * (p[:, 1] >= _LIP_Y - 1e-4)
+    roll = vec(0.0, -(p[:, 1] - _LIP_Y) * 0.6 * g, -0.0035 * g)
+    out["mouthRollLower"] = roll * lower_side[:, None]
+    out["mouthRollUpper"] = roll * upper_side[:, None]
     g = _bump(p, (0.0, -0.040, 0.09), (0.020, 0.008, 0.04)) * front
     out["_upperLipRaise"] = vec(0.0, 0.0025 * g * upper, 0.0)
     g = _bump(p, (0.0, -0.068, 0.07), (0.022, 0.016, 0.05)) * front
@@ -714,9 +738,9 @@ def _targets(fields: dict[str, F64]) -> list[F64]:
         named[k] = fields[f"{k}Left"] + fields[f"{k}Right"]
     out = []
     for name in TARGET_NAMES:
-        if name in EMOTION_RECIPES:
+        if name in RECIPES:
             total = np.zeros_like(fields["jawOpen"])
-            for part, weight in EMOTION_RECIPES[name].items():
+            for part, weight in RECIPES[name].items():
                 total = total + weight * named[part]
             out.append(total)
         else:

@@ -1,8 +1,8 @@
 """``python -m morph_gpu.gallery DIR``: the documentation's renders of the default face.
 
 Writes ``grid.png`` (the paper's Figure 2), ``emotions.png`` and ``emotion_<name>.png`` (each
-emotion target at weight 1), and ``arkit.png`` (every ARKit target at weight 1), as palette PNGs
-so each stays small.
+emotion target at weight 1), ``arkit.png`` and ``vrm.png`` (every ARKit target and VRM preset
+at weight 1), as palette PNGs so each stays small.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from morph_gpu.face import ARKIT_TARGETS, EMOTION_TARGETS, default_face
+from morph_gpu.face import ARKIT_TARGETS, EMOTION_TARGETS, VRM_TARGETS, default_face
 from morph_gpu.grid import render_grid
 from morph_gpu.render import Renderer, create_context
 
@@ -63,6 +63,9 @@ def write_gallery(folder: Path) -> list[Path]:
         with Renderer(model, 144, 144, context=ctx) as renderer:
             path = folder / "arkit.png"
             _small_png(_sheet(renderer, list(ARKIT_TARGETS), 7), path)
+            written.append(path)
+            path = folder / "vrm.png"
+            _small_png(_sheet(renderer, list(VRM_TARGETS), 6), path)
             written.append(path)
     finally:
         ctx.release()

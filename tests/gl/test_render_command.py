@@ -47,3 +47,14 @@ def test_render_rejects_bad_audio(tmp_path: Path) -> None:
     bad = tmp_path / "bad.wav"
     bad.write_bytes(b"RIFF not really")
     assert main(["render", str(bad), "--out", str(tmp_path / "x"), "--quiet"]) == 1
+
+
+@pytest.mark.parametrize("profile", ["emotion", "arkit", "vrm"])
+def test_profiles_drive_every_profile_target_on_the_face(profile: str) -> None:
+    """The emotion, arkit and vrm rigs find every target they drive on the default face."""
+    from agent_bridge.animation import retarget  # noqa: PLC0415 - lands with the engine branch
+    from morph_gpu import TARGET_NAMES  # noqa: PLC0415
+
+    fitted = retarget(profile, TARGET_NAMES)
+    assert fitted.missing == ()
+    assert len(fitted.rig.targets) >= 6

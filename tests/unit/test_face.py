@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from morph_gpu import TARGET_NAMES, default_face, default_face_glb, read_glb_or_gltf, to_glb
-from morph_gpu.face import ARKIT_TARGETS, EMOTION_TARGETS, build_face
+from morph_gpu.face import ARKIT_TARGETS, EMOTION_TARGETS, VRM_TARGETS, build_face
 
 
 def test_face_has_enough_vertices_and_all_targets() -> None:
-    """At least 5,000 vertices; every ARKit and emotion target named in order."""
+    """At least 5,000 vertices; every ARKit, emotion and VRM target named in order."""
     model = default_face()
     assert model.vertex_count >= 5000
-    assert model.target_names == TARGET_NAMES == ARKIT_TARGETS + EMOTION_TARGETS
+    assert model.target_names == TARGET_NAMES == ARKIT_TARGETS + EMOTION_TARGETS + VRM_TARGETS
     for name in ("browInnerUp", "jawOpen", "mouthPucker", "happy", "mouthOpen"):
         assert name in model.target_names
 
