@@ -128,7 +128,8 @@ RECIPES: dict[str, dict[str, float]] = {
         "jawOpen": 0.85,
         "mouthFunnel": 0.2,
     },
-    "mouthOpen": {"jawOpen": 0.9, "_upperLipRaise": 0.4},
+    # Speech-sized: about 10 degrees of jaw; "aa" below is the wide-open vowel.
+    "mouthOpen": {"jawOpen": 0.6, "_upperLipRaise": 0.4},
     # VRM visemes, by lip shape: open, spread, rounded.
     "aa": {"jawOpen": 1.0, "_upperLipRaise": 0.3},
     "ih": {"jawOpen": 0.25, "mouthStretchLeft": 0.4, "mouthStretchRight": 0.4},
