@@ -52,6 +52,17 @@ _COMPONENT = {
     5126: (np.float32, 1.0),
 }
 _TYPE_SIZE = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+#: Required extensions whose absence of support does not change geometry we read: quantized
+#: attributes are plain normalized accessors; material and texture extensions only change looks.
+_UNDERSTOOD_REQUIRED = frozenset(
+    {
+        "KHR_mesh_quantization",
+        "KHR_materials_unlit",
+        "KHR_texture_transform",
+        "KHR_materials_emissive_strength",
+        "KHR_texture_basisu",
+    }
+)
 _ARRAY_BUFFER = 34962
 _ELEMENT_ARRAY_BUFFER = 34963
 
@@ -294,6 +305,13 @@ def _json(raw: bytes) -> dict[str, Any]:
     version = str(_obj(doc.get("asset"), "asset").get("version", ""))
     if not version.startswith("2."):
         raise GltfError(f"glTF version {version!r} is not 2.x")
+    required = doc.get("extensionsRequired", [])
+    if not isinstance(required, list):
+        raise GltfError("extensionsRequired must be a list")
+    unsupported = [str(e) for e in required if e not in _UNDERSTOOD_REQUIRED]
+    if unsupported:
+        # Compressed geometry (Draco, meshopt) cannot be read without its decoder.
+        raise GltfError(f"the asset requires unsupported extensions: {', '.join(unsupported)}")
     return doc
 
 

@@ -164,6 +164,7 @@ def test_external_buffer_beside_the_file(tmp_path: Path) -> None:
         ),
         (lambda d: d["asset"].update(version="1.0"), "version"),
         (lambda d: d["accessors"][0].update(type="VEC9"), "type"),
+        (lambda d: d.update(extensionsRequired=["KHR_draco_mesh_compression"]), "unsupported"),
     ],
 )
 def test_bad_assets_raise_gltf_error(mutate: Any, message: str) -> None:
