@@ -21,7 +21,7 @@ def _small_png(image: Any, path: Path) -> None:
 
 
 def _sheet(renderer: Renderer, names: list[str], columns: int) -> Any:
-    from PIL import Image, ImageDraw, ImageFont  # noqa: PLC0415
+    from PIL import Image, ImageDraw, ImageFont
 
     size = renderer.width
     label = max(14, size // 9)
@@ -41,7 +41,7 @@ def _sheet(renderer: Renderer, names: list[str], columns: int) -> Any:
 
 def write_gallery(folder: Path) -> list[Path]:
     """Render every documentation image into `folder`; returns the written paths."""
-    from PIL import Image  # noqa: PLC0415
+    from PIL import Image
 
     folder.mkdir(parents=True, exist_ok=True)
     model = default_face()

@@ -77,7 +77,7 @@ def to_glb(model: MorphModel) -> bytes:
     Returns:
         The ``.glb`` bytes.
     """
-    import pygltflib as g  # noqa: PLC0415 - only the writer needs it
+    import pygltflib as g
 
     blob = bytearray()
     views: list[Any] = []

@@ -63,9 +63,9 @@ def render_grid(
     Returns:
         A ``PIL.Image.Image`` (RGB).
     """
-    from PIL import Image, ImageDraw, ImageFont  # noqa: PLC0415
+    from PIL import Image, ImageDraw, ImageFont
 
-    from morph_gpu.render import Renderer  # noqa: PLC0415
+    from morph_gpu.render import Renderer
 
     label_h = max(16, cell_size // 10)
     title_h = label_h * 2

@@ -50,7 +50,7 @@ def multipart_part(jpeg: bytes) -> bytes:
 
 def encode_jpeg(image: npt.NDArray[np.uint8], quality: int = 80) -> bytes:
     """Encode an (H, W, 3 or 4) frame as baseline JPEG (alpha dropped)."""
-    from PIL import Image  # noqa: PLC0415
+    from PIL import Image
 
     buf = io.BytesIO()
     Image.fromarray(np.ascontiguousarray(image[..., :3]), "RGB").save(
@@ -78,7 +78,7 @@ class RenderWorker:
         self, model: MorphModel | None = None, *, quality: int = 80, max_pending: int = 2
     ) -> None:
         if model is None:
-            from morph_gpu.face import default_face  # noqa: PLC0415
+            from morph_gpu.face import default_face
 
             model = default_face()
         self.model = model
@@ -160,7 +160,7 @@ class RenderWorker:
         self.close()
 
     def _run(self) -> None:
-        from morph_gpu.render import Renderer, create_context  # noqa: PLC0415
+        from morph_gpu.render import Renderer, create_context
 
         try:
             ctx = create_context()

@@ -179,7 +179,7 @@ def create_context() -> Any:
         RenderUnavailable: moderngl or EGL is missing, or the driver offers no GL 3.3.
     """
     try:
-        import moderngl  # noqa: PLC0415 - optional at import time of morph_gpu
+        import moderngl
     except ImportError as exc:
         raise RenderUnavailable(f"moderngl is not installed: {exc}") from exc
     try:
@@ -538,6 +538,6 @@ class Renderer:
 
 def save_png(image: npt.NDArray[np.uint8], path: str | Sequence[str]) -> None:
     """Write an (H, W, 4) RGBA frame as PNG (Pillow)."""
-    from PIL import Image  # noqa: PLC0415 - Pillow only where images are written
+    from PIL import Image
 
     Image.fromarray(image, "RGBA").save(str(path), optimize=True)

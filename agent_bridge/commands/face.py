@@ -24,7 +24,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the face; print what was written."""
-    from morph_gpu import default_face, default_face_glb  # noqa: PLC0415
+    from morph_gpu import default_face, default_face_glb
 
     data = default_face_glb()
     args.out.write_bytes(data)

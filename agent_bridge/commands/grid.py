@@ -32,9 +32,9 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Render and save the grid; 1 with a message when GL or the model is unusable."""
-    from morph_gpu import default_face, load  # noqa: PLC0415
-    from morph_gpu.errors import MorphError  # noqa: PLC0415
-    from morph_gpu.grid import render_grid  # noqa: PLC0415
+    from morph_gpu import default_face, load
+    from morph_gpu.errors import MorphError
+    from morph_gpu.grid import render_grid
 
     if args.cells < 1 or args.cells % 2 == 0 or not 32 <= args.cell_size <= 1024:
         return 2

@@ -150,20 +150,20 @@ def _ffmpeg_command(
 
 def run(args: argparse.Namespace) -> int:
     """Analyse, animate, render and write; 1 with one line on stderr on bad input."""
-    import numpy as np  # noqa: PLC0415
+    import numpy as np
 
-    import predictor  # noqa: PLC0415
-    from agent_bridge.animation import (  # noqa: PLC0415
+    import predictor
+    from agent_bridge.animation import (
         AnimationError,
         Engine,
         EngineConfig,
         load_profile,
         retarget,
     )
-    from morph_gpu import default_face, load  # noqa: PLC0415
-    from morph_gpu.errors import MorphError  # noqa: PLC0415
-    from morph_gpu.render import Renderer, save_png  # noqa: PLC0415
-    from schemas import EMOTIONS  # noqa: PLC0415
+    from morph_gpu import default_face, load
+    from morph_gpu.errors import MorphError
+    from morph_gpu.render import Renderer, save_png
+    from schemas import EMOTIONS
 
     try:
         data = args.file.read_bytes()

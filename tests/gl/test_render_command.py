@@ -52,8 +52,8 @@ def test_render_rejects_bad_audio(tmp_path: Path) -> None:
 @pytest.mark.parametrize("profile", ["emotion", "arkit", "vrm"])
 def test_profiles_drive_every_profile_target_on_the_face(profile: str) -> None:
     """The emotion, arkit and vrm rigs find every target they drive on the default face."""
-    from agent_bridge.animation import retarget  # noqa: PLC0415 - lands with the engine branch
-    from morph_gpu import TARGET_NAMES  # noqa: PLC0415
+    from agent_bridge.animation import retarget
+    from morph_gpu import TARGET_NAMES
 
     fitted = retarget(profile, TARGET_NAMES)
     assert fitted.missing == ()
