@@ -287,9 +287,10 @@ class Renderer:
     Args:
         model: what to draw; weights are indexed by ``model.target_names``.
         width, height: frame size in pixels (1 to :data:`MAX_SIDE`).
-        samples: MSAA samples (clamped to the driver's maximum; 0 or 1 turns MSAA off).
+        samples: MSAA samples (clamped to the driver's maximum; 0 or 1 turns MSAA off). On
+            llvmpipe MSAA is most of a frame's cost; 0 is about twice as fast, with jagged edges.
         camera: defaults to :meth:`Camera.framing` of the model.
-        background: linear-free sRGB RGBA clear colour in 0..1.
+        background: RGBA clear colour in 0..1 (written as is, i.e. sRGB).
         context: a moderngl context to share (e.g. one per test session); by default the renderer
             creates and owns its own.
 
