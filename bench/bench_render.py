@@ -203,6 +203,13 @@ def _measure(ctx: Any, vertices: int, targets: int, seconds: float) -> list[tupl
                     "raw attributes" if f_attr else "raw static",
                 )
             )
+    with Renderer(model, SIZE, SIZE, samples=0, context=ctx) as plain:
+
+        def plain_step() -> None:
+            plain.draw(weights)
+            ctx.finish()
+
+        rows.append((vertices, targets, "no MSAA", None, None, _fps(plain_step, seconds), None, ""))
     static.release()
     if attrib is not None:
         attrib.release()
@@ -252,6 +259,9 @@ def run(quick: bool) -> str:
         "| ---: | ---: | :---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for v, t, read, fs, fa, fo, over, peer in rows:
+        if over is None:  # the no-MSAA row: morph_gpu alone, for the cost of antialiasing
+            lines.append(f"| {v:,} | {t} | no, samples=0 | | | {fo:.1f} | | |")
+            continue
         fa_s = f"{fa:.1f}" if fa is not None else "n/a (over 16 attributes)"
         lines.append(
             f"| {v:,} | {t} | {read} | {fs:.1f} | {fa_s} | {fo:.1f} | {over:+.0f} % | {peer} |"

@@ -288,7 +288,7 @@ class Renderer:
         model: what to draw; weights are indexed by ``model.target_names``.
         width, height: frame size in pixels (1 to :data:`MAX_SIDE`).
         samples: MSAA samples (clamped to the driver's maximum; 0 or 1 turns MSAA off). On
-            llvmpipe MSAA is most of a frame's cost; 0 is about twice as fast, with jagged edges.
+            llvmpipe MSAA is a large share of a frame's cost (see docs/benchmarks/render.md).
         camera: defaults to :meth:`Camera.framing` of the model.
         background: RGBA clear colour in 0..1 (written as is, i.e. sRGB).
         context: a moderngl context to share (e.g. one per test session); by default the renderer
