@@ -7,7 +7,9 @@ framebuffer and read-back mode:
 - ``raw static``: a minimal Lambert shader, no morphing (the floor any renderer pays);
 - ``raw attributes`` (6 targets only): deltas as vertex attributes, the paper's approach, which
   GL_MAX_VERTEX_ATTRIBS (16) caps;
-- ``morph_gpu``: :class:`morph_gpu.render.Renderer` (deltas in textures, lit, tone mapped).
+- ``morph_gpu``: :class:`morph_gpu.render.Renderer` with ``morph="gpu"`` (deltas in textures,
+  lit, tone mapped); two more rows per mesh: the same without MSAA, and ``morph="cpu"`` (numpy
+  blend streamed into vertex buffers, what ``"auto"`` picks on llvmpipe).
 
 Overhead is morph_gpu's frame time over the raw loop's, for the same target count where the raw
 loop can do it. numpy blend time is the reference blend at 100k vertices.
@@ -174,7 +176,7 @@ def _measure(ctx: Any, vertices: int, targets: int, seconds: float) -> list[tupl
     static = _RawLoop(ctx, model, 0)
     attrib = _RawLoop(ctx, model, targets) if targets <= 14 else None
     rows = []
-    with Renderer(model, SIZE, SIZE, samples=4, context=ctx) as ours:
+    with Renderer(model, SIZE, SIZE, samples=4, context=ctx, morph="gpu") as ours:
         for read in (False, True):
 
             def ours_step(read: bool = read) -> None:
@@ -203,13 +205,17 @@ def _measure(ctx: Any, vertices: int, targets: int, seconds: float) -> list[tupl
                     "raw attributes" if f_attr else "raw static",
                 )
             )
-    with Renderer(model, SIZE, SIZE, samples=0, context=ctx) as plain:
+    for samples, morph in ((0, "gpu"), (4, "cpu")):
+        with Renderer(model, SIZE, SIZE, samples=samples, context=ctx, morph=morph) as variant:
 
-        def plain_step() -> None:
-            plain.draw(weights)
-            ctx.finish()
+            def variant_step(r: Renderer = variant) -> None:
+                r.draw(weights)
+                ctx.finish()
 
-        rows.append((vertices, targets, "no MSAA", None, None, _fps(plain_step, seconds), None, ""))
+            label = "no, samples=0" if samples == 0 else "no, morph=cpu"
+            rows.append(
+                (vertices, targets, label, None, None, _fps(variant_step, seconds), None, "")
+            )
     static.release()
     if attrib is not None:
         attrib.release()
@@ -259,8 +265,8 @@ def run(quick: bool) -> str:
         "| ---: | ---: | :---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for v, t, read, fs, fa, fo, over, peer in rows:
-        if over is None:  # the no-MSAA row: morph_gpu alone, for the cost of antialiasing
-            lines.append(f"| {v:,} | {t} | no, samples=0 | | | {fo:.1f} | | |")
+        if over is None:  # variants of morph_gpu alone: no MSAA, or the numpy blend path
+            lines.append(f"| {v:,} | {t} | {read} | | | {fo:.1f} | | |")
             continue
         fa_s = f"{fa:.1f}" if fa is not None else "n/a (over 16 attributes)"
         lines.append(

@@ -30,12 +30,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from morph_gpu.blend import sanitize_weights
+from morph_gpu.blend import blend_normals, blend_positions, sanitize_weights
 from morph_gpu.errors import RenderError, RenderUnavailable
 from morph_gpu.model import F32, MorphModel, Primitive
 
 #: Width of the delta textures in texels; 4096 is within every GL 3.3 driver's limit.
 _DELTA_ROW = 4096
+#: GL_RENDERER substrings of rasterisers that run on the CPU.
+_SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swiftshader", "swrast")
 #: Largest frame side we allocate (a security limit for sizes from the network).
 MAX_SIDE = 4096
 
@@ -276,6 +278,9 @@ class _GpuPrimitive:
     feedback_vao: Any
     active: Any
     resources: list[Any]
+    # The "cpu" blend path: numpy-blended positions and normals streamed into these each frame.
+    cpu_vao: Any = None
+    cpu_buffers: tuple[Any, Any] | None = None
 
 
 class Renderer:
@@ -291,6 +296,11 @@ class Renderer:
             llvmpipe MSAA is a large share of a frame's cost (see docs/benchmarks/render.md).
         camera: defaults to :meth:`Camera.framing` of the model.
         background: RGBA clear colour in 0..1 (written as is, i.e. sRGB).
+        morph: where to blend for drawing: ``"gpu"`` (delta textures in the vertex shader),
+            ``"cpu"`` (the numpy blend streamed into vertex buffers), or ``"auto"``: cpu on a
+            software rasteriser (llvmpipe, softpipe, SwiftShader), where numpy's BLAS is several
+            times faster than the emulated shader loop, gpu otherwise. :meth:`blended` always
+            reads back the GPU path.
         context: a moderngl context to share (e.g. one per test session); by default the renderer
             creates and owns its own.
 
@@ -309,6 +319,7 @@ class Renderer:
         camera: Camera | None = None,
         background: tuple[float, float, float, float] = (0.17, 0.18, 0.21, 1.0),
         context: Any | None = None,
+        morph: str = "auto",
     ) -> None:
         if not (1 <= width <= MAX_SIDE and 1 <= height <= MAX_SIDE):
             raise RenderError(f"frame size {width}x{height} outside 1..{MAX_SIDE}")
@@ -319,6 +330,13 @@ class Renderer:
         self.background = background
         self._owns_context = context is None
         self.ctx = create_context() if context is None else context
+        if morph not in ("auto", "gpu", "cpu"):
+            raise RenderError(f"morph must be auto, gpu or cpu, not {morph!r}")
+        renderer = str(self.ctx.info.get("GL_RENDERER", "")).lower()
+        software = any(name in renderer for name in _SOFTWARE_RENDERERS)
+        #: Where targets are blended for drawing: "gpu" (delta textures in the vertex shader) or
+        #: "cpu" (numpy, streamed into vertex buffers; faster when the GPU is emulated on the CPU).
+        self.morph = ("cpu" if software else "gpu") if morph == "auto" else morph
         self._resources: list[Any] = []
         try:
             self._build(samples)
@@ -406,7 +424,20 @@ class Renderer:
         feedback_vao = self._keep(
             ctx.vertex_array(self._feedback, [(pos, "3f", "in_pos"), (nrm, "3f", "in_nrm")])
         )
-        return _GpuPrimitive(prim, mesh_targets, vao, feedback_vao, active, [pos_tex, nrm_tex])
+        gp = _GpuPrimitive(prim, mesh_targets, vao, feedback_vao, active, [pos_tex, nrm_tex])
+        if self.morph == "cpu":
+            cpu_pos = self._keep(ctx.buffer(reserve=n * 12, dynamic=True))
+            cpu_nrm = self._keep(ctx.buffer(reserve=n * 12, dynamic=True))
+            gp.cpu_buffers = (cpu_pos, cpu_nrm)
+            gp.cpu_vao = self._keep(
+                ctx.vertex_array(
+                    self._draw,
+                    [(cpu_pos, "3f", "in_pos"), (cpu_nrm, "3f", "in_nrm"), (col, "3f", "in_col")],
+                    index_buffer=ibo,
+                    index_element_size=4,
+                )
+            )
+        return gp
 
     # --- per frame ------------------------------------------------------------------------------
     def _bind_weights(self, gp: _GpuPrimitive, weights: F32, prog: Any) -> None:
@@ -455,8 +486,20 @@ class Renderer:
             self._draw["u_spec_norm"].value = (shininess + 8.0) / (8.0 * math.pi)
             self._draw["u_wrap"].value = 0.35 if mat.name == "skin" else 0.0
             self._draw["u_double_sided"].value = int(mat.double_sided)
-            self._bind_weights(gp, w, self._draw)
-            gp.vao.render(ctx.TRIANGLES)
+            if gp.cpu_vao is not None and gp.cpu_buffers is not None:
+                local = w[gp.mesh_targets] if gp.mesh_targets.size else np.zeros(0, np.float32)
+                prim = gp.prim
+                gp.cpu_buffers[0].write(
+                    blend_positions(prim.positions, prim.target_positions, local).tobytes()
+                )
+                gp.cpu_buffers[1].write(
+                    blend_normals(prim.normals, prim.target_normals, local).tobytes()
+                )
+                self._bind_weights(gp, np.zeros_like(w), self._draw)
+                gp.cpu_vao.render(ctx.TRIANGLES)
+            else:
+                self._bind_weights(gp, w, self._draw)
+                gp.vao.render(ctx.TRIANGLES)
         if self.samples:
             ctx.copy_framebuffer(self._fbo, self._fbo_ms)
 

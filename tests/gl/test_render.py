@@ -113,3 +113,14 @@ def test_bad_size_is_a_render_error(gl_context: Any) -> None:
         Renderer(default_face(), 0, 10, context=gl_context)
     with pytest.raises(RenderError):
         Renderer(default_face(), 100_000, 10, context=gl_context)
+
+
+def test_cpu_and_gpu_blend_paths_draw_the_same(gl_context: Any) -> None:
+    """morph="cpu" (numpy into buffers) and morph="gpu" (delta textures) give the same frame."""
+    model = default_face()
+    w = _weights(5)
+    with Renderer(model, 96, 96, context=gl_context, morph="gpu") as gpu:
+        a = gpu.render(w).astype(np.int16)
+    with Renderer(model, 96, 96, context=gl_context, morph="cpu") as cpu:
+        b = cpu.render(w).astype(np.int16)
+    assert np.abs(a - b).max() <= 3
