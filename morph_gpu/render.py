@@ -6,7 +6,9 @@ The paper passes each morph target to its GLSL shader as a vertex attribute, so 
 is capped by ``GL_MAX_VERTEX_ATTRIBS`` (16 on most drivers). Here every primitive's deltas live in
 two float textures (positions, normals), texel ``target * N + vertex``; a small texture lists only
 the targets whose weight is non-zero as (index, weight) pairs. The vertex shader walks that list,
-so the count is bounded by texture size alone and a frame costs O(active targets).
+so the count is bounded by texture size alone and a frame costs O(active targets). On a software
+rasteriser (llvmpipe) that loop runs emulated on the CPU, where numpy's BLAS blend is several
+times faster, so ``morph="auto"`` streams the numpy blend into vertex buffers there instead.
 
 The same morph code runs in a second program that writes each vertex's blended position and
 normal to its own texel of two float render targets (transform feedback returned zeros on
