@@ -29,10 +29,10 @@ from agent_bridge.testing import Mosquitto  # noqa: E402
 from tests.browser.harness import CHROMIUM, CHROMIUM_ARGS, Bridge, ravdess_wav  # noqa: E402
 
 RAVDESS = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data")) / "ravdess"
-#: Pauses the face once an expression target (not the mouth) passes 0.3; true once paused.
+#: Pauses the face once an emotion target passes 0.3; true once paused.
 FREEZE_WHEN_EXPRESSIVE = """() => {
-    const moved = Object.entries(window.emomorph.influences())
-        .some(([name, value]) => !/mouth|jaw/i.test(name) && value > 0.3);
+    const moved = ["happy", "sad", "angry", "afraid", "surprised"]
+        .some((name) => (window.emomorph.influences()[name] ?? 0) > 0.3);
     if (moved) window.emomorph.pause();
     return moved;
 }"""

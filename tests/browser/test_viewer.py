@@ -29,11 +29,11 @@ TRACK_PEAKS = """() => {
 }"""
 
 
-#: Pauses the face at the first animation frame where an expression target (not the mouth) is
-#: above 0.15; true once paused.
+#: Pauses the face at the first animation frame where an emotion target is above 0.15; true
+#: once paused.
 FREEZE_WHEN_EXPRESSIVE = """() => {
-    const moved = Object.entries(window.emomorph.influences())
-        .some(([name, value]) => !/mouth|jaw/i.test(name) && value > 0.15);
+    const moved = ["happy", "sad", "angry", "afraid", "surprised"]
+        .some((name) => (window.emomorph.influences()[name] ?? 0) > 0.15);
     if (moved) window.emomorph.pause();
     return moved;
 }"""
@@ -63,6 +63,7 @@ def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -
     viewer = open_viewer()
     viewer.wait_live()
     viewer.page.wait_for_function("() => window.emomorph.stats().framesReceived > 10")
+    assert viewer.hook("e.profile") == "emotion"  # the paper's per-emotion targets
     assert viewer.hook("e.targets.length") > 0
     assert viewer.hook("e.bound.length") > 0
     assert viewer.hook("e.message") is None

@@ -77,10 +77,11 @@ export class MorphDriver {
 	}
 
 	/**
-	 * Picks the rig profile that fits a model's target names: `vrm` when it has VRM 1.0 viseme
-	 * presets (aa, ih, ou, ee, oh), `emotion` when it has targets named after the emotions (the
-	 * paper's per-emotion meshes; the default face has these as well as ARKit ones), `arkit` when
-	 * it has ARKit blendshapes (jawOpen, mouthSmileLeft, …), else `emotion`.
+	 * Picks the rig profile that fits a model's target names: `emotion` when it has an `afraid`
+	 * target and two more emotions (the paper's per-emotion meshes; the default face has these as
+	 * well as ARKit and VRM ones), `vrm` when it has VRM 1.0 visemes (aa, ih, ou, ee, oh),
+	 * `emotion` when it has three emotions, `arkit` when it has ARKit blendshapes (jawOpen,
+	 * mouthSmileLeft, …), else `emotion`.
 	 *
 	 * @param {string[]} names
 	 * @returns {string}
@@ -89,9 +90,12 @@ export class MorphDriver {
 
 		const canonical = new Set( names.map( ( name ) => MorphDriver.canonicalName( name ) ) );
 		const count = ( list ) => list.filter( ( name ) => canonical.has( name ) ).length;
-		// VRM models also carry happy/angry/sad/surprised, so their visemes are checked first.
+		// VRM 1.0 presets include happy/angry/sad/surprised but no fear, so `afraid` marks a model
+		// made for the emotion profile (the default face carries all three sets).
+		const emotions = count( [ 'happy', 'sad', 'angry', 'afraid', 'surprised' ] );
+		if ( canonical.has( 'afraid' ) && emotions >= 3 ) return 'emotion';
 		if ( count( [ 'aa', 'ih', 'ou', 'ee', 'oh' ] ) >= 2 ) return 'vrm';
-		if ( count( [ 'happy', 'sad', 'angry', 'afraid', 'surprised' ] ) >= 3 ) return 'emotion';
+		if ( emotions >= 3 ) return 'emotion';
 		if ( count( [ 'jawopen', 'mouthsmileleft', 'mouthsmileright', 'browinnerup', 'eyeblinkleft', 'browdownleft', 'mouthfrownleft' ] ) >= 2 ) return 'arkit';
 		return 'emotion';
 

@@ -70,8 +70,9 @@ test( 'the profile is guessed from the names', () => {
 
 } );
 
-test( 'a model with both emotion and ARKit targets (the default face) gets the emotion profile', () => {
+test( 'a model with emotion, ARKit and VRM targets (the default face) gets the emotion profile', () => {
 
-	assert.equal( MorphDriver.guessProfile( [ 'jawOpen', 'mouthSmileLeft', 'browInnerUp', 'happy', 'sad', 'angry', 'afraid', 'surprised', 'mouthOpen' ] ), 'emotion' );
+	assert.equal( MorphDriver.guessProfile( [ 'jawOpen', 'mouthSmileLeft', 'browInnerUp', 'happy', 'sad', 'angry', 'afraid', 'surprised', 'mouthOpen', 'aa', 'ih', 'ou', 'ee', 'oh', 'blink' ] ), 'emotion' );
+	assert.equal( MorphDriver.guessProfile( [ 'happy', 'sad', 'angry', 'surprised', 'relaxed', 'aa', 'ih', 'ou', 'ee', 'oh' ] ), 'vrm' );
 
 } );
