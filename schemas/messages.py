@@ -519,6 +519,10 @@ class Analysis(JsonMessage):
         Field("model", "string", "model id that produced the magnitudes", max_length=200),
         Field("no_speech", "boolean", "true when no speech was found (all magnitudes 0)",
               required=False),
+        Field("started_at", "number", "when playback of the utterance starts, seconds since "
+              "the epoch (the playback event's time, else when the analysis was ready); every "
+              "bridge animates from this, so their frames agree", minimum=0.0, maximum=1e11,
+              required=False),
     )
 
     agent: str
@@ -529,6 +533,7 @@ class Analysis(JsonMessage):
     envelope_db: tuple[float, ...]
     model: str
     no_speech: bool = False
+    started_at: float | None = None
 
     def _to_json(self) -> dict[str, Any]:
         return {
@@ -538,6 +543,7 @@ class Analysis(JsonMessage):
             "envelope_rate": self.envelope_rate,
             "envelope_db": [round(v, 2) for v in self.envelope_db],
             "model": self.model, "no_speech": self.no_speech,
+            "started_at": self.started_at,
         }
 
     @classmethod

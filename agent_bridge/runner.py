@@ -1,0 +1,45 @@
+"""Running a bridge as a process: logging, signals, exit status."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import sys
+from collections.abc import Awaitable, Callable
+
+from agent_bridge.config import BridgeConfig
+from agent_bridge.logs import setup_logging
+from agent_bridge.service import Bridge
+
+log = logging.getLogger("emomorph")
+
+
+async def serve_until_signal(bridge: Bridge,
+                             on_ready: Callable[[Bridge], Awaitable[None]] | None = None) -> None:
+    """Run ``bridge``; SIGTERM and SIGINT start its graceful shutdown."""
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, bridge.stop)
+    try:
+        if on_ready is None:
+            await bridge.run()
+            return
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(bridge.run(), name="bridge")
+            await on_ready(bridge)
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.remove_signal_handler(sig)
+
+
+def run_bridge(config: BridgeConfig) -> int:
+    """Run the bridge in this process until SIGTERM/SIGINT; returns the exit status."""
+    setup_logging(json_lines=config.log_json, level=config.log_level)
+    bridge = Bridge(config)
+    try:
+        asyncio.run(serve_until_signal(bridge))
+    except OSError as exc:
+        print(f"emomorph: {exc}", file=sys.stderr)
+        return 1
+    return 0

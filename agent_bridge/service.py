@@ -1,0 +1,476 @@
+"""The bridge process: a thin asyncio shell around the pure parts.
+
+One :class:`asyncio.TaskGroup` owns the named tasks::
+
+    mqtt      connect (jittered exponential backoff), subscribe, read inputs, publish outputs
+    ticker    one frame for every watched agent every 1/fps s, on the epoch clock
+    janitor   once a second: idle streams time out, engines prune, idle agents are forgotten
+    analyze … one task per admitted utterance, awaiting the process pool
+
+Pure parts it drives: :class:`~agent_bridge.inputs.InputRouter` (topics and payloads to
+actions), :class:`~agent_bridge.hub.Hub` (engines and viewers), the predictor (in workers, through
+:class:`~agent_bridge.executor.AnalysisExecutor`) and the animation engine.
+
+Time: frames are computed at ``t = seq / fps`` seconds since the epoch, and every analysis carries
+``started_at`` (the playback event's time, else the moment the analysis was ready), so every
+bridge that animates an agent computes the same frame for the same ``seq``.
+
+Outbound MQTT messages go through a bounded outbox (:data:`OUTBOX_LIMIT` messages; when full the
+oldest is dropped and counted), so a broker outage never blocks analysis or frames.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import importlib
+import logging
+import math
+import random
+import time
+from collections import deque
+from typing import Any
+
+import aiomqtt
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
+
+from agent_bridge import __version__
+from agent_bridge.buffers import AudioCache, BoundedMap
+from agent_bridge.config import BridgeConfig
+from agent_bridge.errors import InputRejected
+from agent_bridge.executor import AnalysisExecutor, Job
+from agent_bridge.hub import EngineLike, Hub
+from agent_bridge.inputs import (
+    AnalysisArrived,
+    AnalyzeSamples,
+    AnalyzeWav,
+    InputRouter,
+    PlaybackAt,
+)
+from agent_bridge.streams import StreamAssembler
+from agent_bridge.ws_out import RigProvider, ViewerServer
+from schemas import Analysis, EmotionMLDocument, Status, Topics
+
+log = logging.getLogger("emomorph.bridge")
+
+#: Outbound messages held while the broker is unreachable; the oldest is dropped past this.
+OUTBOX_LIMIT = 10_000
+#: Frame intervals remembered for the health report (about 30 s at 30 fps).
+INTERVALS_KEPT = 1000
+
+
+class Bridge:
+    """The emomorph service.
+
+    Args:
+        config: all settings.
+        backend: module name of the predictor (``predictor``).
+        animation: module name of the animation engine (``agent_bridge.animation``).
+
+    Call :meth:`run` (it returns after :meth:`stop`); :attr:`ready` is set once the HTTP port is
+    bound and the first MQTT connection is subscribed.
+    """
+
+    def __init__(self, config: BridgeConfig, *, backend: str = "predictor",
+                 animation: str = "agent_bridge.animation") -> None:
+        self.config = config
+        self.topics = Topics(config.prefix)
+        self.assembler = StreamAssembler(max_bytes=config.max_wav_bytes,
+                                         max_per_agent=config.max_streams_per_agent,
+                                         max_total=config.max_streams_total)
+        self.router = InputRouter(self.topics, self.assembler,
+                                  max_wav_bytes=config.max_wav_bytes)
+        self.analyzes = config.role in ("all", "analyze")
+        self.animates = config.role in ("all", "animate")
+        self.executor = AnalysisExecutor(
+            workers=config.worker_count, max_per_agent=config.max_queue_per_agent,
+            max_total=config.max_queue_total, timeout_s=config.analysis_timeout_s,
+            adapt=config.adapt, backend=backend) if self.analyzes else None
+        self._animation_name = animation
+        self._animation: Any = None
+        self.hub = Hub(self._new_engine, fps=config.fps, buffer_bytes=config.viewer_buffer_bytes,
+                       sentence_queue=config.sentence_queue)
+        self.audio = AudioCache(per_agent=config.audio_cache_utterances,
+                                max_bytes=config.audio_cache_bytes)
+        self.server: ViewerServer | None = None
+        self.status_topic = self.topics.status(config.client_id)
+        self.connected = False
+        self.ready = asyncio.Event()
+        self._stop = asyncio.Event()
+        self._outbox: deque[tuple[str, bytes, bool]] = deque()
+        self._outbox_event = asyncio.Event()
+        self.outbox_dropped = 0
+        self._jobs: dict[asyncio.Task[None], Job] = {}
+        self._tg: asyncio.TaskGroup | None = None
+        self._own: BoundedMap[tuple[str, str, float], None] = BoundedMap(4096)
+        self._playback: BoundedMap[tuple[str, str], float] = BoundedMap(4096)
+        self.intervals_ms: deque[float] = deque(maxlen=INTERVALS_KEPT)
+        self.frames_late = 0
+        self.counts = {"analysed": 0, "rejected": 0, "analyses_in": 0, "playbacks": 0}
+        self.started = time.time()
+
+    # wiring -------------------------------------------------------------------------------------
+    def _new_engine(self) -> EngineLike:
+        anim = self._animation_module()
+        engine: EngineLike = anim.Engine(anim.EngineConfig(fps=self.config.fps))
+        return engine
+
+    def _animation_module(self) -> Any:
+        if self._animation is None:
+            self._animation = importlib.import_module(self._animation_name)
+        return self._animation
+
+    @staticmethod
+    def _default_face() -> bytes:
+        morph_gpu = importlib.import_module("morph_gpu")
+        data: bytes = morph_gpu.default_face_glb()
+        return data
+
+    @property
+    def http_port(self) -> int:
+        if self.server is None:
+            raise RuntimeError("bridge not started")
+        return self.server.port
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to shut down gracefully (safe from a signal handler)."""
+        self._stop.set()
+
+    # run ----------------------------------------------------------------------------------------
+    async def run(self) -> None:
+        """Serve until :meth:`stop`; then stop input, report abandoned utterances with
+        ``shutdown`` events, publish ``offline``, close viewers with 1001 and return."""
+        if self.executor is not None:
+            await self.executor.start()
+        self.server = ViewerServer(
+            self.config, self.hub, RigProvider(self._animation_module()), self.audio,
+            health=self.health, face=self._default_face, serve_viewers=self.animates)
+        try:
+            await self.server.start()
+            async with asyncio.TaskGroup() as tg:
+                self._tg = tg
+                mqtt_task = tg.create_task(self._mqtt_loop(), name="mqtt")
+                if self.animates:
+                    tg.create_task(self._ticker(), name="ticker")
+                tg.create_task(self._janitor(), name="janitor")
+                await self._stop.wait()
+                await mqtt_task
+                await self.server.close(1001, "bridge shutting down")
+        finally:
+            if self.executor is not None:
+                self.executor.close()
+            if self.server is not None:
+                await self.server.close(1001, "bridge shutting down")
+            log.info("bridge stopped")
+
+    # MQTT ---------------------------------------------------------------------------------------
+    def _client(self) -> aiomqtt.Client:
+        cfg = self.config
+        addr = cfg.broker
+        kwargs: dict[str, Any] = {
+            "hostname": addr.host, "port": addr.port,
+            "username": cfg.username or addr.username,
+            "password": cfg.password or addr.password,
+            "identifier": cfg.client_id,
+            "will": aiomqtt.Will(self.status_topic, Status("offline").encode(), 1, True),
+            "keepalive": cfg.keepalive_s,
+            "max_queued_incoming_messages": cfg.mqtt_queue,
+            "timeout": 10,
+        }
+        if cfg.protocol == "5":
+            props = Properties(PacketTypes.CONNECT)
+            props.SessionExpiryInterval = cfg.session_expiry_s
+            kwargs.update(protocol=aiomqtt.ProtocolVersion.V5, clean_start=False,
+                          properties=props)
+        else:
+            kwargs.update(protocol=aiomqtt.ProtocolVersion.V311, clean_session=False)
+        if addr.tls:
+            kwargs["tls_params"] = aiomqtt.TLSParameters(
+                ca_certs=cfg.ca_file, certfile=cfg.cert_file, keyfile=cfg.key_file)
+            kwargs["tls_insecure"] = cfg.tls_insecure
+        return aiomqtt.Client(**kwargs)
+
+    def _filters(self) -> list[str]:
+        filters = [self.topics.playback_filter()]
+        if self.analyzes:
+            filters += self.topics.audio_filters(shared=self.config.use_shared_subscription)
+        if self.animates:
+            filters.append(self.topics.analysis_filter())
+        return filters
+
+    async def _mqtt_loop(self) -> None:
+        cfg = self.config
+        delay = cfg.reconnect_min_s
+        while not self._stop.is_set():
+            try:
+                async with self._client() as client:
+                    delay = cfg.reconnect_min_s
+                    await client.publish(self.status_topic, Status("online").encode(), qos=1,
+                                         retain=True)
+                    for topic_filter in self._filters():
+                        await client.subscribe(topic_filter, qos=1)
+                    self.connected = True
+                    log.info("connected to %s as %s (MQTT %s, role %s)", cfg.broker_url,
+                             cfg.client_id, cfg.protocol, cfg.role)
+                    self.ready.set()
+                    await self._serve_connection(client)
+                    await self._goodbye(client)
+                    return
+            except aiomqtt.MqttError as exc:
+                if self.connected:
+                    log.warning("broker connection lost: %s", exc)
+                else:
+                    log.warning("cannot reach broker %s: %s", cfg.broker_url, exc)
+            finally:
+                self.connected = False
+            if self._stop.is_set():
+                break
+            # Full jitter on an exponential schedule, so many bridges do not reconnect in step.
+            wait = delay / 2 + random.uniform(0, delay / 2)  # noqa: S311 - not crypto
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._stop.wait(), wait)
+            delay = min(delay * 2, cfg.reconnect_max_s)
+        self._abandon_jobs()
+        if self._outbox:
+            log.warning("stopping while disconnected: %d outbound messages not sent",
+                        len(self._outbox))
+
+    async def _serve_connection(self, client: aiomqtt.Client) -> None:
+        reader = asyncio.create_task(self._read(client), name="mqtt-read")
+        writer = asyncio.create_task(self._write(client), name="mqtt-write")
+        stopper = asyncio.create_task(self._stop.wait(), name="mqtt-stop")
+        try:
+            done, _ = await asyncio.wait({reader, writer, stopper},
+                                         return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in (reader, writer, stopper):
+                task.cancel()
+            await asyncio.gather(reader, writer, stopper, return_exceptions=True)
+        for task in done:
+            if task is not stopper and task.exception() is not None:
+                raise task.exception()  # type: ignore[misc]
+
+    async def _read(self, client: aiomqtt.Client) -> None:
+        async for message in client.messages:
+            payload = message.payload
+            data = payload if isinstance(payload, bytes | bytearray) else \
+                str(payload if payload is not None else "").encode()
+            try:
+                self._on_message(str(message.topic), bytes(data))
+            except Exception:
+                # A bug in handling one message must not take the bridge down.
+                log.exception("handling a message on %r failed", str(message.topic)[:200])
+
+    async def _write(self, client: aiomqtt.Client) -> None:
+        while True:
+            while self._outbox:
+                topic, payload, retain = self._outbox[0]
+                await client.publish(topic, payload, qos=1, retain=retain)
+                self._outbox.popleft()
+            self._outbox_event.clear()
+            await self._outbox_event.wait()
+
+    async def _goodbye(self, client: aiomqtt.Client) -> None:
+        """On shutdown, while still connected: report abandoned work, say offline, flush."""
+        self._abandon_jobs()
+        for key in self.assembler.abandon_all():
+            self._reject(InputRejected("shutdown", key[0], key[1],
+                                       "the bridge stopped before this stream ended"))
+        self._publish(self.status_topic, Status("offline").encode(), retain=True)
+        try:
+            async with asyncio.timeout(3.0):
+                while self._outbox:
+                    topic, payload, retain = self._outbox[0]
+                    await client.publish(topic, payload, qos=1, retain=retain)
+                    self._outbox.popleft()
+        except (TimeoutError, aiomqtt.MqttError) as exc:
+            log.warning("could not flush %d messages on shutdown: %r", len(self._outbox), exc)
+
+    def _publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
+        if len(self._outbox) >= OUTBOX_LIMIT:
+            self._outbox.popleft()
+            self.outbox_dropped += 1
+            if self.outbox_dropped % 100 == 1:
+                log.warning("outbox full: dropped %d oldest messages", self.outbox_dropped)
+        self._outbox.append((topic, payload, retain))
+        self._outbox_event.set()
+
+    def _reject(self, exc: InputRejected) -> None:
+        self.counts["rejected"] += 1
+        event = exc.event()
+        topic = self.router.error_topic(exc.agent, self.config.client_id)
+        log.warning("rejected %s/%s: %s %s", (exc.agent or "?")[:80], (exc.utterance or "?")[:80],
+                    exc.code, exc.reason,
+                    extra={"fields": {"event": "rejected", "agent": event.agent,
+                                      "utterance": event.utterance, "code": exc.code}})
+        self._publish(topic, event.encode())
+
+    # inputs -------------------------------------------------------------------------------------
+    def _on_message(self, topic: str, payload: bytes) -> None:
+        loop_now = asyncio.get_running_loop().time()
+        try:
+            action = self.router.route(topic, payload, loop_now)
+        except InputRejected as exc:
+            self._reject(exc)
+            return
+        if action is None:
+            return
+        if isinstance(action, AnalyzeWav | AnalyzeSamples):
+            self._submit(action)
+        elif isinstance(action, PlaybackAt):
+            self.counts["playbacks"] += 1
+            self._playback.put((action.agent, action.utterance), action.started_at)
+            if self.animates:
+                self.hub.playback(action.agent, action.utterance, action.started_at, time.time())
+        elif isinstance(action, AnalysisArrived):
+            self._analysis_in(action.analysis)
+
+    def _submit(self, job: Job) -> None:
+        if self.executor is None or self._tg is None:
+            return
+        try:
+            self.executor.admit(job)
+        except InputRejected as exc:
+            self._reject(exc)
+            return
+        self.audio.put(job.agent, job.utterance, job.wav)
+        task = self._tg.create_task(self._analyze(job),
+                                    name=f"analyze {job.agent}/{job.utterance}"[:200])
+        self._jobs[task] = job
+        task.add_done_callback(lambda t: self._jobs.pop(t, None))
+
+    def _abandon_jobs(self) -> None:
+        for task, job in list(self._jobs.items()):
+            if task.cancel():
+                self._reject(InputRejected("shutdown", job.agent, job.utterance,
+                                           "the bridge stopped before this utterance was "
+                                           "analysed"))
+        self._jobs.clear()
+
+    async def _analyze(self, job: Job) -> None:
+        assert self.executor is not None  # noqa: S101 - _submit checked it
+        try:
+            outcome = await self.executor.analyze(job)
+        except InputRejected as exc:
+            self._reject(exc)
+            return
+        except Exception as exc:  # a bug: keep running, tell the sender
+            log.exception("analysis of %s/%s failed", job.agent, job.utterance)
+            self._reject(InputRejected("internal", job.agent, job.utterance,
+                                       f"internal error ({type(exc).__name__}); see bridge log"))
+            return
+        now = time.time()
+        start = self._playback.pop((job.agent, job.utterance))
+        if start is None:
+            start = now
+        analysis = dataclasses.replace(outcome.analysis, started_at=start)
+        self.counts["analysed"] += 1
+        if self.animates:
+            self.hub.feed(analysis, start, now)
+            self._own.put((analysis.agent, analysis.utterance, start), None)
+        for event in analysis.sentence_events():
+            self._publish(self.topics.emotion(job.agent), event.encode())
+        document = EmotionMLDocument(analysis.agent, analysis.utterance, analysis.sentences)
+        self._publish(self.topics.emotionml(job.agent), document.encode())
+        self._publish(self.topics.analysis(job.agent), analysis.encode())
+        self._log_utterance(job, analysis, outcome.analysis_ms)
+
+    def _log_utterance(self, job: Job, analysis: Analysis, analysis_ms: float) -> None:
+        parts = []
+        for s in analysis.sentences:
+            mags = " ".join(f"{k}={v:.2f}" for k, v in s.magnitudes.to_json(2).items())
+            parts.append(f"[{s.start:.2f}-{s.end:.2f}s {mags}]")
+        log.info(
+            "utterance %s/%s %.2f s, %d sentence%s %s, analysis %.0f ms",
+            job.agent, job.utterance, analysis.duration, len(analysis.sentences),
+            "" if len(analysis.sentences) == 1 else "s", " ".join(parts) or "(no speech)",
+            analysis_ms,
+            extra={"fields": {
+                "event": "utterance", "agent": job.agent, "utterance": job.utterance,
+                "duration_s": round(analysis.duration, 3),
+                "sentences": [s.to_json() for s in analysis.sentences],
+                "analysis_ms": round(analysis_ms, 1), "model": analysis.model,
+            }})
+
+    def _analysis_in(self, analysis: Analysis) -> None:
+        self.counts["analyses_in"] += 1
+        if not self.animates:
+            return
+        start = analysis.started_at
+        if start is not None and (analysis.agent, analysis.utterance, start) in self._own:
+            return  # our own analysis, already animated
+        self.hub.feed(analysis, start if start is not None else time.time(), time.time())
+
+    # frames -------------------------------------------------------------------------------------
+    async def _ticker(self) -> None:
+        fps = self.config.fps
+        seq = math.floor(time.time() * fps)
+        last = time.perf_counter()
+        while not self._stop.is_set():
+            seq += 1
+            delay = seq / fps - time.time()
+            if delay < -1.0 / fps:
+                # More than a frame behind (the loop was blocked): skip to now, never burst.
+                self.frames_late += 1
+                seq = math.floor(time.time() * fps)
+                continue
+            if delay > 0:
+                await asyncio.sleep(delay)
+            now = time.perf_counter()
+            self.intervals_ms.append((now - last) * 1000.0)
+            last = now
+            try:
+                self.hub.tick(seq, seq / fps)
+            except Exception:
+                log.exception("frame %d failed", seq)
+
+    async def _janitor(self) -> None:
+        cfg = self.config
+        while not self._stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._stop.wait(), 1.0)
+            loop_now = asyncio.get_running_loop().time()
+            for exc in self.assembler.expire(loop_now, cfg.stream_idle_s):
+                self._reject(exc)
+            now = time.time()
+            try:
+                self.hub.prune(now)
+            except Exception:
+                log.exception("engine prune failed")
+            self.hub.forget_idle(now, cfg.agent_idle_s)
+
+    # health -------------------------------------------------------------------------------------
+    def health(self) -> dict[str, Any]:
+        """The ``/healthz`` body."""
+        ex = self.executor
+        intervals = sorted(self.intervals_ms)
+        p99 = intervals[int(0.99 * (len(intervals) - 1))] if intervals else None
+        return {
+            "status": "ok" if self.connected else "degraded",
+            "version": __version__,
+            "role": self.config.role,
+            "client_id": self.config.client_id,
+            "broker_connected": self.connected,
+            "protocol": self.config.protocol,
+            "fps": self.config.fps,
+            "agents": sorted(self.hub.agents),
+            "viewers": self.hub.viewer_count(),
+            "queues": {
+                "analysis_total": ex.admission.total if ex else 0,
+                "analysis_per_agent": ex.admission.depths() if ex else {},
+                "analysis_limit_total": self.config.max_queue_total,
+                "analysis_limit_per_agent": self.config.max_queue_per_agent,
+                "streams_open": len(self.assembler),
+                "outbox": len(self._outbox),
+                "outbox_dropped": self.outbox_dropped,
+            },
+            "workers": len(ex.worker_pids()) if ex else 0,
+            "worker_crashes": ex.crashes if ex else 0,
+            "model": ex.model_id if ex else None,
+            "counts": dict(self.counts),
+            "frame_interval_p99_ms": None if p99 is None else round(p99, 2),
+            "frames_late": self.frames_late,
+            "uptime_s": round(time.time() - self.started, 1),
+        }

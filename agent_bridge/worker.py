@@ -1,0 +1,72 @@
+"""Code that runs inside the analysis processes (imported there by name, so keep it light).
+
+Each function returns a plain result tuple rather than raising the predictor's errors: an
+exception object crosses the process boundary only if it can be rebuilt from its arguments, and a
+result tuple always can. ``("ok", extraction)`` or ``("error", code, message)``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+_backend: ModuleType | None = None
+
+WorkerResult = tuple[Any, ...]
+
+
+def init_worker(backend: str) -> None:
+    """Pool initializer: import the predictor once, before the first utterance arrives."""
+    global _backend  # noqa: PLW0603 - one module per worker process, set once
+    # One BLAS thread per worker: the pool already uses every core.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _backend = importlib.import_module(backend)
+
+
+def _module(backend: str) -> ModuleType:
+    global _backend  # noqa: PLW0603
+    if _backend is None or _backend.__name__ != backend:
+        _backend = importlib.import_module(backend)
+    return _backend
+
+
+def _predictor_error(backend: str) -> type[Exception]:
+    errors = importlib.import_module(f"{backend}.errors")
+    cls: type[Exception] = errors.PredictorError
+    return cls
+
+
+def _error_code(exc: Exception) -> str:
+    code = getattr(exc, "code", None)
+    return code if isinstance(code, str) else "bad_audio"
+
+
+def ping() -> int:
+    """Returns this worker's pid (used to warm the pool and in tests)."""
+    return os.getpid()
+
+
+def extract_wav(backend: str, data: bytes, name: str,
+                limits: Any = None) -> WorkerResult:
+    """Decode and analyse a whole WAV (``predictor.extract_audio``)."""
+    mod = _module(backend)
+    try:
+        return ("ok", mod.extract_audio(data, name=name, limits=limits))
+    except _predictor_error(backend) as exc:
+        return ("error", _error_code(exc), str(exc))
+
+
+def extract_samples(backend: str, samples: npt.NDArray[np.float32], sample_rate: int,
+                    spans: tuple[tuple[float, float], ...] | None, name: str) -> WorkerResult:
+    """Analyse assembled stream samples (``predictor.extract_samples``)."""
+    mod = _module(backend)
+    try:
+        return ("ok", mod.extract_samples(samples, sample_rate,
+                                          spans=list(spans) if spans else None, name=name))
+    except _predictor_error(backend) as exc:
+        return ("error", _error_code(exc), str(exc))

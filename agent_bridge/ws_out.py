@@ -1,0 +1,309 @@
+"""The one HTTP + WebSocket port: websockets' asyncio server with a ``process_request`` hook.
+
+Viewer protocol (``ws://HOST:PORT/ws/{agent}?profile=emotion|arkit|vrm&token=…``): the server
+writes a :class:`schemas.RigMessage`, then :class:`schemas.FrameMessage` at the frame rate and
+:class:`schemas.SentenceMessage` as analyses arrive; the client may send a
+:class:`schemas.HelloMessage` and gets a retargeted rig back. Limits, all checked before the
+upgrade where possible: viewers in all and per agent (503), token (401), Origin allowlist (403,
+websockets' own check), client message size (``MAX_CLIENT_MESSAGE_BYTES``, close 1009), a
+malformed client message (close 1008), a binary one (close 1003), pings every
+``ping_interval_s`` with ``ping_timeout_s`` to answer (close 1011). Frames are not compressed:
+per-message deflate would cost a compressor per viewer per frame.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import logging
+import time
+from collections.abc import Callable
+from http import HTTPStatus
+from pathlib import Path
+from typing import Any
+
+from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from agent_bridge.buffers import AudioCache, BoundedMap
+from agent_bridge.config import BridgeConfig
+from agent_bridge.http import (
+    Reply,
+    bytes_reply,
+    json_reply,
+    resolve_static,
+    route,
+    split_target,
+    static_reply,
+    text_reply,
+)
+from agent_bridge.hub import Hub, RigLike, Viewer
+from schemas import MAX_CLIENT_MESSAGE_BYTES, PROFILES, SchemaError, decode_client_message
+from schemas import validate_id as _validate_id
+
+log = logging.getLogger("emomorph.ws")
+
+
+class RigProvider:
+    """Profile rigs and retargeted rigs, cached (retargeting is per mesh, not per frame).
+
+    Args:
+        animation: the animation module (``agent_bridge.animation``).
+    """
+
+    def __init__(self, animation: Any) -> None:
+        self.animation = animation
+        self._profiles: dict[str, Any] = {}
+        self._rigs: dict[str, RigLike] = {}
+        self._retargeted: BoundedMap[tuple[str, tuple[str, ...]], Any] = BoundedMap(64)
+
+    def profile(self, name: str) -> Any:
+        prof = self._profiles.get(name)
+        if prof is None:
+            prof = self.animation.load_profile(name)
+            self._profiles[name] = prof
+        return prof
+
+    def rig(self, name: str) -> RigLike:
+        rig = self._rigs.get(name)
+        if rig is None:
+            rig = self.profile(name).rig()
+            self._rigs[name] = rig
+        return rig
+
+    def retarget(self, name: str, targets: tuple[str, ...]) -> Any:
+        """``animation.retarget(profile, targets)``: ``.rig``, ``.unmatched``, ``.missing``."""
+        key = (name, targets)
+        result = self._retargeted.get(key)
+        if result is None:
+            result = self.animation.retarget(self.profile(name), list(targets))
+            self._retargeted.put(key, result)
+        return result
+
+
+class _ConnectionSink:
+    """A :class:`~agent_bridge.hub.Sink` over a websockets connection: synchronous writes into
+    its transport (the way ``websockets.broadcast`` writes), and the unsent byte count."""
+
+    __slots__ = ("conn",)
+
+    def __init__(self, conn: ServerConnection) -> None:
+        self.conn = conn
+
+    def write_text(self, text: str) -> None:
+        conn = self.conn
+        if conn.protocol.state.name != "OPEN":
+            return
+        conn.protocol.send_text(text.encode())
+        conn.send_data()
+
+    def buffered(self) -> int:
+        transport = self.conn.transport
+        return int(transport.get_write_buffer_size()) if transport is not None else 0
+
+
+def _to_response(reply: Reply) -> Response:
+    headers = Headers()
+    headers["Content-Type"] = reply.content_type
+    headers["Content-Length"] = str(len(reply.body))
+    headers["Connection"] = "close"
+    for name, value in reply.headers.items():
+        headers[name] = value
+    phrase = HTTPStatus(reply.status).phrase
+    return Response(reply.status, phrase, headers, reply.body)
+
+
+class ViewerServer:
+    """HTTP routes and viewer connections on one port.
+
+    Args:
+        config: settings (limits, token, origins, viewer root).
+        hub: agents and viewers.
+        rigs: rig profiles.
+        audio: recent utterance audio.
+        health: returns the ``/healthz`` body.
+        face: returns the default face's GLB bytes (called once, in a thread).
+        serve_viewers: whether ``/ws`` is open (not in the ``analyze`` role).
+    """
+
+    def __init__(self, config: BridgeConfig, hub: Hub, rigs: RigProvider, audio: AudioCache,
+                 *, health: Callable[[], dict[str, Any]], face: Callable[[], bytes],
+                 serve_viewers: bool = True) -> None:
+        self.config = config
+        self.hub = hub
+        self.rigs = rigs
+        self.audio = audio
+        self.health = health
+        self.face = face
+        self.serve_viewers = serve_viewers
+        self.root = Path(config.viewer_root)
+        self._face: bytes | None = None
+        self._face_lock = asyncio.Lock()
+        self._server: Server | None = None
+        self.connections: set[ServerConnection] = set()
+        self.rejected = 0
+
+    @property
+    def port(self) -> int:
+        """The bound port (useful with ``http_port = 0`` in tests)."""
+        if self._server is None:
+            raise RuntimeError("server not started")
+        sock = next(iter(self._server.sockets))
+        return int(sock.getsockname()[1])
+
+    async def start(self) -> None:
+        """Bind the port.
+
+        Raises:
+            OSError: the port is taken.
+        """
+        cfg = self.config
+        self._server = await serve(
+            self._handle, cfg.http_host, cfg.http_port,
+            process_request=self._process_request,
+            origins=cfg.allowed_origins(),  # type: ignore[arg-type]
+            compression=None,
+            max_size=MAX_CLIENT_MESSAGE_BYTES,
+            max_queue=4,
+            ping_interval=cfg.ping_interval_s,
+            ping_timeout=cfg.ping_timeout_s,
+            close_timeout=2.0,
+            open_timeout=10.0,
+            server_header=None,
+        )
+
+    async def close(self, code: int = 1001, reason: str = "server shutting down") -> None:
+        """Close every viewer with ``code`` (1001, going away) and stop listening."""
+        if self._server is None:
+            return
+        for conn in list(self.connections):
+            await_close = conn.close(code, reason)
+            asyncio.ensure_future(await_close)  # noqa: RUF006 - awaited by wait_closed below
+        self._server.close(close_connections=False)
+        try:
+            async with asyncio.timeout(3.0):
+                await self._server.wait_closed()
+        except TimeoutError:
+            log.warning("some viewers did not close within 3 s")
+
+    # HTTP ---------------------------------------------------------------------------------------
+    def _authorised(self, request: Request, query: dict[str, str]) -> bool:
+        token = self.config.token
+        if token is None:
+            return True
+        given = query.get("token")
+        if given is None:
+            auth = request.headers.get("Authorization", "")
+            if auth.startswith("Bearer "):
+                given = auth[len("Bearer "):]
+        return given is not None and hmac.compare_digest(given.encode(), token.encode())
+
+    async def _process_request(self, conn: ServerConnection,
+                               request: Request) -> Response | None:
+        try:
+            reply = await self._reply(request)
+        except Exception:
+            log.exception("HTTP request %r failed", request.path[:200])
+            reply = text_reply(500, "internal error")
+        return None if reply is None else _to_response(reply)
+
+    async def _reply(self, request: Request) -> Reply | None:
+        path, query = split_target(request.path)
+        match = route(path)
+        inm = request.headers.get("If-None-Match")
+        if match.kind == "ws":
+            return self._check_upgrade(request, match.agent or "", query)
+        if match.kind == "healthz":
+            return json_reply(self.health())
+        if match.kind == "agents":
+            return json_reply(self.agents())
+        if match.kind == "face":
+            data = await self._face_bytes()
+            return bytes_reply(data, "model/gltf-binary", if_none_match=inm, cache="no-cache")
+        if match.kind == "audio":
+            if not self._authorised(request, query):
+                return text_reply(401, "token required")
+            wav = self.audio.get(match.agent or "", match.utterance or "")
+            if wav is None:
+                return text_reply(404, "no such utterance in the audio cache")
+            return bytes_reply(wav, "audio/wav", if_none_match=inm, cache="private, max-age=600")
+        if match.kind == "three":
+            found = resolve_static(self.root / "node_modules" / "three", match.rest)
+            if found is None:
+                return text_reply(404, "not found")
+            return static_reply(found, if_none_match=inm, immutable=True)
+        if match.kind == "static":
+            found = resolve_static(self.root, match.rest)
+            if found is None or "node_modules" in found.relative_to(self.root.resolve()).parts:
+                return text_reply(404, "not found")
+            return static_reply(found, if_none_match=inm, immutable=False)
+        return text_reply(404, "not found")
+
+    async def _face_bytes(self) -> bytes:
+        async with self._face_lock:
+            if self._face is None:
+                self._face = await asyncio.to_thread(self.face)
+            return self._face
+
+    def _check_upgrade(self, request: Request, agent: str,
+                       query: dict[str, str]) -> Reply | None:
+        if not self.serve_viewers:
+            return text_reply(404, "this bridge does not serve viewers (role analyze)")
+        try:
+            _validate_id(agent)
+        except SchemaError as exc:
+            return text_reply(400, f"agent id: {exc}")
+        profile = query.get("profile", self.config.profile)
+        if profile not in PROFILES:
+            return text_reply(400, f"profile must be one of {', '.join(PROFILES)}")
+        if not self._authorised(request, query):
+            self.rejected += 1
+            return text_reply(401, "token required")
+        if self.hub.viewer_count() >= self.config.max_viewers:
+            self.rejected += 1
+            return text_reply(503, "too many viewers")
+        state = self.hub.agents.get(agent)
+        if state is not None and len(state.viewers) >= self.config.max_viewers_per_agent:
+            self.rejected += 1
+            return text_reply(503, "too many viewers of this agent")
+        return None
+
+    def agents(self) -> list[dict[str, Any]]:
+        """Active agents for the viewer's selector (``GET /agents``)."""
+        return [
+            {"agent": name, "viewers": len(state.viewers),
+             "utterance": state.last_utterance,
+             "audio": self.audio.utterances(name)}
+            for name, state in sorted(self.hub.agents.items())
+        ]
+
+    # WebSocket ----------------------------------------------------------------------------------
+    async def _handle(self, conn: ServerConnection) -> None:
+        path, query = split_target(conn.request.path if conn.request else "/")
+        match = route(path)
+        agent = match.agent or ""
+        profile = query.get("profile", self.config.profile)
+        self.connections.add(conn)
+        viewer: Viewer | None = None
+        try:
+            viewer = self.hub.add_viewer(_ConnectionSink(conn), agent, profile,
+                                         self.rigs.rig(profile), time.time())
+            async for message in conn:
+                if isinstance(message, bytes):
+                    await conn.close(1003, "binary messages are not accepted")
+                    break
+                try:
+                    hello = decode_client_message(message)
+                except SchemaError as exc:
+                    await conn.close(1008, f"bad message: {str(exc)[:100]}")
+                    break
+                result = self.rigs.retarget(profile, tuple(hello.targets))
+                self.hub.set_rig(viewer, result.rig, result.unmatched, result.missing)
+        except ConnectionClosed:
+            pass
+        finally:
+            if viewer is not None:
+                self.hub.remove_viewer(viewer, time.time())
+            self.connections.discard(conn)
