@@ -2,4 +2,6 @@ import sys
 
 from agent_bridge.cli import main
 
-sys.exit(main())
+# The guard matters: analysis workers (forkserver/spawn) re-import the main module.
+if __name__ == "__main__":
+    sys.exit(main())

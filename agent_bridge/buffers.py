@@ -71,7 +71,7 @@ class AudioCache:
         self._order[key] = wav
         self._bytes += len(wav)
         mine = [k for k in self._order if k[0] == agent]
-        for stale in mine[:-self.per_agent]:
+        for stale in mine[: -self.per_agent]:
             self._bytes -= len(self._order.pop(stale))
         while self._bytes > self.max_bytes:
             _, evicted = self._order.popitem(last=False)

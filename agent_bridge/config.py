@@ -138,20 +138,39 @@ class BridgeConfig:
         except SchemaError as exc:
             raise ConfigError(f"client_id/prefix: {exc}") from None
         if not 0 <= self.http_port < 65536:
-            raise ConfigError(f"http port must be in 0..65535 (0: any free port), "
-                              f"got {self.http_port}")
-        positive = ("max_queue_per_agent", "max_queue_total", "max_streams_per_agent",
-                    "max_streams_total", "max_viewers", "max_viewers_per_agent",
-                    "viewer_buffer_bytes", "sentence_queue", "audio_cache_utterances",
-                    "audio_cache_bytes", "max_wav_bytes", "session_expiry_s", "keepalive_s",
-                    "mqtt_queue")
+            raise ConfigError(
+                f"http port must be in 0..65535 (0: any free port), got {self.http_port}"
+            )
+        positive = (
+            "max_queue_per_agent",
+            "max_queue_total",
+            "max_streams_per_agent",
+            "max_streams_total",
+            "max_viewers",
+            "max_viewers_per_agent",
+            "viewer_buffer_bytes",
+            "sentence_queue",
+            "audio_cache_utterances",
+            "audio_cache_bytes",
+            "max_wav_bytes",
+            "session_expiry_s",
+            "keepalive_s",
+            "mqtt_queue",
+        )
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be positive")
         if self.workers < 0:
             raise ConfigError("workers must be >= 0 (0 = one per core)")
-        for name in ("analysis_timeout_s", "stream_idle_s", "ping_interval_s", "ping_timeout_s",
-                     "reconnect_min_s", "reconnect_max_s", "agent_idle_s"):
+        for name in (
+            "analysis_timeout_s",
+            "stream_idle_s",
+            "ping_interval_s",
+            "ping_timeout_s",
+            "reconnect_min_s",
+            "reconnect_max_s",
+            "agent_idle_s",
+        ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be positive")
         if self.reconnect_max_s < self.reconnect_min_s:
@@ -208,7 +227,9 @@ def parse_broker_url(url: str) -> BrokerAddress:
         raise ConfigError(f"broker URL has a bad port: {url!r}") from None
     tls = parts.scheme == "mqtts"
     return BrokerAddress(
-        parts.hostname, port or (8883 if tls else 1883), tls,
+        parts.hostname,
+        port or (8883 if tls else 1883),
+        tls,
         unquote(parts.username) if parts.username else None,
         unquote(parts.password) if parts.password else None,
     )
@@ -229,40 +250,46 @@ def parse_host_port(value: str) -> tuple[str, int]:
 _FIELDS = {f.name: f for f in dataclasses.fields(BridgeConfig)}
 
 
+def _bool(value: Any) -> bool:
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in ("1", "true", "yes", "on"):
+        return True
+    if text in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"not a boolean: {value!r}")
+
+
+def _number(value: Any, kind: type[int] | type[float]) -> int | float:
+    if isinstance(value, bool):
+        raise ValueError("not a number")  # noqa: TRY004 - reported as a bad setting, not a bug
+    return kind(value)
+
+
+def _strings(value: Any) -> tuple[str, ...]:
+    if isinstance(value, str):
+        return tuple(v.strip() for v in value.split(",") if v.strip())
+    if isinstance(value, list | tuple) and all(isinstance(v, str) for v in value):
+        return tuple(value)
+    raise ValueError("expected a list of strings")
+
+
 def _coerce(name: str, value: Any, source: str) -> Any:
     """Turn a value from TOML or the environment into the field's type."""
     kind = str(_FIELDS[name].type)
     try:
         if kind.startswith("bool"):
-            if isinstance(value, bool):
-                return value
-            text = str(value).strip().lower()
-            if text in ("1", "true", "yes", "on"):
-                return True
-            if text in ("0", "false", "no", "off"):
-                return False
-            raise ValueError(f"not a boolean: {value!r}")
+            return _bool(value)
         if kind.startswith("int"):
-            if isinstance(value, bool):
-                raise ValueError("not an integer")
-            return int(value)
+            return _number(value, int)
         if kind.startswith("float"):
-            if isinstance(value, bool):
-                raise ValueError("not a number")
-            return float(value)
+            return _number(value, float)
         if kind.startswith("tuple"):
-            if isinstance(value, str):
-                return tuple(v.strip() for v in value.split(",") if v.strip())
-            if isinstance(value, list | tuple) and all(isinstance(v, str) for v in value):
-                return tuple(value)
-            raise ValueError("expected a list of strings")
-        if value is None:
-            return None
-        if isinstance(value, bool | int | float) and name == "protocol":
-            return "3.1.1" if str(value) in ("3.1.1", "4", "311") else str(value)
-        return str(value)
+            return _strings(value)
     except ValueError as exc:
         raise ConfigError(f"{name} ({source}): {exc}") from None
+    return None if value is None else str(value)
 
 
 def _normalise(values: dict[str, Any]) -> dict[str, Any]:
@@ -306,7 +333,7 @@ def read_env(environ: Mapping[str, str]) -> dict[str, Any]:
     for key, value in environ.items():
         if not key.startswith(ENV_PREFIX):
             continue
-        name = key[len(ENV_PREFIX):].lower()
+        name = key[len(ENV_PREFIX) :].lower()
         if name == "http":
             out["http"] = value
         elif name == "broker":

@@ -24,7 +24,7 @@ class ConfigError(BridgeError):
     """A setting is invalid; ``str(exc)`` names the setting and the source it came from."""
 
 
-class InputRejected(BridgeError):
+class InputRejected(BridgeError):  # noqa: N818 - a verdict on input, reported, not a failure
     """An input from the network is rejected; publish :meth:`event` and drop the input.
 
     Attributes:

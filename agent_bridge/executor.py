@@ -66,8 +66,16 @@ class AnalysisExecutor:
         backend: module name of the predictor (``predictor``).
     """
 
-    def __init__(self, *, workers: int, max_per_agent: int, max_total: int, timeout_s: float,
-                 adapt: bool = True, backend: str = "predictor") -> None:
+    def __init__(
+        self,
+        *,
+        workers: int,
+        max_per_agent: int,
+        max_total: int,
+        timeout_s: float,
+        adapt: bool = True,
+        backend: str = "predictor",
+    ) -> None:
         self.workers = workers
         self.timeout_s = timeout_s
         self.adapt = adapt
@@ -88,8 +96,9 @@ class AnalysisExecutor:
 
     def _new_pool(self) -> ProcessPoolExecutor:
         ctx = multiprocessing.get_context("forkserver")
-        return ProcessPoolExecutor(self.workers, mp_context=ctx,
-                                   initializer=worker.init_worker, initargs=(self.backend,))
+        return ProcessPoolExecutor(
+            self.workers, mp_context=ctx, initializer=worker.init_worker, initargs=(self.backend,)
+        )
 
     async def start(self) -> None:
         """Load the model and start (and warm) the workers."""
@@ -102,8 +111,9 @@ class AnalysisExecutor:
         # One call per worker makes the pool start every process (and import the predictor)
         # now rather than on the first utterance.
         loop = asyncio.get_running_loop()
-        await asyncio.gather(*(loop.run_in_executor(pool, worker.ping)
-                               for _ in range(self.workers)))
+        await asyncio.gather(
+            *(loop.run_in_executor(pool, worker.ping) for _ in range(self.workers))
+        )
 
     def _replace_pool(self, generation: int) -> None:
         if generation != self._generation or self.closing:
@@ -161,23 +171,34 @@ class AnalysisExecutor:
         if isinstance(job, AnalyzeWav):
             fut = self._pool.submit(worker.extract_wav, self.backend, job.wav, name)
         else:
-            fut = self._pool.submit(worker.extract_samples, self.backend, job.samples,
-                                    job.sample_rate, job.spans, name)
+            fut = self._pool.submit(
+                worker.extract_samples, self.backend, job.samples, job.sample_rate, job.spans, name
+            )
         self._inflight.add(fut)
         try:
             result = await asyncio.wait_for(asyncio.wrap_future(fut), self.timeout_s)
         except BrokenProcessPool:
             if self.closing:
-                raise InputRejected("shutdown", job.agent, job.utterance,
-                                    "the bridge stopped before this utterance was analysed"
-                                    ) from None
+                raise InputRejected(
+                    "shutdown",
+                    job.agent,
+                    job.utterance,
+                    "the bridge stopped before this utterance was analysed",
+                ) from None
             self._replace_pool(generation)
-            raise InputRejected("worker_crashed", job.agent, job.utterance,
-                                "an analysis worker died while analysing this utterance"
-                                ) from None
+            raise InputRejected(
+                "worker_crashed",
+                job.agent,
+                job.utterance,
+                "an analysis worker died while analysing this utterance",
+            ) from None
         except TimeoutError:
-            raise InputRejected("timeout", job.agent, job.utterance,
-                                f"analysis took longer than {self.timeout_s:g} s") from None
+            raise InputRejected(
+                "timeout",
+                job.agent,
+                job.utterance,
+                f"analysis took longer than {self.timeout_s:g} s",
+            ) from None
         except asyncio.CancelledError:
             fut.cancel()
             raise
@@ -189,12 +210,17 @@ class AnalysisExecutor:
         errors = importlib.import_module(f"{self.backend}.errors")
         try:
             analysis = self._predictor.predict(
-                result[1], agent=job.agent, utterance=job.utterance, model=self._model,
-                adapter=self.adapter_for(job.agent))
+                result[1],
+                agent=job.agent,
+                utterance=job.utterance,
+                model=self._model,
+                adapter=self.adapter_for(job.agent),
+            )
         except errors.PredictorError as exc:
             code = getattr(exc, "code", "bad_audio")
-            raise InputRejected(code if code in ERROR_CODES else "bad_audio",
-                                job.agent, job.utterance, str(exc)) from None
+            raise InputRejected(
+                code if code in ERROR_CODES else "bad_audio", job.agent, job.utterance, str(exc)
+            ) from None
         if not isinstance(analysis, Analysis):
             raise TypeError(f"predict() returned {type(analysis).__name__}")  # a bug
         return Outcome(analysis, (time.perf_counter() - t0) * 1000.0)

@@ -70,8 +70,12 @@ def text_reply(status: int, text: str) -> Reply:
 
 
 def json_reply(obj: Any, status: int = 200) -> Reply:
-    return Reply(status, json.dumps(obj, separators=(",", ":")).encode(), "application/json",
-                 {"Cache-Control": "no-store"})
+    return Reply(
+        status,
+        json.dumps(obj, separators=(",", ":")).encode(),
+        "application/json",
+        {"Cache-Control": "no-store"},
+    )
 
 
 def content_type(path: Path) -> str:
@@ -132,8 +136,12 @@ def static_reply(path: Path, *, if_none_match: str | None, immutable: bool) -> R
         data = path.read_bytes()
     except OSError:
         return text_reply(404, "not found")
-    return bytes_reply(data, content_type(path), if_none_match=if_none_match,
-                       cache="public, max-age=86400" if immutable else "no-cache")
+    return bytes_reply(
+        data,
+        content_type(path),
+        if_none_match=if_none_match,
+        cache="public, max-age=86400" if immutable else "no-cache",
+    )
 
 
 def bytes_reply(data: bytes, ctype: str, *, if_none_match: str | None, cache: str) -> Reply:
@@ -164,17 +172,17 @@ def route(path: str) -> Route:
     if path == "/models/face.glb":
         return Route("face")
     if path.startswith("/ws/"):
-        agent = unquote(path[len("/ws/"):])
+        agent = unquote(path[len("/ws/") :])
         return Route("ws", agent=agent)
     if path.startswith("/audio/"):
-        tail = path[len("/audio/"):]
+        tail = path[len("/audio/") :]
         agent, sep, name = tail.partition("/")
         if not sep or not name.endswith(".wav"):
             return Route("not_found")
-        return Route("audio", agent=unquote(agent), utterance=unquote(name[:-len(".wav")]))
+        return Route("audio", agent=unquote(agent), utterance=unquote(name[: -len(".wav")]))
     if path.startswith("/node_modules/"):
-        rest = path[len("/node_modules/"):]
+        rest = path[len("/node_modules/") :]
         if rest.startswith("three/"):
-            return Route("three", rest=rest[len("three/"):])
+            return Route("three", rest=rest[len("three/") :])
         return Route("not_found")
     return Route("static", rest=path)

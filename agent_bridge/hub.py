@@ -81,7 +81,8 @@ class AgentState:
     viewers: set[Viewer] = field(default_factory=set)
     starts: BoundedMap[str, float] = field(default_factory=lambda: BoundedMap(256))
     pending_playback: BoundedMap[str, float] = field(
-        default_factory=lambda: BoundedMap(PENDING_PLAYBACKS))
+        default_factory=lambda: BoundedMap(PENDING_PLAYBACKS)
+    )
     last_utterance: str | None = None
     last_active: float = 0.0
 
@@ -96,8 +97,14 @@ class Hub:
         sentence_queue: sentence messages kept per viewer.
     """
 
-    def __init__(self, engine_factory: Callable[[], EngineLike], *, fps: float,
-                 buffer_bytes: int, sentence_queue: int) -> None:
+    def __init__(
+        self,
+        engine_factory: Callable[[], EngineLike],
+        *,
+        fps: float,
+        buffer_bytes: int,
+        sentence_queue: int,
+    ) -> None:
         self.engine_factory = engine_factory
         self.fps = fps
         self.buffer_bytes = buffer_bytes
@@ -133,8 +140,11 @@ class Hub:
         state.starts.put(analysis.utterance, start)
         state.last_utterance = analysis.utterance
         texts = [
-            SentenceMessage(analysis.agent, analysis.utterance, s.index, s.start, s.end,
-                            s.magnitudes).encode().decode()
+            SentenceMessage(
+                analysis.agent, analysis.utterance, s.index, s.start, s.end, s.magnitudes
+            )
+            .encode()
+            .decode()
             for s in analysis.sentences
         ]
         for viewer in state.viewers:
@@ -156,8 +166,7 @@ class Hub:
 
     def forget_idle(self, now: float, idle_s: float) -> list[str]:
         """Forget agents with no viewer and nothing new for ``idle_s``."""
-        gone = [a for a, s in self.agents.items()
-                if not s.viewers and now - s.last_active > idle_s]
+        gone = [a for a, s in self.agents.items() if not s.viewers and now - s.last_active > idle_s]
         for agent in gone:
             del self.agents[agent]
         return gone
@@ -168,8 +177,7 @@ class Hub:
             state.engine.prune(t)
 
     # viewers ------------------------------------------------------------------------------------
-    def add_viewer(self, sink: Sink, agent: str, profile: str, rig: RigLike,
-                   now: float) -> Viewer:
+    def add_viewer(self, sink: Sink, agent: str, profile: str, rig: RigLike, now: float) -> Viewer:
         """Register a viewer and write its rig message."""
         viewer = Viewer(sink, agent, profile, rig, deque(maxlen=self.sentence_queue))
         self.agent(agent, now).viewers.add(viewer)
@@ -182,12 +190,23 @@ class Hub:
             state.viewers.discard(viewer)
             state.last_active = now
 
-    def set_rig(self, viewer: Viewer, rig: RigLike, unmatched: Iterable[str] = (),
-                missing: Iterable[str] = ()) -> None:
+    def set_rig(
+        self,
+        viewer: Viewer,
+        rig: RigLike,
+        unmatched: Iterable[str] = (),
+        missing: Iterable[str] = (),
+    ) -> None:
         """Switch a viewer to ``rig`` and write the rig message before any further frame."""
         viewer.rig = rig
-        message = RigMessage(viewer.agent, viewer.profile, self.fps, tuple(rig.targets),
-                             tuple(unmatched), tuple(missing))
+        message = RigMessage(
+            viewer.agent,
+            viewer.profile,
+            self.fps,
+            tuple(rig.targets),
+            tuple(unmatched),
+            tuple(missing),
+        )
         viewer.sink.write_text(message.encode().decode())
 
     def _flush_sentences(self, viewer: Viewer) -> None:

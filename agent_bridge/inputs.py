@@ -105,7 +105,7 @@ class InputRouter:
         """Whether ``topic`` is ``{prefix}/{agent}/analysis``."""
         if not topic.startswith(self._analysis_prefix) or not topic.endswith("/analysis"):
             return False
-        middle = topic[len(self._analysis_prefix):-len("/analysis")]
+        middle = topic[len(self._analysis_prefix) : -len("/analysis")]
         return bool(middle) and "/" not in middle
 
     def route(self, topic: str, payload: bytes, now: float) -> Action | None:
@@ -140,9 +140,12 @@ class InputRouter:
         agent, utterance = match.agent, match.utterance
         if match.kind == "wav":
             if len(payload) > self.max_wav_bytes:
-                raise InputRejected("too_large", agent, utterance,
-                                    f"WAV is {len(payload)} bytes, over the "
-                                    f"{self.max_wav_bytes} byte limit")
+                raise InputRejected(
+                    "too_large",
+                    agent,
+                    utterance,
+                    f"WAV is {len(payload)} bytes, over the {self.max_wav_bytes} byte limit",
+                )
             try:
                 wav = WavUtterance.decode(agent, utterance, payload, limit=self.max_wav_bytes)
             except SchemaError as exc:
@@ -154,8 +157,7 @@ class InputRouter:
             try:
                 playback = Playback.decode(payload)
             except SchemaError as exc:
-                raise InputRejected("bad_payload", agent, utterance,
-                                    f"playback: {exc}") from None
+                raise InputRejected("bad_payload", agent, utterance, f"playback: {exc}") from None
             return PlaybackAt(agent, utterance, playback.started_at)
         if match.kind == "start":
             try:
@@ -175,8 +177,9 @@ class InputRouter:
                 if state == "dead":
                     return None
                 if state == "none":
-                    raise InputRejected("stream_protocol", agent, utterance,
-                                        f"pcm chunk {seq} without a start") from None
+                    raise InputRejected(
+                        "stream_protocol", agent, utterance, f"pcm chunk {seq} without a start"
+                    ) from None
                 raise InputRejected("too_large", agent, utterance, str(exc)) from None
             self.assembler.chunk(agent, utterance, chunk.seq, chunk.data, now)
             return None
@@ -189,8 +192,14 @@ class InputRouter:
         stream = self.assembler.end(agent, utterance, end)
         if stream is None:
             return None
-        return AnalyzeSamples(agent, utterance, stream.samples, stream.sample_rate, stream.spans,
-                              pcm_to_wav(stream.pcm, stream.sample_rate, stream.channels))
+        return AnalyzeSamples(
+            agent,
+            utterance,
+            stream.samples,
+            stream.sample_rate,
+            stream.spans,
+            pcm_to_wav(stream.pcm, stream.sample_rate, stream.channels),
+        )
 
     def error_topic(self, agent: str | None, bridge_id: str) -> str:
         """Where a rejection about ``agent`` goes: ``{prefix}/{agent}/error``, or the bridge's

@@ -15,8 +15,9 @@ from agent_bridge.service import Bridge
 log = logging.getLogger("emomorph")
 
 
-async def serve_until_signal(bridge: Bridge,
-                             on_ready: Callable[[Bridge], Awaitable[None]] | None = None) -> None:
+async def serve_until_signal(
+    bridge: Bridge, on_ready: Callable[[Bridge], Awaitable[None]] | None = None
+) -> None:
     """Run ``bridge``; SIGTERM and SIGINT start its graceful shutdown."""
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -40,6 +41,6 @@ def run_bridge(config: BridgeConfig) -> int:
     try:
         asyncio.run(serve_until_signal(bridge))
     except OSError as exc:
-        print(f"emomorph: {exc}", file=sys.stderr)
+        sys.stderr.write(f"emomorph: {exc}\n")
         return 1
     return 0

@@ -73,27 +73,46 @@ class Bridge:
     bound and the first MQTT connection is subscribed.
     """
 
-    def __init__(self, config: BridgeConfig, *, backend: str = "predictor",
-                 animation: str = "agent_bridge.animation") -> None:
+    def __init__(
+        self,
+        config: BridgeConfig,
+        *,
+        backend: str = "predictor",
+        animation: str = "agent_bridge.animation",
+    ) -> None:
         self.config = config
         self.topics = Topics(config.prefix)
-        self.assembler = StreamAssembler(max_bytes=config.max_wav_bytes,
-                                         max_per_agent=config.max_streams_per_agent,
-                                         max_total=config.max_streams_total)
-        self.router = InputRouter(self.topics, self.assembler,
-                                  max_wav_bytes=config.max_wav_bytes)
+        self.assembler = StreamAssembler(
+            max_bytes=config.max_wav_bytes,
+            max_per_agent=config.max_streams_per_agent,
+            max_total=config.max_streams_total,
+        )
+        self.router = InputRouter(self.topics, self.assembler, max_wav_bytes=config.max_wav_bytes)
         self.analyzes = config.role in ("all", "analyze")
         self.animates = config.role in ("all", "animate")
-        self.executor = AnalysisExecutor(
-            workers=config.worker_count, max_per_agent=config.max_queue_per_agent,
-            max_total=config.max_queue_total, timeout_s=config.analysis_timeout_s,
-            adapt=config.adapt, backend=backend) if self.analyzes else None
+        self.executor = (
+            AnalysisExecutor(
+                workers=config.worker_count,
+                max_per_agent=config.max_queue_per_agent,
+                max_total=config.max_queue_total,
+                timeout_s=config.analysis_timeout_s,
+                adapt=config.adapt,
+                backend=backend,
+            )
+            if self.analyzes
+            else None
+        )
         self._animation_name = animation
         self._animation: Any = None
-        self.hub = Hub(self._new_engine, fps=config.fps, buffer_bytes=config.viewer_buffer_bytes,
-                       sentence_queue=config.sentence_queue)
-        self.audio = AudioCache(per_agent=config.audio_cache_utterances,
-                                max_bytes=config.audio_cache_bytes)
+        self.hub = Hub(
+            self._new_engine,
+            fps=config.fps,
+            buffer_bytes=config.viewer_buffer_bytes,
+            sentence_queue=config.sentence_queue,
+        )
+        self.audio = AudioCache(
+            per_agent=config.audio_cache_utterances, max_bytes=config.audio_cache_bytes
+        )
         self.server: ViewerServer | None = None
         self.status_topic = self.topics.status(config.client_id)
         self.connected = False
@@ -134,6 +153,11 @@ class Bridge:
             raise RuntimeError("bridge not started")
         return self.server.port
 
+    @property
+    def stopping(self) -> asyncio.Event:
+        """Set once :meth:`stop` was called."""
+        return self._stop
+
     def stop(self) -> None:
         """Ask :meth:`run` to shut down gracefully (safe from a signal handler)."""
         self._stop.set()
@@ -145,8 +169,14 @@ class Bridge:
         if self.executor is not None:
             await self.executor.start()
         self.server = ViewerServer(
-            self.config, self.hub, RigProvider(self._animation_module()), self.audio,
-            health=self.health, face=self._default_face, serve_viewers=self.animates)
+            self.config,
+            self.hub,
+            RigProvider(self._animation_module()),
+            self.audio,
+            health=self.health,
+            face=self._default_face,
+            serve_viewers=self.animates,
+        )
         try:
             await self.server.start()
             async with asyncio.TaskGroup() as tg:
@@ -170,7 +200,8 @@ class Bridge:
         cfg = self.config
         addr = cfg.broker
         kwargs: dict[str, Any] = {
-            "hostname": addr.host, "port": addr.port,
+            "hostname": addr.host,
+            "port": addr.port,
             "username": cfg.username or addr.username,
             "password": cfg.password or addr.password,
             "identifier": cfg.client_id,
@@ -180,15 +211,15 @@ class Bridge:
             "timeout": 10,
         }
         if cfg.protocol == "5":
-            props = Properties(PacketTypes.CONNECT)
+            props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
             props.SessionExpiryInterval = cfg.session_expiry_s
-            kwargs.update(protocol=aiomqtt.ProtocolVersion.V5, clean_start=False,
-                          properties=props)
+            kwargs.update(protocol=aiomqtt.ProtocolVersion.V5, clean_start=False, properties=props)
         else:
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V311, clean_session=False)
         if addr.tls:
             kwargs["tls_params"] = aiomqtt.TLSParameters(
-                ca_certs=cfg.ca_file, certfile=cfg.cert_file, keyfile=cfg.key_file)
+                ca_certs=cfg.ca_file, certfile=cfg.cert_file, keyfile=cfg.key_file
+            )
             kwargs["tls_insecure"] = cfg.tls_insecure
         return aiomqtt.Client(**kwargs)
 
@@ -207,13 +238,19 @@ class Bridge:
             try:
                 async with self._client() as client:
                     delay = cfg.reconnect_min_s
-                    await client.publish(self.status_topic, Status("online").encode(), qos=1,
-                                         retain=True)
+                    await client.publish(
+                        self.status_topic, Status("online").encode(), qos=1, retain=True
+                    )
                     for topic_filter in self._filters():
                         await client.subscribe(topic_filter, qos=1)
                     self.connected = True
-                    log.info("connected to %s as %s (MQTT %s, role %s)", cfg.broker_url,
-                             cfg.client_id, cfg.protocol, cfg.role)
+                    log.info(
+                        "connected to %s as %s (MQTT %s, role %s)",
+                        cfg.broker_url,
+                        cfg.client_id,
+                        cfg.protocol,
+                        cfg.role,
+                    )
                     self.ready.set()
                     await self._serve_connection(client)
                     await self._goodbye(client)
@@ -234,16 +271,18 @@ class Bridge:
             delay = min(delay * 2, cfg.reconnect_max_s)
         self._abandon_jobs()
         if self._outbox:
-            log.warning("stopping while disconnected: %d outbound messages not sent",
-                        len(self._outbox))
+            log.warning(
+                "stopping while disconnected: %d outbound messages not sent", len(self._outbox)
+            )
 
     async def _serve_connection(self, client: aiomqtt.Client) -> None:
-        reader = asyncio.create_task(self._read(client), name="mqtt-read")
-        writer = asyncio.create_task(self._write(client), name="mqtt-write")
-        stopper = asyncio.create_task(self._stop.wait(), name="mqtt-stop")
+        reader: asyncio.Task[Any] = asyncio.create_task(self._read(client), name="mqtt-read")
+        writer: asyncio.Task[Any] = asyncio.create_task(self._write(client), name="mqtt-write")
+        stopper: asyncio.Task[Any] = asyncio.create_task(self._stop.wait(), name="mqtt-stop")
         try:
-            done, _ = await asyncio.wait({reader, writer, stopper},
-                                         return_when=asyncio.FIRST_COMPLETED)
+            done, _ = await asyncio.wait(
+                {reader, writer, stopper}, return_when=asyncio.FIRST_COMPLETED
+            )
         finally:
             for task in (reader, writer, stopper):
                 task.cancel()
@@ -255,8 +294,11 @@ class Bridge:
     async def _read(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
             payload = message.payload
-            data = payload if isinstance(payload, bytes | bytearray) else \
-                str(payload if payload is not None else "").encode()
+            data = (
+                payload
+                if isinstance(payload, bytes | bytearray)
+                else str(payload if payload is not None else "").encode()
+            )
             try:
                 self._on_message(str(message.topic), bytes(data))
             except Exception:
@@ -276,8 +318,11 @@ class Bridge:
         """On shutdown, while still connected: report abandoned work, say offline, flush."""
         self._abandon_jobs()
         for key in self.assembler.abandon_all():
-            self._reject(InputRejected("shutdown", key[0], key[1],
-                                       "the bridge stopped before this stream ended"))
+            self._reject(
+                InputRejected(
+                    "shutdown", key[0], key[1], "the bridge stopped before this stream ended"
+                )
+            )
         self._publish(self.status_topic, Status("offline").encode(), retain=True)
         try:
             async with asyncio.timeout(3.0):
@@ -301,10 +346,21 @@ class Bridge:
         self.counts["rejected"] += 1
         event = exc.event()
         topic = self.router.error_topic(exc.agent, self.config.client_id)
-        log.warning("rejected %s/%s: %s %s", (exc.agent or "?")[:80], (exc.utterance or "?")[:80],
-                    exc.code, exc.reason,
-                    extra={"fields": {"event": "rejected", "agent": event.agent,
-                                      "utterance": event.utterance, "code": exc.code}})
+        log.warning(
+            "rejected %s/%s: %s %s",
+            (exc.agent or "?")[:80],
+            (exc.utterance or "?")[:80],
+            exc.code,
+            exc.reason,
+            extra={
+                "fields": {
+                    "event": "rejected",
+                    "agent": event.agent,
+                    "utterance": event.utterance,
+                    "code": exc.code,
+                }
+            },
+        )
         self._publish(topic, event.encode())
 
     # inputs -------------------------------------------------------------------------------------
@@ -336,21 +392,28 @@ class Bridge:
             self._reject(exc)
             return
         self.audio.put(job.agent, job.utterance, job.wav)
-        task = self._tg.create_task(self._analyze(job),
-                                    name=f"analyze {job.agent}/{job.utterance}"[:200])
+        task = self._tg.create_task(
+            self._analyze(job), name=f"analyze {job.agent}/{job.utterance}"[:200]
+        )
         self._jobs[task] = job
         task.add_done_callback(lambda t: self._jobs.pop(t, None))
 
     def _abandon_jobs(self) -> None:
         for task, job in list(self._jobs.items()):
             if task.cancel():
-                self._reject(InputRejected("shutdown", job.agent, job.utterance,
-                                           "the bridge stopped before this utterance was "
-                                           "analysed"))
+                self._reject(
+                    InputRejected(
+                        "shutdown",
+                        job.agent,
+                        job.utterance,
+                        "the bridge stopped before this utterance was analysed",
+                    )
+                )
         self._jobs.clear()
 
     async def _analyze(self, job: Job) -> None:
-        assert self.executor is not None  # noqa: S101 - _submit checked it
+        if self.executor is None:
+            return
         try:
             outcome = await self.executor.analyze(job)
         except InputRejected as exc:
@@ -358,8 +421,14 @@ class Bridge:
             return
         except Exception as exc:  # a bug: keep running, tell the sender
             log.exception("analysis of %s/%s failed", job.agent, job.utterance)
-            self._reject(InputRejected("internal", job.agent, job.utterance,
-                                       f"internal error ({type(exc).__name__}); see bridge log"))
+            self._reject(
+                InputRejected(
+                    "internal",
+                    job.agent,
+                    job.utterance,
+                    f"internal error ({type(exc).__name__}); see bridge log",
+                )
+            )
             return
         now = time.time()
         start = self._playback.pop((job.agent, job.utterance))
@@ -384,15 +453,25 @@ class Bridge:
             parts.append(f"[{s.start:.2f}-{s.end:.2f}s {mags}]")
         log.info(
             "utterance %s/%s %.2f s, %d sentence%s %s, analysis %.0f ms",
-            job.agent, job.utterance, analysis.duration, len(analysis.sentences),
-            "" if len(analysis.sentences) == 1 else "s", " ".join(parts) or "(no speech)",
+            job.agent,
+            job.utterance,
+            analysis.duration,
+            len(analysis.sentences),
+            "" if len(analysis.sentences) == 1 else "s",
+            " ".join(parts) or "(no speech)",
             analysis_ms,
-            extra={"fields": {
-                "event": "utterance", "agent": job.agent, "utterance": job.utterance,
-                "duration_s": round(analysis.duration, 3),
-                "sentences": [s.to_json() for s in analysis.sentences],
-                "analysis_ms": round(analysis_ms, 1), "model": analysis.model,
-            }})
+            extra={
+                "fields": {
+                    "event": "utterance",
+                    "agent": job.agent,
+                    "utterance": job.utterance,
+                    "duration_s": round(analysis.duration, 3),
+                    "sentences": [s.to_json() for s in analysis.sentences],
+                    "analysis_ms": round(analysis_ms, 1),
+                    "model": analysis.model,
+                }
+            },
+        )
 
     def _analysis_in(self, analysis: Analysis) -> None:
         self.counts["analyses_in"] += 1

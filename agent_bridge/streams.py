@@ -85,8 +85,19 @@ def pcm_to_wav(pcm: bytes, sample_rate: int, channels: int) -> bytes:
     data = pcm[:usable]
     header = struct.pack(
         "<4sI4s4sIHHIIHH4sI",
-        b"RIFF", 36 + len(data), b"WAVE", b"fmt ", 16, 1, channels, sample_rate,
-        sample_rate * channels * 2, channels * 2, 16, b"data", len(data),
+        b"RIFF",
+        36 + len(data),
+        b"WAVE",
+        b"fmt ",
+        16,
+        1,
+        channels,
+        sample_rate,
+        sample_rate * channels * 2,
+        channels * 2,
+        16,
+        b"data",
+        len(data),
     )
     return header + data
 
@@ -142,14 +153,23 @@ class StreamAssembler:
         key = (agent, utterance)
         if key in self._open:
             self._kill(key)
-            raise InputRejected("stream_protocol", agent, utterance,
-                                "start for a stream that is already open; both dropped")
+            raise InputRejected(
+                "stream_protocol",
+                agent,
+                utterance,
+                "start for a stream that is already open; both dropped",
+            )
         if len(self._open) >= self.max_total:
-            raise InputRejected("overloaded", agent, utterance,
-                                f"{self.max_total} streams are open in all")
+            raise InputRejected(
+                "overloaded", agent, utterance, f"{self.max_total} streams are open in all"
+            )
         if self.open_for(agent) >= self.max_per_agent:
-            raise InputRejected("overloaded", agent, utterance,
-                                f"{self.max_per_agent} streams of this agent are open")
+            raise InputRejected(
+                "overloaded",
+                agent,
+                utterance,
+                f"{self.max_per_agent} streams of this agent are open",
+            )
         self._dead.pop(key, None)
         self._open[key] = _Stream(start, now, now)
 
@@ -166,19 +186,25 @@ class StreamAssembler:
             if key in self._dead:
                 return
             self._kill(key)
-            raise InputRejected("stream_protocol", agent, utterance,
-                                f"pcm chunk {seq} without a start")
+            raise InputRejected(
+                "stream_protocol", agent, utterance, f"pcm chunk {seq} without a start"
+            )
         expected = len(stream.chunks)
         if seq == expected - 1 and stream.chunks[-1] == data:
             return  # a QoS 1 redelivery of the chunk we already have
         if seq != expected:
             self._kill(key)
-            raise InputRejected("stream_gap", agent, utterance,
-                                f"pcm chunk {seq} arrived where chunk {expected} was expected")
+            raise InputRejected(
+                "stream_gap",
+                agent,
+                utterance,
+                f"pcm chunk {seq} arrived where chunk {expected} was expected",
+            )
         if stream.size + len(data) > self.max_bytes:
             self._kill(key)
-            raise InputRejected("too_large", agent, utterance,
-                                f"stream is over the {self.max_bytes} byte limit")
+            raise InputRejected(
+                "too_large", agent, utterance, f"stream is over the {self.max_bytes} byte limit"
+            )
         stream.chunks.append(data)
         stream.size += len(data)
         stream.touched = now
@@ -203,14 +229,22 @@ class StreamAssembler:
         got = len(stream.chunks)
         if got != end.chunks:
             self._kill(key)
-            raise InputRejected("stream_gap", agent, utterance,
-                                f"end says {end.chunks} chunks, {got} arrived")
+            raise InputRejected(
+                "stream_gap", agent, utterance, f"end says {end.chunks} chunks, {got} arrived"
+            )
         pcm = b"".join(stream.chunks)
         channels = stream.start.channels
         if len(pcm) < 2 * channels:
             raise InputRejected("bad_audio", agent, utterance, "stream holds no audio")
-        return AssembledStream(agent, utterance, s16le_to_mono(pcm, channels),
-                               stream.start.sample_rate, stream.start.sentences, pcm, channels)
+        return AssembledStream(
+            agent,
+            utterance,
+            s16le_to_mono(pcm, channels),
+            stream.start.sample_rate,
+            stream.start.sentences,
+            pcm,
+            channels,
+        )
 
     def expire(self, now: float, idle_s: float) -> list[InputRejected]:
         """Drop streams with no chunk for ``idle_s``; one ``timeout`` rejection each."""
@@ -218,8 +252,11 @@ class StreamAssembler:
         out = []
         for key in stale:
             self._kill(key)
-            out.append(InputRejected("timeout", key[0], key[1],
-                                     f"stream had no chunk for {idle_s:g} s; dropped"))
+            out.append(
+                InputRejected(
+                    "timeout", key[0], key[1], f"stream had no chunk for {idle_s:g} s; dropped"
+                )
+            )
         return out
 
     def abandon_all(self) -> list[StreamKey]:

@@ -136,3 +136,89 @@ class Mosquitto:
     def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+
+class BridgeProcess:
+    """An ``emomorph serve`` subprocess on a random free HTTP port, for integration tests.
+
+    Example:
+        >>> with BridgeProcess(broker.url, client_id="b1") as bridge:   # doctest: +SKIP
+        ...     print(bridge.http_url)                                    # http://127.0.0.1:PORT
+    """
+
+    def __init__(self, broker_url: str, *, client_id: str, extra_args: tuple[str, ...] = (),
+                 env: dict[str, str] | None = None) -> None:
+        self.broker_url = broker_url
+        self.client_id = client_id
+        self.extra_args = extra_args
+        self.env = env
+        self.port = 0
+        self.process: subprocess.Popen[bytes] | None = None
+        self._log = tempfile.NamedTemporaryFile(prefix="emomorph-bridge-", suffix=".log")  # noqa: SIM115
+
+    @property
+    def http_url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def log_text(self) -> str:
+        """Everything the process wrote to stdout and stderr so far."""
+        return Path(self._log.name).read_text(errors="replace")
+
+    def start(self, timeout: float = 60.0) -> BridgeProcess:
+        """Start and wait until ``/healthz`` says the broker is connected.
+
+        Raises:
+            RuntimeError: it exited or did not become healthy in time (the log is attached).
+        """
+        import json  # noqa: PLC0415
+        import sys  # noqa: PLC0415
+        import urllib.request  # noqa: PLC0415
+
+        for _ in range(10):
+            port = random.randint(20000, 60000)  # noqa: S311 - not crypto
+            cmd = [sys.executable, "-m", "agent_bridge", "serve", "--broker", self.broker_url,
+                   "--http", f"127.0.0.1:{port}", "--client-id", self.client_id,
+                   *self.extra_args]
+            env = {**os.environ, **(self.env or {})}
+            proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env)  # noqa: S603
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline and proc.poll() is None:
+                try:
+                    with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz",
+                                                timeout=1) as resp:
+                        if json.loads(resp.read()).get("broker_connected"):
+                            self.port, self.process = port, proc
+                            return self
+                except OSError:
+                    pass
+                time.sleep(0.1)
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+                break
+            if "address already in use" not in self.log_text().lower():
+                break
+        raise RuntimeError(f"bridge did not start:\n{self.log_text()[-4000:]}")
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGTERM, then wait; returns the exit status (SIGKILL after ``timeout``)."""
+        if self.process is None:
+            return 0
+        proc, self.process = self.process, None
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                return proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                return -9
+        return int(proc.returncode)
+
+    def __enter__(self) -> BridgeProcess:
+        return self.start()
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+        self._log.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 from types import ModuleType
 from typing import Any
 
@@ -23,6 +24,8 @@ WorkerResult = tuple[Any, ...]
 def init_worker(backend: str) -> None:
     """Pool initializer: import the predictor once, before the first utterance arrives."""
     global _backend  # noqa: PLW0603 - one module per worker process, set once
+    # Ctrl-C reaches the whole process group; the parent decides when workers stop.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # One BLAS thread per worker: the pool already uses every core.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     _backend = importlib.import_module(backend)
@@ -51,8 +54,7 @@ def ping() -> int:
     return os.getpid()
 
 
-def extract_wav(backend: str, data: bytes, name: str,
-                limits: Any = None) -> WorkerResult:
+def extract_wav(backend: str, data: bytes, name: str, limits: Any = None) -> WorkerResult:
     """Decode and analyse a whole WAV (``predictor.extract_audio``)."""
     mod = _module(backend)
     try:
@@ -61,12 +63,21 @@ def extract_wav(backend: str, data: bytes, name: str,
         return ("error", _error_code(exc), str(exc))
 
 
-def extract_samples(backend: str, samples: npt.NDArray[np.float32], sample_rate: int,
-                    spans: tuple[tuple[float, float], ...] | None, name: str) -> WorkerResult:
+def extract_samples(
+    backend: str,
+    samples: npt.NDArray[np.float32],
+    sample_rate: int,
+    spans: tuple[tuple[float, float], ...] | None,
+    name: str,
+) -> WorkerResult:
     """Analyse assembled stream samples (``predictor.extract_samples``)."""
     mod = _module(backend)
     try:
-        return ("ok", mod.extract_samples(samples, sample_rate,
-                                          spans=list(spans) if spans else None, name=name))
+        return (
+            "ok",
+            mod.extract_samples(
+                samples, sample_rate, spans=list(spans) if spans else None, name=name
+            ),
+        )
     except _predictor_error(backend) as exc:
         return ("error", _error_code(exc), str(exc))

@@ -128,9 +128,17 @@ class ViewerServer:
         serve_viewers: whether ``/ws`` is open (not in the ``analyze`` role).
     """
 
-    def __init__(self, config: BridgeConfig, hub: Hub, rigs: RigProvider, audio: AudioCache,
-                 *, health: Callable[[], dict[str, Any]], face: Callable[[], bytes],
-                 serve_viewers: bool = True) -> None:
+    def __init__(
+        self,
+        config: BridgeConfig,
+        hub: Hub,
+        rigs: RigProvider,
+        audio: AudioCache,
+        *,
+        health: Callable[[], dict[str, Any]],
+        face: Callable[[], bytes],
+        serve_viewers: bool = True,
+    ) -> None:
         self.config = config
         self.hub = hub
         self.rigs = rigs
@@ -161,7 +169,9 @@ class ViewerServer:
         """
         cfg = self.config
         self._server = await serve(
-            self._handle, cfg.http_host, cfg.http_port,
+            self._handle,
+            cfg.http_host,
+            cfg.http_port,
             process_request=self._process_request,
             origins=cfg.allowed_origins(),  # type: ignore[arg-type]
             compression=None,
@@ -197,11 +207,10 @@ class ViewerServer:
         if given is None:
             auth = request.headers.get("Authorization", "")
             if auth.startswith("Bearer "):
-                given = auth[len("Bearer "):]
+                given = auth[len("Bearer ") :]
         return given is not None and hmac.compare_digest(given.encode(), token.encode())
 
-    async def _process_request(self, conn: ServerConnection,
-                               request: Request) -> Response | None:
+    async def _process_request(self, conn: ServerConnection, request: Request) -> Response | None:
         try:
             reply = await self._reply(request)
         except Exception:
@@ -247,8 +256,7 @@ class ViewerServer:
                 self._face = await asyncio.to_thread(self.face)
             return self._face
 
-    def _check_upgrade(self, request: Request, agent: str,
-                       query: dict[str, str]) -> Reply | None:
+    def _check_upgrade(self, request: Request, agent: str, query: dict[str, str]) -> Reply | None:
         if not self.serve_viewers:
             return text_reply(404, "this bridge does not serve viewers (role analyze)")
         try:
@@ -273,9 +281,12 @@ class ViewerServer:
     def agents(self) -> list[dict[str, Any]]:
         """Active agents for the viewer's selector (``GET /agents``)."""
         return [
-            {"agent": name, "viewers": len(state.viewers),
-             "utterance": state.last_utterance,
-             "audio": self.audio.utterances(name)}
+            {
+                "agent": name,
+                "viewers": len(state.viewers),
+                "utterance": state.last_utterance,
+                "audio": self.audio.utterances(name),
+            }
             for name, state in sorted(self.hub.agents.items())
         ]
 
@@ -288,8 +299,9 @@ class ViewerServer:
         self.connections.add(conn)
         viewer: Viewer | None = None
         try:
-            viewer = self.hub.add_viewer(_ConnectionSink(conn), agent, profile,
-                                         self.rigs.rig(profile), time.time())
+            viewer = self.hub.add_viewer(
+                _ConnectionSink(conn), agent, profile, self.rigs.rig(profile), time.time()
+            )
             async for message in conn:
                 if isinstance(message, bytes):
                     await conn.close(1003, "binary messages are not accepted")

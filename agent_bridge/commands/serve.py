@@ -14,26 +14,41 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags shared by ``serve`` and ``demo``; every flag also has a TOML key and an
     ``EMOMORPH_*`` variable (flags win)."""
     parser.add_argument("--config", metavar="FILE.toml", help="settings file (TOML)")
-    parser.add_argument("--http", metavar="HOST:PORT",
-                        help="HTTP + WebSocket address (default 127.0.0.1:8765)")
+    parser.add_argument(
+        "--http", metavar="HOST:PORT", help="HTTP + WebSocket address (default 127.0.0.1:8765)"
+    )
     parser.add_argument("--fps", type=float, help="frame rate, 1..120 (default 30)")
-    parser.add_argument("--profile", choices=("emotion", "arkit", "vrm"),
-                        help="rig profile for viewers that do not ask (default emotion)")
+    parser.add_argument(
+        "--profile",
+        choices=("emotion", "arkit", "vrm"),
+        help="rig profile for viewers that do not ask (default emotion)",
+    )
     parser.add_argument("--workers", type=int, help="analysis processes (default: one per core)")
     parser.add_argument("--token", help="require ?token= on /ws and /audio")
-    parser.add_argument("--origin", action="append", dest="origins", metavar="ORIGIN",
-                        help="allowed WebSocket Origin (repeatable; '*' for any)")
-    parser.add_argument("--log-json", action="store_true", default=None,
-                        help="one JSON object per log line")
+    parser.add_argument(
+        "--origin",
+        action="append",
+        dest="origins",
+        metavar="ORIGIN",
+        help="allowed WebSocket Origin (repeatable; '*' for any)",
+    )
+    parser.add_argument(
+        "--log-json", action="store_true", default=None, help="one JSON object per log line"
+    )
     parser.add_argument("--log-level", help="DEBUG, INFO (default), WARNING")
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--broker", metavar="URL",
-                        help="mqtt://HOST:PORT or mqtts://HOST:PORT (default mqtt://127.0.0.1:1883)")
-    parser.add_argument("--role", choices=("all", "analyze", "animate"),
-                        help="all (default), analyze (audio in, analysis out) or animate "
-                        "(analysis in, frames out)")
+    parser.add_argument(
+        "--broker",
+        metavar="URL",
+        help="mqtt://HOST:PORT or mqtts://HOST:PORT (default mqtt://127.0.0.1:1883)",
+    )
+    parser.add_argument(
+        "--role",
+        choices=("all", "analyze", "animate"),
+        help="all (default), analyze (audio in, analysis out) or animate (analysis in, frames out)",
+    )
     parser.add_argument("--client-id", help="stable MQTT client id (persistent session key)")
     parser.add_argument("--prefix", help="topic prefix (default eca)")
     parser.add_argument("--protocol", choices=("5", "3.1.1"), help="MQTT protocol (default 5)")
@@ -47,9 +62,24 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def flags_from(args: argparse.Namespace) -> dict[str, Any]:
     """The settings given on the command line (``None`` = not given)."""
-    names = ("role", "client_id", "prefix", "protocol", "username", "password", "ca_file",
-             "cert_file", "key_file", "http", "fps", "profile", "workers", "token", "log_json",
-             "log_level")
+    names = (
+        "role",
+        "client_id",
+        "prefix",
+        "protocol",
+        "username",
+        "password",
+        "ca_file",
+        "cert_file",
+        "key_file",
+        "http",
+        "fps",
+        "profile",
+        "workers",
+        "token",
+        "log_json",
+        "log_level",
+    )
     flags = {n: getattr(args, n, None) for n in names}
     flags["broker_url"] = getattr(args, "broker", None)
     origins = getattr(args, "origins", None)
@@ -58,15 +88,15 @@ def flags_from(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
+    import sys  # noqa: PLC0415 - heavy imports wait for run(), so --help stays fast
 
-    from agent_bridge.config import load_config
-    from agent_bridge.errors import ConfigError
-    from agent_bridge.runner import run_bridge
+    from agent_bridge.config import load_config  # noqa: PLC0415
+    from agent_bridge.errors import ConfigError  # noqa: PLC0415
+    from agent_bridge.runner import run_bridge  # noqa: PLC0415
 
     try:
         config = load_config(flags_from(args), config_file=args.config)
     except ConfigError as exc:
-        print(f"emomorph serve: {exc}", file=sys.stderr)
+        sys.stderr.write(f"emomorph serve: {exc}\n")
         return 2
     return run_bridge(config)

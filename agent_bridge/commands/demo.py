@@ -1,0 +1,41 @@
+"""``emomorph demo``: embedded broker, the bridge, the viewer and sample speech."""
+
+from __future__ import annotations
+
+import argparse
+
+from agent_bridge.commands.serve import add_bridge_arguments, flags_from
+
+NAME = "demo"
+HELP = "run everything on this machine: broker, bridge, viewer at http://127.0.0.1:8765/"
+ORDER = 10
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    add_bridge_arguments(parser)
+    parser.add_argument(
+        "--no-samples", action="store_true", help="do not publish the sample utterances"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio  # noqa: PLC0415 - heavy imports wait for run(), so --help stays fast
+    import sys  # noqa: PLC0415
+
+    from agent_bridge.config import load_config  # noqa: PLC0415
+    from agent_bridge.demo import run_demo  # noqa: PLC0415
+    from agent_bridge.errors import ConfigError  # noqa: PLC0415
+    from agent_bridge.logs import setup_logging  # noqa: PLC0415
+
+    try:
+        config = load_config(flags_from(args), config_file=args.config)
+    except ConfigError as exc:
+        sys.stderr.write(f"emomorph demo: {exc}\n")
+        return 2
+    setup_logging(json_lines=config.log_json, level=config.log_level)
+    try:
+        asyncio.run(run_demo(config, loop_clips=not args.no_samples))
+    except OSError as exc:
+        sys.stderr.write(f"emomorph demo: {exc}\n")
+        return 1
+    return 0

@@ -1,0 +1,200 @@
+"""The embedded demo: an in-process MQTT broker (amqtt), the bridge, and sample utterances.
+
+amqtt 0.12.1 speaks MQTT 3.1.1 only (no MQTT 5 properties, no shared subscriptions), so the demo
+runs the bridge with ``protocol = "3.1.1"`` and without ``$share``; everything else (QoS 1,
+persistent session, retained status, last will) is the same as against Mosquitto. The sample
+clips in ``agent_bridge/demo_clips/`` are RAVDESS recordings (CC BY-NC-SA 4.0, see the README
+there), one per emotion at strong intensity.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import aiomqtt
+
+from agent_bridge.config import BridgeConfig
+from agent_bridge.service import Bridge
+from schemas import Playback, Topics
+
+log = logging.getLogger("emomorph.demo")
+
+CLIPS_DIR = Path(__file__).resolve().parent / "demo_clips"
+#: RAVDESS emotion codes (third field of the file name) to our names.
+RAVDESS_EMOTIONS = {
+    "01": "neutral",
+    "02": "calm",
+    "03": "happy",
+    "04": "sad",
+    "05": "angry",
+    "06": "afraid",
+    "07": "disgust",
+    "08": "surprised",
+}
+DEMO_AGENT = "demo"
+#: Pause between sample utterances, seconds (the face relaxes to neutral in between).
+GAP_S = 1.5
+
+
+@dataclass(frozen=True)
+class Clip:
+    """A demo utterance: its emotion label and WAV bytes."""
+
+    name: str
+    emotion: str
+    wav: bytes
+    duration: float
+
+
+def load_clips(folder: Path = CLIPS_DIR) -> list[Clip]:
+    """The shipped clips as 16-bit WAV, in file-name order."""
+    import soundfile  # noqa: PLC0415 - only the demo needs it here
+
+    clips = []
+    for path in sorted(folder.glob("*.flac")):
+        samples, rate = soundfile.read(path, dtype="int16")
+        buf = io.BytesIO()
+        soundfile.write(buf, samples, rate, format="WAV", subtype="PCM_16")
+        code = path.stem.split("-")[2] if path.stem.count("-") >= 2 else ""
+        clips.append(
+            Clip(
+                path.stem,
+                RAVDESS_EMOTIONS.get(code, "unknown"),
+                buf.getvalue(),
+                len(samples) / rate,
+            )
+        )
+    return clips
+
+
+async def start_broker(
+    host: str = "127.0.0.1", ports: Sequence[int] = (1883,)
+) -> tuple[object, int]:
+    """Start an amqtt broker on the first free port of ``ports`` (then 1884, 1885, …).
+
+    Returns:
+        the broker (call ``await broker.shutdown()``) and its port.
+    """
+    from amqtt.broker import Broker  # noqa: PLC0415 - amqtt is only needed by the demo
+
+    candidates = [*ports, *range(1884, 1904)]
+    last: Exception | None = None
+    for port in candidates:
+        broker = Broker(
+            {
+                "listeners": {"default": {"type": "tcp", "bind": f"{host}:{port}"}},
+                "plugins": {
+                    "amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}
+                },
+            }
+        )
+        try:
+            await broker.start()
+        except Exception as exc:  # amqtt wraps the bind error in BrokerError
+            last = exc
+            continue
+        return broker, port
+    raise OSError(f"no free port for the demo broker on {host} ({last})")
+
+
+async def publish_loop(
+    broker_url_host: str,
+    port: int,
+    topics: Topics,
+    clips: list[Clip],
+    stop: asyncio.Event,
+    *,
+    agent: str = DEMO_AGENT,
+) -> None:
+    """Publish the clips in a loop, one every clip length + :data:`GAP_S`, each followed by a
+    playback event (as a dialogue system would send when its audio starts)."""
+    n = 0
+    while not stop.is_set():
+        try:
+            async with aiomqtt.Client(
+                broker_url_host, port, identifier="emomorph-demo-speaker"
+            ) as client:
+                while not stop.is_set():
+                    clip = clips[n % len(clips)]
+                    n += 1
+                    utterance = f"{clip.emotion}-{n}"
+                    await client.publish(topics.wav(agent, utterance), clip.wav, qos=1)
+                    await client.publish(
+                        topics.playback(agent, utterance),
+                        Playback(time.time() + 0.3).encode(),
+                        qos=1,
+                    )
+                    log.info("published %s (%s, %.1f s)", utterance, clip.name, clip.duration)
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(stop.wait(), clip.duration + GAP_S)
+        except aiomqtt.MqttError as exc:
+            log.warning("demo publisher: %s; retrying", exc)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), 1.0)
+
+
+def demo_config(base: BridgeConfig, port: int) -> BridgeConfig:
+    """The bridge settings for the demo broker."""
+    import dataclasses  # noqa: PLC0415
+
+    return dataclasses.replace(
+        base,
+        broker_url=f"mqtt://127.0.0.1:{port}",
+        protocol="3.1.1",
+        shared_subscription=False,
+        role="all",
+        client_id="emomorph-demo-bridge",
+    )
+
+
+async def run_demo(
+    base: BridgeConfig,
+    *,
+    loop_clips: bool = True,
+    backend: str = "predictor",
+    animation: str = "agent_bridge.animation",
+) -> None:
+    """Broker, bridge and sample publisher until SIGINT/SIGTERM."""
+    from agent_bridge.runner import serve_until_signal  # noqa: PLC0415
+
+    broker, port = await start_broker()
+    if port != 1883:
+        log.warning("port 1883 is taken; the demo broker listens on 127.0.0.1:%d instead", port)
+    config = demo_config(base, port)
+    bridge = Bridge(config, backend=backend, animation=animation)
+    topics = bridge.topics
+    clips = load_clips()
+    stop = bridge.stopping
+
+    async def on_ready(b: Bridge) -> None:
+        await b.ready.wait()
+        url = f"http://{config.http_host}:{b.http_port}/"
+        lines = [
+            "",
+            f"  emomorph demo: open {url}",
+            f"  MQTT broker (amqtt, MQTT 3.1.1): mqtt://127.0.0.1:{port}",
+            f"  publish a WAV:   mosquitto_pub -p {port} -t '{topics.wav('AGENT', 'ID')}' "
+            "-f speech.wav",
+            f'  playback start:  {topics.playback("AGENT", "ID")}  {{"started_at": <epoch s>}}',
+            f"  emotion out:     {topics.prefix}/+/emotion, emotionml, analysis, error",
+            f"  viewer socket:   ws://{config.http_host}:{b.http_port}/ws/{DEMO_AGENT}"
+            "?profile=emotion|arkit|vrm",
+            f"  sample agent '{DEMO_AGENT}' speaks {len(clips)} RAVDESS clips in a loop; "
+            "Ctrl-C stops.",
+            "",
+        ]
+        print("\n".join(lines), flush=True)  # noqa: T201 - the demo's message to its user
+        if loop_clips and clips:
+            await publish_loop("127.0.0.1", port, topics, clips, stop)
+
+    try:
+        await serve_until_signal(bridge, on_ready)
+    finally:
+        await broker.shutdown()  # type: ignore[attr-defined]
