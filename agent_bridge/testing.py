@@ -84,7 +84,8 @@ class Mosquitto:
             conf.write_text(self._config(candidate))
             proc = subprocess.Popen(  # noqa: S603 - fixed binary, our own config
                 [self._exe, "-c", str(conf)],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
             )
             if self._wait_listening(candidate, proc):
                 self.port, self.process = candidate, proc
@@ -133,8 +134,9 @@ class Mosquitto:
     def __enter__(self) -> Mosquitto:
         return self.start()
 
-    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
 
@@ -146,8 +148,14 @@ class BridgeProcess:
         ...     print(bridge.http_url)                                    # http://127.0.0.1:PORT
     """
 
-    def __init__(self, broker_url: str, *, client_id: str, extra_args: tuple[str, ...] = (),
-                 env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        broker_url: str,
+        *,
+        client_id: str,
+        extra_args: tuple[str, ...] = (),
+        env: dict[str, str] | None = None,
+    ) -> None:
         self.broker_url = broker_url
         self.client_id = client_id
         self.extra_args = extra_args
@@ -176,16 +184,27 @@ class BridgeProcess:
 
         for _ in range(10):
             port = random.randint(20000, 60000)  # noqa: S311 - not crypto
-            cmd = [sys.executable, "-m", "agent_bridge", "serve", "--broker", self.broker_url,
-                   "--http", f"127.0.0.1:{port}", "--client-id", self.client_id,
-                   *self.extra_args]
+            cmd = [
+                sys.executable,
+                "-m",
+                "agent_bridge",
+                "serve",
+                "--broker",
+                self.broker_url,
+                "--http",
+                f"127.0.0.1:{port}",
+                "--client-id",
+                self.client_id,
+                *self.extra_args,
+            ]
             env = {**os.environ, **(self.env or {})}
             proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env)  # noqa: S603
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline and proc.poll() is None:
                 try:
-                    with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz",
-                                                timeout=1) as resp:
+                    with urllib.request.urlopen(
+                        f"http://127.0.0.1:{port}/healthz", timeout=1
+                    ) as resp:
                         if json.loads(resp.read()).get("broker_connected"):
                             self.port, self.process = port, proc
                             return self
@@ -218,7 +237,8 @@ class BridgeProcess:
     def __enter__(self) -> BridgeProcess:
         return self.start()
 
-    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.stop()
         self._log.close()

@@ -1,0 +1,145 @@
+"""Frame fan-out of the hub: latest frame wins for a slow viewer, sentences bounded, rigs first.
+
+The engine and rig here are small stand-ins for the pure animation engine, so the hub's own
+rules (who gets which frame, what is dropped) can be checked without the engine's numbers.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+from agent_bridge.hub import Hub
+from schemas import Analysis, Magnitudes, SentenceAnalysis
+
+
+@dataclass
+class _Channels:
+    utterance: str | None
+    level: float
+
+
+class _Engine:
+    def __init__(self) -> None:
+        self.starts: dict[str, float] = {}
+
+    def feed(self, analysis: Analysis, start: float) -> None:
+        self.starts[analysis.utterance] = start
+
+    def set_start(self, utterance_id: str, start: float) -> None:
+        self.starts[utterance_id] = start
+
+    def channels_at(self, t: float) -> _Channels:
+        for uid, start in self.starts.items():
+            if start <= t:
+                return _Channels(uid, min(1.0, t - start))
+        return _Channels(None, 0.0)
+
+    def prune(self, t: float) -> None:
+        return None
+
+
+class _Rig:
+    targets = ("a", "b")
+
+    def weights(self, channels: Any) -> tuple[float, float]:
+        return (channels.level, 0.0)
+
+
+class _Sink:
+    def __init__(self, backlog: int = 0) -> None:
+        self.backlog = backlog
+        self.texts: list[str] = []
+
+    def write_text(self, text: str) -> None:
+        self.texts.append(text)
+
+    def buffered(self) -> int:
+        return self.backlog
+
+    def types(self) -> list[str]:
+        return [json.loads(t)["type"] for t in self.texts]
+
+
+def _analysis(utt: str, n: int = 1) -> Analysis:
+    sents = tuple(SentenceAnalysis(i, float(i), i + 1.0, Magnitudes(happy=0.5)) for i in range(n))
+    return Analysis("r", utt, float(n), sents, 100.0, (-30.0,) * (100 * n), "m")
+
+
+def _hub(queue: int = 4) -> Hub:
+    return Hub(_Engine, fps=30.0, buffer_bytes=1000, sentence_queue=queue)
+
+
+def test_rig_then_frames_then_sentences() -> None:
+    """A viewer gets its rig first, then a frame per tick, and sentences as they arrive."""
+    hub = _hub()
+    sink = _Sink()
+    hub.add_viewer(sink, "r", "emotion", _Rig(), 0.0)
+    hub.tick(1, 100.0)
+    hub.feed(_analysis("u1", 2), 100.0, 100.0)
+    hub.tick(2, 100.5)
+    assert sink.types() == ["rig", "frame", "sentence", "sentence", "frame"]
+    last = json.loads(sink.texts[-1])
+    assert (last["seq"], last["utterance"], last["weights"]) == (2, "u1", [0.5, 0.0])
+
+
+def test_slow_viewer_skips_frames_and_costs_others_nothing() -> None:
+    """A viewer over its buffer bound skips frames; the healthy one gets every frame."""
+    hub = _hub()
+    slow, fast = _Sink(backlog=10_000), _Sink()
+    v_slow = hub.add_viewer(slow, "r", "emotion", _Rig(), 0.0)
+    hub.add_viewer(fast, "r", "emotion", _Rig(), 0.0)
+    for seq in range(10):
+        hub.tick(seq, seq / 30)
+    assert fast.types().count("frame") == 10
+    assert slow.types() == ["rig"]
+    assert v_slow.frames_skipped == 10
+    slow.backlog = 0
+    hub.tick(10, 10 / 30)
+    assert json.loads(slow.texts[-1])["seq"] == 10  # the newest frame, not a backlog
+
+
+def test_sentence_queue_drops_oldest() -> None:
+    """A stalled viewer keeps only the newest sentence messages."""
+    hub = _hub(queue=2)
+    sink = _Sink(backlog=10_000)
+    viewer = hub.add_viewer(sink, "r", "emotion", _Rig(), 0.0)
+    hub.feed(_analysis("u1", 3), 0.0, 0.0)
+    assert viewer.sentences_dropped == 1
+    sink.backlog = 0
+    hub.tick(1, 1.0)
+    sentences = [json.loads(t) for t in sink.texts if json.loads(t)["type"] == "sentence"]
+    assert [s["sentence"] for s in sentences] == [1, 2]
+
+
+def test_playback_before_analysis_sets_the_start() -> None:
+    """A playback event that arrives before the analysis decides its start time."""
+    hub = _hub()
+    hub.playback("r", "u1", 500.0, 0.0)
+    start = hub.feed(_analysis("u1"), 400.0, 0.0)
+    assert start == 500.0
+    hub.playback("r", "u1", 600.0, 0.0)
+    engine = hub.agents["r"].engine
+    assert isinstance(engine, _Engine)
+    assert engine.starts["u1"] == 600.0
+
+
+def test_weights_computed_once_per_rig() -> None:
+    """Viewers sharing a rig share one encoded frame per tick."""
+    hub = _hub()
+    rig = _Rig()
+    sinks = [_Sink() for _ in range(50)]
+    for s in sinks:
+        hub.add_viewer(s, "r", "emotion", rig, 0.0)
+    hub.tick(1, 1.0)
+    assert hub.frames_built == 1
+    assert len({s.texts[-1] for s in sinks}) == 1
+
+
+def test_idle_agents_are_forgotten() -> None:
+    """An agent without viewers and activity is dropped after the idle time."""
+    hub = _hub()
+    hub.feed(_analysis("u1"), 0.0, now=0.0)
+    assert hub.forget_idle(10.0, 60.0) == []
+    assert hub.forget_idle(100.0, 60.0) == ["r"]
