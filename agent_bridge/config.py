@@ -93,6 +93,9 @@ class BridgeConfig:
 
     # --- animation and viewers -----------------------------------------------------------------
     fps: float = 30.0
+    start_delay_s: float = 0.1
+    """Without a playback event, an utterance starts this long after its analysis is ready, so
+    every bridge that animates the agent has the analysis before its first frame."""
     profile: str = "emotion"
     """Rig profile for viewers that do not ask for one."""
     http_host: str = "127.0.0.1"
@@ -160,6 +163,8 @@ class BridgeConfig:
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be positive")
+        if not 0.0 <= self.start_delay_s <= 10.0:
+            raise ConfigError("start_delay_s must be in 0..10")
         if self.workers < 0:
             raise ConfigError("workers must be >= 0 (0 = one per core)")
         for name in (

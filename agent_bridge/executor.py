@@ -132,8 +132,7 @@ class AnalysisExecutor:
             return None
         adapter = self._adapters.get(agent)
         if adapter is None:
-            adapt_mod = importlib.import_module(f"{self.backend}.adapt")
-            adapter = adapt_mod.SpeakerAdapter()
+            adapter = self._predictor.new_adapter(self._model)
             self._adapters[agent] = adapter
         return adapter
 

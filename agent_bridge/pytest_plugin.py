@@ -4,6 +4,9 @@ Fixtures:
     mosquitto_broker: a real Mosquitto on a free loopback port, yields the
         :class:`~agent_bridge.testing.Mosquitto` (``.url`` is ``mqtt://127.0.0.1:PORT``).
     unique_id: a fresh id for topics, so tests never see each other's messages.
+    emomorph_bridge: a real ``emomorph serve`` process against ``mosquitto_broker`` on a free
+        HTTP port, yields the :class:`~agent_bridge.testing.BridgeProcess` (``.http_url``,
+        ``.broker_url``); stopped with SIGTERM afterwards.
 
 Outside CI, a missing ``mosquitto`` skips the test with the reason; under ``CI=true`` it fails.
 """
@@ -15,7 +18,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from agent_bridge.testing import ComponentMissing, Mosquitto, in_ci
+from agent_bridge.testing import BridgeProcess, ComponentMissing, Mosquitto, in_ci
 
 
 def require(reason: str) -> None:
@@ -40,3 +43,19 @@ def mosquitto_broker() -> Iterator[Mosquitto]:
 def unique_id() -> str:
     """A topic-safe id unique to this test."""
     return f"t{uuid.uuid4().hex[:12]}"
+
+
+@pytest.fixture
+def emomorph_bridge(mosquitto_broker: Mosquitto, unique_id: str) -> Iterator[BridgeProcess]:
+    """A real bridge process (one analysis worker) for one test.
+
+    Example::
+
+        async def test_my_agent(emomorph_bridge):
+            async with BridgeClient(emomorph_bridge.broker_url, "robot") as bridge:
+                speech = await bridge.speak(wav_bytes)
+    """
+    with BridgeProcess(
+        mosquitto_broker.url, client_id=f"pytest-{unique_id}", extra_args=("--workers", "1")
+    ) as bridge:
+        yield bridge

@@ -433,7 +433,7 @@ class Bridge:
         now = time.time()
         start = self._playback.pop((job.agent, job.utterance))
         if start is None:
-            start = now
+            start = now + self.config.start_delay_s
         analysis = dataclasses.replace(outcome.analysis, started_at=start)
         self.counts["analysed"] += 1
         if self.animates:

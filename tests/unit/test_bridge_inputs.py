@@ -194,3 +194,11 @@ def test_analysis_topic_is_decoded() -> None:
     assert isinstance(action, AnalysisArrived)
     assert action.analysis.started_at == 1700000000.123456
     assert _rejected(router, "eca/r/analysis", b"{}").code == "bad_payload"
+
+
+def test_pcm_to_wav_round_trip() -> None:
+    """The WAV the audio cache serves for a stream holds exactly the streamed samples."""
+    pcm = np.arange(-100, 100, dtype="<i2").tobytes()
+    wav = pcm_to_wav(pcm, 16000, 1)
+    assert wav[44:] == pcm
+    assert parse_wav_header(wav).sample_rate == 16000

@@ -1,0 +1,228 @@
+"""Bridge processes against a real Mosquitto: SIGTERM shutdown, two-process scale-out, the demo,
+and the pytest plugin's bridge fixture."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from typing import Any
+
+import aiomqtt
+import pytest
+import websockets
+
+from agent_bridge.client import BridgeClient
+from agent_bridge.demo import load_clips
+from agent_bridge.testing import BridgeProcess, Mosquitto
+from schemas import Analysis, ErrorEvent
+
+pytestmark = [pytest.mark.broker]
+
+CLIPS = load_clips()
+
+
+def _health(url: str) -> dict[str, Any]:
+    with urllib.request.urlopen(f"{url}/healthz", timeout=5) as resp:
+        return json.loads(resp.read())  # type: ignore[no-any-return]
+
+
+async def _collect(
+    broker: Mosquitto,
+    topic_filter: str,
+    until: Any,
+    within: float,
+    sink: list[tuple[str, bytes]],
+    ready: asyncio.Event | None = None,
+) -> None:
+    async with aiomqtt.Client("127.0.0.1", broker.port) as client:
+        await client.subscribe(topic_filter, qos=1)
+        if ready is not None:
+            ready.set()
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(within):
+                async for message in client.messages:
+                    payload = message.payload
+                    sink.append(
+                        (str(message.topic), bytes(payload) if isinstance(payload, bytes) else b"")
+                    )
+                    if until(sink):
+                        return
+
+
+async def _frames(url: str, seconds: float) -> dict[int, tuple[str | None, list[float]]]:
+    frames: dict[int, tuple[str | None, list[float]]] = {}
+    async with websockets.connect(url) as ws:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            msg = json.loads(await ws.recv())
+            if msg["type"] == "frame":
+                frames[msg["seq"]] = (msg["utterance"], msg["weights"])
+    return frames
+
+
+@pytest.mark.asyncio
+async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: str) -> None:
+    """Two bridges on one broker share the audio (each utterance analysed exactly once) and
+    their viewers receive identical frames."""
+    agent = unique_id
+    with (
+        BridgeProcess(
+            mosquitto_broker.url, client_id=f"{unique_id}-a", extra_args=("--workers", "1")
+        ) as a,
+        BridgeProcess(
+            mosquitto_broker.url, client_id=f"{unique_id}-b", extra_args=("--workers", "1")
+        ) as b,
+    ):
+        n = 6
+        analyses: list[tuple[str, bytes]] = []
+        ready = asyncio.Event()
+        collector = asyncio.create_task(
+            _collect(
+                mosquitto_broker, f"eca/{agent}/analysis", lambda s: False, 40.0, analyses, ready
+            )
+        )
+        await ready.wait()
+        ws_path = f"/ws/{agent}?profile=arkit"
+        viewers = [
+            asyncio.create_task(_frames(u.http_url.replace("http", "ws") + ws_path, 9.0))
+            for u in (a, b)
+        ]
+        await asyncio.sleep(0.5)
+        async with aiomqtt.Client("127.0.0.1", mosquitto_broker.port) as client:
+            for i in range(n):
+                await client.publish(
+                    f"eca/{agent}/utterance/u{i}/wav", CLIPS[i % len(CLIPS)].wav, qos=1
+                )
+                await asyncio.sleep(0.3)
+        frames_a, frames_b = await asyncio.gather(*viewers)
+        async with asyncio.timeout(40):
+            while len(analyses) < n:  # noqa: ASYNC110 - the collector task fills the list
+                await asyncio.sleep(0.1)
+        await asyncio.sleep(1.0)  # a duplicate analysis would arrive by now
+        collector.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await collector
+        ids = sorted(Analysis.decode(p).utterance for _, p in analyses)
+        assert ids == sorted(f"u{i}" for i in range(n))
+        counts = [_health(p.http_url)["counts"]["analysed"] for p in (a, b)]
+        assert sum(counts) == n
+        assert min(counts) >= 1, counts
+        common = sorted(set(frames_a) & set(frames_b))
+        assert len(common) >= 100
+        talking = [s for s in common if frames_a[s][0] is not None]
+        assert len(talking) >= 30
+        mismatched = [s for s in common if frames_a[s] != frames_b[s]]
+        assert mismatched == []
+
+
+@pytest.mark.asyncio
+async def test_sigterm_shuts_down_cleanly(mosquitto_broker: Mosquitto, unique_id: str) -> None:
+    """SIGTERM: exit 0 within seconds, viewers closed with 1001, status retained as offline,
+    and every utterance either analysed or reported with an error event."""
+    agent = unique_id
+    bridge = BridgeProcess(
+        mosquitto_broker.url, client_id=f"{unique_id}-t", extra_args=("--workers", "1")
+    )
+    bridge.start()
+    try:
+        outputs: list[tuple[str, bytes]] = []
+        ready = asyncio.Event()
+        collector = asyncio.create_task(
+            _collect(mosquitto_broker, f"eca/{agent}/#", lambda s: False, 30.0, outputs, ready)
+        )
+        await ready.wait()
+        ws = await websockets.connect(bridge.http_url.replace("http", "ws") + f"/ws/{agent}")
+        n = 4
+        async with aiomqtt.Client("127.0.0.1", mosquitto_broker.port) as client:
+            for i in range(n):
+                await client.publish(f"eca/{agent}/utterance/s{i}/wav", CLIPS[i].wav, qos=1)
+        await asyncio.sleep(0.3)
+        assert bridge.process is not None
+        t0 = time.monotonic()
+        code = await asyncio.to_thread(bridge.stop, 10.0)
+        elapsed = time.monotonic() - t0
+        assert code == 0, bridge.log_text()[-3000:]
+        assert elapsed < 5.0
+        with contextlib.suppress(websockets.ConnectionClosed):
+            while True:
+                await asyncio.wait_for(ws.recv(), 5)
+        assert ws.close_code == 1001
+        await asyncio.sleep(0.5)
+        collector.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await collector
+        done = {Analysis.decode(p).utterance for t, p in outputs if t.endswith("/analysis")}
+        failed = {
+            ErrorEvent.decode(p).utterance: ErrorEvent.decode(p).code
+            for t, p in outputs
+            if t.endswith("/error")
+        }
+        assert set(failed.values()) <= {"shutdown"}
+        assert done | set(failed) == {f"s{i}" for i in range(n)}
+        status: list[tuple[str, bytes]] = []
+        await _collect(
+            mosquitto_broker, f"eca/_bridge/{unique_id}-t/status", lambda s: bool(s), 5.0, status
+        )
+        assert status[0][1] == b"offline"
+    finally:
+        bridge.stop()
+
+
+def test_demo_runs_and_stops_on_ctrl_c() -> None:
+    """``emomorph demo`` starts its broker, the bridge and the sample speaker; the face gets
+    utterances; SIGINT stops it with exit status 0."""
+    port = random.randint(20000, 60000)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "agent_bridge",
+            "demo",
+            "--http",
+            f"127.0.0.1:{port}",
+            "--workers",
+            "1",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        deadline = time.monotonic() + 60
+        agents: list[dict[str, Any]] = []
+        while time.monotonic() < deadline and proc.poll() is None:
+            with contextlib.suppress(OSError):
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/agents", timeout=2) as r:
+                    agents = json.loads(r.read())
+                if agents and agents[0].get("utterance"):
+                    break
+            time.sleep(0.3)
+        assert agents, "the demo agent never spoke"
+        assert agents[0]["agent"] == "demo"
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=15)
+        text = out.decode(errors="replace")
+        assert proc.returncode == 0, text[-3000:]
+        assert f"http://127.0.0.1:{port}/" in text
+        assert "Traceback" not in text
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.mark.asyncio
+async def test_plugin_bridge_fixture(emomorph_bridge: BridgeProcess, unique_id: str) -> None:
+    """The pytest plugin's bridge answers a BridgeClient, as a user's test would use it."""
+    async with BridgeClient(emomorph_bridge.broker_url, unique_id) as client:
+        speech = await client.speak(CLIPS[4].wav)
+    assert speech.analysis.agent == unique_id
+    assert len(speech.magnitudes) >= 1
