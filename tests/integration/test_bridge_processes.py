@@ -169,7 +169,7 @@ async def test_sigterm_shuts_down_cleanly(mosquitto_broker: Mosquitto, unique_id
         assert done | set(failed) == {f"s{i}" for i in range(n)}
         status: list[tuple[str, bytes]] = []
         await _collect(
-            mosquitto_broker, f"eca/_bridge/{unique_id}-t/status", lambda s: bool(s), 5.0, status
+            mosquitto_broker, f"eca/_bridge/{unique_id}-t/status", bool, 5.0, status
         )
         assert status[0][1] == b"offline"
     finally:
