@@ -18,7 +18,7 @@ from pathlib import Path
 from types import TracebackType
 
 
-class ComponentMissing(RuntimeError):
+class ComponentMissingError(RuntimeError):
     """A real component a test needs (mosquitto, chromium, EGL) is not installed."""
 
 
@@ -41,7 +41,7 @@ class Mosquitto:
     def __init__(self, *, persistence: bool = False, extra_config: str = "") -> None:
         exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
         if not Path(exe).exists():
-            raise ComponentMissing("mosquitto is not installed (apt-get install mosquitto)")
+            raise ComponentMissingError("mosquitto is not installed (apt-get install mosquitto)")
         self._exe = exe
         self._dir = tempfile.TemporaryDirectory(prefix="emomorph-mosquitto-")
         self.persistence = persistence

@@ -32,7 +32,7 @@ from agent_bridge.config import load_config
 from agent_bridge.demo import load_clips
 from agent_bridge.pytest_plugin import require
 from agent_bridge.service import Bridge
-from agent_bridge.testing import ComponentMissing, Mosquitto
+from agent_bridge.testing import ComponentMissingError, Mosquitto
 from schemas import Analysis, EmotionMLDocument, ErrorEvent, SentenceEmotion, parse_wav_header
 
 pytestmark = [pytest.mark.broker, pytest.mark.asyncio(loop_scope="module")]
@@ -45,7 +45,7 @@ def broker() -> Iterator[Mosquitto]:
     """One Mosquitto for the module."""
     try:
         mosquitto = Mosquitto()
-    except ComponentMissing as exc:
+    except ComponentMissingError as exc:
         require(str(exc))
     with mosquitto:
         yield mosquitto
