@@ -55,7 +55,7 @@ class Clip:
 
 def load_clips(folder: Path = CLIPS_DIR) -> list[Clip]:
     """The shipped clips as 16-bit WAV, in file-name order."""
-    import soundfile  # noqa: PLC0415 - only the demo needs it here
+    import soundfile
 
     clips = []
     for path in sorted(folder.glob("*.flac")):
@@ -82,7 +82,7 @@ async def start_broker(
     Returns:
         the broker (call ``await broker.shutdown()``) and its port.
     """
-    from amqtt.broker import Broker  # noqa: PLC0415 - amqtt is only needed by the demo
+    from amqtt.broker import Broker
 
     candidates = [*ports, *range(1884, 1904)]
     last: Exception | None = None
@@ -142,7 +142,7 @@ async def publish_loop(
 
 def demo_config(base: BridgeConfig, port: int) -> BridgeConfig:
     """The bridge settings for the demo broker."""
-    import dataclasses  # noqa: PLC0415
+    import dataclasses
 
     return dataclasses.replace(
         base,
@@ -162,7 +162,7 @@ async def run_demo(
     animation: str = "agent_bridge.animation",
 ) -> None:
     """Broker, bridge and sample publisher until SIGINT/SIGTERM."""
-    from agent_bridge.runner import serve_until_signal  # noqa: PLC0415
+    from agent_bridge.runner import serve_until_signal
 
     broker, port = await start_broker()
     if port != 1883:

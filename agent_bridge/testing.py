@@ -178,9 +178,9 @@ class BridgeProcess:
         Raises:
             RuntimeError: it exited or did not become healthy in time (the log is attached).
         """
-        import json  # noqa: PLC0415
-        import sys  # noqa: PLC0415
-        import urllib.request  # noqa: PLC0415
+        import json
+        import sys
+        import urllib.request
 
         for _ in range(10):
             port = random.randint(20000, 60000)  # noqa: S311 - not crypto

@@ -19,13 +19,13 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import asyncio  # noqa: PLC0415 - heavy imports wait for run(), so --help stays fast
-    import sys  # noqa: PLC0415
+    import asyncio
+    import sys
 
-    from agent_bridge.config import load_config  # noqa: PLC0415
-    from agent_bridge.demo import run_demo  # noqa: PLC0415
-    from agent_bridge.errors import ConfigError  # noqa: PLC0415
-    from agent_bridge.logs import setup_logging  # noqa: PLC0415
+    from agent_bridge.config import load_config
+    from agent_bridge.demo import run_demo
+    from agent_bridge.errors import ConfigError
+    from agent_bridge.logs import setup_logging
 
     try:
         config = load_config(flags_from(args), config_file=args.config)

@@ -88,11 +88,11 @@ def flags_from(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys  # noqa: PLC0415 - heavy imports wait for run(), so --help stays fast
+    import sys
 
-    from agent_bridge.config import load_config  # noqa: PLC0415
-    from agent_bridge.errors import ConfigError  # noqa: PLC0415
-    from agent_bridge.runner import run_bridge  # noqa: PLC0415
+    from agent_bridge.config import load_config
+    from agent_bridge.errors import ConfigError
+    from agent_bridge.runner import run_bridge
 
     try:
         config = load_config(flags_from(args), config_file=args.config)

@@ -168,9 +168,7 @@ async def test_sigterm_shuts_down_cleanly(mosquitto_broker: Mosquitto, unique_id
         assert set(failed.values()) <= {"shutdown"}
         assert done | set(failed) == {f"s{i}" for i in range(n)}
         status: list[tuple[str, bytes]] = []
-        await _collect(
-            mosquitto_broker, f"eca/_bridge/{unique_id}-t/status", bool, 5.0, status
-        )
+        await _collect(mosquitto_broker, f"eca/_bridge/{unique_id}-t/status", bool, 5.0, status)
         assert status[0][1] == b"offline"
     finally:
         bridge.stop()
