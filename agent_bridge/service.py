@@ -551,5 +551,11 @@ class Bridge:
             "counts": dict(self.counts),
             "frame_interval_p99_ms": None if p99 is None else round(p99, 2),
             "frames_late": self.frames_late,
+            # Reliability checks: skipped frames of current viewers (latest-wins slots at work)
+            # and live asyncio tasks (a leak shows as a count that keeps growing).
+            "frames_skipped": sum(
+                v.frames_skipped for a in self.hub.agents.values() for v in a.viewers
+            ),
+            "tasks": len(asyncio.all_tasks()),
             "uptime_s": round(time.time() - self.started, 1),
         }
