@@ -14,8 +14,10 @@ per-message deflate would cost a compressor per viewer per frame.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hmac
 import logging
+import socket
 import time
 from collections.abc import Callable
 from http import HTTPStatus
@@ -291,12 +293,24 @@ class ViewerServer:
         ]
 
     # WebSocket ----------------------------------------------------------------------------------
+    def _bound_send_buffer(self, conn: ServerConnection) -> None:
+        # Linux autotunes a socket's send buffer up to tcp_wmem's maximum (4 MiB by default),
+        # so a viewer that stops reading would pin megabytes in the kernel and take minutes to
+        # reach the latest-frame-wins skip; a fixed SO_SNDBUF bounds it (socket(7)).
+        sock = conn.transport.get_extra_info("socket") if conn.transport else None
+        if sock is not None:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(
+                    socket.SOL_SOCKET, socket.SO_SNDBUF, self.config.viewer_buffer_bytes
+                )
+
     async def _handle(self, conn: ServerConnection) -> None:
         path, query = split_target(conn.request.path if conn.request else "/")
         match = route(path)
         agent = match.agent or ""
         profile = query.get("profile", self.config.profile)
         self.connections.add(conn)
+        self._bound_send_buffer(conn)
         viewer: Viewer | None = None
         try:
             viewer = self.hub.add_viewer(
