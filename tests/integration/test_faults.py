@@ -40,7 +40,7 @@ CLIPS: list[Clip] = load_clips()
 QUEUE_ENV = {"EMOMORPH_MAX_QUEUE_PER_AGENT": "64", "EMOMORPH_MAX_QUEUE_TOTAL": "128"}
 
 
-# --- helpers ---------------------------------------------------------------------------------------
+# --- helpers --------------------------------------------------------------------------------------
 @contextlib.contextmanager
 def broker_with_persistence() -> Iterator[Mosquitto]:
     """A Mosquitto that keeps sessions and queued messages across its own restarts."""
@@ -284,7 +284,7 @@ async def test_broker_restart_mid_stream(unique_id: str) -> None:
     assert_no_tracebacks(bridge)
 
 
-# --- SIGTERM while utterances keep arriving --------------------------------------------------------
+# --- SIGTERM while utterances keep arriving -------------------------------------------------------
 async def _sigterm_nothing_lost(unique_id: str, before: int, during: int, after: int) -> None:
     agent = unique_id
     client_id = f"{unique_id}-s"
@@ -348,7 +348,7 @@ async def test_sigterm_long_backlog_loses_nothing(unique_id: str) -> None:
     await _sigterm_nothing_lost(unique_id, before=6, during=30, after=4)
 
 
-# --- analysis worker killed ------------------------------------------------------------------------
+# --- analysis worker killed -----------------------------------------------------------------------
 def analysis_workers(bridge_pid: int) -> list[psutil.Process]:
     """The pool's worker processes: children of the bridge's forkserver process."""
     workers: list[psutil.Process] = []
@@ -372,7 +372,7 @@ async def test_worker_killed_mid_analysis(unique_id: str) -> None:
                 await publish(broker, (f"eca/{agent}/utterance/doomed/wav", long_wav(20.0)))
                 # The worker is analysing once it burns CPU; kill it then.
                 async with asyncio.timeout(30):
-                    while sum(worker.cpu_times()[:2]) - idle_cpu < 0.05:
+                    while sum(worker.cpu_times()[:2]) - idle_cpu < 0.05:  # noqa: ASYNC110 - polls a process
                         await asyncio.sleep(0.01)
                 os.kill(worker.pid, signal.SIGKILL)
                 await out.wait_until(lambda: bool(out.errors()), 30)
@@ -392,7 +392,7 @@ async def test_worker_killed_mid_analysis(unique_id: str) -> None:
     assert "Traceback" not in bridge.log_text()
 
 
-# --- 1,000 viewers in bursts -----------------------------------------------------------------------
+# --- 1,000 viewers in bursts ----------------------------------------------------------------------
 async def _viewer_burst(url: str, count: int, *, abrupt: bool) -> int:
     """Open ``count`` viewers at once, read each one's rig message, then leave: with a close
     handshake, or (``abrupt``) by dropping the TCP connection. Returns rigs received."""
