@@ -623,6 +623,11 @@ components:
         no_speech:
           type: boolean
           description: "true when no speech was found (all magnitudes 0)"
+        started_at:
+          type: number
+          minimum: 0.0
+          maximum: 100000000000.0
+          description: "when playback of the utterance starts, seconds since the epoch (the playback event's time, else when the analysis was ready plus a start delay); every bridge animates from this, so their frames agree"
       required:
         - type
         - agent
