@@ -82,9 +82,20 @@ async def start_broker(
     Returns:
         the broker (call ``await broker.shutdown()``) and its port.
     """
-    from amqtt.broker import Broker
-
     candidates = [*ports, *range(1884, 1904)]
+    # amqtt logs a traceback for a port that is taken; that is expected here, not an error.
+    amqtt_log = logging.getLogger("amqtt")
+    level = amqtt_log.level
+    amqtt_log.setLevel(logging.CRITICAL)
+    try:
+        return await _first_free(host, candidates)
+    finally:
+        amqtt_log.setLevel(level)
+
+
+async def _first_free(host: str, candidates: list[int]) -> tuple[object, int]:
+    from amqtt.broker import Broker  # only the demo needs amqtt
+
     last: Exception | None = None
     for port in candidates:
         broker = Broker(

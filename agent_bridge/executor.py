@@ -103,7 +103,8 @@ class AnalysisExecutor:
     async def start(self) -> None:
         """Load the model and start (and warm) the workers."""
         self._predictor = importlib.import_module(self.backend)
-        self._model = self._predictor.load_default_model()
+        # Reading the model file is blocking I/O: keep it off the event loop.
+        self._model = await asyncio.to_thread(self._predictor.load_default_model)
         self._pool = self._new_pool()
         await self._warm(self._pool)
 

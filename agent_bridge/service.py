@@ -434,7 +434,10 @@ class Bridge:
         start = self._playback.pop((job.agent, job.utterance))
         if start is None:
             start = now + self.config.start_delay_s
-        analysis = dataclasses.replace(outcome.analysis, started_at=start)
+        # Animate exactly what is published (its numbers rounded by the codec), so this bridge
+        # and every bridge animating from the analysis message compute identical frames.
+        payload = dataclasses.replace(outcome.analysis, started_at=start).encode()
+        analysis = Analysis.decode(payload)
         self.counts["analysed"] += 1
         if self.animates:
             self.hub.feed(analysis, start, now)
@@ -443,7 +446,7 @@ class Bridge:
             self._publish(self.topics.emotion(job.agent), event.encode())
         document = EmotionMLDocument(analysis.agent, analysis.utterance, analysis.sentences)
         self._publish(self.topics.emotionml(job.agent), document.encode())
-        self._publish(self.topics.analysis(job.agent), analysis.encode())
+        self._publish(self.topics.analysis(job.agent), payload)
         self._log_utterance(job, analysis, outcome.analysis_ms)
 
     def _log_utterance(self, job: Job, analysis: Analysis, analysis_ms: float) -> None:

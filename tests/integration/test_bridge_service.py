@@ -195,17 +195,21 @@ async def test_whole_wav_end_to_end(bridge: Bridge, broker: Mosquitto, unique_id
         doc = EmotionMLDocument.decode((await out.wait_for("emotionml"))[0])
         assert len(doc.sentences) == len(analysis.sentences)
         sentences, talking = [], []
-        async with asyncio.timeout(15):
-            while len(talking) < 20:
+        async with asyncio.timeout(clip.duration + 10):
+            while True:  # the whole utterance, until the face is back at rest
                 msg = json.loads(await ws.recv())
                 if msg["type"] == "sentence":
                     sentences.append(msg)
                 elif msg["type"] == "frame" and msg["utterance"] == "u1":
                     talking.append(msg)
+                elif msg["type"] == "frame" and talking:
+                    break
         assert [s["sentence"] for s in sentences] == [s.index for s in analysis.sentences]
+        assert len(talking) >= clip.duration * bridge.config.fps * 0.9
         weights = np.array([f["weights"] for f in talking])
         assert weights.shape[1] == 6
-        assert weights.max() > 0.0
+        assert weights[:, 5].max() > 0.2  # the mouth talks
+        assert weights[:, :5].max() > 0.05  # and the face shows some emotion
         seqs = [f["seq"] for f in talking]
         assert seqs == sorted(seqs)
         assert out.errors() == []
