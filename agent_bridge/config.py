@@ -119,6 +119,9 @@ class BridgeConfig:
     agent_idle_s: float = 600.0
     """An agent with no analysis and no viewer for this long is forgotten."""
     viewer_root: str = str(DEFAULT_VIEWER_ROOT)
+    prebuild_face: bool = False
+    """Build the default face for ``/models/face.glb`` at startup rather than on first request
+    (it takes seconds of CPU; the demo turns this on)."""
 
     # --- logging -------------------------------------------------------------------------------
     log_json: bool = False

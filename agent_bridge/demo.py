@@ -162,6 +162,7 @@ def demo_config(base: BridgeConfig, port: int) -> BridgeConfig:
         shared_subscription=False,
         role="all",
         client_id="emomorph-demo-bridge",
+        prebuild_face=True,
     )
 
 

@@ -14,8 +14,10 @@ per-message deflate would cost a compressor per viewer per frame.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hmac
 import logging
+import threading
 import time
 from collections.abc import Callable
 from http import HTTPStatus
@@ -44,6 +46,9 @@ from schemas import MAX_CLIENT_MESSAGE_BYTES, PROFILES, SchemaError, decode_clie
 from schemas import validate_id as _validate_id
 
 log = logging.getLogger("emomorph.ws")
+
+#: Longest a request for the face waits for it to be built (below the 10 s handshake timeout).
+FACE_WAIT_S = 7.0
 
 
 class RigProvider:
@@ -147,8 +152,7 @@ class ViewerServer:
         self.face = face
         self.serve_viewers = serve_viewers
         self.root = Path(config.viewer_root)
-        self._face: bytes | None = None
-        self._face_lock = asyncio.Lock()
+        self._face_future: asyncio.Future[bytes] | None = None
         self._server: Server | None = None
         self.connections: set[ServerConnection] = set()
         self.rejected = 0
@@ -183,6 +187,8 @@ class ViewerServer:
             open_timeout=10.0,
             server_header=None,
         )
+        if self.config.prebuild_face:
+            self.warm_face()
 
     async def close(self, code: int = 1001, reason: str = "server shutting down") -> None:
         """Close every viewer with ``code`` (1001, going away) and stop listening."""
@@ -230,6 +236,10 @@ class ViewerServer:
             return json_reply(self.agents())
         if match.kind == "face":
             data = await self._face_bytes()
+            if data is None:
+                return Reply(
+                    503, b"the default face is still being built\n", headers={"Retry-After": "5"}
+                )
             return bytes_reply(data, "model/gltf-binary", if_none_match=inm, cache="no-cache")
         if match.kind == "audio":
             if not self._authorised(request, query):
@@ -250,11 +260,40 @@ class ViewerServer:
             return static_reply(found, if_none_match=inm, immutable=False)
         return text_reply(404, "not found")
 
-    async def _face_bytes(self) -> bytes:
-        async with self._face_lock:
-            if self._face is None:
-                self._face = await asyncio.to_thread(self.face)
-            return self._face
+    def warm_face(self) -> asyncio.Future[bytes]:
+        """Start building the default face (it takes seconds) in a daemon thread, so a shutdown
+        never waits for it; idempotent."""
+        if self._face_future is None:
+            loop = asyncio.get_running_loop()
+            future: asyncio.Future[bytes] = loop.create_future()
+            self._face_future = future
+
+            def settle(data: bytes | None, exc: BaseException | None) -> None:
+                if future.done():
+                    return
+                if exc is not None:
+                    future.set_exception(exc)
+                else:
+                    future.set_result(data or b"")
+
+            def build() -> None:
+                try:
+                    data, exc = self.face(), None
+                except Exception as error:  # reported to the request that waits for it
+                    data, exc = None, error
+                with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
+                    loop.call_soon_threadsafe(settle, data, exc)
+
+            threading.Thread(target=build, name="face", daemon=True).start()
+        return self._face_future
+
+    async def _face_bytes(self) -> bytes | None:
+        # The handshake timeout bounds how long a request may wait here.
+        future = self.warm_face()
+        try:
+            return await asyncio.wait_for(asyncio.shield(future), FACE_WAIT_S)
+        except TimeoutError:
+            return None
 
     def _check_upgrade(self, request: Request, agent: str, query: dict[str, str]) -> Reply | None:
         if not self.serve_viewers:

@@ -471,7 +471,11 @@ async def test_http_routes(bridge: Bridge, unique_id: str) -> None:
     status, _, body = await aget(bridge, "/agents")
     assert status == 200
     assert isinstance(json.loads(body), list)
-    status, headers, body = await aget(bridge, "/models/face.glb")
+    async with asyncio.timeout(90):  # the face is built once, in a thread, at startup
+        while (reply := await aget(bridge, "/models/face.glb"))[0] == 503:
+            assert reply[1]["Retry-After"]
+            await asyncio.sleep(1.0)
+    status, headers, body = reply
     assert status == 200
     assert headers["Content-Type"] == "model/gltf-binary"
     assert body[:4] == b"glTF"
