@@ -295,7 +295,7 @@ def _coerce(name: str, value: Any, source: str) -> Any:
             return _number(value, float)
         if kind.startswith("tuple"):
             return _strings(value)
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:  # TypeError: a TOML list or table for a number
         raise ConfigError(f"{name} ({source}): {exc}") from None
     return None if value is None else str(value)
 
