@@ -48,6 +48,26 @@ from schemas import validate_id as _validate_id
 
 log = logging.getLogger("emomorph.ws")
 
+
+class _HandshakeFailureFilter(logging.Filter):
+    """websockets logs every failed opening handshake (an Origin not allowed, a malformed
+    request, a client gone mid-handshake) at ERROR with a traceback. Each is the peer's doing
+    (our own hook catches and logs its errors), so it becomes one INFO line naming the reason."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.msg == "opening handshake failed" and record.exc_info:
+            exc = record.exc_info[1]
+            record.msg, record.args = (
+                "opening handshake failed: %s",
+                (f"{type(exc).__name__}: {exc}"[:200],),
+            )
+            record.exc_info, record.exc_text = None, None
+            record.levelno, record.levelname = logging.INFO, "INFO"
+        return True
+
+
+logging.getLogger("websockets.server").addFilter(_HandshakeFailureFilter())
+
 #: Longest a request for the face waits for it to be built (below the 10 s handshake timeout).
 FACE_WAIT_S = 7.0
 
