@@ -6,7 +6,8 @@ import asyncio
 import logging
 import signal
 import sys
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Coroutine
+from typing import Any
 
 from agent_bridge.config import BridgeConfig
 from agent_bridge.logs import setup_logging
@@ -38,9 +39,17 @@ def run_bridge(config: BridgeConfig) -> int:
     """Run the bridge in this process until SIGTERM/SIGINT; returns the exit status."""
     setup_logging(json_lines=config.log_json, level=config.log_level)
     bridge = Bridge(config)
+    return run_reporting_os_errors(serve_until_signal(bridge), "emomorph serve")
+
+
+def run_reporting_os_errors(main: Coroutine[Any, Any, None], prog: str) -> int:
+    """``asyncio.run(main)``; an OSError (a port taken, say) anywhere in its task groups is
+    one line on stderr and exit status 1, not a traceback."""
+    failures: list[str] = []
     try:
-        asyncio.run(serve_until_signal(bridge))
-    except OSError as exc:
-        sys.stderr.write(f"emomorph: {exc}\n")
-        return 1
-    return 0
+        asyncio.run(main)
+    except* OSError as group:
+        failures = [str(e) for e in group.exceptions]
+    for failure in failures:
+        sys.stderr.write(f"{prog}: {failure}\n")
+    return 1 if failures else 0

@@ -19,13 +19,13 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import asyncio
     import sys
 
     from agent_bridge.config import load_config
     from agent_bridge.demo import run_demo
     from agent_bridge.errors import ConfigError
     from agent_bridge.logs import setup_logging
+    from agent_bridge.runner import run_reporting_os_errors
 
     try:
         config = load_config(flags_from(args), config_file=args.config)
@@ -33,9 +33,6 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"emomorph demo: {exc}\n")
         return 2
     setup_logging(json_lines=config.log_json, level=config.log_level)
-    try:
-        asyncio.run(run_demo(config, loop_clips=not args.no_samples))
-    except OSError as exc:
-        sys.stderr.write(f"emomorph demo: {exc}\n")
-        return 1
-    return 0
+    return run_reporting_os_errors(
+        run_demo(config, loop_clips=not args.no_samples), "emomorph demo"
+    )
