@@ -21,7 +21,7 @@ import contextlib
 import json
 import time
 import uuid
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
@@ -40,6 +40,7 @@ from schemas import (
     Playback,
     RigMessage,
     SchemaError,
+    SentenceAnalysis,
     Topics,
     parse_json,
 )
@@ -56,7 +57,8 @@ class BridgeClientError(BridgeError):
 
 @dataclass(frozen=True)
 class Speech:
-    """What the bridge made of one utterance.
+    """What the bridge made of one utterance; iterating gives its sentences
+    (:class:`schemas.SentenceAnalysis`: ``index``, ``start``, ``end``, ``magnitudes``).
 
     Attributes:
         utterance: its id.
@@ -69,6 +71,16 @@ class Speech:
     magnitudes: tuple[Magnitudes, ...]
     analysis: Analysis
     latency_s: float
+
+    @property
+    def sentences(self) -> tuple[SentenceAnalysis, ...]:
+        return self.analysis.sentences
+
+    def __iter__(self) -> Iterator[SentenceAnalysis]:
+        return iter(self.analysis.sentences)
+
+    def __len__(self) -> int:
+        return len(self.analysis.sentences)
 
 
 class BridgeClient:

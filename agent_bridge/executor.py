@@ -33,7 +33,7 @@ from typing import Any
 from agent_bridge import worker
 from agent_bridge.buffers import AdmissionCounter
 from agent_bridge.errors import InputRejected
-from agent_bridge.inputs import AnalyzeSamples, AnalyzeWav
+from agent_bridge.mqtt_in import AnalyzeSamples, AnalyzeWav
 from schemas import ERROR_CODES, Analysis
 
 log = logging.getLogger("emomorph.executor")

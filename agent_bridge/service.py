@@ -7,7 +7,7 @@ One :class:`asyncio.TaskGroup` owns the named tasks::
     janitor   once a second: idle streams time out, engines prune, idle agents are forgotten
     analyze … one task per admitted utterance, awaiting the process pool
 
-Pure parts it drives: :class:`~agent_bridge.inputs.InputRouter` (topics and payloads to
+Pure parts it drives: :class:`~agent_bridge.mqtt_in.InputRouter` (topics and payloads to
 actions), :class:`~agent_bridge.hub.Hub` (engines and viewers), the predictor (in workers, through
 :class:`~agent_bridge.executor.AnalysisExecutor`) and the animation engine.
 
@@ -42,7 +42,7 @@ from agent_bridge.config import BridgeConfig
 from agent_bridge.errors import InputRejected
 from agent_bridge.executor import AnalysisExecutor, Job
 from agent_bridge.hub import EngineLike, Hub
-from agent_bridge.inputs import (
+from agent_bridge.mqtt_in import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,

@@ -514,6 +514,7 @@ async def test_bridge_client_speaks_and_streams(
     async with BridgeClient(broker.url, unique_id) as client:
         speech = await client.speak(CLIPS[0].wav)
         assert len(speech.magnitudes) == len(speech.analysis.sentences) >= 1
+        assert [s.magnitudes for s in speech] == list(speech.magnitudes)
         with pytest.raises(BridgeClientError) as info:
             await client.speak(b"not audio")
         assert info.value.code == "bad_audio"

@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from agent_bridge.errors import InputRejected
-from agent_bridge.inputs import AnalysisArrived, AnalyzeSamples, AnalyzeWav, InputRouter, PlaybackAt
+from agent_bridge.mqtt_in import (
+    AnalysisArrived,
+    AnalyzeSamples,
+    AnalyzeWav,
+    InputRouter,
+    PlaybackAt,
+)
 from agent_bridge.streams import StreamAssembler, pcm_to_wav, s16le_to_mono
 from schemas import Analysis, Magnitudes, SentenceAnalysis, Topics, parse_wav_header
 

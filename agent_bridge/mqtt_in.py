@@ -1,4 +1,4 @@
-"""From (topic, payload) to what the bridge should do; pure, no I/O, time passed in.
+"""MQTT input: from (topic, payload) to what the bridge should do; pure, no I/O, time passed in.
 
 :meth:`InputRouter.route` returns one action, ``None`` for a topic that is not ours, or raises
 :class:`~agent_bridge.errors.InputRejected` for input the bridge will not use. The MQTT shell
