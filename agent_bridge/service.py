@@ -527,8 +527,10 @@ class Bridge:
     def health(self) -> dict[str, Any]:
         """The ``/healthz`` body."""
         ex = self.executor
-        intervals = sorted(self.intervals_ms)
-        p99 = intervals[int(0.99 * (len(intervals) - 1))] if intervals else None
+        period_ms = 1000.0 / self.config.fps
+        errors = sorted(abs(i - period_ms) for i in self.intervals_ms)
+        p99 = errors[int(0.99 * (len(errors) - 1))] if errors else None
+        viewers = [v for a in self.hub.agents.values() for v in a.viewers]
         return {
             "status": "ok" if self.connected else "degraded",
             "version": __version__,
@@ -552,7 +554,10 @@ class Bridge:
             "worker_crashes": ex.crashes if ex else 0,
             "model": ex.model_id if ex else None,
             "counts": dict(self.counts),
-            "frame_interval_p99_ms": None if p99 is None else round(p99, 2),
+            "frame_interval_error_p99_ms": None if p99 is None else round(p99, 2),
+            "frames_sent": sum(v.frames_sent for v in viewers),
+            "frames_skipped": sum(v.frames_skipped for v in viewers),
+            "sentences_dropped": sum(v.sentences_dropped for v in viewers),
             "frames_late": self.frames_late,
             "uptime_s": round(time.time() - self.started, 1),
         }

@@ -7,6 +7,7 @@ result tuple always can. ``("ok", extraction)`` or ``("error", code, message)``.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 import signal
@@ -17,6 +18,8 @@ import numpy as np
 import numpy.typing as npt
 
 _backend: ModuleType | None = None
+#: Added to the workers' nice value (lower scheduling priority than the event loop).
+WORKER_NICENESS = 10
 
 WorkerResult = tuple[Any, ...]
 
@@ -26,6 +29,10 @@ def init_worker(backend: str) -> None:
     global _backend  # noqa: PLW0603 - one module per worker process, set once
     # Ctrl-C reaches the whole process group; the parent decides when workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Frames are real-time and analyses are batch work: on a busy machine the scheduler should
+    # prefer the bridge's event loop over the workers.
+    with contextlib.suppress(OSError):
+        os.nice(WORKER_NICENESS)
     # One BLAS thread per worker: the pool already uses every core.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     _backend = importlib.import_module(backend)
