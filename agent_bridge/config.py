@@ -197,13 +197,19 @@ class BridgeConfig:
     def use_shared_subscription(self) -> bool:
         return self.shared_subscription and self.protocol == "5"
 
-    def allowed_origins(self) -> list[str | None] | None:
-        """Origins for the WebSocket handshake, or ``None`` for no check (``*``)."""
+    def allowed_origins(self, port: int | None = None) -> list[str | None] | None:
+        """Origins accepted on the WebSocket handshake (``None`` in the list: no Origin header,
+        as non-browser clients send), or ``None`` for no check (``*``).
+
+        Args:
+            port: the bound HTTP port, when ``http_port`` is 0.
+        """
         if "*" in self.origins:
             return None
         if self.origins:
             return [*self.origins, None]
-        own = [f"http://{h}:{self.http_port}" for h in ("127.0.0.1", "localhost", self.http_host)]
+        bound = port or self.http_port
+        own = [f"http://{h}:{bound}" for h in ("127.0.0.1", "localhost", self.http_host)]
         return [*dict.fromkeys(own), None]
 
 

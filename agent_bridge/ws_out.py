@@ -177,7 +177,6 @@ class ViewerServer:
             cfg.http_host,
             cfg.http_port,
             process_request=self._process_request,
-            origins=cfg.allowed_origins(),  # type: ignore[arg-type]
             compression=None,
             max_size=MAX_CLIENT_MESSAGE_BYTES,
             max_queue=4,
@@ -308,6 +307,10 @@ class ViewerServer:
         if not self._authorised(request, query):
             self.rejected += 1
             return text_reply(401, "token required")
+        allowed = self.config.allowed_origins(self.port)
+        if allowed is not None and request.headers.get("Origin") not in allowed:
+            self.rejected += 1
+            return text_reply(403, "origin not allowed")
         if self.hub.viewer_count() >= self.config.max_viewers:
             self.rejected += 1
             return text_reply(503, "too many viewers")
