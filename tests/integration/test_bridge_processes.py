@@ -98,6 +98,14 @@ async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: s
         await asyncio.sleep(0.5)
         async with aiomqtt.Client("127.0.0.1", mosquitto_broker.port) as client:
             for i in range(n):
+                # Odd utterances announce their playback (1.5 s ahead, as a TTS buffer would);
+                # even ones start from the analysing bridge's stamp in the analysis message.
+                if i % 2:
+                    await client.publish(
+                        f"eca/{agent}/utterance/u{i}/playback",
+                        json.dumps({"started_at": time.time() + 1.5}).encode(),
+                        qos=1,
+                    )
                 await client.publish(
                     f"eca/{agent}/utterance/u{i}/wav", CLIPS[i % len(CLIPS)].wav, qos=1
                 )
@@ -118,9 +126,9 @@ async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: s
         common = sorted(set(frames_a) & set(frames_b))
         assert len(common) >= 100
         talking = [s for s in common if frames_a[s][0] is not None]
-        assert len(talking) >= 30
+        assert len(talking) >= 30, (len(common), counts)
         mismatched = [s for s in common if frames_a[s] != frames_b[s]]
-        assert mismatched == []
+        assert mismatched == [], [(s, frames_a[s], frames_b[s]) for s in mismatched[:3]]
 
 
 @pytest.mark.asyncio
