@@ -35,7 +35,7 @@ from hypothesis import strategies as st
 
 from agent_bridge.config import BridgeConfig, load_config
 from agent_bridge.errors import ConfigError, InputRejected
-from agent_bridge.inputs import (
+from agent_bridge.mqtt_in import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
