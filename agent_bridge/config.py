@@ -116,6 +116,9 @@ class BridgeConfig:
     audio_cache_utterances: int = 8
     """Utterances per agent whose audio ``/audio/{agent}/{utterance}.wav`` can serve."""
     audio_cache_bytes: int = 64 << 20
+    max_agents: int = 1000
+    """Agents animated at once; past it the least recently active one without viewers is
+    forgotten."""
     agent_idle_s: float = 600.0
     """An agent with no analysis and no viewer for this long is forgotten."""
     viewer_root: str = str(DEFAULT_VIEWER_ROOT)
@@ -162,6 +165,7 @@ class BridgeConfig:
             "session_expiry_s",
             "keepalive_s",
             "mqtt_queue",
+            "max_agents",
         )
         for name in positive:
             if getattr(self, name) <= 0:

@@ -104,8 +104,11 @@ class Hub:
         fps: float,
         buffer_bytes: int,
         sentence_queue: int,
+        max_agents: int = 1000,
     ) -> None:
         self.engine_factory = engine_factory
+        self.max_agents = max_agents
+        self.agents_evicted = 0
         self.fps = fps
         self.buffer_bytes = buffer_bytes
         self.sentence_queue = sentence_queue
@@ -116,11 +119,22 @@ class Hub:
     def agent(self, agent: str, now: float | None = None) -> AgentState:
         state = self.agents.get(agent)
         if state is None:
+            if len(self.agents) >= self.max_agents:
+                self._evict_one()
             state = AgentState(self.engine_factory())
             self.agents[agent] = state
         if now is not None:
             state.last_active = now
         return state
+
+    def _evict_one(self) -> None:
+        # Past max_agents the least recently active agent without viewers is forgotten (agents
+        # come from the network, so their number must be bounded); with viewers everywhere the
+        # viewer limits bound the count instead.
+        idle = [(s.last_active, a) for a, s in self.agents.items() if not s.viewers]
+        if idle:
+            del self.agents[min(idle)[1]]
+            self.agents_evicted += 1
 
     def viewer_count(self) -> int:
         return sum(len(a.viewers) for a in self.agents.values())

@@ -109,6 +109,7 @@ class Bridge:
             fps=config.fps,
             buffer_bytes=config.viewer_buffer_bytes,
             sentence_queue=config.sentence_queue,
+            max_agents=config.max_agents,
         )
         self.audio = AudioCache(
             per_agent=config.audio_cache_utterances, max_bytes=config.audio_cache_bytes

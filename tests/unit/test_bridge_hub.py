@@ -143,3 +143,13 @@ def test_idle_agents_are_forgotten() -> None:
     hub.feed(_analysis("u1"), 0.0, now=0.0)
     assert hub.forget_idle(10.0, 60.0) == []
     assert hub.forget_idle(100.0, 60.0) == ["r"]
+
+
+def test_agent_count_is_bounded() -> None:
+    """Past max_agents the least recently active agent without viewers is forgotten."""
+    hub = Hub(_Engine, fps=30.0, buffer_bytes=1000, sentence_queue=4, max_agents=3)
+    hub.add_viewer(_Sink(), "watched", "emotion", _Rig(), 0.0)
+    for i, name in enumerate(["a", "b", "c", "d"]):
+        hub.agent(name, now=float(i + 1))
+    assert set(hub.agents) == {"watched", "c", "d"}
+    assert hub.agents_evicted == 2
