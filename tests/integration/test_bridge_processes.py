@@ -232,3 +232,46 @@ async def test_plugin_bridge_fixture(emomorph_bridge: BridgeProcess, unique_id: 
         speech = await client.speak(CLIPS[4].wav)
     assert speech.analysis.agent == unique_id
     assert len(speech.magnitudes) >= 1
+
+
+@pytest.mark.asyncio
+async def test_utterances_sent_while_down_are_analysed_after_restart(
+    mosquitto_broker: Mosquitto, unique_id: str
+) -> None:
+    """Persistent session: utterances published while the bridge is stopped are delivered to it
+    (QoS 1) when it comes back with the same client id, and analysed."""
+    agent = unique_id
+    client_id = f"{unique_id}-p"
+    first = BridgeProcess(mosquitto_broker.url, client_id=client_id, extra_args=("--workers", "1"))
+    first.start()
+    assert first.stop() == 0
+    async with aiomqtt.Client("127.0.0.1", mosquitto_broker.port) as client:
+        for i in range(2):
+            await client.publish(f"eca/{agent}/utterance/d{i}/wav", CLIPS[i].wav, qos=1)
+    analyses: list[tuple[str, bytes]] = []
+    ready = asyncio.Event()
+    collector = asyncio.create_task(
+        _collect(
+            mosquitto_broker, f"eca/{agent}/analysis", lambda s: len(s) >= 2, 60.0, analyses, ready
+        )
+    )
+    await ready.wait()
+    with BridgeProcess(mosquitto_broker.url, client_id=client_id, extra_args=("--workers", "1")):
+        await collector
+    assert sorted(Analysis.decode(p).utterance for _, p in analyses) == ["d0", "d1"]
+
+
+@pytest.mark.asyncio
+async def test_broker_restart_is_survived(unique_id: str) -> None:
+    """The broker stops and comes back on the same port: the bridge reconnects and analyses
+    the next utterance."""
+    with (
+        Mosquitto(persistence=True) as broker,
+        BridgeProcess(
+            broker.url, client_id=f"{unique_id}-r", extra_args=("--workers", "1")
+        ) as bridge,
+    ):
+        broker.restart()  # the bridge's connection drops; it must reconnect on its own
+        async with BridgeClient(broker.url, unique_id) as client:
+            speech = await client.speak(CLIPS[0].wav)
+        assert speech.analysis.agent == unique_id
