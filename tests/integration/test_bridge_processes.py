@@ -272,6 +272,9 @@ async def test_broker_restart_is_survived(unique_id: str) -> None:
         ) as bridge,
     ):
         broker.restart()  # the bridge's connection drops; it must reconnect on its own
+        async with asyncio.timeout(30):
+            while "broker connection lost" not in bridge.log_text():  # noqa: ASYNC110
+                await asyncio.sleep(0.1)
         async with BridgeClient(broker.url, unique_id) as client:
             speech = await client.speak(CLIPS[0].wav)
         assert speech.analysis.agent == unique_id
