@@ -278,3 +278,33 @@ async def test_broker_restart_is_survived(unique_id: str) -> None:
         async with BridgeClient(broker.url, unique_id) as client:
             speech = await client.speak(CLIPS[0].wav)
         assert speech.analysis.agent == unique_id
+
+
+@pytest.mark.asyncio
+async def test_analyze_and_animate_roles(mosquitto_broker: Mosquitto, unique_id: str) -> None:
+    """An analyze-only bridge does the audio work; an animate-only bridge, which never sees
+    audio, shows the utterance to its viewers from the analysis message."""
+    agent = unique_id
+    with (
+        BridgeProcess(
+            mosquitto_broker.url,
+            client_id=f"{unique_id}-an",
+            extra_args=("--workers", "1", "--role", "analyze"),
+        ) as analyzer,
+        BridgeProcess(
+            mosquitto_broker.url, client_id=f"{unique_id}-am", extra_args=("--role", "animate")
+        ) as animator,
+    ):
+        assert _health(animator.http_url)["workers"] == 0
+        url = animator.http_url.replace("http", "ws") + f"/ws/{agent}"
+        async with websockets.connect(url) as ws:
+            async with aiomqtt.Client("127.0.0.1", mosquitto_broker.port) as client:
+                await client.publish(f"eca/{agent}/utterance/r1/wav", CLIPS[0].wav, qos=1)
+            kinds = set()
+            async with asyncio.timeout(30):
+                while "frame:r1" not in kinds:
+                    msg = json.loads(await ws.recv())
+                    kinds.add(f"{msg['type']}:{msg.get('utterance')}")
+        assert "sentence:r1" in kinds
+        assert _health(analyzer.http_url)["counts"]["analysed"] == 1
+        assert _health(animator.http_url)["counts"]["analysed"] == 0
