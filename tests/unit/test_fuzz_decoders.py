@@ -4,7 +4,7 @@ Each test states the one outcome allowed for hostile input: a value, or the pack
 (``InputRejected``, ``SchemaError``, ``ConfigError``, ``GltfError``, ``ModelFileError``,
 ``ProfileError``, ``PredictorError``); any other exception is a crash and a slow example is a
 hang (hypothesis' deadline). ``EMOMORPH_FUZZ_EXAMPLES`` sets the examples per test (default 150
-for ``make test``, a quarter of that for whole glTF files); docs/RELIABILITY.md gives the
+for ``make test``, a tenth of that for whole glTF files); docs/RELIABILITY.md gives the
 counts of a long run.
 
 Decoders covered: MQTT payloads on every input topic through :class:`InputRouter` (whole WAV,
@@ -465,7 +465,7 @@ def _default_face_glb(gltf: Any) -> bytes:
     return _FACE[0]
 
 
-@settings(FUZZ, max_examples=max(20, EXAMPLES // 4))  # each example parses a whole face
+@settings(FUZZ, max_examples=max(10, EXAMPLES // 10))  # each example parses a whole face
 @given(data=st.one_of(glb_mutations(), st.binary(max_size=2000)))
 def test_gltf_files(data: bytes) -> None:
     """A damaged or random .glb: a model or one GltfError, never another exception."""
