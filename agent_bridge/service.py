@@ -560,11 +560,7 @@ class Bridge:
             "frames_skipped": sum(v.frames_skipped for v in viewers),
             "sentences_dropped": sum(v.sentences_dropped for v in viewers),
             "frames_late": self.frames_late,
-            # Reliability checks: skipped frames of current viewers (latest-wins slots at work)
-            # and live asyncio tasks (a leak shows as a count that keeps growing).
-            "frames_skipped": sum(
-                v.frames_skipped for a in self.hub.agents.values() for v in a.viewers
-            ),
+            # Live asyncio tasks: a leak shows as a count that keeps growing.
             "tasks": len(asyncio.all_tasks()),
             "uptime_s": round(time.time() - self.started, 1),
         }

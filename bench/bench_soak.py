@@ -280,7 +280,8 @@ def report(r: dict[str, Any]) -> str:
         f"fps (configured {r['fps']:g}) | within 5 %: {_verdict(rate_ok)} |",
         f"| frames received / missed (sequence gaps) | {r['frames']} / {r['missed']} "
         f"({r['gaps']} gaps) | |",
-        f"| bridge frame interval p99 (healthz) | {h.get('frame_interval_p99_ms')} ms | |",
+        f"| bridge frame interval error p99 (healthz) | "
+        f"{h.get('frame_interval_error_p99_ms', h.get('frame_interval_p99_ms'))} ms | |",
         f"| late ticks / outbox dropped / worker crashes | {h.get('frames_late')} / "
         f"{h['queues'].get('outbox_dropped')} / {h.get('worker_crashes')} | 0 |",
         f"| tracebacks in the bridge log | {r['tracebacks']} | 0 |",
