@@ -305,7 +305,8 @@ def _coerce(name: str, value: Any, source: str) -> Any:
             return _number(value, float)
         if kind.startswith("tuple"):
             return _strings(value)
-    except (ValueError, TypeError) as exc:  # TypeError: a TOML list or table for a number
+    # TypeError: a TOML list or table for a number; OverflowError: inf or nan for an integer.
+    except (ValueError, TypeError, OverflowError) as exc:
         raise ConfigError(f"{name} ({source}): {exc}") from None
     return None if value is None else str(value)
 
