@@ -34,6 +34,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agent_bridge.config import BridgeConfig, load_config
+from agent_bridge.demo import load_clips
 from agent_bridge.errors import ConfigError, InputRejected
 from agent_bridge.mqtt_in import (
     AnalysisArrived,
@@ -599,13 +600,22 @@ def test_profile_files(document: bytes) -> None:
 
 
 # --- WAV decoding in the predictor ----------------------------------------------------------------
-@FUZZ
-@given(data=st.one_of(wav_like, st.binary(max_size=3000)))
-def test_predictor_decodes_hostile_wavs(data: bytes) -> None:
-    """WAV bytes as the analysis worker gets them: audio or one PredictorError."""
+@pytest.fixture(scope="module")
+def predictor_audio() -> Any:
+    """``predictor.audio``, warmed on a real clip: its first call imports the resampler, which
+    must not count against the first fuzz example's deadline."""
     audio = pytest.importorskip("predictor.audio")
     if not hasattr(audio, "decode_audio"):
         pytest.skip("predictor not merged yet")
+    audio.decode_audio(load_clips()[0].wav)
+    return audio
+
+
+@FUZZ
+@given(data=st.one_of(wav_like, st.binary(max_size=3000)))
+def test_predictor_decodes_hostile_wavs(predictor_audio: Any, data: bytes) -> None:
+    """WAV bytes as the analysis worker gets them: audio or one PredictorError."""
+    audio = predictor_audio
     errors = pytest.importorskip("predictor.errors")
     try:
         audio.decode_audio(data)
