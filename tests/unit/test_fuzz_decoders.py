@@ -4,8 +4,7 @@ Each test states the one outcome allowed for hostile input: a value, or the pack
 (``InputRejected``, ``SchemaError``, ``ConfigError``, ``GltfError``, ``ModelFileError``,
 ``ProfileError``, ``PredictorError``); any other exception is a crash and a slow example is a
 hang (hypothesis' deadline). ``EMOMORPH_FUZZ_EXAMPLES`` sets the examples per test (default 150
-for ``make test``, a tenth of that for whole glTF files); docs/RELIABILITY.md gives the
-counts of a long run.
+for ``make test``); docs/RELIABILITY.md gives the counts of a long run.
 
 Decoders covered: MQTT payloads on every input topic through :class:`InputRouter` (whole WAV,
 start/pcm/end streams, playback, Hermes ``playBytes``, analyses from other bridges, unknown
@@ -419,7 +418,7 @@ def _gltf() -> Any:
 
 @st.composite
 def glb_mutations(draw: st.DrawFn) -> bytes:
-    """The default face, cut, bit-flipped, or with its JSON chunk rewritten."""
+    """A valid GLB, cut, bit-flipped, its header rewritten, or its JSON chunk edited."""
     gltf = _gltf()
     data = bytearray(_default_face_glb(gltf))
     how = draw(st.sampled_from(["truncate", "flip", "json", "header"]))
@@ -456,17 +455,39 @@ def glb_mutations(draw: st.DrawFn) -> bytes:
     )
 
 
-_FACE: list[bytes] = []
+_SMALL_GLB: list[bytes] = []
 
 
 def _default_face_glb(gltf: Any) -> bytes:
-    if not _FACE:
+    """A small two-mesh morph model written by morph_gpu's own writer (the default face is
+    8 MB and takes tens of seconds to build; the container and accessor code is the same)."""
+    if not _SMALL_GLB:
         morph_gpu = pytest.importorskip("morph_gpu")
-        _FACE.append(morph_gpu.default_face_glb())
-    return _FACE[0]
+        rng = np.random.default_rng(7)
+
+        def primitive(n: int, targets: int, colors: bool) -> Any:
+            normals = rng.normal(size=(n, 3)).astype(np.float32)
+            normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+            return morph_gpu.Primitive(
+                positions=rng.normal(size=(n, 3)).astype(np.float32),
+                normals=normals,
+                indices=rng.integers(0, n, size=(n, 3)).astype(np.uint32),
+                target_positions=rng.normal(size=(targets, n, 3)).astype(np.float32) * 0.01,
+                target_normals=np.zeros((targets, n, 3), np.float32),
+                colors=rng.uniform(size=(n, 3)).astype(np.float32) if colors else None,
+            )
+
+        model = morph_gpu.MorphModel(
+            (
+                morph_gpu.MorphMesh("face", ("happy", "jawOpen"), (primitive(12, 2, True),)),
+                morph_gpu.MorphMesh("eyes", ("blink",), (primitive(6, 1, False),)),
+            )
+        )
+        _SMALL_GLB.append(morph_gpu.to_glb(model))
+    return _SMALL_GLB[0]
 
 
-@settings(FUZZ, max_examples=max(10, EXAMPLES // 10))  # each example parses a whole face
+@FUZZ
 @given(data=st.one_of(glb_mutations(), st.binary(max_size=2000)))
 def test_gltf_files(data: bytes) -> None:
     """A damaged or random .glb: a model or one GltfError, never another exception."""
