@@ -57,6 +57,9 @@ log = logging.getLogger("emomorph.bridge")
 
 #: Outbound messages held while the broker is unreachable; the oldest is dropped past this.
 OUTBOX_LIMIT = 10_000
+#: A ticker less than this many frames late sends the missed frames (each carries its own
+#: time, so a viewer's playout buffer can still use them); further behind, it skips to now.
+CATCH_UP_FRAMES = 5
 #: Frame intervals remembered for the health report (about 30 s at 30 fps).
 INTERVALS_KEPT = 1000
 
@@ -494,11 +497,13 @@ class Bridge:
         while not self._stop.is_set():
             seq += 1
             delay = seq / fps - time.time()
-            if delay < -1.0 / fps:
-                # More than a frame behind (the loop was blocked): skip to now, never burst.
+            if delay < -CATCH_UP_FRAMES / fps:
+                # Far behind (the process was starved): skip to now rather than burst.
                 self.frames_late += 1
                 seq = math.floor(time.time() * fps)
                 continue
+            if delay < -1.0 / fps:
+                self.frames_late += 1  # a short stall: send the missed frames at once
             if delay > 0:
                 await asyncio.sleep(delay)
             now = time.perf_counter()
@@ -508,6 +513,8 @@ class Bridge:
                 self.hub.tick(seq, seq / fps)
             except Exception:
                 log.exception("frame %d failed", seq)
+            if delay <= 0:
+                await asyncio.sleep(0)  # let sockets and MQTT run between catch-up frames
 
     async def _janitor(self) -> None:
         cfg = self.config
