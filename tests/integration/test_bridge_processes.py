@@ -57,14 +57,20 @@ async def _collect(
                         return
 
 
-async def _frames(url: str, seconds: float) -> dict[int, tuple[str | None, list[float]]]:
+async def _frames(
+    url: str, talking: int, within: float
+) -> dict[int, tuple[str | None, list[float]]]:
+    """Frames by seq until ``talking`` frames showed an utterance (or ``within`` seconds)."""
     frames: dict[int, tuple[str | None, list[float]]] = {}
+    shown = 0
     async with websockets.connect(url) as ws:
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < seconds:
-            msg = json.loads(await ws.recv())
-            if msg["type"] == "frame":
-                frames[msg["seq"]] = (msg["utterance"], msg["weights"])
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(within):
+                while shown < talking:
+                    msg = json.loads(await ws.recv())
+                    if msg["type"] == "frame":
+                        frames[msg["seq"]] = (msg["utterance"], msg["weights"])
+                        shown += msg["utterance"] is not None
     return frames
 
 
@@ -92,7 +98,7 @@ async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: s
         await ready.wait()
         ws_path = f"/ws/{agent}?profile=arkit"
         viewers = [
-            asyncio.create_task(_frames(u.http_url.replace("http", "ws") + ws_path, 9.0))
+            asyncio.create_task(_frames(u.http_url.replace("http", "ws") + ws_path, 150, 45.0))
             for u in (a, b)
         ]
         await asyncio.sleep(0.5)
@@ -264,7 +270,8 @@ async def test_utterances_sent_while_down_are_analysed_after_restart(
 @pytest.mark.asyncio
 async def test_broker_restart_is_survived(unique_id: str) -> None:
     """The broker stops and comes back on the same port: the bridge reconnects and analyses
-    the next utterance."""
+    the next utterance. (What was published while the broker was down is the broker's
+    business: Mosquitto 2.0.11 with persistence did not keep it in our runs.)"""
     with (
         Mosquitto(persistence=True) as broker,
         BridgeProcess(
@@ -273,8 +280,10 @@ async def test_broker_restart_is_survived(unique_id: str) -> None:
     ):
         broker.restart()  # the bridge's connection drops; it must reconnect on its own
         async with asyncio.timeout(30):
-            while "broker connection lost" not in bridge.log_text():  # noqa: ASYNC110
+            # Connected once before the restart, once after it.
+            while bridge.log_text().count("connected to mqtt://") < 2:  # noqa: ASYNC110
                 await asyncio.sleep(0.1)
+        assert "broker connection lost" in bridge.log_text()
         async with BridgeClient(broker.url, unique_id) as client:
             speech = await client.speak(CLIPS[0].wav)
         assert speech.analysis.agent == unique_id
