@@ -307,6 +307,7 @@ def run(quick: bool) -> str:
     window = 4.0 if quick else 8.0
     lines: list[str] = []
     cores = os.cpu_count()
+    load_before = os.getloadavg()[0]
     lines.append(
         f"Machine: {cores} cores shared with other work; bridge with one analysis "
         "worker per core; clips are the shipped RAVDESS demo clips (3.4-4.4 s).\n"
@@ -439,6 +440,11 @@ def run(quick: bool) -> str:
         lines.append(f"| ticks more than a frame late | {health['frames_late']} |")
         lines.append(f"| resident memory, bridge + workers + forkserver | {rss:.0f} MB |")
         lines.append(f"| analysis workers | {health['workers']} |")
+    lines.append(
+        f"\nLoad average (1 min) on the machine: {load_before:.1f} at the start, "
+        f"{os.getloadavg()[0]:.1f} at the end, on {cores} cores: other work was running, so "
+        "these figures are upper bounds on what the bridge itself costs."
+    )
     return "\n".join(lines)
 
 
