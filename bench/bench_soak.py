@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import os
 import statistics
 import time
 import urllib.request
@@ -168,6 +169,7 @@ async def _viewer(url: str, until: float, tally: ViewerTally) -> None:
 
 async def _soak(duration_s: float) -> dict[str, Any]:
     warmup_s = max(15.0, duration_s * 0.1)
+    load_before = os.getloadavg()
     with Mosquitto() as broker:
         bridge = BridgeProcess(
             broker.url,
@@ -245,6 +247,8 @@ async def _soak(duration_s: float) -> dict[str, Any]:
         "health": health,
         "tracebacks": tracebacks,
         "samples": samples,
+        "load": (load_before[0], os.getloadavg()[0]),
+        "cores": os.cpu_count(),
     }
 
 
@@ -261,7 +265,9 @@ def report(r: dict[str, Any]) -> str:
         f"{AGENTS} agents x continuous speech (RAVDESS demo clips, next utterance once the "
         f"previous has played), {r['viewers']} WebSocket viewers ({VIEWERS_PER_AGENT} per agent, "
         f"profiles emotion/arkit/vrm), one `emomorph serve` with one worker per core, real "
-        f"Mosquitto; {r['duration_s'] / 60:.0f} min, warm-up {r['warmup_s']:.0f} s.",
+        f"Mosquitto; {r['duration_s'] / 60:.0f} min, warm-up {r['warmup_s']:.0f} s. Load average "
+        f"{r['load'][0]:.1f} at the start and {r['load'][1]:.1f} at the end on {r['cores']} cores "
+        f"(shared machine; the bench process and its 50 viewers run on the same cores).",
         "",
         "| figure | value | target |",
         "| --- | --- | --- |",
