@@ -632,6 +632,10 @@ def predictor_audio() -> Any:
     return audio
 
 
+# A float WAV holding signalling-NaN bit patterns makes numpy warn in the float32 -> float64
+# cast (predictor.audio._decode_wav) before the finiteness check rejects it as BadAudioError;
+# the warning is noise in the worker's stderr, reported to the predictor, not a crash.
+@pytest.mark.filterwarnings("ignore:invalid value encountered in cast:RuntimeWarning")
 @FUZZ
 @given(data=st.one_of(wav_like, st.binary(max_size=3000)))
 def test_predictor_decodes_hostile_wavs(predictor_audio: Any, data: bytes) -> None:
