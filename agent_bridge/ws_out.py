@@ -109,6 +109,12 @@ class _ConnectionSink:
         return int(transport.get_write_buffer_size()) if transport is not None else 0
 
 
+def _report_face(future: asyncio.Future[bytes]) -> None:
+    # Retrieves the exception (so asyncio does not report it again at exit) and says it once.
+    if not future.cancelled() and future.exception() is not None:
+        log.error("the default face could not be built: %r", future.exception())
+
+
 def _to_response(reply: Reply) -> Response:
     headers = Headers()
     headers["Content-Type"] = reply.content_type
@@ -234,7 +240,10 @@ class ViewerServer:
         if match.kind == "agents":
             return json_reply(self.agents())
         if match.kind == "face":
-            data = await self._face_bytes()
+            try:
+                data = await self._face_bytes()
+            except Exception:  # reported once by _report_face
+                return text_reply(500, "the default face could not be built; see the log")
             if data is None:
                 return Reply(
                     503, b"the default face is still being built\n", headers={"Retry-After": "5"}
@@ -283,6 +292,7 @@ class ViewerServer:
                 with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
                     loop.call_soon_threadsafe(settle, data, exc)
 
+            future.add_done_callback(_report_face)
             threading.Thread(target=build, name="face", daemon=True).start()
         return self._face_future
 
