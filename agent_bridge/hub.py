@@ -54,7 +54,8 @@ class EngineLike(Protocol):
 class Sink(Protocol):
     """A viewer connection: a sync write and its unsent byte count."""
 
-    def write_text(self, text: str) -> None: ...
+    def write_text(self, text: bytes) -> None:
+        """Send ``text`` (UTF-8 JSON) as one WebSocket text message, without waiting."""
 
     def buffered(self) -> int: ...
 
@@ -67,7 +68,7 @@ class Viewer:
     agent: str
     profile: str
     rig: RigLike
-    sentences: deque[str]
+    sentences: deque[bytes]
     frames_sent: int = 0
     frames_skipped: int = 0
     sentences_dropped: int = 0
@@ -156,9 +157,7 @@ class Hub:
         texts = [
             SentenceMessage(
                 analysis.agent, analysis.utterance, s.index, s.start, s.end, s.magnitudes
-            )
-            .encode()
-            .decode()
+            ).encode()
             for s in analysis.sentences
         ]
         for viewer in state.viewers:
@@ -221,7 +220,7 @@ class Hub:
             tuple(unmatched),
             tuple(missing),
         )
-        viewer.sink.write_text(message.encode().decode())
+        viewer.sink.write_text(message.encode())
 
     def _flush_sentences(self, viewer: Viewer) -> None:
         while viewer.sentences and viewer.sink.buffered() <= self.buffer_bytes:
@@ -241,7 +240,7 @@ class Hub:
                 continue
             channels = state.engine.channels_at(t)
             utterance = getattr(channels, "utterance", None)
-            by_rig: dict[int, str] = {}
+            by_rig: dict[int, bytes] = {}
             for viewer in state.viewers:
                 if viewer.sentences:
                     self._flush_sentences(viewer)
@@ -252,7 +251,7 @@ class Hub:
                 text = by_rig.get(key)
                 if text is None:
                     weights = tuple(float(w) for w in viewer.rig.weights(channels))
-                    text = FrameMessage(seq, t, utterance, weights).encode().decode()
+                    text = FrameMessage(seq, t, utterance, weights).encode()
                     by_rig[key] = text
                     self.frames_built += 1
                 viewer.sink.write_text(text)

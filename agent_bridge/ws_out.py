@@ -28,6 +28,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
+from websockets.protocol import State
 
 from agent_bridge.buffers import AudioCache, BoundedMap
 from agent_bridge.config import BridgeConfig
@@ -97,11 +98,11 @@ class _ConnectionSink:
     def __init__(self, conn: ServerConnection) -> None:
         self.conn = conn
 
-    def write_text(self, text: str) -> None:
+    def write_text(self, text: bytes) -> None:
         conn = self.conn
-        if conn.protocol.state.name != "OPEN":
+        if conn.protocol.state is not State.OPEN:
             return
-        conn.protocol.send_text(text.encode())
+        conn.protocol.send_text(text)
         conn.send_data()
 
     def buffered(self) -> int:

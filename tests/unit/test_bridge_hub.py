@@ -50,9 +50,9 @@ class _Rig:
 class _Sink:
     def __init__(self, backlog: int = 0) -> None:
         self.backlog = backlog
-        self.texts: list[str] = []
+        self.texts: list[bytes] = []
 
-    def write_text(self, text: str) -> None:
+    def write_text(self, text: bytes) -> None:
         self.texts.append(text)
 
     def buffered(self) -> int:
