@@ -29,6 +29,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
+from websockets.protocol import State
 
 from agent_bridge.buffers import AudioCache, BoundedMap
 from agent_bridge.config import BridgeConfig
@@ -118,16 +119,22 @@ class _ConnectionSink:
     def __init__(self, conn: ServerConnection) -> None:
         self.conn = conn
 
-    def write_text(self, text: str) -> None:
+    def write_text(self, text: bytes) -> None:
         conn = self.conn
-        if conn.protocol.state.name != "OPEN":
+        if conn.protocol.state is not State.OPEN:
             return
-        conn.protocol.send_text(text.encode())
+        conn.protocol.send_text(text)
         conn.send_data()
 
     def buffered(self) -> int:
         transport = self.conn.transport
         return int(transport.get_write_buffer_size()) if transport is not None else 0
+
+
+def _report_face(future: asyncio.Future[bytes]) -> None:
+    # Retrieves the exception (so asyncio does not report it again at exit) and says it once.
+    if not future.cancelled() and future.exception() is not None:
+        log.error("the default face could not be built: %r", future.exception())
 
 
 def _to_response(reply: Reply) -> Response:
@@ -255,7 +262,10 @@ class ViewerServer:
         if match.kind == "agents":
             return json_reply(self.agents())
         if match.kind == "face":
-            data = await self._face_bytes()
+            try:
+                data = await self._face_bytes()
+            except Exception:  # reported once by _report_face
+                return text_reply(500, "the default face could not be built; see the log")
             if data is None:
                 return Reply(
                     503, b"the default face is still being built\n", headers={"Retry-After": "5"}
@@ -304,6 +314,7 @@ class ViewerServer:
                 with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
                     loop.call_soon_threadsafe(settle, data, exc)
 
+            future.add_done_callback(_report_face)
             threading.Thread(target=build, name="face", daemon=True).start()
         return self._face_future
 
