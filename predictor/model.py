@@ -296,6 +296,10 @@ def load_model(path: str | Path) -> Model:
         isinstance(n, str) for n in meta["feature_names"]
     ):
         raise ModelFileError(str(js), "feature_names must be a list of strings")
+    if not isinstance(meta["emotions"], list) or not all(
+        isinstance(n, str) for n in meta["emotions"]
+    ):
+        raise ModelFileError(str(js), "emotions must be a list of strings")
     try:
         # Read the bytes first: np.load on a path leaks the handle when the zip is damaged.
         with np.load(io.BytesIO(npz.read_bytes()), allow_pickle=False) as z:
