@@ -545,9 +545,9 @@ def model_files(draw: st.DrawFn) -> tuple[bytes, bytes]:
     return buf.getvalue(), json.dumps(meta, allow_nan=True).encode()
 
 
-# numpy's np.load(path) leaves the file open when the archive is corrupt (numpy 2.4); the
-# predictor passes a path, so a corrupt model file leaks one descriptor until collected.
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+# Support vectors of 1e308 (with a matching checksum) overflow in Model.__post_init__'s norms
+# before the model's checks run: a NumPy warning, reported to the predictor, not a crash.
+@pytest.mark.filterwarnings("ignore:overflow encountered in multiply:RuntimeWarning")
 @FUZZ
 @given(files=model_files())
 def test_model_files(files: tuple[bytes, bytes]) -> None:
