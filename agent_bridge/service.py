@@ -137,7 +137,9 @@ class Bridge:
     # wiring -------------------------------------------------------------------------------------
     def _new_engine(self) -> EngineLike:
         anim = self._animation_module()
-        engine: EngineLike = anim.Engine(anim.EngineConfig(fps=self.config.fps))
+        # EngineConfig.fps is the paper's reference rate for the oscillator step (30 fps), not the
+        # tick rate: the engine is sampled at any rate, so the bridge's fps is not passed here.
+        engine: EngineLike = anim.Engine(anim.EngineConfig())
         return engine
 
     def _animation_module(self) -> Any:
