@@ -588,6 +588,16 @@ class Analysis(JsonMessage):
             "true when no speech was found (all magnitudes 0)",
             required=False,
         ),
+        Field(
+            "started_at",
+            "number",
+            "when playback of the utterance starts, seconds since the epoch (the playback "
+            "event's time, else when the analysis was ready plus a start delay); every bridge "
+            "animates from this, so their frames agree",
+            minimum=0.0,
+            maximum=1e11,
+            required=False,
+        ),
     )
 
     agent: str
@@ -598,6 +608,7 @@ class Analysis(JsonMessage):
     envelope_db: tuple[float, ...]
     model: str
     no_speech: bool = False
+    started_at: float | None = None
 
     def _to_json(self) -> dict[str, Any]:
         return {
@@ -609,6 +620,7 @@ class Analysis(JsonMessage):
             "envelope_db": [round(v, 2) for v in self.envelope_db],
             "model": self.model,
             "no_speech": self.no_speech,
+            "started_at": self.started_at,
         }
 
     @classmethod

@@ -1,0 +1,38 @@
+"""``emomorph demo``: embedded broker, the bridge, the viewer and sample speech."""
+
+from __future__ import annotations
+
+import argparse
+
+from agent_bridge.commands.serve import add_bridge_arguments, flags_from
+
+NAME = "demo"
+HELP = "run everything on this machine: broker, bridge, viewer at http://127.0.0.1:8765/"
+ORDER = 10
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    add_bridge_arguments(parser)
+    parser.add_argument(
+        "--no-samples", action="store_true", help="do not publish the sample utterances"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from agent_bridge.config import load_config
+    from agent_bridge.demo import run_demo
+    from agent_bridge.errors import ConfigError
+    from agent_bridge.logs import setup_logging
+    from agent_bridge.runner import run_reporting_os_errors
+
+    try:
+        config = load_config(flags_from(args), config_file=args.config)
+    except ConfigError as exc:
+        sys.stderr.write(f"emomorph demo: {exc}\n")
+        return 2
+    setup_logging(json_lines=config.log_json, level=config.log_level)
+    return run_reporting_os_errors(
+        run_demo(config, loop_clips=not args.no_samples), "emomorph demo"
+    )
