@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gzip
 import hmac
 import logging
 import socket
@@ -181,6 +182,7 @@ class ViewerServer:
         self.serve_viewers = serve_viewers
         self.root = Path(config.viewer_root)
         self._face_future: asyncio.Future[bytes] | None = None
+        self._face_gzip: bytes | None = None
         self._server: Server | None = None
         self.connections: set[ServerConnection] = set()
         self.rejected = 0
@@ -270,7 +272,15 @@ class ViewerServer:
                 return Reply(
                     503, b"the default face is still being built\n", headers={"Retry-After": "5"}
                 )
-            return bytes_reply(data, "model/gltf-binary", if_none_match=inm, cache="no-cache")
+            if self._face_gzip is not None and "gzip" in request.headers.get("Accept-Encoding", ""):
+                reply = bytes_reply(
+                    self._face_gzip, "model/gltf-binary", if_none_match=inm, cache="no-cache"
+                )
+                reply.headers.update({"Content-Encoding": "gzip", "Vary": "Accept-Encoding"})
+                return reply
+            reply = bytes_reply(data, "model/gltf-binary", if_none_match=inm, cache="no-cache")
+            reply.headers["Vary"] = "Accept-Encoding"
+            return reply
         if match.kind == "audio":
             if not self._authorised(request, query):
                 return text_reply(401, "token required")
@@ -309,6 +319,8 @@ class ViewerServer:
             def build() -> None:
                 try:
                     data, exc = self.face(), None
+                    # GLB float data gzips to about half; compressed once, here, off the loop.
+                    self._face_gzip = gzip.compress(data, compresslevel=6)
                 except Exception as error:  # reported to the request that waits for it
                     data, exc = None, error
                 with contextlib.suppress(RuntimeError):  # the loop closed meanwhile

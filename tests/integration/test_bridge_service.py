@@ -8,6 +8,7 @@ shipped RAVDESS demo clips.
 from __future__ import annotations
 
 import asyncio
+import gzip
 import contextlib
 import json
 import os
@@ -481,6 +482,10 @@ async def test_http_routes(bridge: Bridge, unique_id: str) -> None:
     assert body[:4] == b"glTF"
     status, _, _ = await aget(bridge, "/models/face.glb", {"If-None-Match": headers["ETag"]})
     assert status == 304
+    status, zheaders, zbody = await aget(bridge, "/models/face.glb", {"Accept-Encoding": "gzip"})
+    assert status == 200 and zheaders["Content-Encoding"] == "gzip"
+    assert len(zbody) < len(body) * 0.7
+    assert gzip.decompress(zbody) == body
     for bad in (
         "/%2e%2e/pyproject.toml",
         "/../pyproject.toml",

@@ -524,7 +524,9 @@ async def _stalled_beside_healthy(unique_id: str, seconds: float) -> None:
             late = body["frames_late"]
             assert len(seqs) >= 0.9 * expected - 3, (len(seqs), expected, late)
             assert missing <= 0.1 * expected, (missing, late)
-            assert body["viewers"] == 2
+            # A viewer that never reads cannot answer pings either: past ping_interval_s +
+            # ping_timeout_s (40 s by default) the bridge closes it, which is the policy.
+            assert body["viewers"] == (2 if seconds < 40 else 1)
             assert body["frames_skipped"] > 0
             talking = {u for t, _, u in healthy.frames if t0 <= t < t1}
             assert talking and talking <= published, (talking, published)

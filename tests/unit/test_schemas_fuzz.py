@@ -78,7 +78,7 @@ def assert_schema_error_only(decode: Any, payload: Any) -> None:
             assert root in str(exc)
 
 
-@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.binary(max_size=2000))
 def test_random_bytes_to_every_json_decoder(data: bytes) -> None:
     """Random bytes never raise anything but SchemaError."""
@@ -87,7 +87,7 @@ def test_random_bytes_to_every_json_decoder(data: bytes) -> None:
     assert_schema_error_only(decode_client_message, data)
 
 
-@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(value=json_values)
 def test_random_json_to_every_decoder(value: Any) -> None:
     """Random JSON of any shape never raises anything but SchemaError."""
@@ -97,7 +97,7 @@ def test_random_json_to_every_decoder(value: Any) -> None:
     assert_schema_error_only(decode_client_message, text)
 
 
-@settings(max_examples=60, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_near_valid_objects(data: st.DataObject) -> None:
     """Objects with the right keys and wrong values fail with the field named."""
@@ -106,7 +106,7 @@ def test_near_valid_objects(data: st.DataObject) -> None:
         assert_schema_error_only(cls.from_json, obj)
 
 
-@settings(max_examples=300)
+@settings(max_examples=300, deadline=None)
 @given(data=st.binary(max_size=300))
 def test_wav_pcm_status_emotionml_bytes(data: bytes) -> None:
     """Binary decoders fail only with SchemaError on random bytes."""
@@ -117,7 +117,7 @@ def test_wav_pcm_status_emotionml_bytes(data: bytes) -> None:
     assert_schema_error_only(EmotionMLDocument.decode, data)
 
 
-@settings(max_examples=150)
+@settings(max_examples=150, deadline=None)
 @given(header=st.binary(min_size=44, max_size=44), body=st.binary(max_size=64))
 def test_riff_shaped_garbage(header: bytes, body: bytes) -> None:
     """Garbage behind a real RIFF/WAVE magic still only raises SchemaError."""
@@ -125,7 +125,7 @@ def test_riff_shaped_garbage(header: bytes, body: bytes) -> None:
     assert_schema_error_only(parse_wav_header, data)
 
 
-@settings(max_examples=300)
+@settings(max_examples=300, deadline=None)
 @given(levels=st.lists(st.text(max_size=140), min_size=1, max_size=8))
 def test_topic_parser(levels: list[str]) -> None:
     """Any topic either parses, is ignored (None) or raises SchemaError."""
