@@ -8,8 +8,8 @@ shipped RAVDESS demo clips.
 from __future__ import annotations
 
 import asyncio
-import gzip
 import contextlib
+import gzip
 import json
 import os
 import shutil
