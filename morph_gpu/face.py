@@ -94,11 +94,12 @@ RECIPES: dict[str, dict[str, float]] = {
         "_chinRaise": 0.7,
     },
     "angry": {
-        "browDownLeft": 1.0,
-        "browDownRight": 1.0,
-        "_browTogether": 0.5,
-        "eyeSquintLeft": 0.8,
-        "eyeSquintRight": 0.8,
+        # AU4 carries anger at a glance, so the brows go lower and closer than browDown alone.
+        "browDownLeft": 1.3,
+        "browDownRight": 1.3,
+        "_browTogether": 0.9,
+        "eyeSquintLeft": 0.9,
+        "eyeSquintRight": 0.9,
         "eyeWideLeft": 0.3,
         "eyeWideRight": 0.3,
         "mouthPressLeft": 1.0,
