@@ -55,13 +55,16 @@ def main() -> int:
     parser = argparse.ArgumentParser(prog="python -m bench")
     parser.add_argument("areas", nargs="*", help="areas to run (default: all)")
     parser.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
+    parser.add_argument(
+        "--join-only", action="store_true", help="rebuild docs/BENCHMARKS.md from the sections"
+    )
     args = parser.parse_args()
     available = sorted(
         info.name.removeprefix("bench_")
         for info in pkgutil.iter_modules(bench.__path__)
         if info.name.startswith("bench_")
     )
-    areas = args.areas or available
+    areas = [] if args.join_only else (args.areas or available)
     SECTIONS.mkdir(parents=True, exist_ok=True)
     for area in areas:
         if area not in available:
