@@ -14,6 +14,7 @@ import socket
 import subprocess
 import tempfile
 import time
+import weakref
 from pathlib import Path
 from types import TracebackType
 
@@ -163,6 +164,9 @@ class BridgeProcess:
         self.port = 0
         self.process: subprocess.Popen[bytes] | None = None
         self._log = tempfile.NamedTemporaryFile(prefix="emomorph-bridge-", suffix=".log")  # noqa: SIM115
+        # Tests often start and stop a bridge by hand (restarts) without the context manager:
+        # the log still gets closed when the object goes, not left to a ResourceWarning.
+        self._close_log = weakref.finalize(self, self._log.close)
 
     @property
     def http_url(self) -> str:
@@ -241,4 +245,8 @@ class BridgeProcess:
         self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.stop()
-        self._log.close()
+        self.close()
+
+    def close(self) -> None:
+        """Close and delete the log file (after :meth:`stop`)."""
+        self._close_log()
