@@ -479,6 +479,7 @@ class Engine:
         timeline = _Timeline(utts, starts, bounds, [], initial)
 
         ramps = list(initial)
+        ramp_ends = [0.0] * _N_RAMPS
         neutral = (0.0,) * _N_RAMPS
 
         def retarget(
@@ -491,7 +492,10 @@ class Engine:
             for c in channels:
                 x0 = _ease(ramps[c], t0)
                 g = targets[c]
-                ramps[c] = (t0, x0, g, 1.0 / (rise_s if g > x0 else fall_s))
+                duration = rise_s if g > x0 else fall_s
+                ramps[c] = (t0, x0, g, 1.0 / duration)
+                # Kept exactly: t0 + 1 / (1 / d) can land an ulp past t0 + d.
+                ramp_ends[c] = t0 + duration
 
         mouth_entry = carried.mouth if carried is not None else 0.0
         for k, fed in enumerate(utts):
@@ -526,7 +530,7 @@ class Engine:
                 timeline.event_times.append(when)
                 timeline.event_ramps.append(tuple(ramps))
         last = len(utts) - 1
-        ramp_done = max(t0 + (1.0 / inv if inv > 0 else 0.0) for t0, _, _, inv in ramps)
+        ramp_done = max(ramp_ends)
         mouth_done = starts[last] + max(self._mouth_done(utts[last]), cfg.mouth_release_s)
         # The last handover's blend and the end event bound this from below as well.
         timeline.rest = max(ramp_done, mouth_done, starts[last] + utts[last].end)

@@ -252,6 +252,8 @@ def retarget(profile: Profile | str, mesh_target_names: Sequence[str]) -> Retarg
     agree. When no exact match exists: a mesh shape without a side takes the mean of the profile's
     Left/Right pair (``mouthSmile`` <- ``mouthSmileLeft`` + ``mouthSmileRight``), and a mesh
     shape with a side takes the profile's side-less target (``browInnerUp_L`` <- ``browInnerUp``).
+    Such a fallback (or an alias) is not used for a profile target the mesh also has under its
+    own name, so no feature is driven twice; the fallback name is then reported as unmatched.
 
     Raises:
         ProfileError: ``profile`` is a name or path that does not load.
@@ -261,12 +263,17 @@ def retarget(profile: Profile | str, mesh_target_names: Sequence[str]) -> Retarg
     names = [str(n) for n in mesh_target_names]
     if len(names) > MAX_TARGETS:
         raise ValueError(f"a mesh with {len(names)} targets is over the {MAX_TARGETS} limit")
-    lookup: dict[tuple[str, str], int] = {}
+    direct: dict[tuple[str, str], int] = {}
     for j, target in enumerate(prof.targets):
-        lookup.setdefault(name_key(target), j)
+        direct.setdefault(name_key(target), j)
+    lookup = dict(direct)
     for target, alias_names in prof.aliases.items():
         for alias in alias_names:
             lookup.setdefault(name_key(alias), prof.targets.index(target))
+    # A profile target the mesh has under its own name is driven through that name only: an alias
+    # or side fallback to it as well would move the same feature twice (the default face has both
+    # mouthOpen and the VRM viseme aa, an alias of mouthOpen; both at once doubles the jaw).
+    named = {direct[name_key(n)] for n in names if name_key(n) in direct}
     rows: list[npt.NDArray[np.float64]] = []
     region: list[bool] = []
     matched_names: list[str] = []
@@ -276,13 +283,16 @@ def retarget(profile: Profile | str, mesh_target_names: Sequence[str]) -> Retarg
     for name in names:
         base, side = name_key(name)
         sources: list[int] = []
-        if (base, side) in lookup:
+        if (base, side) in direct:
+            sources = [direct[(base, side)]]
+        elif (base, side) in lookup:
             sources = [lookup[(base, side)]]
         elif side == "" and (base, "L") in lookup and (base, "R") in lookup:
             sources = [lookup[(base, "L")], lookup[(base, "R")]]
         elif side and (base, "") in lookup:
             sources = [lookup[(base, "")]]
-        if not sources:
+        fallback = (base, side) not in direct
+        if not sources or (fallback and named.intersection(sources)):
             unmatched.append(name)
             continue
         used.update(sources)

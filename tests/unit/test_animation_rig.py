@@ -343,3 +343,23 @@ def test_unreadable_or_non_json_profiles(tmp_path: Path) -> None:
     bad.write_text("{not json")
     with pytest.raises(ProfileError, match="not JSON"):
         load_profile(bad)
+
+
+def test_alias_is_not_used_beside_the_target_itself() -> None:
+    """A mesh with both mouthOpen and its alias aa drives the jaw once, through mouthOpen."""
+    names = ["happy", "sad", "angry", "afraid", "surprised", "mouthOpen", "aa"]
+    result = retarget("emotion", names)
+    assert "aa" not in result.rig.targets
+    assert "aa" in result.unmatched
+    assert result.rig.targets == tuple(names[:6])
+    only_alias = retarget("emotion", ["aa"])
+    assert only_alias.rig.targets == ("aa",)
+
+
+def test_side_fallback_is_not_used_beside_the_sided_targets() -> None:
+    """A side-less mouthSmile beside mouthSmileLeft/Right is not driven a second time."""
+    result = retarget("arkit", ["mouthSmile", "mouthSmileLeft", "mouthSmileRight"])
+    assert result.rig.targets == ("mouthSmileLeft", "mouthSmileRight")
+    assert result.unmatched == ("mouthSmile",)
+    alone = retarget("arkit", ["mouthSmile"])
+    assert alone.rig.targets == ("mouthSmile",)
