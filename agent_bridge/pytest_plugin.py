@@ -28,15 +28,25 @@ def require(reason: str) -> None:
     pytest.skip(reason)
 
 
-@pytest.fixture
-def mosquitto_broker() -> Iterator[Mosquitto]:
-    """A real Mosquitto broker for one test, stopped by pid afterwards."""
+def _mosquitto() -> Iterator[Mosquitto]:
     try:
         broker = Mosquitto()
     except ComponentMissingError as exc:
         require(str(exc))
     with broker:
         yield broker
+
+
+@pytest.fixture
+def mosquitto_broker() -> Iterator[Mosquitto]:
+    """A real Mosquitto broker for one test, stopped by pid afterwards."""
+    yield from _mosquitto()
+
+
+@pytest.fixture(scope="module")
+def module_mosquitto() -> Iterator[Mosquitto]:
+    """A real Mosquitto shared by one test module (give each test its own agent id)."""
+    yield from _mosquitto()
 
 
 @pytest.fixture

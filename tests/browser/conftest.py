@@ -22,7 +22,7 @@ from urllib.parse import urlsplit
 import pytest
 
 from agent_bridge.pytest_plugin import require
-from agent_bridge.testing import ComponentMissingError, Mosquitto
+from agent_bridge.testing import Mosquitto
 from tests.browser import models
 from tests.browser.harness import CHROMIUM, CHROMIUM_ARGS, Bridge, Viewer
 
@@ -49,14 +49,9 @@ def chromium() -> Iterator[Any]:
 
 
 @pytest.fixture(scope="module")
-def module_broker() -> Iterator[Mosquitto]:
+def module_broker(module_mosquitto: Mosquitto) -> Mosquitto:
     """A real Mosquitto shared by a module's tests (each test uses its own agent id)."""
-    try:
-        broker = Mosquitto()
-    except ComponentMissingError as exc:
-        require(str(exc))
-    with broker:
-        yield broker
+    return module_mosquitto
 
 
 @pytest.fixture(scope="module")

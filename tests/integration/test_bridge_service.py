@@ -17,7 +17,7 @@ import signal
 import subprocess
 import time
 import urllib.request
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ from agent_bridge.config import load_config
 from agent_bridge.demo import load_clips
 from agent_bridge.pytest_plugin import require
 from agent_bridge.service import Bridge
-from agent_bridge.testing import ComponentMissingError, Mosquitto
+from agent_bridge.testing import Mosquitto
 from schemas import Analysis, EmotionMLDocument, ErrorEvent, SentenceEmotion, parse_wav_header
 
 pytestmark = [pytest.mark.broker, pytest.mark.asyncio(loop_scope="module")]
@@ -42,14 +42,9 @@ CLIPS = load_clips()
 
 
 @pytest.fixture(scope="module")
-def broker() -> Iterator[Mosquitto]:
+def broker(module_mosquitto: Mosquitto) -> Mosquitto:
     """One Mosquitto for the module."""
-    try:
-        mosquitto = Mosquitto()
-    except ComponentMissingError as exc:
-        require(str(exc))
-    with mosquitto:
-        yield mosquitto
+    return module_mosquitto
 
 
 @pytest_asyncio.fixture(scope="module", loop_scope="module")

@@ -15,7 +15,7 @@ import contextlib
 import json
 import socket
 import uuid
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import aiomqtt
@@ -25,8 +25,7 @@ import websockets
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from agent_bridge.demo import load_clips
-from agent_bridge.pytest_plugin import require
-from agent_bridge.testing import BridgeProcess, ComponentMissingError, Mosquitto
+from agent_bridge.testing import BridgeProcess, Mosquitto
 from schemas import MAX_CLIENT_MESSAGE_BYTES, MAX_ID_BYTES, ErrorEvent
 
 pytestmark = [pytest.mark.broker, pytest.mark.asyncio(loop_scope="module")]
@@ -39,14 +38,9 @@ CLIP = load_clips()[0]
 
 
 @pytest.fixture(scope="module")
-def broker() -> Iterator[Mosquitto]:
+def broker(module_mosquitto: Mosquitto) -> Mosquitto:
     """One Mosquitto for the module."""
-    try:
-        mosquitto = Mosquitto()
-    except ComponentMissingError as exc:
-        require(str(exc))
-    with mosquitto:
-        yield mosquitto
+    return module_mosquitto
 
 
 @pytest.fixture(scope="module")

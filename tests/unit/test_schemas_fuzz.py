@@ -9,35 +9,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from schemas import (
-    Analysis,
     EmotionMLDocument,
-    ErrorEvent,
     PcmChunk,
-    Playback,
     SchemaError,
-    SentenceEmotion,
     Status,
     Topics,
-    UtteranceEnd,
-    UtteranceStart,
     WavUtterance,
     decode_client_message,
     parse_wav_header,
 )
 from schemas.export import MESSAGES
-from schemas.ws import FrameMessage, RigMessage, SentenceMessage
-
-JSON_DECODERS = (
-    UtteranceStart,
-    UtteranceEnd,
-    Playback,
-    SentenceEmotion,
-    Analysis,
-    ErrorEvent,
-    RigMessage,
-    FrameMessage,
-    SentenceMessage,
-)
 
 numbers = st.one_of(
     st.integers(min_value=-(10**30), max_value=10**30),
@@ -82,7 +63,7 @@ def assert_schema_error_only(decode: Any, payload: Any) -> None:
 @given(data=st.binary(max_size=2000))
 def test_random_bytes_to_every_json_decoder(data: bytes) -> None:
     """Random bytes never raise anything but SchemaError."""
-    for cls in JSON_DECODERS:
+    for cls in MESSAGES:
         assert_schema_error_only(cls.decode, data)
     assert_schema_error_only(decode_client_message, data)
 
@@ -92,7 +73,7 @@ def test_random_bytes_to_every_json_decoder(data: bytes) -> None:
 def test_random_json_to_every_decoder(value: Any) -> None:
     """Random JSON of any shape never raises anything but SchemaError."""
     text = json.dumps(value)
-    for cls in JSON_DECODERS:
+    for cls in MESSAGES:
         assert_schema_error_only(cls.decode, text)
     assert_schema_error_only(decode_client_message, text)
 
