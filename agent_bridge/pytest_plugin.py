@@ -3,6 +3,7 @@
 Fixtures:
     mosquitto_broker: a real Mosquitto on a free loopback port, yields the
         :class:`~agent_bridge.testing.Mosquitto` (``.url`` is ``mqtt://127.0.0.1:PORT``).
+    module_mosquitto: the same, shared by the tests of one module.
     unique_id: a fresh id for topics, so tests never see each other's messages.
     emomorph_bridge: a real ``emomorph serve`` process against ``mosquitto_broker`` on a free
         HTTP port, yields the :class:`~agent_bridge.testing.BridgeProcess` (``.http_url``,
