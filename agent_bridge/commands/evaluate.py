@@ -4,19 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
+
+from agent_bridge.commands._output import say as _say
 
 NAME = "evaluate"
 HELP = "per-emotion Pearson r and RMSE with speaker-grouped folds, beside a mean baseline"
 ORDER = 41
-
-
-def _say(text: str, err: bool = False) -> None:
-    """One line to stdout (or stderr), flushed so piped JSON lines arrive as they are made."""
-    stream = sys.stderr if err else sys.stdout
-    stream.write(text + "\n")
-    stream.flush()
 
 
 def register(parser: argparse.ArgumentParser) -> None:

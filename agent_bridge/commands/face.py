@@ -3,18 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 NAME = "face"
 HELP = "write the default face (glTF binary with ARKit and emotion morph targets)"
 ORDER = 60
-
-
-def _say(text: str, err: bool = False) -> None:
-    """One line to stdout, or stderr for errors."""
-    stream = sys.stderr if err else sys.stdout
-    stream.write(text + "\n")
 
 
 def register(parser: argparse.ArgumentParser) -> None:

@@ -3,18 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 NAME = "grid"
 HELP = "render a labelled grid of faces: neutral centre, happy/sad/angry/mouth-open corners"
 ORDER = 62
-
-
-def _say(text: str, err: bool = False) -> None:
-    """One line to stdout, or stderr for errors."""
-    stream = sys.stderr if err else sys.stdout
-    stream.write(text + "\n")
 
 
 def register(parser: argparse.ArgumentParser) -> None:

@@ -4,20 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any
+
+from agent_bridge.commands._output import say as _say
 
 NAME = "predict"
 HELP = "per-sentence and per-file emotion magnitudes of audio files"
 ORDER = 30
-
-
-def _say(text: str, err: bool = False) -> None:
-    """One line to stdout (or stderr), flushed so piped JSON lines arrive as they are made."""
-    stream = sys.stderr if err else sys.stdout
-    stream.write(text + "\n")
-    stream.flush()
 
 
 def register(parser: argparse.ArgumentParser) -> None:

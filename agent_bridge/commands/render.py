@@ -19,15 +19,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from agent_bridge.commands._output import say as _say
+
 NAME = "render"
 HELP = "render a face video from a speech file (predictor -> animation -> GL renderer)"
 ORDER = 61
-
-
-def _say(text: str, err: bool = False) -> None:
-    """One line to stdout, or stderr for errors."""
-    stream = sys.stderr if err else sys.stdout
-    stream.write(text + "\n")
 
 
 _VIDEO_SUFFIXES = {".mp4", ".mkv", ".mov", ".webm"}

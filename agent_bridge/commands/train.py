@@ -3,19 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
+
+from agent_bridge.commands._output import say as _say
 
 NAME = "train"
 HELP = "train an emotion model on a manifest, hyperparameters by speaker-grouped CV"
 ORDER = 40
-
-
-def _say(text: str, err: bool = False) -> None:
-    """One line to stdout (or stderr), flushed so piped JSON lines arrive as they are made."""
-    stream = sys.stderr if err else sys.stdout
-    stream.write(text + "\n")
-    stream.flush()
 
 
 def register(parser: argparse.ArgumentParser) -> None:
