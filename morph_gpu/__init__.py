@@ -1,7 +1,7 @@
 """Faces with morph targets: glTF in and out, the default face, numpy blend, moderngl renderer.
 
 Public API:
-    default_face_glb(): the default face as ``.glb`` bytes (built once per process).
+    default_face_glb(): the default face as ``.glb`` bytes (built once per machine, cached).
     default_face(): the same face as a :class:`MorphModel`.
     read_glb_or_gltf(data), load(path): read an avatar's morph targets.
     to_glb(model): write a model.
@@ -11,20 +11,11 @@ Public API:
 
 from __future__ import annotations
 
-import functools
-
 from morph_gpu.blend import blend_normals, blend_positions, sanitize_weights
 from morph_gpu.errors import GltfError, MorphError, RenderError, RenderUnavailable, WeightError
-from morph_gpu.face import TARGET_NAMES, default_face
+from morph_gpu.face import TARGET_NAMES, default_face, default_face_glb
 from morph_gpu.gltf import load, read_glb_or_gltf, to_glb
 from morph_gpu.model import Material, MorphMesh, MorphModel, Primitive
-
-
-@functools.cache
-def default_face_glb() -> bytes:
-    """The default face as binary glTF, what the bridge serves at ``/models/face.glb``."""
-    return to_glb(default_face())
-
 
 __all__ = [
     "TARGET_NAMES",

@@ -785,9 +785,20 @@ def build_face() -> MorphModel:
 
 
 @functools.cache
+def default_face_glb() -> bytes:
+    """The default face as binary glTF (built once per machine: see :mod:`morph_gpu.face_cache`)."""
+    from morph_gpu.face_cache import cached_glb
+    from morph_gpu.gltf import to_glb
+
+    return cached_glb(lambda: to_glb(build_face()))
+
+
+@functools.cache
 def default_face() -> MorphModel:
-    """The default face, built once per process."""
-    return build_face()
+    """The default face, read from :func:`default_face_glb`: the same data viewers load."""
+    from morph_gpu.gltf import read_glb_or_gltf
+
+    return read_glb_or_gltf(default_face_glb())
 
 
 FieldFn = Callable[[F64], F64]
