@@ -66,7 +66,8 @@ class RenderWorker:
     """A thread that owns a GL context and renders weight vectors to JPEG.
 
     Args:
-        model: the face to draw (default: :func:`morph_gpu.default_face`).
+        model: the face to draw (default: :func:`morph_gpu.default_face`, built in the worker
+            thread after its GL context exists, so a machine without EGL fails fast).
         quality: JPEG quality 1..95.
         max_pending: requests that may wait (see the module's drop policy).
 
@@ -77,12 +78,11 @@ class RenderWorker:
     def __init__(
         self, model: MorphModel | None = None, *, quality: int = 80, max_pending: int = 2
     ) -> None:
-        if model is None:
-            from morph_gpu.face import default_face
-
-            model = default_face()
         self.model = model
-        self.target_names = model.target_names
+        #: Target names of the face, the order of weight vectors (known once started).
+        self.target_names: tuple[str, ...] = () if model is None else model.target_names
+        #: The GL_RENDERER string of the worker's context (known once started).
+        self.gl_renderer = ""
         self.quality = min(max(int(quality), 1), 95)
         self._queue: queue.Queue[_Request | None] = queue.Queue(maxsize=max(1, max_pending))
         self._lock = threading.Lock()
@@ -91,7 +91,7 @@ class RenderWorker:
         self._start_error: BaseException | None = None
 
     def start(self) -> None:
-        """Start the thread and wait until its GL context exists.
+        """Start the thread and wait until its GL context (and the face) exist.
 
         Raises:
             RenderUnavailable: no GL context could be created (the thread has exited).
@@ -168,7 +168,20 @@ class RenderWorker:
             self._start_error = exc
             self._started.set()
             return
+        try:
+            self.gl_renderer = str(ctx.info.get("GL_RENDERER", ""))
+            if self.model is None:
+                from morph_gpu.face import default_face
+
+                self.model = default_face()
+                self.target_names = self.model.target_names
+        except Exception as exc:  # re-raised by start() in the caller's thread
+            ctx.release()
+            self._start_error = exc
+            self._started.set()
+            return
         self._started.set()
+        model = self.model
         renderers: collections.OrderedDict[tuple[int, int], Any] = collections.OrderedDict()
         try:
             while (request := self._queue.get()) is not None:
@@ -179,7 +192,7 @@ class RenderWorker:
                     if size not in renderers:
                         if len(renderers) >= MAX_SIZES:
                             renderers.popitem(last=False)[1].close()
-                        renderers[size] = Renderer(self.model, *size, context=ctx)
+                        renderers[size] = Renderer(model, *size, context=ctx)
                     renderers.move_to_end(size)
                     image = renderers[size].render(weights)
                     future.set_result(encode_jpeg(image, self.quality))
