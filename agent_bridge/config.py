@@ -28,6 +28,10 @@ Protocol = Literal["5", "3.1.1"]
 ROLES: tuple[str, ...] = ("all", "analyze", "animate")
 #: Highest frame rate accepted (frames are sent whole to every viewer at this rate).
 MAX_FPS = 120.0
+#: Highest MJPEG frame rate accepted (each frame is a render and a JPEG encode on the CPU).
+MAX_RENDER_FPS = 60.0
+#: Largest side of an MJPEG frame (morph_gpu.mjpeg.MAX_STREAM_SIDE; a memory bound per size).
+MAX_RENDER_SIDE = 1024
 ENV_PREFIX = "EMOMORPH_"
 #: The viewer shipped with the repository (``viewer/`` beside the packages).
 DEFAULT_VIEWER_ROOT = Path(__file__).resolve().parents[1] / "viewer"
@@ -126,6 +130,20 @@ class BridgeConfig:
     """Build the default face for ``/models/face.glb`` at startup rather than on first request
     (it takes seconds of CPU; the demo turns this on)."""
 
+    # --- server-side rendering (``GET /render/{agent}.mjpeg``) --------------------------------
+    render: bool = False
+    """Render the default face on the server and stream it as MJPEG (needs EGL; see
+    docs/BRIDGE.md). Off: ``/render/...`` answers 404."""
+    render_size: str = "320x320"
+    """Frame size of the MJPEG stream, ``N`` or ``WxH``, each side 16..1024 pixels."""
+    render_fps: float = 15.0
+    """Frames per second of the MJPEG stream (each watched agent is rendered once per frame,
+    whatever the number of clients)."""
+    render_quality: int = 80
+    """JPEG quality, 1..95."""
+    render_max_clients: int = 16
+    """MJPEG clients at once (all agents together); one more is answered 503."""
+
     # --- logging -------------------------------------------------------------------------------
     log_json: bool = False
     log_level: str = "INFO"
@@ -187,11 +205,33 @@ class BridgeConfig:
                 raise ConfigError(f"{name} must be positive")
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ConfigError("reconnect_max_s must be >= reconnect_min_s")
+        _ = self.render_dimensions  # validates render_size
+        if not 1.0 <= self.render_fps <= MAX_RENDER_FPS:
+            raise ConfigError(f"render_fps must be in 1..{MAX_RENDER_FPS:g}, got {self.render_fps}")
+        if not 1 <= self.render_quality <= 95:
+            raise ConfigError(f"render_quality must be in 1..95, got {self.render_quality}")
+        if self.render_max_clients <= 0:
+            raise ConfigError("render_max_clients must be positive")
 
     @property
     def worker_count(self) -> int:
         """Analysis processes to start (``workers``, or the CPU count)."""
         return self.workers or max(1, os.cpu_count() or 1)
+
+    @property
+    def render_dimensions(self) -> tuple[int, int]:
+        """``render_size`` as (width, height) in pixels.
+
+        Raises:
+            ConfigError: not ``N`` or ``WxH``, or a side outside 16..:data:`MAX_RENDER_SIDE`.
+        """
+        width, _, height = self.render_size.strip().lower().partition("x")
+        if not width.isdigit() or not (height or width).isdigit():
+            raise ConfigError(f"render_size must be N or WxH, got {self.render_size!r}")
+        size = (int(width), int(height or width))
+        if not all(16 <= side <= MAX_RENDER_SIDE for side in size):
+            raise ConfigError(f"render_size sides must be in 16..{MAX_RENDER_SIDE}, got {size}")
+        return size
 
     @property
     def broker(self) -> BrokerAddress:

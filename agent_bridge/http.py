@@ -11,6 +11,8 @@ dependency). Routes::
     GET /agents                     JSON list of active agents
     GET /audio/{agent}/{utt}.wav    recent utterance audio (token-protected when a token is set)
     GET /ws/{agent}?profile=&token= the WebSocket (upgrade), see ws_out
+    GET /render/{agent}.mjpeg       the face rendered on the server, multipart JPEG (render_out;
+                                    streamed by the front in front of websockets, not here)
 
 Static files are resolved by :func:`resolve_static`, which refuses ``..``, ``.`` and hidden
 segments after percent-decoding, backslashes and NULs, and anything whose real path (symlinks
@@ -51,6 +53,8 @@ MIME_TYPES: dict[str, str] = {
 }
 #: Longest request path considered (a security limit; real paths are far shorter).
 MAX_PATH_CHARS = 2048
+#: Path prefix of the MJPEG streams (``/render/{agent}.mjpeg``).
+RENDER_PREFIX = "/render/"
 #: Largest static file served (the viewer's files are a few MB at most).
 MAX_STATIC_BYTES = 32 << 20
 
@@ -157,7 +161,7 @@ def bytes_reply(data: bytes, ctype: str, *, if_none_match: str | None, cache: st
 class Route:
     """What a request path asks for."""
 
-    kind: str  # static, three, face, healthz, agents, audio, ws, not_found
+    kind: str  # static, three, face, healthz, agents, audio, ws, render, not_found
     agent: str | None = None
     utterance: str | None = None
     rest: str = ""
@@ -174,6 +178,11 @@ def route(path: str) -> Route:
     if path.startswith("/ws/"):
         agent = unquote(path[len("/ws/") :])
         return Route("ws", agent=agent)
+    if path.startswith(RENDER_PREFIX):
+        name = path[len(RENDER_PREFIX) :]
+        if not name.endswith(".mjpeg") or "/" in name:
+            return Route("not_found")
+        return Route("render", agent=unquote(name[: -len(".mjpeg")]))
     if path.startswith("/audio/"):
         tail = path[len("/audio/") :]
         agent, sep, name = tail.partition("/")

@@ -1,4 +1,7 @@
-"""The one HTTP + WebSocket port: websockets' asyncio server with a ``process_request`` hook.
+"""The one HTTP + WebSocket port: websockets' asyncio server with a ``process_request`` hook,
+behind :mod:`agent_bridge.front`, which takes ``GET /render/...`` (the MJPEG stream of
+:mod:`agent_bridge.render_out`, which websockets' complete-body responses cannot carry) and hands
+every other connection to websockets untouched.
 
 Viewer protocol (``ws://HOST:PORT/ws/{agent}?profile=emotion|arkit|vrm&token=…``): the server
 writes a :class:`schemas.RigMessage`, then :class:`schemas.FrameMessage` at the frame rate and
@@ -26,15 +29,18 @@ from http import HTTPStatus
 from pathlib import Path
 from typing import Any
 
-from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.asyncio.server import Server, ServerConnection
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 from websockets.protocol import State
+from websockets.server import ServerProtocol
 
 from agent_bridge.buffers import AudioCache, BoundedMap
 from agent_bridge.config import BridgeConfig
+from agent_bridge.front import Front
 from agent_bridge.http import (
+    RENDER_PREFIX,
     Reply,
     bytes_reply,
     json_reply,
@@ -45,6 +51,7 @@ from agent_bridge.http import (
     text_reply,
 )
 from agent_bridge.hub import Hub, RigLike, Viewer
+from agent_bridge.render_out import MjpegStreams
 from schemas import MAX_CLIENT_MESSAGE_BYTES, PROFILES, SchemaError, decode_client_message
 from schemas import validate_id as _validate_id
 
@@ -186,6 +193,8 @@ class ViewerServer:
         self._server: Server | None = None
         self.connections: set[ServerConnection] = set()
         self.rejected = 0
+        #: The MJPEG streams (``render`` on and this bridge serves viewers), else ``None``.
+        self.mjpeg: MjpegStreams | None = None
 
     @property
     def port(self) -> int:
@@ -196,31 +205,56 @@ class ViewerServer:
         return int(sock.getsockname()[1])
 
     async def start(self) -> None:
-        """Bind the port.
+        """Start the render worker (with ``render``), then bind the port.
 
         Raises:
+            RenderUnavailable: ``render`` is on and no EGL context can be made (before binding).
             OSError: the port is taken.
         """
         cfg = self.config
-        self._server = await serve(
+        if cfg.render and self.serve_viewers:
+            mjpeg = MjpegStreams(
+                cfg, self.hub, lambda profile, targets: self.rigs.retarget(profile, targets).rig
+            )
+            await mjpeg.start()
+            self.mjpeg = mjpeg
+        # What websockets.asyncio.server.serve() does, with the listening socket ours (the
+        # front), through websockets' public classes: Server, ServerProtocol, ServerConnection.
+        server = Server(
             self._handle,
-            cfg.http_host,
-            cfg.http_port,
             process_request=self._process_request,
-            compression=None,
-            max_size=MAX_CLIENT_MESSAGE_BYTES,
-            max_queue=4,
-            ping_interval=cfg.ping_interval_s,
-            ping_timeout=cfg.ping_timeout_s,
-            close_timeout=2.0,
-            open_timeout=10.0,
             server_header=None,
+            open_timeout=10.0,
         )
+
+        def websocket_connection() -> ServerConnection:
+            # No extensions: frames are not compressed (see the module docstring).
+            protocol = ServerProtocol(max_size=MAX_CLIENT_MESSAGE_BYTES, logger=server.logger)
+            return ServerConnection(
+                protocol,
+                server,
+                ping_interval=cfg.ping_interval_s,
+                ping_timeout=cfg.ping_timeout_s,
+                close_timeout=2.0,
+                max_queue=4,
+            )
+
+        openers = {b"GET " + RENDER_PREFIX.encode(): self._open_render} if self.mjpeg else {}
+        front = Front(websocket_connection, openers, head_timeout_s=10.0)
+        try:
+            server.wrap(await front.listen(cfg.http_host, cfg.http_port))
+        except OSError:
+            if self.mjpeg is not None:
+                await self.mjpeg.close()
+            raise
+        self._server = server
         if self.config.prebuild_face:
             self.warm_face()
 
     async def close(self, code: int = 1001, reason: str = "server shutting down") -> None:
         """Close every viewer with ``code`` (1001, going away) and stop listening."""
+        if self.mjpeg is not None:
+            await self.mjpeg.close()
         if self._server is None:
             return
         for conn in list(self.connections):
@@ -281,6 +315,9 @@ class ViewerServer:
             reply = bytes_reply(data, "model/gltf-binary", if_none_match=inm, cache="no-cache")
             reply.headers["Vary"] = "Accept-Encoding"
             return reply
+        if match.kind == "render":  # with render on, the front streams these itself
+            why = "this bridge does not serve viewers (role analyze)"
+            return text_reply(404, why if not self.serve_viewers else "rendering is off (--render)")
         if match.kind == "audio":
             if not self._authorised(request, query):
                 return text_reply(401, "token required")
@@ -362,6 +399,49 @@ class ViewerServer:
         if state is not None and len(state.viewers) >= self.config.max_viewers_per_agent:
             self.rejected += 1
             return text_reply(503, "too many viewers of this agent")
+        return None
+
+    def _check_render(self, request: Request, agent: str, query: dict[str, str]) -> Reply | None:
+        # The rules of /ws (token, Origin), then the render-specific ones.
+        if not self._authorised(request, query):
+            return text_reply(401, "token required")
+        allowed = self.config.allowed_origins(self.port)
+        if allowed is not None and request.headers.get("Origin") not in allowed:
+            return text_reply(403, "origin not allowed")
+        try:
+            _validate_id(agent)
+        except SchemaError as exc:
+            return text_reply(400, f"agent id: {exc}")
+        if agent not in self.hub.agents:
+            return text_reply(404, "no such agent (not seen since this bridge started)")
+        assert self.mjpeg is not None  # only routed here with render on
+        if self.mjpeg.closing:
+            return text_reply(503, "server shutting down")
+        if self.mjpeg.full():
+            return text_reply(503, "too many render clients")
+        return None
+
+    def _open_render(
+        self, transport: asyncio.Transport, request: Request | None, problem: str
+    ) -> asyncio.Protocol | None:
+        """The front's opener for ``GET /render/...``: an error reply, or the MJPEG stream."""
+        reply: Reply | None
+        if request is None:
+            reply = text_reply(400, f"bad request: {problem}")
+        else:
+            path, query = split_target(request.path)
+            match = route(path)
+            if match.kind != "render":
+                reply = text_reply(404, "not found")
+            else:
+                reply = self._check_render(request, match.agent or "", query)
+                if reply is None and self.mjpeg is not None:
+                    return self.mjpeg.open(transport, match.agent or "")
+        if reply is not None and reply.status != 404:
+            assert self.mjpeg is not None  # only routed here with render on
+            self.mjpeg.rejected += 1
+        transport.write(_to_response(reply or text_reply(500, "internal error")).serialize())
+        transport.close()
         return None
 
     def agents(self) -> list[dict[str, Any]]:

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from agent_bridge.commands.serve import add_bridge_arguments, flags_from
+from agent_bridge.commands.serve import (
+    add_bridge_arguments,
+    flags_from,
+    reporting_render_unavailable,
+)
 
 NAME = "demo"
 HELP = "run everything on this machine: broker, bridge, viewer at http://127.0.0.1:8765/"
@@ -33,6 +37,9 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"emomorph demo: {exc}\n")
         return 2
     setup_logging(json_lines=config.log_json, level=config.log_level)
-    return run_reporting_os_errors(
-        run_demo(config, loop_clips=not args.no_samples), "emomorph demo"
+    return reporting_render_unavailable(
+        lambda: run_reporting_os_errors(
+            run_demo(config, loop_clips=not args.no_samples), "emomorph demo"
+        ),
+        "emomorph demo",
     )

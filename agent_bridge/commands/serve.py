@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Callable
 from typing import Any
 
 NAME = "serve"
@@ -32,6 +34,14 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ORIGIN",
         help="allowed WebSocket Origin (repeatable; '*' for any)",
     )
+    parser.add_argument(
+        "--render",
+        action="store_true",
+        default=None,
+        help="serve GET /render/{agent}.mjpeg, the face rendered on the server (needs EGL)",
+    )
+    parser.add_argument("--render-size", metavar="N|WxH", help="MJPEG frame size (default 320)")
+    parser.add_argument("--render-fps", type=float, help="MJPEG frame rate, 1..60 (default 15)")
     parser.add_argument(
         "--log-json", action="store_true", default=None, help="one JSON object per log line"
     )
@@ -77,6 +87,9 @@ def flags_from(args: argparse.Namespace) -> dict[str, Any]:
         "profile",
         "workers",
         "token",
+        "render",
+        "render_size",
+        "render_fps",
         "log_json",
         "log_level",
     )
@@ -87,9 +100,21 @@ def flags_from(args: argparse.Namespace) -> dict[str, Any]:
     return flags
 
 
-def run(args: argparse.Namespace) -> int:
-    import sys
+def reporting_render_unavailable(main: Callable[[], int], prog: str) -> int:
+    """``main()``; when ``--render`` finds no EGL at startup, one line on stderr and status 1
+    (the message names the packages to install), not a traceback."""
+    from morph_gpu.errors import RenderUnavailable
 
+    failure = None
+    try:
+        return main()
+    except* RenderUnavailable as group:
+        failure = group.exceptions[0]
+    sys.stderr.write(f"{prog}: --render: {failure}\n")
+    return 1
+
+
+def run(args: argparse.Namespace) -> int:
     from agent_bridge.config import load_config
     from agent_bridge.errors import ConfigError
     from agent_bridge.runner import run_bridge
@@ -99,4 +124,4 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         sys.stderr.write(f"emomorph serve: {exc}\n")
         return 2
-    return run_bridge(config)
+    return reporting_render_unavailable(lambda: run_bridge(config), "emomorph serve")
