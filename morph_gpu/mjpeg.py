@@ -15,16 +15,23 @@ The HTTP side sends ``MJPEG_CONTENT_TYPE`` and then :func:`multipart_part` for e
 from __future__ import annotations
 
 import collections
+import contextlib
 import io
+import json
+import os
 import queue
+import signal
+import struct
+import subprocess
+import sys
 import threading
 from concurrent.futures import Future
-from typing import Any
+from typing import IO, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
-from morph_gpu.errors import MorphError, RenderError
+from morph_gpu.errors import MorphError, RenderError, RenderUnavailable, WeightError
 from morph_gpu.model import MorphModel
 
 #: Boundary and content type of the multipart stream (RFC 2046 section 5.1, as browsers expect).
@@ -63,21 +70,37 @@ _Request = tuple[npt.NDArray[np.float32] | None, tuple[int, int], "Future[bytes]
 
 
 class RenderWorker:
-    """A thread that owns a GL context and renders weight vectors to JPEG.
+    """A thread that renders weight vectors to JPEG, owning the GL context itself or driving a
+    render process that does.
 
     Args:
-        model: the face to draw (default: :func:`morph_gpu.default_face`, built in the worker
-            thread after its GL context exists, so a machine without EGL fails fast).
+        model: the face to draw (default: :func:`morph_gpu.default_face`, loaded after the GL
+            context exists, so a machine without EGL fails fast). Only the default face with
+            ``isolation="process"``.
         quality: JPEG quality 1..95.
         max_pending: requests that may wait (see the module's drop policy).
+        isolation: ``"thread"``: the worker thread renders (simple; but moderngl holds the GIL
+            while the driver draws, so on a software rasteriser other threads, an event loop
+            included, stall for each frame); ``"process"``: a child process renders and the
+            thread only waits on its pipe (what the bridge uses).
 
     Call :meth:`start` (raises :class:`~morph_gpu.errors.RenderUnavailable` when there is no GL),
     then :meth:`submit` or :meth:`render_jpeg`; call :meth:`close` when done.
     """
 
     def __init__(
-        self, model: MorphModel | None = None, *, quality: int = 80, max_pending: int = 2
+        self,
+        model: MorphModel | None = None,
+        *,
+        quality: int = 80,
+        max_pending: int = 2,
+        isolation: str = "thread",
     ) -> None:
+        if isolation not in ("thread", "process"):
+            raise ValueError(f"isolation must be thread or process, not {isolation!r}")
+        if isolation == "process" and model is not None:
+            raise ValueError("a render process draws the default face only")
+        self.isolation = isolation
         self.model = model
         #: Target names of the face, the order of weight vectors (known once started).
         self.target_names: tuple[str, ...] = () if model is None else model.target_names
@@ -89,6 +112,7 @@ class RenderWorker:
         self._thread: threading.Thread | None = None
         self._started = threading.Event()
         self._start_error: BaseException | None = None
+        self._backend: _Backend | None = None
 
     def start(self) -> None:
         """Start the thread and wait until its GL context (and the face) exist.
@@ -105,6 +129,13 @@ class RenderWorker:
             self._thread.join()
             self._thread = None
             raise self._start_error
+
+    @property
+    def child_pid(self) -> int | None:
+        """The render process's id (``isolation="process"``, while one runs), else ``None``."""
+        backend = self._backend
+        proc = getattr(backend, "proc", None)
+        return None if proc is None else int(proc.pid)
 
     def submit(
         self, weights: npt.ArrayLike | None, size: tuple[int, int] = (320, 320)
@@ -160,45 +191,222 @@ class RenderWorker:
         self.close()
 
     def _run(self) -> None:
-        from morph_gpu.render import Renderer, create_context
-
         try:
-            ctx = create_context()
-        except MorphError as exc:
-            self._start_error = exc
-            self._started.set()
-            return
-        try:
-            self.gl_renderer = str(ctx.info.get("GL_RENDERER", ""))
-            if self.model is None:
-                from morph_gpu.face import default_face
-
-                self.model = default_face()
-                self.target_names = self.model.target_names
+            backend: _Backend = (
+                _ProcessBackend(self.quality)
+                if self.isolation == "process"
+                else _ThreadBackend(self.model, self.quality)
+            )
         except Exception as exc:  # re-raised by start() in the caller's thread
-            ctx.release()
             self._start_error = exc
             self._started.set()
             return
+        self.target_names, self.gl_renderer = backend.target_names, backend.gl_renderer
+        self._backend = backend
         self._started.set()
-        model = self.model
-        renderers: collections.OrderedDict[tuple[int, int], Any] = collections.OrderedDict()
         try:
             while (request := self._queue.get()) is not None:
                 weights, size, future = request
                 if not future.set_running_or_notify_cancel():
                     continue
                 try:
-                    if size not in renderers:
-                        if len(renderers) >= MAX_SIZES:
-                            renderers.popitem(last=False)[1].close()
-                        renderers[size] = Renderer(model, *size, context=ctx)
-                    renderers.move_to_end(size)
-                    image = renderers[size].render(weights)
-                    future.set_result(encode_jpeg(image, self.quality))
+                    future.set_result(backend.render(weights, size))
                 except MorphError as exc:
                     future.set_exception(exc)
         finally:
-            for renderer in renderers.values():
-                renderer.close()
-            ctx.release()
+            backend.close()
+            self._backend = None
+
+
+class _Backend(Protocol):
+    target_names: tuple[str, ...]
+    gl_renderer: str
+
+    def render(self, weights: npt.NDArray[np.float32] | None, size: tuple[int, int]) -> bytes: ...
+
+    def close(self) -> None: ...
+
+
+class _ThreadBackend:
+    """Renders in the calling thread (the worker's): one renderer per size, LRU."""
+
+    def __init__(self, model: MorphModel | None, quality: int) -> None:
+        from morph_gpu.render import create_context
+
+        self.quality = quality
+        self.ctx = create_context()
+        try:
+            self.gl_renderer = str(self.ctx.info.get("GL_RENDERER", ""))
+            if model is None:
+                from morph_gpu.face import default_face
+
+                model = default_face()
+        except Exception:
+            self.ctx.release()
+            raise
+        self.model = model
+        self.target_names = model.target_names
+        self.renderers: collections.OrderedDict[tuple[int, int], Any] = collections.OrderedDict()
+
+    def render(self, weights: npt.NDArray[np.float32] | None, size: tuple[int, int]) -> bytes:
+        from morph_gpu.render import Renderer
+
+        if size not in self.renderers:
+            if len(self.renderers) >= MAX_SIZES:
+                self.renderers.popitem(last=False)[1].close()
+            self.renderers[size] = Renderer(self.model, *size, context=self.ctx)
+        self.renderers.move_to_end(size)
+        return encode_jpeg(self.renderers[size].render(weights), self.quality)
+
+    def close(self) -> None:
+        for renderer in self.renderers.values():
+            renderer.close()
+        self.renderers.clear()
+        self.ctx.release()
+
+
+# The render process's pipe protocol. Requests (parent to child): "<HHI" width, height, weight
+# count, then that many little-endian float32; width 0 asks the child to exit. Replies (child to
+# parent): one kind byte and a "<I" length, then the payload: H hello (JSON: targets, renderer),
+# U unavailable (text), J a JPEG, E an error (JSON: kind, message).
+_REQUEST = struct.Struct("<HHI")
+_REPLY = struct.Struct("<cI")
+#: Longest reply accepted from the child (a JPEG of the largest frame is far smaller).
+_MAX_REPLY_BYTES = 64 << 20
+
+
+def _read_exact(stream: IO[bytes], n: int) -> bytes:
+    data = b""
+    while len(data) < n:
+        chunk = stream.read(n - len(data))
+        if not chunk:
+            raise EOFError("render process closed its pipe")
+        data += chunk
+    return data
+
+
+def _read_reply(stream: IO[bytes]) -> tuple[bytes, bytes]:
+    kind, length = _REPLY.unpack(_read_exact(stream, _REPLY.size))
+    if length > _MAX_REPLY_BYTES:
+        raise EOFError(f"render process sent a {length}-byte reply")
+    return kind, _read_exact(stream, length)
+
+
+def _write_reply(stream: IO[bytes], kind: bytes, payload: bytes) -> None:
+    stream.write(_REPLY.pack(kind, len(payload)) + payload)
+    stream.flush()
+
+
+class _ProcessBackend:
+    """Renders in a child process (``python -m morph_gpu.mjpeg``) that owns the GL context.
+
+    moderngl holds the GIL while the driver works (a llvmpipe frame is tens of milliseconds of
+    CPU), so a render thread would stall the caller's event loop for as long; a process does
+    not. The worker thread that drives it waits on the pipe, which releases the GIL. A child
+    that dies fails the frame in flight with :class:`RenderError` and is started again for the
+    next one.
+    """
+
+    def __init__(self, quality: int) -> None:
+        self.quality = quality
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.target_names: tuple[str, ...] = ()
+        self.gl_renderer = ""
+        self._spawn()
+
+    def _spawn(self) -> None:
+        proc = subprocess.Popen(  # noqa: S603 - our own module, run by our interpreter
+            [sys.executable, "-m", "morph_gpu.mjpeg", str(self.quality)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+        )
+        assert proc.stdout is not None  # asked for a pipe
+        try:
+            kind, payload = _read_reply(proc.stdout)
+        except EOFError:
+            kind, payload = b"U", f"render process exited with {proc.wait()}".encode()
+        if kind != b"H":
+            self._stop(proc)
+            raise RenderUnavailable(payload.decode("utf-8", "replace"))
+        hello = json.loads(payload)
+        self.target_names = tuple(str(t) for t in hello["targets"])
+        self.gl_renderer = str(hello["renderer"])
+        self.proc = proc
+
+    def render(self, weights: npt.NDArray[np.float32] | None, size: tuple[int, int]) -> bytes:
+        if self.proc is None or self.proc.poll() is not None:
+            self._spawn()
+        proc = self.proc
+        assert proc is not None  # spawned above
+        assert proc.stdin is not None
+        assert proc.stdout is not None
+        vec = np.zeros(0, "<f4") if weights is None else np.asarray(weights, "<f4").ravel()
+        try:
+            proc.stdin.write(_REQUEST.pack(size[0], size[1], vec.size) + vec.tobytes())
+            proc.stdin.flush()
+            kind, payload = _read_reply(proc.stdout)
+        except (EOFError, OSError) as exc:
+            self._stop(proc)
+            self.proc = None
+            raise RenderError(f"the render process died: {exc}") from None
+        if kind == b"J":
+            return payload
+        error = json.loads(payload)
+        cls = WeightError if error.get("kind") == "WeightError" else RenderError
+        raise cls(str(error.get("message", "render failed")))
+
+    @staticmethod
+    def _stop(proc: subprocess.Popen[bytes]) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            if proc.stdin is not None:
+                proc.stdin.write(_REQUEST.pack(0, 0, 0))
+                proc.stdin.close()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+    def close(self) -> None:
+        if self.proc is not None:
+            self._stop(self.proc)
+            self.proc = None
+
+
+def _child(quality: int) -> int:
+    """The render process: hello, then one reply per request until width 0 or EOF."""
+    # Frames go out on the original stdout; anything else printing to fd 1 lands on stderr.
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when this process ends
+    stdin = sys.stdin.buffer
+    try:
+        backend = _ThreadBackend(None, quality)
+    except RenderUnavailable as exc:
+        _write_reply(out, b"U", str(exc).encode())
+        return 1
+    hello = {"targets": list(backend.target_names), "renderer": backend.gl_renderer}
+    _write_reply(out, b"H", json.dumps(hello).encode())
+    try:
+        while True:
+            try:
+                width, height, count = _REQUEST.unpack(_read_exact(stdin, _REQUEST.size))
+            except EOFError:
+                return 0
+            if width == 0:
+                return 0
+            raw = _read_exact(stdin, 4 * count)
+            weights = np.frombuffer(raw, "<f4").astype(np.float32) if count else None
+            try:
+                _write_reply(out, b"J", backend.render(weights, (width, height)))
+            except MorphError as exc:
+                error = {"kind": type(exc).__name__, "message": str(exc)[:500]}
+                _write_reply(out, b"E", json.dumps(error).encode())
+    finally:
+        backend.close()
+
+
+if __name__ == "__main__":
+    raise SystemExit(_child(int(sys.argv[1]) if len(sys.argv) > 1 else 80))

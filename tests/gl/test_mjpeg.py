@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
+import os
+import signal
 from collections.abc import Iterator
 
 import numpy as np
@@ -66,3 +69,45 @@ def test_multipart_part_framing() -> None:
     boundary = MJPEG_CONTENT_TYPE.split("boundary=")[1]
     assert part.startswith(f"--{boundary}\r\n".encode())
     assert b"Content-Length: 5\r\n\r\n\xff\xd8abc\r\n" in part
+
+
+@pytest.fixture(scope="module")
+def process_worker() -> Iterator[RenderWorker]:
+    """A started worker whose frames are rendered in a child process."""
+    w = RenderWorker(isolation="process")
+    try:
+        w.start()
+    except RenderUnavailable as exc:
+        require(str(exc))
+    yield w
+    w.close()
+
+
+def test_process_worker_draws_what_the_thread_draws(
+    worker: RenderWorker, process_worker: RenderWorker
+) -> None:
+    """The render process and the in-thread renderer give the same frame for the same weights;
+    a bad weight vector fails that frame only."""
+    assert process_worker.target_names == TARGET_NAMES
+    assert process_worker.gl_renderer  # the child reported its GL_RENDERER
+    happy = np.zeros(len(TARGET_NAMES), np.float32)
+    happy[TARGET_NAMES.index("happy")] = 1.0
+    a = np.asarray(Image.open(io.BytesIO(process_worker.render_jpeg(happy, (96, 96)))), float)
+    b = np.asarray(Image.open(io.BytesIO(worker.render_jpeg(happy, (96, 96)))), float)
+    assert a.shape == b.shape == (96, 96, 3)
+    assert np.abs(a - b).mean() < 0.5
+    with pytest.raises(WeightError):
+        process_worker.render_jpeg(happy[:3], (96, 96))
+    assert process_worker.render_jpeg(None, (64, 64))[:2] == b"\xff\xd8"
+
+
+def test_a_killed_render_process_is_replaced(process_worker: RenderWorker) -> None:
+    """Killing the render process fails the frame in flight (RenderError) or none; the next
+    frame comes from a fresh process."""
+    pid = process_worker.child_pid
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
+    with contextlib.suppress(RenderError):
+        process_worker.render_jpeg(None, (64, 64))
+    assert process_worker.render_jpeg(None, (64, 64))[:2] == b"\xff\xd8"
+    assert process_worker.child_pid not in (None, pid)
