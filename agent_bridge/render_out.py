@@ -117,8 +117,9 @@ class MjpegStreams:
     Args:
         config: settings (``render_*``, ``viewer_buffer_bytes``, ``profile``).
         hub: agents and their engines (read only: frames are sampled, never fed).
-        rig_for: ``rig_for(profile, target_names)`` returns a rig whose weights come in exactly
-            that target order (``RigProvider.retarget(...).rig``); the profile is ``profile``.
+        rig_for: ``rig_for(profile, target_names)`` returns the rig for the face's targets
+            (``RigProvider.retarget(...).rig``: it drives the names it matched, in its own
+            ``targets`` order); the profile is ``config.profile``.
         worker_factory: makes the (unstarted) render worker; by default
             ``morph_gpu.mjpeg.RenderWorker`` for the default face.
 
@@ -145,6 +146,8 @@ class MjpegStreams:
         self.rejected = 0
         self.closing = False
         self._rig: Any = None
+        self._slots = np.zeros(0, np.int64)  # where each rig target sits in the face's order
+        self._target_count = 0
         self._closing_part = b""
         self._content_type = ""
         self._part: Callable[[bytes], bytes] | None = None
@@ -153,7 +156,9 @@ class MjpegStreams:
         from morph_gpu.mjpeg import RenderWorker
 
         return RenderWorker(
-            quality=self.config.render_quality, max_pending=self.config.render_max_clients
+            quality=self.config.render_quality,
+            max_pending=self.config.render_max_clients,
+            isolation="process",
         )
 
     async def start(self) -> None:
@@ -170,7 +175,10 @@ class MjpegStreams:
         worker = await asyncio.to_thread(self._worker_factory)
         await asyncio.to_thread(worker.start)
         self.worker = worker
-        self._rig = self.rig_for(self.config.profile, tuple(worker.target_names))
+        names = tuple(worker.target_names)
+        self._rig = self.rig_for(self.config.profile, names)
+        self._slots = np.array([names.index(t) for t in self._rig.targets], np.int64)
+        self._target_count = len(names)
         log.info(
             "rendering /render/{agent}.mjpeg at %dx%d, %g fps (%s)",
             *self.size,
@@ -232,11 +240,11 @@ class MjpegStreams:
     # frames ---------------------------------------------------------------------------------
     def weights_at(self, agent: str, t: float) -> npt.NDArray[np.float32]:
         """The face's weights (worker target order) for ``agent`` at epoch time ``t``."""
+        weights = np.zeros(self._target_count, np.float32)
         state = self.hub.agents.get(agent)
-        if state is None:  # forgotten while idle: the face at rest
-            return np.zeros(len(self._rig.targets), np.float32)
-        channels = state.engine.channels_at(t)
-        return np.asarray(self._rig.weights(channels), np.float32)
+        if state is not None:  # else forgotten while idle: the face at rest
+            weights[self._slots] = self._rig.weights(state.engine.channels_at(t))
+        return weights
 
     async def _run(self, channel: _Channel) -> None:
         from morph_gpu.errors import MorphError
