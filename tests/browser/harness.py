@@ -50,6 +50,8 @@ class Bridge:
     port: int = 0
     process: subprocess.Popen[bytes] | None = None
     log: Path = field(default_factory=lambda: Path(os.devnull))
+    #: More ``emomorph serve`` flags (``--render``, say).
+    extra_args: tuple[str, ...] = ()
 
     @property
     def url(self) -> str:
@@ -62,7 +64,15 @@ class Bridge:
             candidate = port or random.randint(20000, 60000)
             with self.log.open("ab") as log:
                 proc = subprocess.Popen(
-                    [exe, "serve", "--broker", self.broker.url, "--http", f"127.0.0.1:{candidate}"],
+                    [
+                        exe,
+                        "serve",
+                        "--broker",
+                        self.broker.url,
+                        "--http",
+                        f"127.0.0.1:{candidate}",
+                        *self.extra_args,
+                    ],
                     stdout=log,
                     stderr=subprocess.STDOUT,
                 )
