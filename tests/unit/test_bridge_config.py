@@ -53,6 +53,13 @@ def test_bridge_table_and_env_config_file(tmp_path: Path) -> None:
         ({"profile": "cartoon"}, "profile"),
         ({"client_id": "a/b"}, "client_id"),
         ({"max_queue_total": 0}, "max_queue_total"),
+        ({"render_size": "big"}, "render_size"),
+        ({"render_size": "8x8"}, "render_size"),
+        ({"render_size": "2000"}, "render_size"),
+        ({"render_fps": 0.0}, "render_fps"),
+        ({"render_fps": 61.0}, "render_fps"),
+        ({"render_quality": 100}, "render_quality"),
+        ({"render_max_clients": 0}, "render_max_clients"),
     ],
 )
 def test_invalid_settings_name_the_setting(flags: dict[str, object], fragment: str) -> None:
@@ -96,3 +103,17 @@ def test_host_port_and_origins() -> None:
     assert "http://localhost:9999" in allowed
     assert None in allowed
     assert BridgeConfig(origins=("*",)).allowed_origins() is None
+
+
+def test_render_settings_from_each_source(tmp_path: Path) -> None:
+    """The MJPEG settings come from TOML, the environment and flags like the others; the size
+    is N or WxH."""
+    toml = tmp_path / "r.toml"
+    toml.write_text('render = true\nrender_size = "320x240"\nrender_fps = 12\n')
+    cfg = load_config(config_file=toml, environ={"EMOMORPH_RENDER_QUALITY": "70"})
+    assert (cfg.render, cfg.render_dimensions, cfg.render_fps) == (True, (320, 240), 12.0)
+    assert cfg.render_quality == 70
+    env = {"EMOMORPH_RENDER": "1", "EMOMORPH_RENDER_SIZE": "200", "EMOMORPH_RENDER_FPS": "5"}
+    cfg = load_config({"render_fps": 20.0}, environ=env)
+    assert (cfg.render, cfg.render_dimensions, cfg.render_fps) == (True, (200, 200), 20.0)
+    assert load_config(environ={}).render is False

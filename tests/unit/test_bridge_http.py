@@ -7,7 +7,15 @@ from pathlib import Path
 
 import pytest
 
-from agent_bridge.http import bytes_reply, content_type, resolve_static, route, split_target
+from agent_bridge.front import RequestHeadError, parse_request_head
+from agent_bridge.http import (
+    Route,
+    bytes_reply,
+    content_type,
+    resolve_static,
+    route,
+    split_target,
+)
 
 
 @pytest.fixture
@@ -82,3 +90,27 @@ def test_routes() -> None:
     assert route("/healthz").kind == "healthz"
     assert route("/agents").kind == "agents"
     assert route("/audio/robot").kind == "not_found"
+
+
+def test_render_route() -> None:
+    """/render/{agent}.mjpeg names the agent (percent-decoded); other shapes are not found."""
+    assert route("/render/robot.mjpeg") == Route("render", agent="robot")
+    assert route("/render/r%C3%B6bot.mjpeg").agent == "röbot"
+    assert route("/render/robot.jpg").kind == "not_found"
+    assert route("/render/a/b.mjpeg").kind == "not_found"
+
+
+def test_request_head_parser_limits() -> None:
+    """The front parses a streaming route's head with websockets' rules: GET only, HTTP/1.1,
+    a bounded number of headers; anything else is a RequestHeadError (a 400)."""
+    ok = parse_request_head(b"GET /render/a.mjpeg?token=t HTTP/1.1\r\nHost: x\r\nOrigin: o\r\n\r\n")
+    assert ok.path == "/render/a.mjpeg?token=t"
+    assert ok.headers["Origin"] == "o"
+    for bad in (
+        b"POST /render/a.mjpeg HTTP/1.1\r\n\r\n",
+        b"GET /render/a.mjpeg HTTP/1.0\r\n\r\n",
+        b"GET /render/a.mjpeg HTTP/1.1\r\n" + b"X: y\r\n" * 200 + b"\r\n",
+        b"GET /render/a.mjpeg HTTP/1.1\r\nbad header line\r\n\r\n",
+    ):
+        with pytest.raises(RequestHeadError):
+            parse_request_head(bad)
