@@ -13,11 +13,19 @@ framebuffer and read-back mode:
 
 Overhead is morph_gpu's frame time over the raw loop's, for the same target count where the raw
 loop can do it. numpy blend time is the reference blend at 100k vertices.
+
+Two more tables on the default face: what a process pays to get it (a fresh interpreter each,
+cold build with the cache off, then a cache hit), and the MJPEG render worker's frame rate
+(render process, changing weights, so every frame is drawn and encoded).
 """
 
 from __future__ import annotations
 
+import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from typing import Any
@@ -222,6 +230,63 @@ def _measure(ctx: Any, vertices: int, targets: int, seconds: float) -> list[tupl
     return rows
 
 
+_FACE_PROBE = (
+    "import time; t = time.process_time(); w = time.perf_counter(); import morph_gpu; "
+    "morph_gpu.default_face(); print(time.process_time() - t, time.perf_counter() - w)"
+)
+
+
+def face_costs(runs: int) -> list[tuple[str, float, float]]:
+    """(case, CPU s, wall s) for getting ``default_face()`` in a fresh process: cache off (the
+    build), then a warm cache (fastest of ``runs``)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as cache:
+        for case, env in (
+            ("build (cache off)", {"EMOMORPH_FACE_CACHE": "0"}),
+            ("first use, empty cache (build + write)", {"XDG_CACHE_HOME": cache}),
+            ("cache hit", {"XDG_CACHE_HOME": cache}),
+        ):
+            best = None
+            for _ in range(runs if case == "cache hit" else 1):
+                out = subprocess.run(
+                    [sys.executable, "-c", _FACE_PROBE],
+                    env={**os.environ, "OMP_NUM_THREADS": "1", **env},
+                    capture_output=True,
+                    check=True,
+                    text=True,
+                    timeout=600,
+                )
+                cpu, wall = (float(v) for v in out.stdout.split())
+                best = (cpu, wall) if best is None or cpu < best[0] else best
+            assert best is not None
+            rows.append((case, *best))
+    return rows
+
+
+def mjpeg_rates(seconds: float) -> list[tuple[str, int, float, float]]:
+    """(mode, side, frames/s, mean JPEG bytes) of the render worker, weights changing."""
+    from morph_gpu.mjpeg import RenderWorker
+
+    rows = []
+    with RenderWorker(isolation="process") as worker:
+        names = worker.target_names
+        weights = np.zeros(len(names), np.float32)
+        for side in (160, 320):
+            worker.render_jpeg(weights, (side, side))
+            count, size, k = 0, 0, 0
+            end = time.perf_counter() + seconds
+            began = time.perf_counter()
+            while time.perf_counter() < end:
+                k += 1
+                weights[names.index("mouthOpen")] = (k % 10) / 10
+                weights[names.index("happy")] = (k % 7) / 7
+                size += len(worker.render_jpeg(weights, (side, side)))
+                count += 1
+            rate = count / (time.perf_counter() - began)
+            rows.append(("render process, 4x MSAA", side, rate, size / max(count, 1)))
+    return rows
+
+
 def run(quick: bool) -> str:
     """Measure and return the Markdown section."""
     seconds = 0.4 if quick else 1.5
@@ -253,6 +318,8 @@ def run(quick: bool) -> str:
         limits.restore_original_limits()
     finally:
         ctx.release()
+    faces = face_costs(2 if quick else 3)
+    streams = mjpeg_rates(2.0 if quick else 5.0)
 
     lines = [
         f"GL renderer `{renderer_name}`, {platform.machine()}, {SIZE}x{SIZE}, 4x MSAA, every "
@@ -281,4 +348,22 @@ def run(quick: bool) -> str:
         "| ---: | ---: | ---: | ---: |",
     ]
     lines += [f"| {v:,} | {t} | {p:.2f} | {n:.2f} |" for v, t, p, n in blend_rows]
+    lines += [
+        "",
+        "The default face in a fresh process (`import morph_gpu; default_face()`, one BLAS "
+        "thread; cache hit: fastest of the runs):",
+        "",
+        "| case | CPU s | wall s |",
+        "| --- | ---: | ---: |",
+    ]
+    lines += [f"| {case} | {cpu:.2f} | {wall:.2f} |" for case, cpu, wall in faces]
+    lines += [
+        "",
+        "MJPEG render worker (`RenderWorker(isolation='process')`, the default face, weights "
+        "changing every frame so each is drawn and encoded, JPEG quality 80), frames back to back:",
+        "",
+        "| worker | side px | frames/s | JPEG bytes |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    lines += [f"| {m} | {side} | {rate:.1f} | {size:,.0f} |" for m, side, rate, size in streams]
     return "\n".join(lines) + "\n"
