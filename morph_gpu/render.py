@@ -123,7 +123,12 @@ void main() {
 
 # Three-point lighting (key, fill, rim) with a sky/ground ambient; Blinn-Phong specular whose
 # exponent follows roughness, Schlick Fresnel with F0 = 0.04 (dielectric), wrap diffuse on skin
-# as a cheap stand-in for subsurface scattering; Reinhard tone map, then the sRGB curve.
+# as a cheap stand-in for subsurface scattering; Reinhard tone map, then gamma 1/2.2.
+#
+# The gamma curve is a degree-5 polynomial in sqrt(c) (coefficients fitted to c^(1/2.2) on
+# [0, 1], weighted minimax; largest error 0.43/255, under one output step) rather than pow():
+# three pow() per fragment were a quarter of the shading cost on llvmpipe, which shades every
+# MSAA sample (docs/benchmarks/render.md).
 _DRAW_FS = """
 #version 330
 uniform vec4 u_base_color;
@@ -167,7 +172,8 @@ void main() {
     vec3 sky = mix(vec3(0.10, 0.09, 0.08), vec3(0.24, 0.26, 0.30), 0.5 + 0.5 * n.y);
     c += albedo * sky;
     c = c / (1.0 + c);
-    c = pow(c, vec3(1.0 / 2.2));
+    vec3 s = sqrt(c);
+    c = s * (1.37743916 + s * (-1.6184976 + s * (3.3341722 + s * (-3.3123079 + s * 1.22086682))));
     frag = vec4(c, u_base_color.a);
 }
 """
@@ -497,7 +503,8 @@ class Renderer:
                 gp.cpu_buffers[1].write(
                     blend_normals(prim.normals, prim.target_normals, local).tobytes()
                 )
-                self._bind_weights(gp, np.zeros_like(w), self._draw)
+                # The vertices arrive blended: no active targets (a uniform, no texture upload).
+                self._draw["u_active_count"].value = 0
                 gp.cpu_vao.render(ctx.TRIANGLES)
             else:
                 self._bind_weights(gp, w, self._draw)
