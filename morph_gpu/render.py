@@ -76,16 +76,20 @@ _DRAW_VS = (
     + _MORPH_GLSL
     + """
 uniform mat4 u_view_proj;
+#ifdef VERTEX_COLOR
 in vec3 in_col;
+out vec3 v_col;
+#endif
 out vec3 v_pos;
 out vec3 v_nrm;
-out vec3 v_col;
 void main() {
     vec3 pos; vec3 nrm;
     morph(pos, nrm);
     v_pos = pos;
     v_nrm = nrm;
+#ifdef VERTEX_COLOR
     v_col = in_col;
+#endif
     gl_Position = u_view_proj * vec4(pos, 1.0);
 }
 """
@@ -139,7 +143,11 @@ uniform int u_double_sided;
 uniform vec3 u_eye;
 in vec3 v_pos;
 in vec3 v_nrm;
+#ifdef VERTEX_COLOR
 in vec3 v_col;
+#else
+const vec3 v_col = vec3(1.0);  // no colour attribute: one varying less to set up and interpolate
+#endif
 out vec4 frag;
 
 float diffuse(vec3 n, vec3 l) {
@@ -177,6 +185,13 @@ void main() {
     frag = vec4(c, u_base_color.a);
 }
 """
+
+
+def _with_vertex_color(source: str, colors: bool) -> str:
+    """The draw shader source for primitives with (``VERTEX_COLOR`` defined) or without vertex
+    colours; the define goes right after the ``#version`` line."""
+    head, _, body = source.lstrip().partition("\n")
+    return f"{head}\n{'#define VERTEX_COLOR 1' if colors else ''}\n{body}"
 
 
 def create_context() -> Any:
@@ -282,6 +297,7 @@ class Camera:
 class _GpuPrimitive:
     prim: Primitive
     mesh_targets: npt.NDArray[np.int64]  # global weight index of each of the mesh's targets
+    program: Any  # the draw program (with or without vertex colours)
     vao: Any
     feedback_vao: Any
     active: Any
@@ -362,11 +378,20 @@ class Renderer:
 
     def _build(self, samples: int) -> None:
         ctx = self.ctx
-        self._draw = self._keep(ctx.program(vertex_shader=_DRAW_VS, fragment_shader=_DRAW_FS))
+        # Two draw programs: with vertex colours, and without (one varying less per fragment).
+        self._draw_programs = {
+            colors: self._keep(
+                ctx.program(
+                    vertex_shader=_with_vertex_color(_DRAW_VS, colors),
+                    fragment_shader=_with_vertex_color(_DRAW_FS, colors),
+                )
+            )
+            for colors in (True, False)
+        }
         self._feedback = self._keep(
             ctx.program(vertex_shader=_READBACK_VS, fragment_shader=_READBACK_FS)
         )
-        for prog in (self._draw, self._feedback):
+        for prog in (*self._draw_programs.values(), self._feedback):
             for name, unit in (("u_pos_deltas", 0), ("u_nrm_deltas", 1), ("u_active", 2)):
                 if name in prog:
                     prog[name].value = unit
@@ -408,10 +433,13 @@ class Renderer:
     def _upload(self, prim: Primitive, mesh_targets: npt.NDArray[np.int64]) -> _GpuPrimitive:
         ctx = self.ctx
         n = prim.vertex_count
-        colors = prim.colors if prim.colors is not None else np.ones((n, 3), np.float32)
+        prog = self._draw_programs[prim.colors is not None]
         pos = self._keep(ctx.buffer(np.ascontiguousarray(prim.positions, np.float32).tobytes()))
         nrm = self._keep(ctx.buffer(np.ascontiguousarray(prim.normals, np.float32).tobytes()))
-        col = self._keep(ctx.buffer(np.ascontiguousarray(colors, np.float32).tobytes()))
+        colour: list[tuple[Any, str, str]] = []
+        if prim.colors is not None:
+            col = self._keep(ctx.buffer(np.ascontiguousarray(prim.colors, np.float32).tobytes()))
+            colour = [(col, "3f", "in_col")]
         ibo = self._keep(ctx.buffer(np.ascontiguousarray(prim.indices, np.uint32).tobytes()))
         t = max(prim.target_count, 1)
         shape = (t, n, 3)
@@ -423,8 +451,8 @@ class Renderer:
         active.filter = (ctx.NEAREST, ctx.NEAREST)
         vao = self._keep(
             ctx.vertex_array(
-                self._draw,
-                [(pos, "3f", "in_pos"), (nrm, "3f", "in_nrm"), (col, "3f", "in_col")],
+                prog,
+                [(pos, "3f", "in_pos"), (nrm, "3f", "in_nrm"), *colour],
                 index_buffer=ibo,
                 index_element_size=4,
             )
@@ -432,15 +460,15 @@ class Renderer:
         feedback_vao = self._keep(
             ctx.vertex_array(self._feedback, [(pos, "3f", "in_pos"), (nrm, "3f", "in_nrm")])
         )
-        gp = _GpuPrimitive(prim, mesh_targets, vao, feedback_vao, active, [pos_tex, nrm_tex])
+        gp = _GpuPrimitive(prim, mesh_targets, prog, vao, feedback_vao, active, [pos_tex, nrm_tex])
         if self.morph == "cpu":
             cpu_pos = self._keep(ctx.buffer(reserve=n * 12, dynamic=True))
             cpu_nrm = self._keep(ctx.buffer(reserve=n * 12, dynamic=True))
             gp.cpu_buffers = (cpu_pos, cpu_nrm)
             gp.cpu_vao = self._keep(
                 ctx.vertex_array(
-                    self._draw,
-                    [(cpu_pos, "3f", "in_pos"), (cpu_nrm, "3f", "in_nrm"), (col, "3f", "in_col")],
+                    prog,
+                    [(cpu_pos, "3f", "in_pos"), (cpu_nrm, "3f", "in_nrm"), *colour],
                     index_buffer=ibo,
                     index_element_size=4,
                 )
@@ -484,16 +512,20 @@ class Renderer:
         self._fbo_ms.clear(r, g, b, a, depth=1.0)
         ctx.enable(ctx.DEPTH_TEST)
         ctx.disable(ctx.CULL_FACE)
-        self._draw["u_view_proj"].write(self.camera.view_projection(self.width / self.height))
-        self._draw["u_eye"].value = tuple(float(v) for v in self.camera.eye())
+        view_proj = self.camera.view_projection(self.width / self.height)
+        eye = tuple(float(v) for v in self.camera.eye())
+        for prog in self._draw_programs.values():
+            prog["u_view_proj"].write(view_proj)
+            prog["u_eye"].value = eye
         for gp in self._prims:
             mat = gp.prim.material
-            self._draw["u_base_color"].value = mat.base_color
+            prog = gp.program
+            prog["u_base_color"].value = mat.base_color
             shininess = max(2.0 / max(mat.roughness**4, 1e-4) - 2.0, 1.0)
-            self._draw["u_shininess"].value = shininess
-            self._draw["u_spec_norm"].value = (shininess + 8.0) / (8.0 * math.pi)
-            self._draw["u_wrap"].value = 0.35 if mat.name == "skin" else 0.0
-            self._draw["u_double_sided"].value = int(mat.double_sided)
+            prog["u_shininess"].value = shininess
+            prog["u_spec_norm"].value = (shininess + 8.0) / (8.0 * math.pi)
+            prog["u_wrap"].value = 0.35 if mat.name == "skin" else 0.0
+            prog["u_double_sided"].value = int(mat.double_sided)
             if gp.cpu_vao is not None and gp.cpu_buffers is not None:
                 local = w[gp.mesh_targets] if gp.mesh_targets.size else np.zeros(0, np.float32)
                 prim = gp.prim
@@ -504,10 +536,10 @@ class Renderer:
                     blend_normals(prim.normals, prim.target_normals, local).tobytes()
                 )
                 # The vertices arrive blended: no active targets (a uniform, no texture upload).
-                self._draw["u_active_count"].value = 0
+                prog["u_active_count"].value = 0
                 gp.cpu_vao.render(ctx.TRIANGLES)
             else:
-                self._bind_weights(gp, w, self._draw)
+                self._bind_weights(gp, w, prog)
                 gp.vao.render(ctx.TRIANGLES)
         if self.samples:
             ctx.copy_framebuffer(self._fbo, self._fbo_ms)
