@@ -7,12 +7,16 @@ framebuffer and read-back mode:
 - ``raw static``: a minimal Lambert shader, no morphing (the floor any renderer pays);
 - ``raw attributes`` (6 targets only): deltas as vertex attributes, the paper's approach, which
   GL_MAX_VERTEX_ATTRIBS (16) caps;
-- ``morph_gpu``: :class:`morph_gpu.render.Renderer` with ``morph="gpu"`` (deltas in textures,
-  lit, tone mapped); two more rows per mesh: the same without MSAA, and ``morph="cpu"`` (numpy
-  blend streamed into vertex buffers, what ``"auto"`` picks on llvmpipe).
+- ``morph_gpu``: :class:`morph_gpu.render.Renderer` as it comes (``morph="auto"``: the numpy
+  blend streamed into vertex buffers on llvmpipe), lit and tone mapped; rows below it: the
+  delta-texture path (``morph="gpu"``), the same without MSAA, and our pipeline with the raw
+  loop's Lambert fragment shader swapped in (what our lighting costs).
 
-Overhead is morph_gpu's frame time over the raw loop's, for the same target count where the raw
-loop can do it. numpy blend time is the reference blend at 100k vertices.
+The loops run interleaved, several rounds each, so a burst of load from other jobs hits all of
+them. Cost is CPU time per frame (``time.process_time``: this process and llvmpipe's threads),
+the median over all frames; fps is from the fastest frame. Overhead is morph_gpu's CPU time per
+frame over the peer raw loop's, for the same target count where the raw loop can do it. numpy
+blend time is the reference blend at 100k vertices.
 
 Two more tables on the default face: what a process pays to get it (a fresh interpreter each,
 cold build with the cache off, then a cache hit), and the MJPEG render worker's frame rate
@@ -108,17 +112,24 @@ def sphere_model(vertices: int, targets: int, seed: int = 0) -> MorphModel:
     return MorphModel((MorphMesh("sphere", tuple(f"t{i}" for i in range(targets)), (prim,)),))
 
 
-def _fps(step: Callable[[], None], seconds: float) -> float:
-    step()  # warm-up: shader compile, first allocation
-    times = []
-    end = time.perf_counter() + seconds
-    while time.perf_counter() < end or len(times) < 5:
-        t0 = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t0)
-    # The fastest frame: on a shared machine other jobs only ever add time, so the minimum is
-    # the steadiest estimate of what a frame costs.
-    return 1.0 / min(times)
+def _costs(steps: dict[str, Callable[[], None]], seconds: float) -> dict[str, tuple[float, float]]:
+    """(fps from the fastest frame, median CPU ms per frame) of each loop, run interleaved."""
+    for step in steps.values():
+        step()  # warm-up: shader compile, first allocation
+    rounds = 4
+    wall: dict[str, list[float]] = {name: [] for name in steps}
+    cpu: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(rounds):
+        for name, step in steps.items():
+            end = time.perf_counter() + seconds / rounds
+            while time.perf_counter() < end or len(wall[name]) < 3:
+                c0, t0 = time.process_time(), time.perf_counter()
+                step()
+                wall[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.process_time() - c0)
+    # The fastest frame: on a shared machine other jobs only ever add wall time; CPU time is
+    # what a frame costs whatever else runs.
+    return {n: (1.0 / min(wall[n]), 1e3 * float(np.median(cpu[n]))) for n in steps}
 
 
 class _RawLoop:
@@ -177,56 +188,85 @@ class _RawLoop:
             obj.release()
 
 
+_LAMBERT_FS = """
+#version 330
+uniform vec4 u_base_color;
+uniform float u_shininess;
+uniform float u_spec_norm;
+uniform float u_wrap;
+uniform int u_double_sided;
+uniform vec3 u_eye;
+in vec3 v_pos;
+in vec3 v_nrm;
+#ifdef VERTEX_COLOR
+in vec3 v_col;
+#else
+const vec3 v_col = vec3(1.0);
+#endif
+out vec4 frag;
+void main() {
+    float lambert = max(dot(normalize(v_nrm), vec3(0.3, 0.5, 0.8)), 0.0);
+    // The unused uniforms are kept alive (the renderer sets them) at no visible cost.
+    float keep = 1e-9 * (u_shininess + u_spec_norm + u_wrap + float(u_double_sided));
+    vec3 lit = vec3(0.2 + 0.8 * lambert) * v_col * u_base_color.rgb;
+    frag = vec4(lit + keep + 1e-9 * (u_eye + v_pos), 1.0);
+}
+"""
+
+
 def _measure(ctx: Any, vertices: int, targets: int, seconds: float) -> list[tuple[Any, ...]]:
-    """fps rows (without and with read-back) for one mesh size and target count."""
+    """Rows (label, fps, CPU ms, peer fps, peer CPU ms, peer) for one mesh and target count."""
+    import morph_gpu.render as render_module
+
     model = sphere_model(vertices, targets)
     weights = np.full(targets, 0.5, np.float32)
     static = _RawLoop(ctx, model, 0)
     attrib = _RawLoop(ctx, model, targets) if targets <= 14 else None
+    renderers = {
+        "auto": Renderer(model, SIZE, SIZE, samples=4, context=ctx),
+        "gpu": Renderer(model, SIZE, SIZE, samples=4, context=ctx, morph="gpu"),
+        "auto, samples=0": Renderer(model, SIZE, SIZE, samples=0, context=ctx),
+    }
+    shader = render_module._DRAW_FS
+    render_module._DRAW_FS = _LAMBERT_FS
+    try:
+        renderers["auto, Lambert shader"] = Renderer(model, SIZE, SIZE, samples=4, context=ctx)
+    finally:
+        render_module._DRAW_FS = shader
     rows = []
-    with Renderer(model, SIZE, SIZE, samples=4, context=ctx, morph="gpu") as ours:
+    try:
         for read in (False, True):
-
-            def ours_step(read: bool = read) -> None:
-                if read:
-                    ours.render(weights)
-                else:
-                    ours.draw(weights)
-                    ctx.finish()
-
-            f_static = _fps(lambda read=read: static.frame(read), seconds)
-            f_attr = None
+            steps: dict[str, Callable[[], None]] = {
+                "raw static": lambda read=read: static.frame(read)
+            }
             if attrib is not None:
-                f_attr = _fps(lambda read=read, loop=attrib: loop.frame(read), seconds)
-            f_ours = _fps(ours_step, seconds)
-            peer = f_attr if f_attr is not None else f_static
-            overhead = (peer / f_ours - 1.0) * 100.0
-            rows.append(
-                (
-                    vertices,
-                    targets,
-                    "yes" if read else "no",
-                    f_static,
-                    f_attr,
-                    f_ours,
-                    overhead,
-                    "raw attributes" if f_attr else "raw static",
-                )
-            )
-    for samples, morph in ((0, "gpu"), (4, "cpu")):
-        with Renderer(model, SIZE, SIZE, samples=samples, context=ctx, morph=morph) as variant:
+                steps["raw attributes"] = lambda read=read, loop=attrib: loop.frame(read)
+            for name, r in renderers.items():
+                if read and name != "auto":
+                    continue
 
-            def variant_step(r: Renderer = variant) -> None:
-                r.draw(weights)
-                ctx.finish()
+                def ours(r: Renderer = r, read: bool = read) -> None:
+                    if read:
+                        r.render(weights)
+                    else:
+                        r.draw(weights)
+                        ctx.finish()
 
-            label = "no, samples=0" if samples == 0 else "no, morph=cpu"
-            rows.append(
-                (vertices, targets, label, None, None, _fps(variant_step, seconds), None, "")
-            )
-    static.release()
-    if attrib is not None:
-        attrib.release()
+                steps[name] = ours
+            costs = _costs(steps, seconds)
+            peer = "raw attributes" if attrib is not None else "raw static"
+            label = "yes" if read else "no"
+            rows += [
+                (vertices, targets, label, name, *costs[name], *costs[peer], peer)
+                for name in renderers
+                if name in costs
+            ]
+    finally:
+        for r in renderers.values():
+            r.close()
+        static.release()
+        if attrib is not None:
+            attrib.release()
     return rows
 
 
@@ -322,22 +362,22 @@ def run(quick: bool) -> str:
     streams = mjpeg_rates(2.0 if quick else 5.0)
 
     lines = [
-        f"GL renderer `{renderer_name}`, {platform.machine()}, {SIZE}x{SIZE}, 4x MSAA, every "
-        "target active at weight 0.5; fps from the fastest frame of each loop (the machine is "
-        f"shared, other jobs only add time){' (quick run)' if quick else ''}. Overhead: "
-        "morph_gpu's frame time over the peer's.",
+        f"GL renderer `{renderer_name}`, {platform.machine()}, {SIZE}x{SIZE}, 4x MSAA unless "
+        "said, every target active at weight 0.5; loops interleaved; CPU ms per frame is the "
+        "median (this process and llvmpipe's threads), fps the fastest frame"
+        f"{' (quick run)' if quick else ''}. Overhead: morph_gpu's CPU time per frame over the "
+        "peer raw loop's (raw attributes: the paper's deltas as vertex attributes; raw static: "
+        "no morphing, for target counts over the 16-attribute limit).",
         "",
-        "| vertices | targets | read-back | raw static fps | raw attributes fps | morph_gpu fps "
-        "| overhead vs peer | peer |",
-        "| ---: | ---: | :---: | ---: | ---: | ---: | ---: | --- |",
+        "| vertices | targets | read-back | morph_gpu | fps | CPU ms | peer | peer fps "
+        "| peer CPU ms | overhead |",
+        "| ---: | ---: | :---: | --- | ---: | ---: | --- | ---: | ---: | ---: |",
     ]
-    for v, t, read, fs, fa, fo, over, peer in rows:
-        if over is None:  # variants of morph_gpu alone: no MSAA, or the numpy blend path
-            lines.append(f"| {v:,} | {t} | {read} | | | {fo:.1f} | | |")
-            continue
-        fa_s = f"{fa:.1f}" if fa is not None else "n/a (over 16 attributes)"
+    for v, t, read, name, fps, ms, pfps, pms, peer in rows:
+        over = (ms / pms - 1.0) * 100.0
         lines.append(
-            f"| {v:,} | {t} | {read} | {fs:.1f} | {fa_s} | {fo:.1f} | {over:+.0f} % | {peer} |"
+            f"| {v:,} | {t} | {read} | {name} | {fps:.1f} | {ms:.1f} | {peer} | {pfps:.1f} "
+            f"| {pms:.1f} | {over:+.0f} % |"
         )
     lines += [
         "",
