@@ -56,6 +56,15 @@ def test_served_bytes_read_back_to_the_same_face() -> None:
 
 @pytest.mark.slow
 def test_build_is_deterministic() -> None:
-    """A second build writes byte-identical glTF."""
-    again = hashlib.sha256(to_glb(build_face())).hexdigest()
+    """A fresh build writes byte-identical glTF to the served (possibly cached) face, and the
+    face read back from it keeps the built arrays (the reader renormalises normals and bakes
+    normal deltas against them: within the 0.002 below which the builder stores zeros)."""
+    built = build_face()
+    again = hashlib.sha256(to_glb(built)).hexdigest()
     assert again == hashlib.sha256(default_face_glb()).hexdigest()
+    for p, q in zip(built.meshes[0].primitives, default_face().meshes[0].primitives, strict=True):
+        np.testing.assert_array_equal(p.positions, q.positions)
+        np.testing.assert_array_equal(p.indices, q.indices)
+        np.testing.assert_array_equal(p.target_positions, q.target_positions)
+        np.testing.assert_allclose(p.normals, q.normals, atol=1e-6)
+        np.testing.assert_allclose(p.target_normals, q.target_normals, atol=2.5e-3)
