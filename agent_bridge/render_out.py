@@ -191,12 +191,16 @@ class MjpegStreams:
         return sum(len(c.clients) for c in self.channels.values())
 
     def stats(self) -> dict[str, int]:
-        """Counters for the health report."""
+        """Counters for ``/healthz`` (``render``): clients and agents watched now, requests
+        refused, frames rendered and re-sent unchanged by the channels alive, frames sent and
+        skipped (latest frame wins) to the clients connected now."""
         clients = [c for ch in self.channels.values() for c in ch.clients]
         return {
             "clients": len(clients),
             "agents": len(self.channels),
             "rejected": self.rejected,
+            "frames_rendered": sum(ch.frames_rendered for ch in self.channels.values()),
+            "frames_reused": sum(ch.frames_reused for ch in self.channels.values()),
             "frames_sent": sum(c.frames_sent for c in clients),
             "frames_skipped": sum(c.frames_skipped for c in clients),
         }

@@ -294,7 +294,10 @@ class ViewerServer:
         if match.kind == "ws":
             return self._check_upgrade(request, match.agent or "", query)
         if match.kind == "healthz":
-            return json_reply(self.health())
+            body = self.health()
+            if self.mjpeg is not None:
+                body["render"] = self.mjpeg.stats()
+            return json_reply(body)
         if match.kind == "agents":
             return json_reply(self.agents())
         if match.kind == "face":

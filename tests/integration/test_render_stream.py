@@ -11,12 +11,14 @@ import asyncio
 import contextlib
 import io
 import itertools
+import json
 import os
 import socket
 import subprocess
 import sys
 import threading
 import time
+import urllib.request
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
@@ -105,6 +107,11 @@ async def until(done: Callable[[], bool], within: float) -> None:
     async with asyncio.timeout(within):
         while not done():  # noqa: ASYNC110 - polls server state
             await asyncio.sleep(0.05)
+
+
+def _get(url: str) -> bytes:
+    with urllib.request.urlopen(url, timeout=10) as reply:
+        return bytes(reply.read())
 
 
 def decode(jpeg: bytes) -> np.ndarray:
@@ -292,6 +299,9 @@ async def test_client_cap(bridge: Bridge, unique_id: str) -> None:
     assert all(c.status == 200 for c in clients)
     over = await MjpegReader.open(port, path_for(unique_id))
     assert (over.status, over.body) == (503, b"too many render clients\n")
+    health = json.loads(await asyncio.to_thread(_get, f"http://127.0.0.1:{port}/healthz"))
+    assert health["render"]["clients"] == 4
+    assert health["render"]["rejected"] >= 1
     await clients[0].close()
     await until(lambda: streams.client_count < 4, 10)
     again = await MjpegReader.open(port, path_for(unique_id))
