@@ -141,6 +141,9 @@ class BridgeConfig:
     whatever the number of clients)."""
     render_quality: int = 80
     """JPEG quality, 1..95."""
+    render_samples: int = 4
+    """MSAA samples of the server-side render (0: none; on a software rasteriser 0 makes a
+    frame of the default face 3 to 4 times cheaper, with jagged edges)."""
     render_max_clients: int = 16
     """MJPEG clients at once (all agents together); one more is answered 503."""
 
@@ -210,6 +213,10 @@ class BridgeConfig:
             raise ConfigError(f"render_fps must be in 1..{MAX_RENDER_FPS:g}, got {self.render_fps}")
         if not 1 <= self.render_quality <= 95:
             raise ConfigError(f"render_quality must be in 1..95, got {self.render_quality}")
+        if self.render_samples not in (0, 1, 2, 4, 8, 16):
+            raise ConfigError(
+                f"render_samples must be 0, 1, 2, 4, 8 or 16, got {self.render_samples}"
+            )
         if self.render_max_clients <= 0:
             raise ConfigError("render_max_clients must be positive")
 

@@ -308,10 +308,10 @@ def mjpeg_rates(seconds: float) -> list[tuple[str, int, float, float]]:
     from morph_gpu.mjpeg import RenderWorker
 
     rows = []
-    with RenderWorker(isolation="process") as worker:
-        names = worker.target_names
-        weights = np.zeros(len(names), np.float32)
-        for side in (160, 320):
+    for samples, side in ((4, 160), (4, 320), (0, 320)):
+        with RenderWorker(isolation="process", samples=samples) as worker:
+            names = worker.target_names
+            weights = np.zeros(len(names), np.float32)
             worker.render_jpeg(weights, (side, side))
             count, size, k = 0, 0, 0
             end = time.perf_counter() + seconds
@@ -323,7 +323,8 @@ def mjpeg_rates(seconds: float) -> list[tuple[str, int, float, float]]:
                 size += len(worker.render_jpeg(weights, (side, side)))
                 count += 1
             rate = count / (time.perf_counter() - began)
-            rows.append(("render process, 4x MSAA", side, rate, size / max(count, 1)))
+            mode = f"render process, {samples}x MSAA" if samples else "render process, no MSAA"
+            rows.append((mode, side, rate, size / max(count, 1)))
     return rows
 
 

@@ -78,6 +78,8 @@ class RenderWorker:
             context exists, so a machine without EGL fails fast). Only the default face with
             ``isolation="process"``.
         quality: JPEG quality 1..95.
+        samples: MSAA samples per pixel (0 or 1: none). On llvmpipe 4x MSAA makes a frame of
+            the default face 3 to 4 times as expensive (docs/benchmarks/render.md).
         max_pending: requests that may wait (see the module's drop policy).
         isolation: ``"thread"``: the worker thread renders (simple; but moderngl holds the GIL
             while the driver draws, so on a software rasteriser other threads, an event loop
@@ -93,6 +95,7 @@ class RenderWorker:
         model: MorphModel | None = None,
         *,
         quality: int = 80,
+        samples: int = 4,
         max_pending: int = 2,
         isolation: str = "thread",
     ) -> None:
@@ -107,6 +110,7 @@ class RenderWorker:
         #: The GL_RENDERER string of the worker's context (known once started).
         self.gl_renderer = ""
         self.quality = min(max(int(quality), 1), 95)
+        self.samples = min(max(int(samples), 0), 16)
         self._queue: queue.Queue[_Request | None] = queue.Queue(maxsize=max(1, max_pending))
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -193,9 +197,9 @@ class RenderWorker:
     def _run(self) -> None:
         try:
             backend: _Backend = (
-                _ProcessBackend(self.quality)
+                _ProcessBackend(self.quality, self.samples)
                 if self.isolation == "process"
-                else _ThreadBackend(self.model, self.quality)
+                else _ThreadBackend(self.model, self.quality, self.samples)
             )
         except Exception as exc:  # re-raised by start() in the caller's thread
             self._start_error = exc
@@ -230,10 +234,11 @@ class _Backend(Protocol):
 class _ThreadBackend:
     """Renders in the calling thread (the worker's): one renderer per size, LRU."""
 
-    def __init__(self, model: MorphModel | None, quality: int) -> None:
+    def __init__(self, model: MorphModel | None, quality: int, samples: int = 4) -> None:
         from morph_gpu.render import create_context
 
         self.quality = quality
+        self.samples = samples
         self.ctx = create_context()
         try:
             self.gl_renderer = str(self.ctx.info.get("GL_RENDERER", ""))
@@ -254,7 +259,9 @@ class _ThreadBackend:
         if size not in self.renderers:
             if len(self.renderers) >= MAX_SIZES:
                 self.renderers.popitem(last=False)[1].close()
-            self.renderers[size] = Renderer(self.model, *size, context=self.ctx)
+            self.renderers[size] = Renderer(
+                self.model, *size, samples=self.samples, context=self.ctx
+            )
         self.renderers.move_to_end(size)
         return encode_jpeg(self.renderers[size].render(weights), self.quality)
 
@@ -307,8 +314,9 @@ class _ProcessBackend:
     next one.
     """
 
-    def __init__(self, quality: int) -> None:
+    def __init__(self, quality: int, samples: int = 4) -> None:
         self.quality = quality
+        self.samples = samples
         self.proc: subprocess.Popen[bytes] | None = None
         self.target_names: tuple[str, ...] = ()
         self.gl_renderer = ""
@@ -316,7 +324,7 @@ class _ProcessBackend:
 
     def _spawn(self) -> None:
         proc = subprocess.Popen(  # noqa: S603 - our own module, run by our interpreter
-            [sys.executable, "-m", "morph_gpu.mjpeg", str(self.quality)],
+            [sys.executable, "-m", "morph_gpu.mjpeg", str(self.quality), str(self.samples)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
         )
@@ -375,7 +383,7 @@ class _ProcessBackend:
             self.proc = None
 
 
-def _child(quality: int) -> int:
+def _child(quality: int, samples: int) -> int:
     """The render process: hello, then one reply per request until width 0 or EOF."""
     # Frames go out on the original stdout; anything else printing to fd 1 lands on stderr.
     out = os.fdopen(os.dup(1), "wb")
@@ -383,7 +391,7 @@ def _child(quality: int) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when this process ends
     stdin = sys.stdin.buffer
     try:
-        backend = _ThreadBackend(None, quality)
+        backend = _ThreadBackend(None, quality, samples)
     except RenderUnavailable as exc:
         _write_reply(out, b"U", str(exc).encode())
         return 1
@@ -409,4 +417,5 @@ def _child(quality: int) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(_child(int(sys.argv[1]) if len(sys.argv) > 1 else 80))
+    args = [int(a) for a in sys.argv[1:3]]
+    raise SystemExit(_child(*(args + [80, 4][len(args) :])))

@@ -111,3 +111,11 @@ def test_a_killed_render_process_is_replaced(process_worker: RenderWorker) -> No
         process_worker.render_jpeg(None, (64, 64))
     assert process_worker.render_jpeg(None, (64, 64))[:2] == b"\xff\xd8"
     assert process_worker.child_pid not in (None, pid)
+
+
+def test_samples_reach_the_render_process(process_worker: RenderWorker) -> None:
+    """samples=0 draws without MSAA in the child: the same face, only the edges differ."""
+    with RenderWorker(isolation="process", samples=0) as aliased:
+        a = np.asarray(Image.open(io.BytesIO(aliased.render_jpeg(None, (96, 96)))), float)
+    b = np.asarray(Image.open(io.BytesIO(process_worker.render_jpeg(None, (96, 96)))), float)
+    assert 0.05 < np.abs(a - b).mean() < 3.0
