@@ -163,7 +163,7 @@ class MjpegStreams:
         )
 
     async def start(self) -> None:
-        """Build the face and start the GL thread (off the event loop).
+        """Start the render worker and its render process, which loads the face (off the loop).
 
         Raises:
             RenderUnavailable: no EGL / OpenGL 3.3 context can be made on this machine.
@@ -175,10 +175,14 @@ class MjpegStreams:
         self._part = multipart_part
         worker = await asyncio.to_thread(self._worker_factory)
         await asyncio.to_thread(worker.start)
+        try:
+            names = tuple(worker.target_names)
+            self._rig = self.rig_for(self.config.profile, names)
+            self._slots = np.array([names.index(t) for t in self._rig.targets], np.int64)
+        except BaseException:
+            await asyncio.to_thread(worker.close)
+            raise
         self.worker = worker
-        names = tuple(worker.target_names)
-        self._rig = self.rig_for(self.config.profile, names)
-        self._slots = np.array([names.index(t) for t in self._rig.targets], np.int64)
         self._target_count = len(names)
         log.info(
             "rendering /render/{agent}.mjpeg at %dx%d, %g fps (%s)",
