@@ -19,7 +19,7 @@ RUN cd viewer && npm ci --omit=dev --no-audit --no-fund
 COPY viewer ./viewer
 
 RUN useradd --system --uid 10001 emomorph
-# The default face is built once here, into a cache the bridge reads at start (0.4 s instead of
+# The default face is built once here, into a cache the bridge reads at start (0.3 s instead of
 # seconds of numpy in every container); morph_gpu/face_cache.py keys it on the installed code.
 ENV XDG_CACHE_HOME=/app/cache
 RUN mkdir -p /app/cache && chown emomorph /app/cache
