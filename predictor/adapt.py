@@ -16,6 +16,14 @@ With ``n = 0`` that is the population normalisation (no adaptation); after ``k``
 speaker's own statistics weigh half, and they dominate as the conversation goes on. Training uses
 the same formula with each training speaker's full statistics, so features are on the same scale.
 
+Outputs too (:meth:`SpeakerAdapter.adapt_outputs`, for models with ``output_adaptation``): the
+speaker's running mean of predicted magnitudes, shrunk the same way towards the training mean
+``m_0``, is moved back onto ``m_0``: ``y' = clip(y - (mean_s - m_0), 0, 1)``. A voice whose
+neutral reads slightly "sad" to the model (a low, dark voice) stops reading sad on every sentence.
+It assumes what the feature normalisation assumes: over a conversation a speaker's emotions
+average out near the population's; a speaker who is, say, happy throughout is shown less happy as
+the conversation goes on.
+
 The state is plain data (:meth:`SpeakerAdapter.to_json` / :meth:`SpeakerAdapter.from_json`); the
 bridge keeps one adapter and uses the agent id as the speaker.
 """
@@ -37,7 +45,9 @@ DEFAULT_WARMUP = 10
 MAX_SPEAKERS = 10_000
 #: Variance floor, so a constant feature cannot divide by zero.
 MIN_VARIANCE = 1e-12
-STATE_VERSION = 1
+STATE_VERSION = 2
+#: Adapter state versions :meth:`SpeakerAdapter.from_json` reads (1 has no output statistics).
+READABLE_STATE_VERSIONS = (1, 2)
 
 
 @dataclass
@@ -93,11 +103,13 @@ class SpeakerAdapter:
         feature_names: the feature order the statistics are kept in.
         warmup: pseudo-observations of the population prior.
         speakers: statistics per speaker name, in least-recently-updated-first order.
+        outputs: running statistics of each speaker's predicted magnitudes (output adaptation).
     """
 
     feature_names: tuple[str, ...]
     warmup: float = DEFAULT_WARMUP
     speakers: dict[str, RunningStats] = field(default_factory=dict)
+    outputs: dict[str, RunningStats] = field(default_factory=dict)
 
     def stats(self, speaker: str) -> RunningStats:
         """The statistics of ``speaker`` (empty when unseen; not stored)."""
@@ -112,7 +124,28 @@ class SpeakerAdapter:
         stats.update(rows)
         self.speakers[speaker] = stats
         while len(self.speakers) > MAX_SPEAKERS:
-            del self.speakers[next(iter(self.speakers))]
+            dropped = next(iter(self.speakers))
+            del self.speakers[dropped]
+            self.outputs.pop(dropped, None)
+
+    def adapt_outputs(
+        self, speaker: str, magnitudes: FloatArray, output_prior: FloatArray
+    ) -> FloatArray:
+        """Add predicted ``magnitudes`` ``(n, n_outputs)`` of ``speaker`` to their output
+        statistics, then re-centre them (see the module docstring), row by row in order."""
+        rows = np.asarray(magnitudes, np.float64)
+        prior = np.asarray(output_prior, np.float64)
+        out = np.empty_like(rows)
+        stats = self.outputs.pop(speaker, None) or RunningStats.empty(rows.shape[1])
+        for i, row in enumerate(rows):
+            stats.update(row[None, :])
+            n = float(stats.count)
+            mean = (n * stats.mean + self.warmup * prior) / (n + self.warmup)
+            out[i] = row - (mean - prior)
+        self.outputs[speaker] = stats
+        while len(self.outputs) > MAX_SPEAKERS:
+            del self.outputs[next(iter(self.outputs))]
+        return np.clip(out, 0.0, 1.0)
 
     def normalise(
         self, speaker: str, rows: FloatArray, prior_mean: FloatArray, prior_var: FloatArray
@@ -125,8 +158,10 @@ class SpeakerAdapter:
         """Forget one speaker, or all of them."""
         if speaker is None:
             self.speakers.clear()
+            self.outputs.clear()
         else:
             self.speakers.pop(speaker, None)
+            self.outputs.pop(speaker, None)
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON-ready state."""
@@ -138,6 +173,10 @@ class SpeakerAdapter:
                 name: {"count": s.count, "mean": s.mean.tolist(), "m2": s.m2.tolist()}
                 for name, s in self.speakers.items()
             },
+            "outputs": {
+                name: {"count": s.count, "mean": s.mean.tolist(), "m2": s.m2.tolist()}
+                for name, s in self.outputs.items()
+            },
         }
 
     @classmethod
@@ -148,25 +187,36 @@ class SpeakerAdapter:
             ValueError: not an adapter state of this version, or inconsistent.
         """
         try:
-            if obj["version"] != STATE_VERSION:
-                raise ValueError(f"adapter state version {obj['version']!r} is not {STATE_VERSION}")
+            if obj["version"] not in READABLE_STATE_VERSIONS:
+                raise ValueError(
+                    f"adapter state version {obj['version']!r} is not one of "
+                    f"{READABLE_STATE_VERSIONS}"
+                )
             names = tuple(str(n) for n in obj["feature_names"])
             warmup = float(obj["warmup"])
-            speakers: dict[str, RunningStats] = {}
-            for name, s in obj["speakers"].items():
-                mean = np.asarray(s["mean"], np.float64)
-                m2 = np.asarray(s["m2"], np.float64)
-                count = int(s["count"])
-                if (
-                    mean.shape != (len(names),)
-                    or m2.shape != (len(names),)
-                    or count < 0
-                    or not (np.isfinite(mean).all() and np.isfinite(m2).all())
-                ):
-                    raise ValueError(f"speaker {name!r}: inconsistent statistics")
-                speakers[str(name)] = RunningStats(count, mean, m2)
+            speakers = _stats_table(obj["speakers"], len(names), "speaker")
+            outputs = _stats_table(obj.get("outputs", {}), None, "outputs of")
         except (KeyError, TypeError, AttributeError) as exc:
             raise ValueError(f"not an adapter state ({exc})") from None
         if not math.isfinite(warmup) or warmup < 0:
             raise ValueError("warmup must be a finite number >= 0")
-        return cls(names, warmup, speakers)
+        return cls(names, warmup, speakers, outputs)
+
+
+def _stats_table(table: Any, width: int | None, what: str) -> dict[str, RunningStats]:
+    """Running statistics per name from JSON; ``width`` None: any one width for all."""
+    out: dict[str, RunningStats] = {}
+    for name, s in table.items():
+        mean = np.asarray(s["mean"], np.float64)
+        m2 = np.asarray(s["m2"], np.float64)
+        count = int(s["count"])
+        w = len(mean) if width is None and mean.ndim == 1 else width
+        if (
+            mean.shape != (w,)
+            or m2.shape != (w,)
+            or count < 0
+            or not (np.isfinite(mean).all() and np.isfinite(m2).all())
+        ):
+            raise ValueError(f"{what} {name!r}: inconsistent statistics")
+        out[str(name)] = RunningStats(count, mean, m2)
+    return out

@@ -70,7 +70,8 @@ def predict_rows(
     """Magnitudes ``(n, 5)`` of model-input rows, adapting to ``speaker`` when given an adapter.
 
     The adapter is updated with ``rows`` first, so a sentence counts towards its own speaker's
-    statistics.
+    statistics; a model with ``output_adaptation`` then re-centres the magnitudes on the
+    speaker's running output mean (:meth:`SpeakerAdapter.adapt_outputs`).
     """
     if adapter is not None and tuple(adapter.feature_names) != model.feature_names:
         raise ValueError("the adapter keeps statistics of other features than the model reads")
@@ -83,7 +84,10 @@ def predict_rows(
         z = adapter.normalise(speaker, rows, prior_mean, prior_var)
     else:  # no adaptation: the population prior alone (the adapter's state before any sentence)
         z = (rows - prior_mean) / np.sqrt(np.maximum(prior_var, 1e-12))
-    return model.predict_features(z)
+    magnitudes = model.predict_features(z)
+    if model.output_adaptation and adapter is not None and speaker is not None:
+        magnitudes = adapter.adapt_outputs(speaker, magnitudes, model.arrays["output_prior"])
+    return magnitudes
 
 
 def predict(

@@ -14,6 +14,29 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 FloatArray = npt.NDArray[np.float64]
 
+#: ``feature_weighting`` choices.
+WEIGHTINGS = ("none", "relevance")
+#: Smallest relevance weight before normalisation: an irrelevant feature keeps a trace of a
+#: dimension, so exported scales stay finite.
+MIN_WEIGHT = 1e-3
+
+
+def relevance_weights(z: FloatArray, y: FloatArray) -> FloatArray:
+    """Per-feature weights of standardised ``z`` from their correlation with the targets.
+
+    ``w_j = sqrt(max_k |r(z_j, y_k)|)``, floored at :data:`MIN_WEIGHT`, scaled so that
+    ``mean(w**2) = 1`` (the kernel width keeps its meaning: gamma ~ 1 / n_features). The square
+    root softens the weighting: strongly linked features count more in the RBF distance without
+    the weak ones (which still carry non-linear information) vanishing.
+    """
+    zc = z - z.mean(axis=0)
+    yc = y - y.mean(axis=0)
+    denom = np.sqrt((zc**2).sum(axis=0))[:, None] * np.sqrt((yc**2).sum(axis=0))[None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.where(denom > 0, np.abs(zc.T @ yc) / np.where(denom > 0, denom, 1.0), 0.0)
+    w = np.sqrt(np.maximum(r.max(axis=1), MIN_WEIGHT**2))
+    return np.asarray(w / np.sqrt(np.mean(w**2)), np.float64)
+
 
 class EmotionSVR(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     """StandardScaler then one RBF :class:`sklearn.svm.SVR` per output column.
@@ -24,9 +47,12 @@ class EmotionSVR(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             X, scikit-learn's default).
         epsilon: width of the SVR's insensitive tube, in target units.
         clip: clip predictions to ``[0, 1]`` (magnitudes); off for targets of other ranges.
+        feature_weighting: ``"none"`` (every standardised feature weighs the same in the RBF
+            distance) or ``"relevance"`` (:func:`relevance_weights`, learned from the training
+            targets, applied after standardising).
 
-    Fitted attributes: ``scaler_``, ``svrs_`` (one per output), ``gamma_`` (resolved),
-    ``n_outputs_``, ``n_features_in_``.
+    Fitted attributes: ``scaler_``, ``feature_weights_``, ``svrs_`` (one per output), ``gamma_``
+    (resolved), ``n_outputs_``, ``n_features_in_``.
     """
 
     def __init__(
@@ -35,11 +61,13 @@ class EmotionSVR(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         gamma: float | str = "scale",
         epsilon: float = 0.1,
         clip: bool = True,
+        feature_weighting: str = "none",
     ) -> None:
         self.C = C
         self.gamma = gamma
         self.epsilon = epsilon
         self.clip = clip
+        self.feature_weighting = feature_weighting
 
     def __sklearn_tags__(self) -> Any:
         tags = super().__sklearn_tags__()
@@ -57,8 +85,17 @@ class EmotionSVR(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         y2 = y.reshape(len(y), -1)
         self.n_outputs_ = y2.shape[1]
         self._y_1d = y.ndim == 1
+        if self.feature_weighting not in WEIGHTINGS:
+            raise ValueError(
+                f"feature_weighting must be one of {WEIGHTINGS}, not {self.feature_weighting!r}"
+            )
         self.scaler_ = StandardScaler().fit(X)
         z = self.scaler_.transform(X)
+        if self.feature_weighting == "relevance":
+            self.feature_weights_ = relevance_weights(z, np.asarray(y2, np.float64))
+        else:
+            self.feature_weights_ = np.ones(z.shape[1])
+        z = z * self.feature_weights_
         if self.gamma == "scale":
             var = float(z.var())
             self.gamma_ = 1.0 / (z.shape[1] * var) if var > 0 else 1.0
@@ -74,7 +111,7 @@ class EmotionSVR(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         """Predictions, ``(n,)`` for 1-D training targets else ``(n, n_outputs)``."""
         check_is_fitted(self)
         X = validate_data(self, X, reset=False, dtype=np.float64)  # noqa: N806
-        z = self.scaler_.transform(X)
+        z = self.scaler_.transform(X) * self.feature_weights_
         out = np.column_stack([s.predict(z) for s in self.svrs_])
         if self.clip:
             out = np.clip(out, 0.0, 1.0)

@@ -39,6 +39,7 @@ without enough periods) is replaced by its documented default in :data:`IMPUTE`.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -49,7 +50,7 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 
 #: Bumped whenever a feature's computation changes, so cached corpus features are recomputed.
-FEATURES_VERSION = 2
+FEATURES_VERSION = 3
 
 #: Praat analysis settings (see the module docstring for the sources).
 PITCH_TIME_STEP = 0.01
@@ -72,6 +73,17 @@ SILENT_DB = -300.0
 SPECTRUM_WINDOW_S = 0.025
 SPECTRUM_STEP_S = 0.01
 SPECTRUM_FFT = 512
+#: Log mel band levels: 20 triangular bands, edges equally spaced on the mel scale 50-8000 Hz.
+MEL_BANDS = 20
+MEL_LOW_HZ = 50.0
+MEL_HIGH_HZ = 8000.0
+#: Harmonic and cepstral voice-quality measures: 40 ms Hann windows (at least three periods at the
+#: 75 Hz pitch floor) zero-padded to 2048 points, on every second voiced pitch frame.
+HARMONIC_WINDOW_S = 0.04
+HARMONIC_FFT = 2048
+#: Pause frames: intensity more than this below the sentence's loudest frame (Praat's silence
+#: threshold, as in :mod:`predictor.segment`).
+PAUSE_BELOW_MAX_DB = 25.0
 
 PAPER_FEATURES: tuple[str, ...] = (
     "f0_max_hz",
@@ -132,6 +144,39 @@ EXTRA_FEATURES: tuple[str, ...] = (
     "intensity_voiced_p10_db",
     "intensity_voiced_p50_db",
     "intensity_voiced_p90_db",
+    # F0 distribution and contour (semitones re 100 Hz): level, quartiles, tails, the mean rise
+    # and fall speed between consecutive voiced frames, and how the first and last fifth of the
+    # voiced frames sit against the mean (onset height, final lowering).
+    "f0_mean_st",
+    "f0_p05_st",
+    "f0_p25_st",
+    "f0_p75_st",
+    "f0_p95_st",
+    "f0_rise_st_per_s",
+    "f0_fall_st_per_s",
+    "f0_onset_st",
+    "f0_final_st",
+    # Voiced segments, voiceless gaps between them and pauses.
+    "voiced_run_mean_s",
+    "voiced_run_std_s",
+    "voiced_run_max_s",
+    "unvoiced_gap_mean_s",
+    "unvoiced_gap_max_s",
+    "pause_fraction",
+    # Loudness movement and quartiles (all non-silent frames).
+    "intensity_rise_db_per_s",
+    "intensity_fall_db_per_s",
+    "intensity_p25_db",
+    "intensity_p75_db",
+    "intensity_delta_db",
+    # Phonation: cepstral peak prominence, H1-H2 and H1-A3 (uncorrected) of voiced frames.
+    "cpp_mean_db",
+    "cpp_std_db",
+    "h1_h2_db",
+    "h1_a3_db",
+    # Log mel band levels of voiced frames relative to the frame's total power: mean and spread.
+    *(f"mel{k}_mean_db" for k in range(1, MEL_BANDS + 1)),
+    *(f"mel{k}_std_db" for k in range(1, MEL_BANDS + 1)),
 )
 
 #: Bands of the ``ltas_*`` features, Hz.
@@ -389,6 +434,154 @@ def _syllable_rate(t: FloatArray, db: FloatArray, voiced_t: FloatArray, length: 
     return float(np.count_nonzero(near)) / length
 
 
+@functools.cache
+def _mel_filterbank() -> FloatArray:
+    """Triangular mel filters ``(MEL_BANDS, SPECTRUM_FFT // 2 + 1)`` on the 16 kHz spectrum."""
+
+    def mel(f: FloatArray) -> FloatArray:
+        return np.asarray(2595.0 * np.log10(1.0 + f / 700.0), np.float64)
+
+    freqs = np.fft.rfftfreq(SPECTRUM_FFT, 1.0 / 16_000)
+    edges_mel = np.linspace(
+        mel(np.array(MEL_LOW_HZ)), mel(np.array(MEL_HIGH_HZ)), MEL_BANDS + 2, dtype=np.float64
+    )
+    edges = 700.0 * (10.0 ** (edges_mel / 2595.0) - 1.0)
+    bank = np.zeros((MEL_BANDS, len(freqs)))
+    for k in range(MEL_BANDS):
+        lo, mid, hi = edges[k], edges[k + 1], edges[k + 2]
+        bank[k] = np.clip(np.minimum((freqs - lo) / (mid - lo), (hi - freqs) / (hi - mid)), 0, None)
+    return bank
+
+
+def _voiced_spectra(tracks: Tracks, span: tuple[float, float], voiced_t: FloatArray) -> FloatArray:
+    """Power spectra of the frames in ``span`` nearest a voiced pitch frame (all if none)."""
+    m = (tracks.spectrum_t >= span[0]) & (tracks.spectrum_t <= span[1])
+    power = tracks.power[:, m]
+    keep = _near(tracks.spectrum_t[m], voiced_t, SPECTRUM_STEP_S)
+    return np.asarray(power[:, keep] if keep.any() else power, np.float64)
+
+
+def _mel_levels(power: FloatArray) -> list[float]:
+    """Mean and SD over frames of each mel band's level relative to the frame total, dB."""
+    if power.shape[1] == 0:
+        return [float("nan")] * (2 * MEL_BANDS)
+    total = 10.0 * np.log10(power.sum(axis=0) + 1e-12)
+    levels = 10.0 * np.log10(_mel_filterbank() @ power + 1e-12) - total[None, :]
+    return [*levels.mean(axis=1).tolist(), *levels.std(axis=1).tolist()]
+
+
+def _f0_contour(st: FloatArray, voiced: npt.NDArray[np.bool_]) -> list[float]:
+    """Mean, percentiles, rise/fall speeds, onset and final height of an F0 track in semitones."""
+    nan = float("nan")
+    if len(st) == 0:
+        return [nan] * 9
+    p05, p25, p75, p95 = np.percentile(st, [5, 25, 75, 95])
+    consecutive = np.diff(np.flatnonzero(voiced)) == 1
+    speed = np.diff(st)[consecutive] / PITCH_TIME_STEP if len(st) > 1 else np.zeros(0)
+    rise = float(speed[speed > 0].mean()) if (speed > 0).any() else 0.0
+    fall = float(-speed[speed < 0].mean()) if (speed < 0).any() else 0.0
+    fifth = max(1, len(st) // 5)
+    mean = float(st.mean())
+    return [
+        mean,
+        float(p05),
+        float(p25),
+        float(p75),
+        float(p95),
+        rise,
+        fall,
+        float(st[:fifth].mean()) - mean,
+        float(st[-fifth:].mean()) - mean,
+    ]
+
+
+def _segments(voiced: npt.NDArray[np.bool_], db_all: FloatArray) -> list[float]:
+    """Voiced-run and voiceless-gap lengths (s) and the fraction of pause frames."""
+    nan = float("nan")
+    edges = np.diff(np.concatenate(([0], voiced.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    runs = (ends - starts) * PITCH_TIME_STEP
+    gaps = (starts[1:] - ends[:-1]) * PITCH_TIME_STEP
+    sounding = db_all[db_all > SILENT_DB]
+    pause = float(np.mean(db_all < sounding.max() - PAUSE_BELOW_MAX_DB)) if len(sounding) else nan
+    return [
+        float(runs.mean()) if len(runs) else nan,
+        float(runs.std()) if len(runs) else nan,
+        float(runs.max()) if len(runs) else nan,
+        float(gaps.mean()) if len(gaps) else 0.0,
+        float(gaps.max()) if len(gaps) else 0.0,
+        pause,
+    ]
+
+
+def _intensity_dynamics(db: FloatArray, step: float) -> list[float]:
+    """Mean rise and fall speed (dB/s), quartiles and mean absolute frame change of intensity."""
+    nan = float("nan")
+    if len(db) < 2 or step <= 0:
+        return [nan] * 5
+    speed = np.diff(db) / step
+    p25, p75 = np.percentile(db, [25, 75])
+    return [
+        float(speed[speed > 0].mean()) if (speed > 0).any() else 0.0,
+        float(-speed[speed < 0].mean()) if (speed < 0).any() else 0.0,
+        float(p25),
+        float(p75),
+        float(np.abs(np.diff(db)).mean()),
+    ]
+
+
+def _phonation(tracks: Tracks, voiced_t: FloatArray, f0: FloatArray) -> list[float]:
+    """CPP (mean, SD), H1-H2 and H1-A3 in dB over every second voiced frame.
+
+    CPP: the peak of the real cepstrum of the dB spectrum between 1/600 and 1/75 s quefrency
+    above the regression line over that range (after Hillenbrand et al. 1994). H1, H2: the
+    spectrum's maxima within 10 % of F0 and 2·F0; A3: the maximum within 15 % of F3.
+    """
+    nan = float("nan")
+    if tracks.sound is None or len(f0) == 0:
+        return [nan] * 4
+    rate = int(tracks.sound.sampling_frequency)
+    x = np.asarray(tracks.sound.values[0], np.float64)
+    win = round(HARMONIC_WINDOW_S * rate)
+    starts = np.round((voiced_t[::2] - tracks.offset) * rate).astype(np.int64) - win // 2
+    ok = (starts >= 0) & (starts + win <= len(x))
+    starts, f0s, times = starts[ok], f0[::2][ok], voiced_t[::2][ok]
+    if len(starts) == 0:
+        return [nan] * 4
+    frames = x[starts[:, None] + np.arange(win)[None, :]] * np.hanning(win)[None, :]
+    level = 10.0 * np.log10(np.abs(np.fft.rfft(frames, HARMONIC_FFT, axis=1)) ** 2 + 1e-12)
+    quefrency = np.arange(HARMONIC_FFT) / rate
+    qsel = (quefrency >= 1.0 / PITCH_CEILING_HZ) & (quefrency <= 1.0 / PITCH_FLOOR_HZ)
+    ceps = np.fft.irfft(level, HARMONIC_FFT, axis=1)[:, qsel]
+    q = quefrency[qsel]
+    qc = q - q.mean()
+    slope = (ceps - ceps.mean(axis=1, keepdims=True)) @ qc / np.dot(qc, qc)
+    line = ceps.mean(axis=1, keepdims=True) + slope[:, None] * qc[None, :]
+    peak = np.argmax(ceps, axis=1)
+    rows = np.arange(len(ceps))
+    cpp = ceps[rows, peak] - line[rows, peak]
+    freqs = np.fft.rfftfreq(HARMONIC_FFT, 1.0 / rate)
+
+    def band_max(row: int, lo: float, hi: float) -> float:
+        sel = (freqs >= lo) & (freqs <= hi)
+        return float(level[row, sel].max()) if sel.any() else nan
+
+    formant_i = np.clip(np.searchsorted(tracks.formant_t, times), 0, len(tracks.formant_t) - 1)
+    f3 = tracks.formants_hz[2, formant_i] if len(tracks.formant_t) else np.full(len(times), nan)
+    h1h2, h1a3 = [], []
+    for row, (hz, f3_hz) in enumerate(zip(f0s, f3, strict=True)):
+        h1 = band_max(row, 0.9 * hz, 1.1 * hz)
+        h1h2.append(h1 - band_max(row, 1.8 * hz, 2.2 * hz))
+        if np.isfinite(f3_hz):
+            h1a3.append(h1 - band_max(row, 0.85 * f3_hz, 1.15 * f3_hz))
+    return [
+        float(cpp.mean()),
+        float(cpp.std()),
+        _nanstat(np.mean, np.asarray(h1h2, np.float64)),
+        _nanstat(np.mean, np.asarray(h1a3, np.float64)),
+    ]
+
+
 def sentence_features(
     tracks: Tracks, span: tuple[float, float], feature_set: str = DEFAULT_FEATURE_SET
 ) -> FloatArray:
@@ -483,6 +676,11 @@ def sentence_features(
             *(_nanstat(np.mean, formants[k][voiced_formant]) for k in range(3)),
             *spectral[6:],
             *(np.percentile(db_voiced, [10, 50, 90]) if len(db_voiced) else [nan] * 3),
+            *_f0_contour(st, voiced),
+            *_segments(voiced, db_all),
+            *_intensity_dynamics(db, float(np.median(np.diff(db_t))) if len(db_t) > 1 else 0.0),
+            *_phonation(tracks, voiced_t, f0),
+            *_mel_levels(_voiced_spectra(tracks, span, voiced_t)),
         ]
     out = np.asarray(values, dtype=np.float64)
     if len(out) != len(names):  # pragma: no cover - a bug in this file, not in the input

@@ -23,12 +23,19 @@ Model file (format ``emomorph-svr``, :data:`FORMAT_VERSION`):
 ``intercept``       (n_emotions,)
 ``prior_mean``      (n_features,) population mean for speaker adaptation (raw feature units)
 ``prior_var``       (n_features,) population within-speaker variance for speaker adaptation
+``output_prior``    (n_emotions,) mean training magnitudes, the centre of output adaptation
+                    (version 2; a version 1 file has none and loads with zeros and
+                    ``output_adaptation`` false)
 ==================  ==============================================================================
 
 The JSON holds ``format``, ``format_version``, ``feature_set``, ``feature_names``, ``emotions``,
-``gamma``, ``hyperparameters``, ``speaker_normalised``, ``warmup``, ``arrays_sha256`` (over the
-array bytes, so a corrupt file is caught), ``training``, ``cv_metrics``, ``versions``, ``license``
-and ``attribution``.
+``gamma``, ``hyperparameters``, ``speaker_normalised``, ``warmup``, ``output_adaptation``
+(version 2), ``arrays_sha256`` (over the array bytes, so a corrupt file is caught), ``training``,
+``cv_metrics``, ``versions``, ``license`` and ``attribution``.
+
+A relevance-weighted estimator (``feature_weighting="relevance"``) exports its weights folded into
+``scaler_scale`` (``scale / w``): the standardised-and-weighted rows are what the support vectors
+live in, so inference is unchanged. Version 1 files (no ``output_prior``) still load.
 """
 
 from __future__ import annotations
@@ -52,8 +59,10 @@ from schemas import EMOTIONS
 FloatArray = npt.NDArray[np.float64]
 
 FORMAT = "emomorph-svr"
-FORMAT_VERSION = 1
-ARRAYS = (
+FORMAT_VERSION = 2
+#: Format versions this emomorph reads.
+READABLE_VERSIONS = (1, 2)
+ARRAYS_V1 = (
     "scaler_mean",
     "scaler_scale",
     "support_vectors",
@@ -62,13 +71,18 @@ ARRAYS = (
     "prior_mean",
     "prior_var",
 )
+ARRAYS = (*ARRAYS_V1, "output_prior")
 #: Largest model file accepted, bytes (a security limit: the file is read into memory).
 MAX_MODEL_BYTES = 256 << 20
 
 
-def _sha256(arrays: dict[str, FloatArray]) -> str:
+def _array_names(version: int) -> tuple[str, ...]:
+    return ARRAYS_V1 if version == 1 else ARRAYS
+
+
+def _sha256(arrays: dict[str, FloatArray], version: int = FORMAT_VERSION) -> str:
     h = hashlib.sha256()
-    for name in ARRAYS:
+    for name in _array_names(version):
         a = np.ascontiguousarray(arrays[name], dtype="<f8")
         h.update(name.encode())
         h.update(str(a.shape).encode())
@@ -121,6 +135,11 @@ class Model:
         return bool(self.meta["speaker_normalised"])
 
     @property
+    def output_adaptation(self) -> bool:
+        """Outputs are re-centred per speaker online (see :meth:`SpeakerAdapter.adapt_outputs`)."""
+        return bool(self.meta.get("output_adaptation", False))
+
+    @property
     def warmup(self) -> float:
         """Warm-up pseudo-count the model was trained with."""
         return float(self.meta.get("warmup", 0.0))
@@ -136,9 +155,16 @@ class Model:
         prior_var: FloatArray | None = None,
         speaker_normalised: bool = False,
         warmup: float = 0.0,
+        output_prior: FloatArray | None = None,
         extra_meta: dict[str, Any] | None = None,
     ) -> Model:
-        """Export a fitted :class:`predictor.estimator.EmotionSVR` with five outputs."""
+        """Export a fitted :class:`predictor.estimator.EmotionSVR` with five outputs.
+
+        With ``output_prior`` (mean training magnitudes) the model adapts its outputs per speaker
+        (``output_adaptation``); it needs ``speaker_normalised``.
+        """
+        if output_prior is not None and not speaker_normalised:
+            raise ValueError("output adaptation needs a speaker-normalised model")
         if est.n_outputs_ != len(EMOTIONS):
             raise ValueError(f"the estimator has {est.n_outputs_} outputs, not {len(EMOTIONS)}")
         if not est.clip:
@@ -152,14 +178,18 @@ class Model:
             for row, idx, coef in zip(s.support_vectors_, s.support_, s.dual_coef_[0], strict=True):
                 vectors[pos[int(idx)]] = row
                 dual[pos[int(idx)], k] = coef
+        weights = np.asarray(getattr(est, "feature_weights_", np.ones(n_feat)), np.float64)
         arrays = {
             "scaler_mean": np.asarray(est.scaler_.mean_, np.float64),
-            "scaler_scale": np.asarray(est.scaler_.scale_, np.float64),
+            "scaler_scale": np.asarray(est.scaler_.scale_, np.float64) / weights,
             "support_vectors": vectors,
             "dual_coef": dual,
             "intercept": np.array([float(s.intercept_[0]) for s in est.svrs_]),
             "prior_mean": np.zeros(n_feat) if prior_mean is None else np.asarray(prior_mean),
             "prior_var": np.ones(n_feat) if prior_var is None else np.asarray(prior_var),
+            "output_prior": np.zeros(len(EMOTIONS))
+            if output_prior is None
+            else np.asarray(output_prior, np.float64),
         }
         meta = {
             "format": FORMAT,
@@ -168,9 +198,15 @@ class Model:
             "feature_names": list(feature_names),
             "emotions": list(EMOTIONS),
             "gamma": est.gamma_,
-            "hyperparameters": {"C": est.C, "gamma": est.gamma, "epsilon": est.epsilon},
+            "hyperparameters": {
+                "C": est.C,
+                "gamma": est.gamma,
+                "epsilon": est.epsilon,
+                "feature_weighting": getattr(est, "feature_weighting", "none"),
+            },
             "speaker_normalised": speaker_normalised,
             "warmup": warmup,
+            "output_adaptation": output_prior is not None,
             "arrays_sha256": _sha256(arrays),
             "versions": _versions(),
             **(extra_meta or {}),
@@ -190,6 +226,7 @@ class Model:
             "intercept": (len(self.emotions),),
             "prior_mean": (n_feat,),
             "prior_var": (n_feat,),
+            "output_prior": (len(self.emotions),),
         }
         for key, shape in shapes.items():
             if a[key].shape != shape:
@@ -229,7 +266,8 @@ class Model:
         npz.parent.mkdir(parents=True, exist_ok=True)
         with npz.open("wb") as f:
             arrays: dict[str, Any] = {
-                k: np.ascontiguousarray(self.arrays[k], "<f8") for k in ARRAYS
+                k: np.ascontiguousarray(self.arrays[k], "<f8")
+                for k in _array_names(int(self.meta["format_version"]))
             }
             np.savez(f, **arrays)
         js.write_text(json.dumps(self.meta, indent=1, sort_keys=True) + "\n", encoding="utf-8")
@@ -276,12 +314,15 @@ def load_model(path: str | Path) -> Model:
             f"not an {FORMAT} model (format field is "
             f"{meta.get('format') if isinstance(meta, dict) else None!r})",
         )
-    if meta.get("format_version") != FORMAT_VERSION:
+    version = meta.get("format_version")
+    if version not in READABLE_VERSIONS or isinstance(version, bool):
         raise ModelFileError(
             str(js),
-            f"model format version {meta.get('format_version')!r}; "
-            f"this emomorph reads version {FORMAT_VERSION}",
+            f"model format version {version!r}; this emomorph reads versions "
+            f"{', '.join(str(v) for v in READABLE_VERSIONS)}",
         )
+    if version == 1 and meta.get("output_adaptation"):
+        raise ModelFileError(str(js), "a version 1 model cannot adapt outputs")
     for key in (
         "feature_set",
         "feature_names",
@@ -303,19 +344,22 @@ def load_model(path: str | Path) -> Model:
     try:
         # Read the bytes first: np.load on a path leaks the handle when the zip is damaged.
         with np.load(io.BytesIO(npz.read_bytes()), allow_pickle=False) as z:
-            missing = [k for k in ARRAYS if k not in z.files]
+            names = _array_names(version)
+            missing = [k for k in names if k not in z.files]
             if missing:
                 raise ModelFileError(str(npz), f"arrays missing: {', '.join(missing)}")  # noqa: TRY301
-            arrays = {k: np.asarray(z[k], dtype=np.float64) for k in ARRAYS}
+            arrays = {k: np.asarray(z[k], dtype=np.float64) for k in names}
     except ModelFileError:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise ModelFileError(str(npz), f"corrupt or truncated model arrays ({exc})") from None
-    if _sha256(arrays) != meta["arrays_sha256"]:
+    if _sha256(arrays, version) != meta["arrays_sha256"]:
         raise ModelFileError(
             str(npz),
             "arrays do not match the checksum in the metadata (corrupt, or from another model)",
         )
+    if version == 1:  # no output adaptation: a neutral centre keeps the arrays uniform
+        arrays["output_prior"] = np.zeros(len(meta["emotions"]))
     model = Model(arrays, meta)
     model._check(str(npz))
     return model

@@ -40,6 +40,8 @@ DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     "epsilon": (0.05, 0.1),
 }
 QUICK_GRID: dict[str, tuple[float, ...]] = {"C": (1.0,), "gamma": (0.01,), "epsilon": (0.1,)}
+#: Feature weighting of the default recipe (:func:`predictor.estimator.relevance_weights`).
+DEFAULT_WEIGHTING = "relevance"
 SHUFFLE_SEED = 20181  # fixed: the online-adaptation order of test files is reproducible
 
 
@@ -127,10 +129,35 @@ def online_normalise(
     return z
 
 
-def _fit(x: FloatArray, y: FloatArray, params: dict[str, float]) -> Any:
+def online_adapt_outputs(
+    pred: FloatArray,
+    speakers: Sequence[str],
+    output_prior: FloatArray,
+    warmup: float = DEFAULT_WARMUP,
+    seed: int = SHUFFLE_SEED,
+) -> FloatArray:
+    """Output adaptation as a live adapter does it (file order of :func:`online_normalise`)."""
+    g = np.asarray(speakers)
+    rng = np.random.default_rng(seed)
+    adapter = SpeakerAdapter((), warmup=warmup)
+    out = np.empty_like(pred)
+    for s in sorted(set(speakers)):
+        for i in rng.permutation(np.flatnonzero(g == s)):
+            out[i] = adapter.adapt_outputs(s, pred[i : i + 1], output_prior)[0]
+    return out
+
+
+def _fit(
+    x: FloatArray, y: FloatArray, params: dict[str, float], weighting: str = DEFAULT_WEIGHTING
+) -> Any:
     from predictor.estimator import EmotionSVR
 
-    return EmotionSVR(C=params["C"], gamma=params["gamma"], epsilon=params["epsilon"]).fit(x, y)
+    return EmotionSVR(
+        C=params["C"],
+        gamma=params["gamma"],
+        epsilon=params["epsilon"],
+        feature_weighting=weighting,
+    ).fit(x, y)
 
 
 def _grid(grid: dict[str, tuple[float, ...]]) -> list[dict[str, float]]:
@@ -148,6 +175,7 @@ def grid_search(
     *,
     grid: dict[str, tuple[float, ...]] = DEFAULT_GRID,
     n_splits: int = 5,
+    weighting: str = DEFAULT_WEIGHTING,
     progress: Progress | None = None,
 ) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """Best hyperparameters by ``GroupKFold`` by speaker (x already normalised as wanted).
@@ -165,7 +193,7 @@ def grid_search(
     for params in candidates:
         pred = np.zeros_like(y)
         for train, test in folds:
-            pred[test] = _fit(x[train], y[train], params).predict(x[test])
+            pred[test] = _fit(x[train], y[train], params, weighting).predict(x[test])
             done += 1
             if progress is not None:
                 progress(done, total)
@@ -208,9 +236,19 @@ def nested_cv(
     outer_splits: int = 5,
     inner_splits: int = 4,
     warmup: float = DEFAULT_WARMUP,
+    weighting: str = DEFAULT_WEIGHTING,
+    adapt_outputs: bool | None = None,
     progress: Progress | None = None,
 ) -> CVResult:
-    """Accuracy on speakers never used in training or tuning (see the module docstring)."""
+    """Accuracy on speakers never used in training or tuning (see the module docstring).
+
+    ``adapt_outputs`` (default: ``adapt``) re-centres each test speaker's predictions online
+    (:meth:`predictor.adapt.SpeakerAdapter.adapt_outputs`) around the training mean.
+    """
+    if adapt_outputs is None:
+        adapt_outputs = adapt
+    if adapt_outputs and not adapt:
+        raise ValueError("output adaptation needs speaker adaptation")
     from sklearn.model_selection import GroupKFold
 
     groups = np.asarray(speakers)
@@ -238,10 +276,15 @@ def nested_cv(
             tr_speakers,
             grid=grid,
             n_splits=inner_splits,
+            weighting=weighting,
             progress=inner_progress,
         )
         chosen.append(params)
-        pred[test] = _fit(x_train, y[train], params).predict(x_test)
+        pred[test] = _fit(x_train, y[train], params, weighting).predict(x_test)
+        if adapt_outputs:
+            pred[test] = online_adapt_outputs(
+                pred[test], te_speakers, y[train].mean(axis=0), warmup
+            )
         base[test] = y[train].mean(axis=0)
     return CVResult(metrics(pred, y), metrics(base, y), tuple(chosen))
 
@@ -256,7 +299,10 @@ def evaluate_model(
             z = online_normalise(x, speakers, prior, model.warmup)
         else:
             z = (x - prior[0]) / np.sqrt(np.maximum(prior[1], 1e-12))
-        return metrics(model.predict_features(z), y)
+        pred = model.predict_features(z)
+        if adapt and model.output_adaptation:
+            pred = online_adapt_outputs(pred, speakers, model.arrays["output_prior"], model.warmup)
+        return metrics(pred, y)
     return metrics(model.predict_features(x), y)
 
 
@@ -270,12 +316,16 @@ def train_model(
     adapt: bool,
     params: dict[str, float],
     warmup: float = DEFAULT_WARMUP,
+    weighting: str = DEFAULT_WEIGHTING,
+    adapt_outputs: bool | None = None,
     extra_meta: dict[str, Any] | None = None,
 ) -> Model:
-    """Fit on all rows and export a :class:`Model`."""
+    """Fit on all rows and export a :class:`Model` (``adapt_outputs`` defaults to ``adapt``)."""
+    if adapt_outputs is None:
+        adapt_outputs = adapt
     if adapt:
         prior = population_prior(x, speakers)
-        est = _fit(normalise_speakers(x, speakers, prior, warmup), y, params)
+        est = _fit(normalise_speakers(x, speakers, prior, warmup), y, params, weighting)
         return Model.from_estimator(
             est,
             feature_set=feature_set,
@@ -284,9 +334,12 @@ def train_model(
             prior_var=prior[1],
             speaker_normalised=True,
             warmup=warmup,
+            output_prior=y.mean(axis=0) if adapt_outputs else None,
             extra_meta=extra_meta,
         )
-    est = _fit(x, y, params)
+    if adapt_outputs:
+        raise ValueError("output adaptation needs speaker adaptation")
+    est = _fit(x, y, params, weighting)
     return Model.from_estimator(
         est, feature_set=feature_set, feature_names=feature_names, extra_meta=extra_meta
     )
@@ -321,6 +374,8 @@ def train_from_features(
     grid: dict[str, tuple[float, ...]] = DEFAULT_GRID,
     nested: bool = False,
     warmup: float = DEFAULT_WARMUP,
+    weighting: str = DEFAULT_WEIGHTING,
+    adapt_outputs: bool | None = None,
     progress: Progress | None = None,
     extra_meta: dict[str, Any] | None = None,
 ) -> Model:
@@ -344,13 +399,25 @@ def train_from_features(
     cv_metrics: dict[str, Any] = {}
     if nested:
         result = nested_cv(
-            x, y, speakers, adapt=adapt, grid=grid, warmup=warmup, progress=stage(0, steps_nested)
+            x,
+            y,
+            speakers,
+            adapt=adapt,
+            grid=grid,
+            warmup=warmup,
+            weighting=weighting,
+            adapt_outputs=adapt_outputs,
+            progress=stage(0, steps_nested),
+        )
+        adapted = (
+            "; online adaptation of test speakers' features and outputs"
+            if adapt and adapt_outputs is not False
+            else "; online adaptation of test speakers' features"
+            if adapt
+            else ""
         )
         cv_metrics = {
-            "protocol": "nested GroupKFold by speaker: outer 5, inner 4; online "
-            "adaptation of test speakers"
-            if adapt
-            else "nested GroupKFold by speaker: outer 5, inner 4",
+            "protocol": "nested GroupKFold by speaker: outer 5, inner 4" + adapted,
             **result.to_json(),
         }
     if adapt:
@@ -359,7 +426,12 @@ def train_from_features(
     else:
         x_search = x
     params, results = grid_search(
-        x_search, y, speakers, grid=grid, progress=stage(steps_nested, steps_search)
+        x_search,
+        y,
+        speakers,
+        grid=grid,
+        weighting=weighting,
+        progress=stage(steps_nested, steps_search),
     )
     best = max(results, key=lambda r: (round(r["mean_r"], 4), -r["mean_rmse"]))
     cv_metrics["grid_search"] = {
@@ -377,6 +449,8 @@ def train_from_features(
         adapt=adapt,
         params=params,
         warmup=warmup,
+        weighting=weighting,
+        adapt_outputs=adapt_outputs,
         extra_meta=meta,
     )
 
@@ -390,6 +464,8 @@ def grouped_cv_fixed(
     params: dict[str, float],
     warmup: float = DEFAULT_WARMUP,
     n_splits: int = 5,
+    weighting: str = DEFAULT_WEIGHTING,
+    adapt_outputs: bool | None = None,
 ) -> CVResult:
     """``GroupKFold`` by speaker with fixed hyperparameters (a model's recipe, re-fitted per
     fold); test speakers adapted online when ``adapt``."""
@@ -401,4 +477,6 @@ def grouped_cv_fixed(
         grid={k: (v,) for k, v in params.items()},
         outer_splits=n_splits,
         warmup=warmup,
+        weighting=weighting,
+        adapt_outputs=adapt_outputs,
     )

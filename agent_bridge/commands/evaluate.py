@@ -63,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from predictor import PredictorError, load_model
     from predictor.api import load_default_model
     from predictor.corpus import corpus_features, read_manifest
+    from predictor.features import EXTENDED_FEATURES
     from predictor.progress import ProgressBar
     from predictor.train import (
         DEFAULT_GRID,
@@ -77,11 +78,13 @@ def run(args: argparse.Namespace) -> int:
         manifest = read_manifest(args.manifest)
         x = corpus_features(
             manifest,
-            model.feature_set,
+            "extended",
             cache_dir=Path(args.cache),
             workers=args.workers,
             progress=ProgressBar("features"),
         )
+        # The model's own columns, by name (an older model may read fewer than the set has now).
+        x = x[:, [EXTENDED_FEATURES.index(n) for n in model.feature_names]]
     except PredictorError as exc:
         _say(f"emomorph evaluate: {exc}", err=True)
         return 2
@@ -95,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
         "gamma": float(model.meta["gamma"]),
         "epsilon": float(hp["epsilon"]),
     }
+    weighting = str(hp.get("feature_weighting", "none"))
+    adapt_outputs = adapt and model.output_adaptation
     if args.mode == "as-is":
         # The baseline knows the evaluated corpus's own mean: a generous baseline.
         baseline = metrics(y * 0 + y.mean(axis=0), y)
@@ -111,10 +116,21 @@ def run(args: argparse.Namespace) -> int:
                 adapt=adapt,
                 grid=DEFAULT_GRID,
                 warmup=model.warmup,
+                weighting=weighting,
+                adapt_outputs=adapt_outputs,
                 progress=ProgressBar("cross-validation"),
             )
         else:
-            cv = grouped_cv_fixed(x, y, speakers, adapt=adapt, params=params, warmup=model.warmup)
+            cv = grouped_cv_fixed(
+                x,
+                y,
+                speakers,
+                adapt=adapt,
+                params=params,
+                warmup=model.warmup,
+                weighting=weighting,
+                adapt_outputs=adapt_outputs,
+            )
         result = cv.to_json()
     report = {
         "model": model.id,

@@ -57,3 +57,25 @@ def test_json_round_trip_and_bad_state() -> None:
         SpeakerAdapter.from_json(state)
     with pytest.raises(ValueError, match="not an adapter state"):
         SpeakerAdapter.from_json({"version": 1})
+
+
+def test_output_adaptation_recentres_a_biased_speaker() -> None:
+    """Outputs start unchanged (warm-up) and a speaker's constant bias is removed over time;
+    the state keeps the output statistics through JSON, and old (version 1) states load."""
+    prior = np.array([0.1, 0.1, 0.1, 0.1, 0.1])
+    ad = SpeakerAdapter(NAMES, warmup=10)
+    first = ad.adapt_outputs("s", np.array([[0.1, 0.4, 0.1, 0.1, 0.1]]), prior)
+    # One of 11 weights is the speaker's: sad moves down by (0.4 - 0.1) / 11.
+    np.testing.assert_allclose(first[0], [0.1, 0.4 - 0.3 / 11, 0.1, 0.1, 0.1])
+    biased = np.tile([0.1, 0.4, 0.1, 0.1, 0.1], (300, 1))
+    late = ad.adapt_outputs("s", biased, prior)
+    assert abs(late[-1, 1] - 0.1) < 0.02
+    assert ad.adapt_outputs("other", biased[:1], prior)[0, 1] > 0.35  # speakers independent
+    back = SpeakerAdapter.from_json(json.loads(json.dumps(ad.to_json())))
+    assert back.outputs["s"].count == 301
+    old = ad.to_json()
+    old["version"] = 1
+    del old["outputs"]
+    assert SpeakerAdapter.from_json(old).outputs == {}
+    ad.reset("s")
+    assert "s" not in ad.outputs

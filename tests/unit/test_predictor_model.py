@@ -12,11 +12,17 @@ from sklearn.utils.estimator_checks import parametrize_with_checks
 from predictor import ModelFileError, load_default_model, load_model
 from predictor.estimator import EmotionSVR
 from predictor.features import EXTENDED_FEATURES, PAPER_FEATURES
-from predictor.model import FORMAT_VERSION, Model
+from predictor.model import ARRAYS_V1, FORMAT_VERSION, Model, _sha256
 from schemas import EMOTIONS
 
 
-@parametrize_with_checks([EmotionSVR(), EmotionSVR(C=3.0, gamma=0.05, epsilon=0.05)])
+@parametrize_with_checks(
+    [
+        EmotionSVR(),
+        EmotionSVR(C=3.0, gamma=0.05, epsilon=0.05),
+        EmotionSVR(feature_weighting="relevance"),
+    ]
+)
 def test_sklearn_estimator_contract(estimator: EmotionSVR, check: object) -> None:
     """EmotionSVR passes scikit-learn's estimator checks."""
     check(estimator)  # type: ignore[operator]
@@ -43,6 +49,47 @@ def test_numpy_inference_equals_sklearn(fitted: tuple[EmotionSVR, Model, np.ndar
     est, model, x = fitted
     assert np.abs(model.predict_features(x) - est.predict(x)).max() < 1e-9
     assert model.arrays["dual_coef"].shape == (len(model.arrays["support_vectors"]), 5)
+
+
+def test_relevance_weighting_exports_exactly(tmp_path: Path) -> None:
+    """Relevance weights fold into the exported scales: numpy equals sklearn within 1e-9, and the
+    weights follow the features' link to the targets."""
+    x, y = _data()
+    noise = np.random.default_rng(3).normal(size=(len(x), 4))
+    x = np.hstack([x, noise])
+    est = EmotionSVR(C=2.0, gamma=0.02, epsilon=0.05, feature_weighting="relevance").fit(x, y)
+    w = est.feature_weights_
+    assert np.mean(w**2) == pytest.approx(1.0)
+    assert w[:5].min() > w[-4:].max()  # y is made from the first five columns
+    model = Model.from_estimator(
+        est, feature_set="paper33", feature_names=[f"x{i}" for i in range(x.shape[1])]
+    )
+    assert model.meta["hyperparameters"]["feature_weighting"] == "relevance"
+    xt = np.hstack([_data(40, seed=1)[0], np.zeros((40, 4))])
+    assert np.abs(model.predict_features(xt) - est.predict(xt)).max() < 1e-9
+    model.save(tmp_path / "w")
+    assert np.abs(load_model(tmp_path / "w").predict_features(xt) - est.predict(xt)).max() < 1e-9
+    with pytest.raises(ValueError, match="feature_weighting"):
+        EmotionSVR(feature_weighting="magic").fit(x, y)
+
+
+def test_version_1_files_still_load(
+    fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path
+) -> None:
+    """A version 1 pair (no output_prior) loads, without output adaptation."""
+    _, model, x = fitted
+    meta = dict(model.meta, format_version=1)
+    meta.pop("output_adaptation")
+    meta["arrays_sha256"] = _sha256(model.arrays, 1)
+    np.savez(tmp_path / "v1.npz", **{k: model.arrays[k] for k in ARRAYS_V1})
+    (tmp_path / "v1.json").write_text(json.dumps(meta), encoding="utf-8")
+    old = load_model(tmp_path / "v1")
+    assert not old.output_adaptation
+    np.testing.assert_array_equal(old.predict_features(x), model.predict_features(x))
+    meta["output_adaptation"] = True
+    (tmp_path / "v1.json").write_text(json.dumps(meta), encoding="utf-8")
+    with pytest.raises(ModelFileError, match="version 1 model cannot adapt outputs"):
+        load_model(tmp_path / "v1")
 
 
 def test_outputs_are_clipped_magnitudes(fitted: tuple[EmotionSVR, Model, np.ndarray]) -> None:
@@ -141,4 +188,6 @@ def test_shipped_model_loads_with_its_notice() -> None:
     assert "CC BY-NC-SA 4.0" in model.meta["license"]
     assert "Livingstone" in model.meta["attribution"]
     assert model.meta["cv_metrics"]["model"]["mean_r"] > 0.5
+    assert model.output_adaptation
+    assert model.meta["hyperparameters"]["feature_weighting"] == "relevance"
     assert load_default_model() is model
