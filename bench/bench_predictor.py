@@ -33,18 +33,60 @@ DATA = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data")) / 
 CACHE = ROOT / ".cache"
 
 
+#: Rows of the accuracy table: label, feature set, leading columns kept (None: all), speaker
+#: adaptation of the features, RBF feature weighting, output adaptation. The last row is the
+#: recipe of the shipped model.
+CV_ROWS: tuple[tuple[str, str, int | None, bool, str, bool], ...] = (
+    ("paper 33, no adaptation", "paper33", None, False, "none", False),
+    ("paper 33, online speaker adaptation", "paper33", None, True, "none", False),
+    (
+        "extended first 84 (previous default), online speaker adaptation",
+        "extended",
+        84,
+        True,
+        "none",
+        False,
+    ),
+    ("extended, relevance weighting, no adaptation", "extended", None, False, "relevance", False),
+    (
+        "extended, relevance weighting, online adaptation of features",
+        "extended",
+        None,
+        True,
+        "relevance",
+        False,
+    ),
+    (
+        "**extended, relevance weighting, online adaptation of features and outputs (shipped)**",
+        "extended",
+        None,
+        True,
+        "relevance",
+        True,
+    ),
+)
+
+
 def _cv_rows(quick: bool) -> tuple[list[tuple[str, dict[str, object]]], dict[str, object]]:
     manifest = read_manifest(DATA / "labels.csv")
     grid = QUICK_GRID if quick else DEFAULT_GRID
     rows: list[tuple[str, dict[str, object]]] = []
     baseline: dict[str, object] = {}
-    for feature_set, label in (("paper33", "paper 33"), ("extended", "extended")):
+    for label, feature_set, columns, adapt, weighting, outputs in CV_ROWS:
         x = corpus_features(manifest, feature_set, cache_dir=CACHE)
-        for adapt in (False, True):
-            cv = nested_cv(x, manifest.targets, manifest.speakers, adapt=adapt, grid=grid)
-            name = f"{label}, {'online speaker adaptation' if adapt else 'no adaptation'}"
-            rows.append((name, cv.model.to_json()))
-            baseline = cv.baseline.to_json()
+        if columns is not None:
+            x = x[:, :columns]
+        cv = nested_cv(
+            x,
+            manifest.targets,
+            manifest.speakers,
+            adapt=adapt,
+            grid=grid,
+            weighting=weighting,
+            adapt_outputs=outputs,
+        )
+        rows.append((label, cv.model.to_json()))
+        baseline = cv.baseline.to_json()
     return rows, baseline
 
 
@@ -165,7 +207,13 @@ def run(quick: bool) -> str:
     grid = (
         "one-candidate grid (--quick)"
         if quick
-        else "full grid (C 0.3/1/3, gamma 0.005/0.01/0.02, epsilon 0.05/0.1)"
+        else "full grid (C "
+        + "/".join(f"{v:g}" for v in DEFAULT_GRID["C"])
+        + ", gamma "
+        + "/".join(f"{v:g}" for v in DEFAULT_GRID["gamma"])
+        + ", epsilon "
+        + "/".join(f"{v:g}" for v in DEFAULT_GRID["epsilon"])
+        + ")"
     )
     return "\n".join(
         [
@@ -175,7 +223,11 @@ def run(quick: bool) -> str:
             f"nested CV, outer GroupKFold 5 by actor, inner GroupKFold 4, {grid}; "
             f"{cv_s:.0f} s. Online adaptation: each test actor's files in a fixed "
             "shuffled order, each normalised with the running statistics of the actor's "
-            "files so far (warm-up: 10 pseudo-counts of the population prior).",
+            "files so far (warm-up: 10 pseudo-counts of the population prior); output "
+            "adaptation: each prediction re-centred on the training mean by the running mean "
+            "of the actor's predictions so far (same warm-up). Relevance weighting: each "
+            "standardised feature scaled by its largest |Pearson r| with an emotion on the "
+            "training folds.",
             "",
             _cv_table(rows, baseline),
             "",

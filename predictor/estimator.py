@@ -24,17 +24,17 @@ MIN_WEIGHT = 1e-3
 def relevance_weights(z: FloatArray, y: FloatArray) -> FloatArray:
     """Per-feature weights of standardised ``z`` from their correlation with the targets.
 
-    ``w_j = sqrt(max_k |r(z_j, y_k)|)``, floored at :data:`MIN_WEIGHT`, scaled so that
-    ``mean(w**2) = 1`` (the kernel width keeps its meaning: gamma ~ 1 / n_features). The square
-    root softens the weighting: strongly linked features count more in the RBF distance without
-    the weak ones (which still carry non-linear information) vanishing.
+    ``w_j = max_k |r(z_j, y_k)|`` (Pearson r with any of the outputs), floored at
+    :data:`MIN_WEIGHT`, scaled so that ``mean(w**2) = 1`` (the kernel width keeps its meaning:
+    gamma ~ 1 / n_features). Features linked to some emotion count more in the RBF distance;
+    the many weakly linked ones no longer drown them. Computed on the training rows only.
     """
     zc = z - z.mean(axis=0)
     yc = y - y.mean(axis=0)
     denom = np.sqrt((zc**2).sum(axis=0))[:, None] * np.sqrt((yc**2).sum(axis=0))[None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
         r = np.where(denom > 0, np.abs(zc.T @ yc) / np.where(denom > 0, denom, 1.0), 0.0)
-    w = np.sqrt(np.maximum(r.max(axis=1), MIN_WEIGHT**2))
+    w = np.maximum(r.max(axis=1), MIN_WEIGHT)
     return np.asarray(w / np.sqrt(np.mean(w**2)), np.float64)
 
 

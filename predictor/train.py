@@ -36,7 +36,7 @@ Progress = Callable[[int, int], None]
 #: data) for both feature sets; epsilon below the 0.5 label step.
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     "C": (0.3, 1.0, 3.0),
-    "gamma": (0.005, 0.01, 0.02),
+    "gamma": (0.0025, 0.005, 0.01, 0.02),
     "epsilon": (0.05, 0.1),
 }
 QUICK_GRID: dict[str, tuple[float, ...]] = {"C": (1.0,), "gamma": (0.01,), "epsilon": (0.1,)}
