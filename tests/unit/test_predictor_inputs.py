@@ -196,3 +196,40 @@ def test_speech_gives_one_sentence_with_magnitudes() -> None:
     assert all(0.0 <= v <= 1.0 for v in analysis.sentences[0].magnitudes.as_tuple())
     assert analysis.model.startswith("emomorph-svr-")
     assert len(analysis.envelope_db) == len(ex.envelope_db)
+
+
+def _harmonic_tone(seconds: float = 1.5, f0: float = 150.0, rate: int = 16_000) -> np.ndarray:
+    """Harmonics of f0 with 1/k amplitudes (H1-H2 = 20 log10 2 = 6.02 dB), 0.5 s silence around."""
+    t = np.arange(int(seconds * rate)) / rate
+    tone = 0.1 * sum(np.sin(2 * np.pi * f0 * k * t) / k for k in range(1, 47) if f0 * k < 7000)
+    return np.asarray(tone, np.float64)
+
+
+def _pad(x: np.ndarray, seed: int = 0) -> np.ndarray:
+    y = np.concatenate([np.zeros(8000), x, np.zeros(8000)])
+    return y + np.random.default_rng(seed).normal(0, 1e-4, len(y))
+
+
+def test_contour_phonation_and_pause_features_follow_the_signal() -> None:
+    """On synthetic voices the new features read what was made: F0 in semitones, H1-H2 of 1/k
+    harmonics, CPP falling with added noise, pause and run lengths of a 0.4 s gap."""
+    tone = _harmonic_tone()
+
+    def feats(x: np.ndarray) -> dict[str, float]:
+        ex = extract_samples(_pad(x), 16_000, spans=[(0.5, 2.0)])
+        assert np.isfinite(ex.features).all()
+        return dict(zip(ex.feature_names, ex.features[0].tolist(), strict=True))
+
+    clean = feats(tone)
+    assert clean["f0_mean_st"] == pytest.approx(12 * np.log2(1.5), abs=0.05)
+    assert clean["h1_h2_db"] == pytest.approx(6.02, abs=0.5)
+    assert clean["pause_fraction"] == 0.0
+    assert clean["voiced_run_max_s"] > 1.4
+    assert clean["mel1_mean_db"] > clean["mel20_mean_db"] + 20  # 1/k harmonics: energy sits low
+    gap = tone.copy()
+    gap[8800:15200] = 0.0  # 0.4 s of silence inside the sentence
+    gapped = feats(gap)
+    assert gapped["pause_fraction"] == pytest.approx(0.4 / 1.5, abs=0.05)
+    assert gapped["unvoiced_gap_max_s"] == pytest.approx(0.4, abs=0.03)
+    noisy = feats(0.5 * tone + np.random.default_rng(1).normal(0, 0.05, len(tone)))
+    assert noisy["cpp_mean_db"] < clean["cpp_mean_db"] - 2

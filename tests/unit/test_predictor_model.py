@@ -191,3 +191,44 @@ def test_shipped_model_loads_with_its_notice() -> None:
     assert model.output_adaptation
     assert model.meta["hyperparameters"]["feature_weighting"] == "relevance"
     assert load_default_model() is model
+
+
+def test_predict_rows_adapts_outputs_per_speaker() -> None:
+    """A model with output_prior re-centres each speaker's magnitudes on the training mean by
+    their running output mean; without an adapter the outputs are the model's own."""
+    from predictor.adapt import SpeakerAdapter
+    from predictor.api import predict_rows
+
+    x, y = _data()
+    est = EmotionSVR(C=2.0, gamma=0.02, epsilon=0.05).fit(x, y)
+    prior_mean, prior_var = x.mean(axis=0), x.var(axis=0)
+    kwargs = {"feature_set": "paper33", "feature_names": PAPER_FEATURES}
+    model = Model.from_estimator(
+        est,
+        prior_mean=prior_mean,
+        prior_var=prior_var,
+        speaker_normalised=True,
+        warmup=10,
+        output_prior=y.mean(axis=0),
+        **kwargs,
+    )
+    assert model.output_adaptation
+    rows = _data(30, seed=4)[0] + 20.0  # a speaker whose features sit off the population
+    ad = SpeakerAdapter(PAPER_FEATURES, warmup=10)
+    got = np.vstack([predict_rows(r[None, :], model, speaker="s", adapter=ad) for r in rows])
+    ref = SpeakerAdapter(PAPER_FEATURES, warmup=10)
+    raw = []
+    for r in rows:
+        ref.update("s", r[None, :])
+        raw.append(model.predict_features(ref.normalise("s", r[None, :], prior_mean, prior_var)))
+    raw_rows = np.vstack(raw)
+    running = np.cumsum(raw_rows, axis=0)
+    n = np.arange(1, len(rows) + 1)[:, None]
+    shrunk = (running + 10 * y.mean(axis=0)) / (n + 10)
+    np.testing.assert_allclose(got, np.clip(raw_rows - shrunk + y.mean(axis=0), 0, 1), atol=1e-12)
+    assert ad.outputs["s"].count == len(rows)
+    plain = predict_rows(rows, model)
+    z = (rows - prior_mean) / np.sqrt(prior_var)
+    np.testing.assert_array_equal(plain, model.predict_features(z))
+    with pytest.raises(ValueError, match="speaker-normalised"):
+        Model.from_estimator(est, output_prior=y.mean(axis=0), **kwargs)
