@@ -9,7 +9,9 @@ mean and standard deviation of MFCC 1-12 (Praat's MFCC; its row 0, c0, is skippe
 
 ``extended`` adds prosody, voice quality, spectral balance, speaking rate and MFCC dynamics: the
 cues speech-emotion work relies on (eGeMAPS, Eyben et al. 2016, IEEE Trans. Affective Computing
-7(2)), computed from the same Praat tracks where possible so they cost little.
+7(2)), computed from the same Praat tracks where possible so they cost little; then F0 contour
+shape, voiced-segment and pause timing, loudness movement, phonation (CPP, H1-H2, H1-A3, from
+numpy spectra of 40 ms frames) and log mel band levels (from the 25 ms spectra).
 
 Praat settings (``Sound: To ...`` commands; defaults from the Praat manual unless said):
 

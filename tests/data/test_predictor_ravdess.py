@@ -60,6 +60,8 @@ def test_adaptation_accumulates_over_files(ravdess: Path) -> None:
         analysis = predict(ex, agent="a2", utterance=f"u{i}", model=model, adapter=adapter)
         assert analysis.sentences
     assert adapter.stats("a2").count >= 3
+    assert model.output_adaptation  # the shipped recipe adapts outputs as well
+    assert adapter.outputs["a2"].count == adapter.stats("a2").count
 
 
 def test_train_and_evaluate_commands(
