@@ -11,8 +11,11 @@ Bounds and policies:
 - admission (:class:`~agent_bridge.buffers.AdmissionCounter`): at most ``max_queue_per_agent``
   utterances of one agent and ``max_queue_total`` in all are waiting or in analysis; one more is
   refused with an ``overloaded`` error event, never dropped silently;
-- a worker that dies (segfault, OOM kill) breaks the pool: every utterance in flight in it gets a
-  ``worker_crashed`` event and a fresh pool takes the next utterance;
+- a worker that dies (segfault, OOM kill) breaks the pool, and every job in flight in it fails;
+  a fresh pool replaces it. Only the culprit gets a ``worker_crashed`` event: a job that was
+  alone in the broken pool is the culprit; the others are *suspects* and run once more, one
+  suspect at a time, so a suspect in flight at the next crash is the culprit too, and a suspect
+  that finishes was innocent. No job runs more than twice;
 - an analysis running past ``analysis_timeout_s`` gets a ``timeout`` event;
 - on shutdown, utterances in flight get ``shutdown`` events and the workers are terminated.
 """
@@ -33,12 +36,15 @@ from typing import Any
 from agent_bridge import worker
 from agent_bridge.buffers import AdmissionCounter
 from agent_bridge.errors import InputRejected
+from agent_bridge.incremental import Look
 from agent_bridge.mqtt_in import AnalyzeSamples, AnalyzeWav
-from schemas import ERROR_CODES, Analysis
+from schemas import ERROR_CODES, Analysis, SentenceAnalysis
 
 log = logging.getLogger("emomorph.executor")
 
 Job = AnalyzeWav | AnalyzeSamples
+#: Broken pools whose in-flight count is remembered (their jobs are still being told apart).
+BROKEN_POOLS_REMEMBERED = 16
 
 
 @dataclass(frozen=True)
@@ -83,7 +89,11 @@ class AnalysisExecutor:
         self.admission = AdmissionCounter(per_agent=max_per_agent, total=max_total)
         self._pool: ProcessPoolExecutor | None = None
         self._generation = 0
-        self._inflight: set[Future[Any]] = set()
+        # Every submission in flight and the pool generation it runs in; when a pool breaks,
+        # the submissions in flight in it are remembered, to tell a lone culprit from suspects.
+        self._inflight: dict[Future[Any], int] = {}
+        self._broken_with: dict[int, int] = {}
+        self._suspects = asyncio.Lock()
         self._predictor: ModuleType | None = None
         self._model: Any = None
         self._adapters: dict[str, Any] = {}
@@ -121,6 +131,8 @@ class AnalysisExecutor:
             return  # another caller already replaced it
         self.crashes += 1
         old = self._pool
+        self._broken_with[generation] = sum(1 for g in self._inflight.values() if g == generation)
+        self._broken_with.pop(generation - BROKEN_POOLS_REMEMBERED, None)
         self._generation += 1
         self._pool = self._new_pool()
         log.warning("analysis worker died; pool replaced (%d crashes so far)", self.crashes)
@@ -163,67 +175,150 @@ class AnalysisExecutor:
             self.admission.release(job.agent)
 
     async def _analyze(self, job: Job) -> Outcome:
-        if self._pool is None or self._predictor is None:
+        if self._predictor is None:
             raise RuntimeError("AnalysisExecutor.start() was not called")  # a bug
         t0 = time.perf_counter()
-        generation = self._generation
         name = f"{job.agent}/{job.utterance}"
         if isinstance(job, AnalyzeWav):
-            fut = self._pool.submit(worker.extract_wav, self.backend, job.wav, name)
-        else:
-            fut = self._pool.submit(
-                worker.extract_samples, self.backend, job.samples, job.sample_rate, job.spans, name
+            extraction = await self._call(
+                job.agent, job.utterance, worker.extract_wav, job.wav, name
             )
-        self._inflight.add(fut)
+        else:
+            extraction = await self._call(
+                job.agent,
+                job.utterance,
+                worker.extract_samples,
+                job.samples,
+                job.sample_rate,
+                job.spans,
+                name,
+            )
+        analysis = self._predict(extraction, job.agent, job.utterance)
+        return Outcome(analysis, (time.perf_counter() - t0) * 1000.0)
+
+    async def look(self, look: Look) -> Any:
+        """Run one look at a stream (see :mod:`agent_bridge.incremental`); the caller admitted
+        it with :meth:`try_admit`, and its admission is released when done.
+
+        Returns:
+            the ``predictor.StreamScan``; pass its extraction to :meth:`predict_sentences`.
+
+        Raises:
+            InputRejected: as :meth:`analyze`.
+        """
+        try:
+            return await self._call(
+                look.agent,
+                look.utterance,
+                worker.look_at_stream,
+                look,
+            )
+        finally:
+            self.admission.release(look.agent)
+
+    def try_admit(self, agent: str) -> bool:
+        """Reserve room for optional work of ``agent`` (a look); ``False`` when full."""
+        return not self.closing and self.admission.try_admit(agent) is None
+
+    def predict_sentences(
+        self, extraction: Any, agent: str, utterance: str
+    ) -> tuple[SentenceAnalysis, ...]:
+        """Magnitudes of an extraction's sentences (numbered from 0), updating the agent's
+        speaker adapter with them.
+
+        Raises:
+            InputRejected: the predictor refused the features.
+        """
+        return self._predict(extraction, agent, utterance).sentences
+
+    def _predict(self, extraction: Any, agent: str, utterance: str) -> Analysis:
+        if self._predictor is None:
+            raise RuntimeError("AnalysisExecutor.start() was not called")  # a bug
+        errors = importlib.import_module(f"{self.backend}.errors")
+        try:
+            analysis = self._predictor.predict(
+                extraction,
+                agent=agent,
+                utterance=utterance,
+                model=self._model,
+                adapter=self.adapter_for(agent),
+            )
+        except errors.PredictorError as exc:
+            code = getattr(exc, "code", "bad_audio")
+            raise InputRejected(
+                code if code in ERROR_CODES else "bad_audio", agent, utterance, str(exc)
+            ) from None
+        if not isinstance(analysis, Analysis):
+            raise TypeError(f"predict() returned {type(analysis).__name__}")  # a bug
+        return analysis
+
+    async def _call(self, agent: str, utterance: str, fn: Any, *args: Any) -> Any:
+        """Run ``fn(*args)`` in the pool and return its ``("ok", value)`` value.
+
+        Raises:
+            InputRejected: the worker reported bad input, crashed on it, or took too long.
+        """
+        suspect = False
+        while True:
+            if suspect:
+                async with self._suspects:  # suspects run again one at a time
+                    crashed, result = await self._submit(agent, utterance, fn, args)
+            else:
+                crashed, result = await self._submit(agent, utterance, fn, args)
+            if not crashed:
+                break
+            if suspect or crashed == 1:
+                raise InputRejected(
+                    "worker_crashed",
+                    agent,
+                    utterance,
+                    "an analysis worker died while analysing this utterance",
+                )
+            suspect = True  # in flight beside others: run once more to find out
+        if result[0] != "ok":
+            code = result[1] if result[1] in ERROR_CODES else "bad_audio"
+            raise InputRejected(code, agent, utterance, str(result[2]))
+        return result[1]
+
+    async def _submit(
+        self, agent: str, utterance: str, fn: Any, args: tuple[Any, ...]
+    ) -> tuple[int, Any]:
+        """One submission: ``(0, result)``, or ``(n, None)`` when the pool broke with ``n``
+        submissions in flight."""
+        if self._pool is None:
+            if self.closing:
+                raise InputRejected(
+                    "shutdown", agent, utterance, "the bridge stopped before this was analysed"
+                )
+            raise RuntimeError("AnalysisExecutor.start() was not called")  # a bug
+        generation = self._generation
+        fut = self._pool.submit(fn, self.backend, *args)
+        self._inflight[fut] = generation
         try:
             result = await asyncio.wait_for(asyncio.wrap_future(fut), self.timeout_s)
         except BrokenProcessPool:
             if self.closing:
                 raise InputRejected(
                     "shutdown",
-                    job.agent,
-                    job.utterance,
+                    agent,
+                    utterance,
                     "the bridge stopped before this utterance was analysed",
                 ) from None
             self._replace_pool(generation)
-            raise InputRejected(
-                "worker_crashed",
-                job.agent,
-                job.utterance,
-                "an analysis worker died while analysing this utterance",
-            ) from None
+            return max(1, self._broken_with.get(generation, 1)), None
         except TimeoutError:
             raise InputRejected(
                 "timeout",
-                job.agent,
-                job.utterance,
+                agent,
+                utterance,
                 f"analysis took longer than {self.timeout_s:g} s",
             ) from None
         except asyncio.CancelledError:
             fut.cancel()
             raise
         finally:
-            self._inflight.discard(fut)
-        if result[0] != "ok":
-            code = result[1] if result[1] in ERROR_CODES else "bad_audio"
-            raise InputRejected(code, job.agent, job.utterance, str(result[2]))
-        errors = importlib.import_module(f"{self.backend}.errors")
-        try:
-            analysis = self._predictor.predict(
-                result[1],
-                agent=job.agent,
-                utterance=job.utterance,
-                model=self._model,
-                adapter=self.adapter_for(job.agent),
-            )
-        except errors.PredictorError as exc:
-            code = getattr(exc, "code", "bad_audio")
-            raise InputRejected(
-                code if code in ERROR_CODES else "bad_audio", job.agent, job.utterance, str(exc)
-            ) from None
-        if not isinstance(analysis, Analysis):
-            raise TypeError(f"predict() returned {type(analysis).__name__}")  # a bug
-        return Outcome(analysis, (time.perf_counter() - t0) * 1000.0)
+            self._inflight.pop(fut, None)
+        return 0, result
 
     def worker_pids(self) -> list[int]:
         """Pids of the live worker processes (for health reports, tests and memory figures)."""

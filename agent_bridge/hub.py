@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from agent_bridge.buffers import BoundedMap
-from schemas import Analysis, FrameMessage, RigMessage, SentenceMessage
+from schemas import Analysis, FrameMessage, RigMessage, SentenceAnalysis, SentenceMessage
 
 log = logging.getLogger("emomorph.hub")
 
@@ -140,9 +140,10 @@ class Hub:
     def viewer_count(self) -> int:
         return sum(len(a.viewers) for a in self.agents.values())
 
-    def feed(self, analysis: Analysis, start: float, now: float) -> float:
+    def feed(self, analysis: Analysis, start: float, now: float, *, announce: bool = True) -> float:
         """Animate ``analysis`` from ``start`` (epoch seconds); a playback event that came first
-        wins over ``start``. Sends its sentence messages to the agent's viewers.
+        wins over ``start``. Sends its sentence messages to the agent's viewers unless
+        ``announce`` is false (they were sent with :meth:`announce` as each was ready).
 
         Returns:
             the start time used.
@@ -154,11 +155,23 @@ class Hub:
         state.engine.feed(analysis, start)
         state.starts.put(analysis.utterance, start)
         state.last_utterance = analysis.utterance
+        if announce:
+            self._send_sentences(state, analysis.agent, analysis.utterance, analysis.sentences)
+        return start
+
+    def announce(
+        self, agent: str, utterance: str, sentences: Iterable[SentenceAnalysis], now: float
+    ) -> None:
+        """Send sentence messages to the agent's viewers before the utterance's analysis is
+        fed (a stream's sentences, as each closes)."""
+        self._send_sentences(self.agent(agent, now), agent, utterance, sentences)
+
+    def _send_sentences(
+        self, state: AgentState, agent: str, utterance: str, sentences: Iterable[SentenceAnalysis]
+    ) -> None:
         texts = [
-            SentenceMessage(
-                analysis.agent, analysis.utterance, s.index, s.start, s.end, s.magnitudes
-            ).encode()
-            for s in analysis.sentences
+            SentenceMessage(agent, utterance, s.index, s.start, s.end, s.magnitudes).encode()
+            for s in sentences
         ]
         for viewer in state.viewers:
             for text in texts:
@@ -166,7 +179,6 @@ class Hub:
                     viewer.sentences_dropped += 1
                 viewer.sentences.append(text)
             self._flush_sentences(viewer)
-        return start
 
     def playback(self, agent: str, utterance: str, started_at: float, now: float) -> None:
         """The agent started playing ``utterance`` at ``started_at``: re-time its frames."""

@@ -56,6 +56,14 @@ class AnalyzeSamples:
 
 
 @dataclass(frozen=True)
+class StreamGrew:
+    """A chunk was added to an open stream (its sentences may be ready for a look)."""
+
+    agent: str
+    utterance: str
+
+
+@dataclass(frozen=True)
 class PlaybackAt:
     """The agent started playing an utterance at ``started_at`` (seconds since the epoch)."""
 
@@ -71,7 +79,7 @@ class AnalysisArrived:
     analysis: Analysis
 
 
-Action = AnalyzeWav | AnalyzeSamples | PlaybackAt | AnalysisArrived
+Action = AnalyzeWav | AnalyzeSamples | StreamGrew | PlaybackAt | AnalysisArrived
 
 
 def _raw_ids(topics: Topics, topic: str) -> tuple[str | None, str | None]:
@@ -182,7 +190,9 @@ class InputRouter:
                     ) from None
                 raise InputRejected("too_large", agent, utterance, str(exc)) from None
             self.assembler.chunk(agent, utterance, chunk.seq, chunk.data, now)
-            return None
+            if self.assembler.state(agent, utterance) != "open":
+                return None
+            return StreamGrew(agent, utterance)
         # end
         try:
             end = UtteranceEnd.decode(payload)

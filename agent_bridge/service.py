@@ -6,6 +6,8 @@ One :class:`asyncio.TaskGroup` owns the named tasks::
     ticker    one frame for every watched agent every 1/fps s, on the epoch clock
     janitor   once a second: idle streams time out, engines prune, idle agents are forgotten
     analyze … one task per admitted utterance, awaiting the process pool
+    stream …  one task per open stream: looks at its audio as it arrives, analyses each sentence
+              once it closes, publishes it at once, and at ``end`` finishes the utterance
 
 Pure parts it drives: :class:`~agent_bridge.mqtt_in.InputRouter` (topics and payloads to
 actions), :class:`~agent_bridge.hub.Hub` (engines and viewers), the predictor (in workers, through
@@ -30,6 +32,7 @@ import math
 import random
 import time
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import aiomqtt
@@ -42,16 +45,18 @@ from agent_bridge.config import BridgeConfig
 from agent_bridge.errors import InputRejected
 from agent_bridge.executor import AnalysisExecutor, Job
 from agent_bridge.hub import EngineLike, Hub
+from agent_bridge.incremental import StreamProgress
 from agent_bridge.mqtt_in import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
     InputRouter,
     PlaybackAt,
+    StreamGrew,
 )
 from agent_bridge.streams import StreamAssembler
 from agent_bridge.ws_out import RigProvider, ViewerServer
-from schemas import Analysis, EmotionMLDocument, Status, Topics
+from schemas import Analysis, EmotionMLDocument, SentenceAnalysis, SentenceEmotion, Status, Topics
 
 log = logging.getLogger("emomorph.bridge")
 
@@ -126,6 +131,7 @@ class Bridge:
         self._outbox_event = asyncio.Event()
         self.outbox_dropped = 0
         self._jobs: dict[asyncio.Task[None], Job] = {}
+        self._streams: dict[tuple[str, str], _StreamDriver] = {}
         self._tg: asyncio.TaskGroup | None = None
         self._own: BoundedMap[tuple[str, str, float], None] = BoundedMap(4096)
         self._playback: BoundedMap[tuple[str, str], float] = BoundedMap(4096)
@@ -376,10 +382,15 @@ class Bridge:
             action = self.router.route(topic, payload, loop_now)
         except InputRejected as exc:
             self._reject(exc)
+            self._stream_failed(exc.agent, exc.utterance)
             return
         if action is None:
             return
-        if isinstance(action, AnalyzeWav | AnalyzeSamples):
+        if isinstance(action, StreamGrew):
+            self._stream_grew(action.agent, action.utterance)
+        elif isinstance(action, AnalyzeSamples):
+            self._stream_ended(action)
+        elif isinstance(action, AnalyzeWav):
             self._submit(action)
         elif isinstance(action, PlaybackAt):
             self.counts["playbacks"] += 1
@@ -405,6 +416,11 @@ class Bridge:
         task.add_done_callback(lambda t: self._jobs.pop(t, None))
 
     def _abandon_jobs(self) -> None:
+        # Streams still open are reported by the assembler (``abandon_all``); their drivers
+        # stop quietly. Ended streams are in ``_jobs`` and reported here.
+        for driver in list(self._streams.values()):
+            if driver.task not in self._jobs:
+                driver.task.cancel()
         for task, job in list(self._jobs.items()):
             if task.cancel():
                 self._reject(
@@ -436,24 +452,146 @@ class Bridge:
                 )
             )
             return
+        self._analysed(job, outcome.analysis, outcome.analysis_ms, announced=0)
+
+    def _analysed(self, job: Job, result: Analysis, analysis_ms: float, *, announced: int) -> None:
+        """Publish and animate a finished analysis whose first ``announced`` sentences were
+        published already (a stream's, as they closed)."""
         now = time.time()
         start = self._playback.pop((job.agent, job.utterance))
         if start is None:
             start = now + self.config.start_delay_s
         # Animate exactly what is published (its numbers rounded by the codec), so this bridge
         # and every bridge animating from the analysis message compute identical frames.
-        payload = dataclasses.replace(outcome.analysis, started_at=start).encode()
+        payload = dataclasses.replace(result, started_at=start).encode()
         analysis = Analysis.decode(payload)
         self.counts["analysed"] += 1
+        self._announce(job.agent, job.utterance, analysis.sentences[announced:], analysis.model)
         if self.animates:
-            self.hub.feed(analysis, start, now)
+            self.hub.feed(analysis, start, now, announce=False)
             self._own.put((analysis.agent, analysis.utterance, start), None)
-        for event in analysis.sentence_events():
-            self._publish(self.topics.emotion(job.agent), event.encode())
         document = EmotionMLDocument(analysis.agent, analysis.utterance, analysis.sentences)
         self._publish(self.topics.emotionml(job.agent), document.encode())
         self._publish(self.topics.analysis(job.agent), payload)
-        self._log_utterance(job, analysis, outcome.analysis_ms)
+        self._log_utterance(job, analysis, analysis_ms)
+
+    def _announce(
+        self, agent: str, utterance: str, sentences: Sequence[SentenceAnalysis], model: str
+    ) -> None:
+        """Sentences are ready: an ``emotion`` event each, and a sentence message to viewers."""
+        for s in sentences:
+            event = SentenceEmotion(agent, utterance, s.index, s.start, s.end, s.magnitudes, model)
+            self._publish(self.topics.emotion(agent), event.encode())
+        if self.animates and sentences:
+            self.hub.announce(agent, utterance, sentences, time.time())
+
+    # streams --------------------------------------------------------------------------------
+    def _stream_grew(self, agent: str, utterance: str) -> None:
+        if self.executor is None or self._tg is None:
+            return
+        key = (agent, utterance)
+        driver = self._streams.get(key)
+        if driver is None:
+            start = self.assembler.start_of(agent, utterance)
+            if start is None:
+                return
+            progress = StreamProgress(agent, utterance, start.sample_rate, start.sentences)
+            driver = _StreamDriver(progress)
+            driver.task = self._tg.create_task(
+                self._drive_stream(driver), name=f"stream {agent}/{utterance}"[:200]
+            )
+            self._streams[key] = driver
+        driver.wake.set()
+
+    def _stream_ended(self, job: AnalyzeSamples) -> None:
+        if self.executor is None or self._tg is None:
+            return
+        key = (job.agent, job.utterance)
+        driver = self._streams.get(key)
+        try:
+            self.executor.admit(job)
+        except InputRejected as exc:
+            self._reject(exc)
+            if driver is not None:
+                driver.task.cancel()
+            return
+        self.audio.put(job.agent, job.utterance, job.wav)
+        if driver is None:  # no chunk woke a driver (cannot happen with audio; keep it safe)
+            progress = StreamProgress(job.agent, job.utterance, job.sample_rate, job.spans)
+            driver = _StreamDriver(progress)
+            driver.task = self._tg.create_task(
+                self._drive_stream(driver), name=f"stream {job.agent}/{job.utterance}"[:200]
+            )
+            self._streams[key] = driver
+        driver.ended = job
+        driver.admitted = True
+        self._jobs[driver.task] = job
+        driver.task.add_done_callback(lambda t: self._jobs.pop(t, None))
+        driver.wake.set()
+
+    def _stream_failed(self, agent: str | None, utterance: str | None) -> None:
+        """A stream was rejected (its one error event is out): stop its looks quietly."""
+        if agent is None or utterance is None:
+            return
+        driver = self._streams.get((agent, utterance))
+        if (
+            driver is not None
+            and driver.ended is None
+            and self.assembler.state(agent, utterance) != "open"
+        ):
+            driver.task.cancel()
+
+    async def _drive_stream(self, driver: _StreamDriver) -> None:
+        """Look at a stream as it grows; at its end, finish and publish the utterance."""
+        ex = self.executor
+        progress = driver.progress
+        agent, utterance = progress.agent, progress.utterance
+        try:
+            if ex is None:
+                return
+            while (job := driver.ended) is None:
+                await driver.wake.wait()
+                driver.wake.clear()
+                if driver.has_ended():
+                    continue
+                heard = self.assembler.heard_s(agent, utterance)
+                if not progress.wants_look(heard) or not ex.try_admit(agent):
+                    continue  # a look later; with the queue full, the work waits for the end
+                samples, offset = self.assembler.samples_from(
+                    agent, utterance, progress.look_from_s()
+                )
+                scan = await ex.look(progress.next_look(samples, offset, heard))
+                new = progress.took(scan, ex.predict_sentences(scan.extraction, agent, utterance))
+                self._announce(agent, utterance, new, ex.model_id)
+                driver.announced = len(progress.sentences)
+            t0 = time.perf_counter()
+            final = progress.final_look(job.samples)
+            driver.admitted = False  # the look releases the end's admission from here on
+            scan = await ex.look(final)
+            progress.took(scan, ex.predict_sentences(scan.extraction, agent, utterance))
+            result = progress.analysis(scan.extraction, ex.model_id)
+            self._analysed(
+                job, result, (time.perf_counter() - t0) * 1000.0, announced=driver.announced
+            )
+        except InputRejected as exc:
+            self.assembler.drop(agent, utterance)  # its remaining chunks go quietly
+            self._reject(exc)
+        except Exception as exc:  # a bug: keep running, tell the sender
+            log.exception("analysis of stream %s/%s failed", agent, utterance)
+            self.assembler.drop(agent, utterance)
+            self._reject(
+                InputRejected(
+                    "internal",
+                    agent,
+                    utterance,
+                    f"internal error ({type(exc).__name__}); see bridge log",
+                )
+            )
+        finally:
+            if driver.admitted and ex is not None:
+                ex.admission.release(agent)
+            if self._streams.get((agent, utterance)) is driver:
+                del self._streams[(agent, utterance)]
 
     def _log_utterance(self, job: Job, analysis: Analysis, analysis_ms: float) -> None:
         parts = []
@@ -526,6 +664,7 @@ class Bridge:
             loop_now = asyncio.get_running_loop().time()
             for exc in self.assembler.expire(loop_now, cfg.stream_idle_s):
                 self._reject(exc)
+                self._stream_failed(exc.agent, exc.utterance)
             now = time.time()
             try:
                 self.hub.prune(now)
@@ -573,3 +712,18 @@ class Bridge:
             "tasks": len(asyncio.all_tasks()),
             "uptime_s": round(time.time() - self.started, 1),
         }
+
+
+class _StreamDriver:
+    """The task that analyses one stream, and what the shell tells it."""
+
+    def __init__(self, progress: StreamProgress) -> None:
+        self.progress = progress
+        self.wake = asyncio.Event()  # set on each chunk and at the end
+        self.ended: AnalyzeSamples | None = None
+        self.admitted = False  # the end's admission is held (released by the final look)
+        self.announced = 0  # sentences published before the end
+        self.task: asyncio.Task[None]
+
+    def has_ended(self) -> bool:
+        return self.ended is not None

@@ -39,8 +39,14 @@ class _Stream:
     start: UtteranceStart
     opened: float
     touched: float
-    chunks: list[bytes] = field(default_factory=list)
-    size: int = 0
+    pcm: bytearray = field(default_factory=bytearray)
+    chunks: int = 0
+    last: bytes = b""
+
+    @property
+    def frames(self) -> int:
+        """Whole sample frames (one sample of every channel) received."""
+        return len(self.pcm) // (2 * self.start.channels)
 
 
 @dataclass(frozen=True)
@@ -189,8 +195,8 @@ class StreamAssembler:
             raise InputRejected(
                 "stream_protocol", agent, utterance, f"pcm chunk {seq} without a start"
             )
-        expected = len(stream.chunks)
-        if seq == expected - 1 and stream.chunks[-1] == data:
+        expected = stream.chunks
+        if seq == expected - 1 and stream.last == data:
             return  # a QoS 1 redelivery of the chunk we already have
         if seq != expected:
             self._kill(key)
@@ -200,14 +206,42 @@ class StreamAssembler:
                 utterance,
                 f"pcm chunk {seq} arrived where chunk {expected} was expected",
             )
-        if stream.size + len(data) > self.max_bytes:
+        if len(stream.pcm) + len(data) > self.max_bytes:
             self._kill(key)
             raise InputRejected(
                 "too_large", agent, utterance, f"stream is over the {self.max_bytes} byte limit"
             )
-        stream.chunks.append(data)
-        stream.size += len(data)
+        stream.pcm += data
+        stream.chunks += 1
+        stream.last = data
         stream.touched = now
+
+    def heard_s(self, agent: str, utterance: str) -> float:
+        """Seconds of audio an open stream holds (0 for a stream that is not open)."""
+        stream = self._open.get((agent, utterance))
+        return 0.0 if stream is None else stream.frames / stream.start.sample_rate
+
+    def start_of(self, agent: str, utterance: str) -> UtteranceStart | None:
+        """The ``start`` message of an open stream."""
+        stream = self._open.get((agent, utterance))
+        return None if stream is None else stream.start
+
+    def samples_from(
+        self, agent: str, utterance: str, from_s: float
+    ) -> tuple[npt.NDArray[np.float32], float]:
+        """Mono samples of an open stream from ``from_s`` seconds on, and where they start
+        (``from_s`` rounded down to a sample frame).
+
+        Raises:
+            KeyError: the stream is not open.
+        """
+        stream = self._open[(agent, utterance)]
+        channels = stream.start.channels
+        first = min(stream.frames, max(0, int(from_s * stream.start.sample_rate)))
+        frame = 2 * channels
+        view = memoryview(stream.pcm)[first * frame : stream.frames * frame]
+        samples = s16le_to_mono(bytes(view), channels)
+        return samples, first / stream.start.sample_rate
 
     def end(self, agent: str, utterance: str, end: UtteranceEnd) -> AssembledStream | None:
         """Close a stream and return its audio, or ``None`` for a stream already rejected.
@@ -226,13 +260,13 @@ class StreamAssembler:
             self._kill(key)
             raise InputRejected("stream_protocol", agent, utterance, "end without a start")
         self._open.pop(key)
-        got = len(stream.chunks)
+        got = stream.chunks
         if got != end.chunks:
             self._kill(key)
             raise InputRejected(
                 "stream_gap", agent, utterance, f"end says {end.chunks} chunks, {got} arrived"
             )
-        pcm = b"".join(stream.chunks)
+        pcm = bytes(stream.pcm)
         channels = stream.start.channels
         if len(pcm) < 2 * channels:
             raise InputRejected("bad_audio", agent, utterance, "stream holds no audio")

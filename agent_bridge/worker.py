@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from agent_bridge.incremental import Look
+
 _backend: ModuleType | None = None
 #: Added to the workers' nice value (lower scheduling priority than the event loop).
 WORKER_NICENESS = 10
@@ -88,3 +90,36 @@ def extract_samples(
         )
     except _predictor_error(backend) as exc:
         return ("error", _error_code(exc), str(exc))
+
+
+def look_at_stream(backend: str, look: Look) -> WorkerResult:
+    """One look at a stream: ``predictor.scan_stream`` on the open part, or at the end
+    ``predictor.finish_stream`` on the whole utterance."""
+    mod = _module(backend)
+    spans = list(look.spans) if look.spans is not None else None
+    name = f"{look.agent}/{look.utterance}"
+    try:
+        if look.final:
+            scan = mod.finish_stream(
+                look.samples,
+                look.sample_rate,
+                resume_s=look.after_s,
+                peak_db=look.peak_db,
+                peak_amplitude=look.peak_amplitude,
+                spans=spans,
+                name=name,
+            )
+        else:
+            scan = mod.scan_stream(
+                look.samples,
+                look.sample_rate,
+                offset_s=look.offset_s,
+                after_s=look.after_s,
+                peak_db=look.peak_db,
+                peak_amplitude=look.peak_amplitude,
+                spans=spans,
+                name=name,
+            )
+    except _predictor_error(backend) as exc:
+        return ("error", _error_code(exc), str(exc))
+    return ("ok", scan)

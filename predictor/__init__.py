@@ -5,6 +5,9 @@ The bridge-facing API::
     extraction = extract_audio(wav_bytes, spans=None, limits=None, name="utt-1")  # worker process
     analysis = predict(extraction, agent="eca", utterance="utt-1", adapter=adapter)  # main process
 
+Streamed audio, sentence by sentence as it arrives: :func:`scan_stream` on the open part, then
+:func:`finish_stream` on the whole utterance at its end (see :mod:`predictor.extract`).
+
 Errors are :class:`PredictorError` subclasses carrying a :data:`schemas.ERROR_CODES` code.
 """
 
@@ -12,7 +15,14 @@ from predictor.adapt import SpeakerAdapter
 from predictor.api import load_default_model, new_adapter, predict
 from predictor.audio import ANALYSIS_RATE, AudioLimits
 from predictor.errors import AudioLimitError, BadAudioError, ModelFileError, PredictorError
-from predictor.extract import Extraction, extract_audio, extract_samples
+from predictor.extract import (
+    Extraction,
+    StreamScan,
+    extract_audio,
+    extract_samples,
+    finish_stream,
+    scan_stream,
+)
 from predictor.model import Model, load_model
 
 __version__ = "0.1.0"
@@ -27,11 +37,14 @@ __all__ = [
     "ModelFileError",
     "PredictorError",
     "SpeakerAdapter",
+    "StreamScan",
     "__version__",
     "extract_audio",
     "extract_samples",
+    "finish_stream",
     "load_default_model",
     "load_model",
     "new_adapter",
     "predict",
+    "scan_stream",
 ]

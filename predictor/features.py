@@ -55,6 +55,8 @@ FEATURES_VERSION = 2
 PITCH_TIME_STEP = 0.01
 PITCH_FLOOR_HZ = 75.0
 PITCH_CEILING_HZ = 600.0
+#: Praat's pitch silence threshold, a fraction of the analysed sound's loudest sample.
+PITCH_SILENCE_THRESHOLD = 0.03
 INTENSITY_MIN_PITCH_HZ = 100.0
 FORMANT_TIME_STEP = 0.01
 FORMANT_COUNT = 5
@@ -234,19 +236,32 @@ def analyse(
     intensity: tuple[FloatArray, FloatArray],
     region: tuple[float, float],
     feature_set: str = DEFAULT_FEATURE_SET,
+    reference_peak: float | None = None,
 ) -> Tracks:
     """Run the Praat analyses over ``region`` (seconds) of ``sound`` (a ``parselmouth.Sound``).
 
     ``intensity`` is :func:`intensity_contour` of the whole sound (already computed for
-    segmentation, so it is reused rather than recomputed).
+    segmentation, so it is reused rather than recomputed). ``reference_peak`` (full scale 1.0)
+    is the loudest sample of the utterance when ``region`` is only a part of what the whole
+    analysis would cover; pitch voicing is then judged against it.
     """
     import parselmouth
 
     extended = feature_set == "extended"
     part = sound.extract_part(from_time=region[0], to_time=region[1], preserve_times=False)
     off = region[0]
-    pitch = part.to_pitch(
-        time_step=PITCH_TIME_STEP, pitch_floor=PITCH_FLOOR_HZ, pitch_ceiling=PITCH_CEILING_HZ
+    # Praat weighs voicing by each frame's peak relative to the sound's loudest sample; with a
+    # reference peak (a stream analysed sentence by sentence) the threshold is rescaled so a
+    # quiet sentence is judged against the loudest audio heard, as in the whole utterance.
+    own_peak = float(np.max(np.abs(part.values))) if part.values.size else 0.0
+    silence = PITCH_SILENCE_THRESHOLD
+    if reference_peak is not None and own_peak > 0.0:
+        silence = min(1.0, PITCH_SILENCE_THRESHOLD * max(reference_peak, own_peak) / own_peak)
+    pitch = part.to_pitch_ac(
+        time_step=PITCH_TIME_STEP,
+        pitch_floor=PITCH_FLOOR_HZ,
+        pitch_ceiling=PITCH_CEILING_HZ,
+        silence_threshold=silence,
     )
     sel = pitch.selected_array
     formant = _formant_sound(part).to_formant_burg(

@@ -7,6 +7,10 @@ utterance's loudest frame (Praat's default -25 dB), silent runs of at least ``mi
 (default 0.3 s, the issue's minimum pause) split sentences, leading and trailing silence is trimmed,
 and sounding fragments shorter than ``min_sentence_s`` are merged into the nearest sentence.
 
+Streamed audio (:func:`closed_count`): a sentence found on the audio heard so far is *closed*,
+its span final, once a later sentence has begun or ``min_pause_s`` of silence follows it; the
+threshold is then relative to the loudest frame heard so far (``reference_db``).
+
 Pure numpy on an intensity contour; computing that contour (Praat) is the caller's job.
 """
 
@@ -51,6 +55,7 @@ def pause_split(
     min_sentence_s: float = MIN_SENTENCE_S,
     threshold_db: float = SILENCE_THRESHOLD_DB,
     floor_db: float = ABSOLUTE_FLOOR_DB,
+    reference_db: float | None = None,
 ) -> tuple[Span, ...]:
     """Split an utterance into sentences from its intensity contour.
 
@@ -62,6 +67,9 @@ def pause_split(
         min_sentence_s: fragments shorter than this merge into the nearest sentence.
         threshold_db: sounding threshold relative to the loudest frame.
         floor_db: absolute floor below which no frame is sounding.
+        reference_db: the loudest frame when the contour covers only part of the utterance
+            (the part before it was louder); the threshold is relative to the larger of this
+            and the contour's own maximum.
 
     Returns:
         Sentence spans in seconds; empty when there is no speech (all silence, or less than
@@ -70,6 +78,8 @@ def pause_split(
     if len(times) == 0:
         return ()
     peak = float(np.max(intensity_db))
+    if reference_db is not None:
+        peak = max(peak, reference_db)
     threshold = max(peak + threshold_db, floor_db)
     sounding = intensity_db >= threshold
     if not sounding.any():
@@ -104,3 +114,23 @@ def pause_split(
         return ()
     t0, t1 = float(times[0] - half), float(times[-1] + half)
     return tuple((max(t0, float(a)), min(t1, float(b))) for a, b in merged)
+
+
+def closed_count(
+    spans: Sequence[Span], heard_s: float, *, final: bool, min_pause_s: float = MIN_PAUSE_S
+) -> int:
+    """How many of the leading ``spans`` found on the audio heard so far are final.
+
+    Every span but the last is followed by a pause of at least ``min_pause_s`` (or it would have
+    been merged) and stays as it is; the last one may still grow, unless ``min_pause_s`` of
+    silence already follows it or the stream has ended (``final``).
+
+    Args:
+        spans: :func:`pause_split` of the audio heard so far, in time order.
+        heard_s: end of the audio heard so far, seconds (same clock as ``spans``).
+        final: the stream has ended.
+        min_pause_s: the pause that closes a sentence.
+    """
+    if final or not spans:
+        return len(spans)
+    return len(spans) if heard_s - spans[-1][1] >= min_pause_s else len(spans) - 1
