@@ -15,7 +15,10 @@ Rules this file keeps:
 - a look is taken after :data:`LOOK_EVERY_S` of new audio at the earliest, and only once the
   open part holds :data:`MIN_LOOK_S`, so its cost is bounded per second of audio;
 - the samples of a look start at the end of the last closed sentence (with given spans, a margin
-  earlier), so no audio is analysed twice except the open sentence.
+  earlier), so no audio is analysed twice except the open sentence;
+- the open sentence is analysed ahead once a short silence follows it (``predictor.Ahead``),
+  and the look that closes it, or the end, reuses that when the sentence is unchanged: the end of
+  a stream then waits only for the envelope.
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ class Look:
         peak_amplitude: loudest sample of the sentences so far.
         spans: sentence spans given in ``start``, or ``None`` (pauses split sentences).
         final: the stream has ended; ``samples`` is the whole utterance.
+        ahead: the open sentence the previous look analysed ahead (``predictor.Ahead``).
     """
 
     agent: str
@@ -67,6 +71,7 @@ class Look:
     peak_amplitude: float
     spans: tuple[tuple[float, float], ...] | None
     final: bool = False
+    ahead: Any = None
 
 
 @dataclass
@@ -94,6 +99,7 @@ class StreamProgress:
     peak_db: float = -math.inf
     peak_amplitude: float = 0.0
     looked_at_s: float = 0.0
+    ahead: Any = None
 
     def look_from_s(self) -> float:
         """Where the samples of the next look start in the utterance, seconds."""
@@ -124,6 +130,7 @@ class StreamProgress:
             self.peak_db,
             self.peak_amplitude,
             self.spans,
+            ahead=self.ahead,
         )
 
     def final_look(self, samples: npt.NDArray[np.float32]) -> Look:
@@ -140,6 +147,7 @@ class StreamProgress:
             self.peak_amplitude,
             self.spans,
             final=True,
+            ahead=self.ahead,
         )
 
     def took(self, scan: Any, sentences: tuple[SentenceAnalysis, ...]) -> list[SentenceAnalysis]:
@@ -156,6 +164,7 @@ class StreamProgress:
         self.resume_s = float(scan.resume_s)
         self.peak_db = float(scan.peak_db)
         self.peak_amplitude = float(scan.peak_amplitude)
+        self.ahead = scan.ahead
         first = len(self.sentences)
         new = [dataclasses.replace(s, index=first + i) for i, s in enumerate(sentences)]
         self.sentences.extend(new)

@@ -38,6 +38,10 @@ def init_worker(backend: str) -> None:
     # One BLAS thread per worker: the pool already uses every core.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     _backend = importlib.import_module(backend)
+    # Loading Praat on the first utterance would add about a second to its latency.
+    warm_up = getattr(_backend, "warm_up", None)
+    if callable(warm_up):
+        warm_up()
 
 
 def _module(backend: str) -> ModuleType:
@@ -106,6 +110,7 @@ def look_at_stream(backend: str, look: Look) -> WorkerResult:
                 resume_s=look.after_s,
                 peak_db=look.peak_db,
                 peak_amplitude=look.peak_amplitude,
+                ahead=look.ahead,
                 spans=spans,
                 name=name,
             )
@@ -117,6 +122,7 @@ def look_at_stream(backend: str, look: Look) -> WorkerResult:
                 after_s=look.after_s,
                 peak_db=look.peak_db,
                 peak_amplitude=look.peak_amplitude,
+                ahead=look.ahead,
                 spans=spans,
                 name=name,
             )

@@ -297,6 +297,154 @@ async def _load(broker_port: int, agents: int, seconds: float, clips: list[Any])
     return sent
 
 
+STREAM_RATE = 16_000
+STREAM_CHUNK_S = 0.1
+
+
+def _stream_utterances(trailing_s: float, count: int = 20) -> list[bytes]:
+    """Two-sentence utterances of 3-4 s of real speech: RAVDESS files whose speech lasts
+    1.2-1.5 s, trimmed to it (0.1 s kept either side), paired, 0.4 s apart, then
+    ``trailing_s`` of silence; s16le, 16 kHz."""
+    import numpy as np
+
+    import predictor
+    from predictor.audio import read_audio
+
+    corpus = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data")) / "ravdess"
+    speech = []
+    for path in sorted(corpus.glob("Actor_*/*.flac")):
+        spans = predictor.extract_audio(path.read_bytes()).spans
+        if len(spans) != 1 or not 1.2 <= spans[0][1] - spans[0][0] <= 1.5:
+            continue
+        audio = read_audio(path)
+        a, b = spans[0][0] - 0.1, spans[0][1] + 0.1
+        speech.append(audio.samples[int(a * STREAM_RATE) : int(b * STREAM_RATE)])
+        if len(speech) == count:
+            break
+    out = []
+    for i in range(len(speech)):
+        x = np.concatenate(
+            [
+                speech[i],
+                np.zeros(int(0.4 * STREAM_RATE)),
+                speech[(i + 1) % len(speech)],
+                np.zeros(int(trailing_s * STREAM_RATE)),
+            ]
+        )
+        out.append((np.clip(x, -1, 1) * 32767).astype("<i2").tobytes())
+    return out
+
+
+async def _stream_latency(
+    broker_port: int, http_port: int, agents: int, per_agent: int, utterances: list[bytes]
+) -> tuple[list[float], list[int], list[float]]:
+    """Each agent streams ``per_agent`` utterances back to back at real-time pace in 0.1 s
+    chunks, all agents at once. Returns, per utterance, the time from publishing ``end`` to the
+    WebSocket sentence message of its last sentence (ms; negative when it came first), its
+    sentence count, and its duration."""
+    import aiomqtt
+    import websockets
+
+    arrivals: dict[tuple[str, str, int], float] = {}
+    counts: dict[tuple[str, str], int] = {}
+    ended: dict[tuple[str, str], float] = {}
+    durations: list[float] = []
+
+    async def watch(agent: str) -> None:
+        async with websockets.connect(f"ws://127.0.0.1:{http_port}/ws/{agent}") as ws:
+            async for raw in ws:
+                msg = json.loads(raw)
+                if msg["type"] == "sentence":
+                    arrivals[(agent, msg["utterance"], msg["sentence"])] = time.perf_counter()
+
+    async def analyses() -> None:
+        async with aiomqtt.Client("127.0.0.1", broker_port) as client:
+            await client.subscribe("eca/+/analysis", qos=1)
+            async for message in client.messages:
+                body = json.loads(bytes(message.payload))  # type: ignore[arg-type]
+                counts[(body["agent"], body["utterance"])] = len(body["sentences"])
+
+    async def speak(agent: str, offset: int) -> None:
+        async with aiomqtt.Client("127.0.0.1", broker_port) as client:
+            for k in range(per_agent):
+                pcm = utterances[(offset + k) % len(utterances)]
+                uid = f"s{k}"
+                base = f"eca/{agent}/utterance/{uid}"
+                step = int(STREAM_CHUNK_S * STREAM_RATE) * 2
+                pieces = [pcm[i : i + step] for i in range(0, len(pcm), step)]
+                start = {"sample_rate": STREAM_RATE, "channels": 1}
+                await client.publish(f"{base}/start", json.dumps(start).encode(), qos=1)
+                t0 = time.perf_counter()
+                for i, piece in enumerate(pieces):
+                    await client.publish(f"{base}/pcm/{i}", piece, qos=1)
+                    await asyncio.sleep(
+                        max(0.0, t0 + (i + 1) * STREAM_CHUNK_S - time.perf_counter())
+                    )
+                end = json.dumps({"chunks": len(pieces)}).encode()
+                await client.publish(f"{base}/end", end, qos=1)
+                ended[(agent, uid)] = time.perf_counter()  # PUBACK: the broker has the end
+                durations.append(len(pcm) / 2 / STREAM_RATE)
+                async with asyncio.timeout(30):
+                    while (agent, uid) not in counts:  # noqa: ASYNC110 - polls a dict
+                        await asyncio.sleep(0.01)
+
+    names = [f"bench-stream{a}" for a in range(agents)]
+    watchers = [asyncio.create_task(watch(n)) for n in names]
+    listener = asyncio.create_task(analyses())
+    await asyncio.sleep(1.0)  # viewers and the listener are connected
+    await asyncio.gather(*(speak(n, a) for a, n in enumerate(names)))
+    await asyncio.sleep(0.5)
+    for task in [*watchers, listener]:
+        task.cancel()
+    await asyncio.gather(*watchers, listener, return_exceptions=True)
+    latencies, sentences = [], []
+    for (agent, uid), t_end in ended.items():
+        n = counts[(agent, uid)]
+        sentences.append(n)
+        latencies.append((arrivals[(agent, uid, n - 1)] - t_end) * 1000)
+    return latencies, sentences, durations
+
+
+def streaming_section(quick: bool) -> str:
+    """Streamed input: latency from ``end`` to the last sentence's WebSocket message."""
+    from agent_bridge.testing import BridgeProcess, Mosquitto
+
+    agents, per_agent = (4, 3) if quick else (4, 25)
+    load_before = os.getloadavg()[0]
+    lines = [
+        "### Streamed input: `end` to the last sentence's WebSocket message\n",
+        f"{agents} agents stream at once, each {per_agent} utterances back to back at real-time "
+        f"pace in {STREAM_CHUNK_S * 1000:.0f} ms chunks (`start`, `pcm/…`, `end`, QoS 1); an "
+        "utterance is two RAVDESS sentences trimmed to their speech, 0.4 s apart, then trailing "
+        "silence. Speech: RAVDESS files of actors 1-20 whose speech lasts 1.2-1.5 s. Latency: from the PUBACK of `end` to the `sentence` message of the "
+        "utterance's last sentence on a viewer's WebSocket (negative: it came before `end`). "
+        "Bridge: `emomorph serve`, one analysis worker per core.\n",
+        "| trailing silence | utterances | sentences each | seconds each | p50 ms | p95 ms "
+        "| max ms | last sentence before `end` |\n"
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    with Mosquitto() as broker, BridgeProcess(broker.url, client_id="bench-stream") as bridge:
+        for trailing in (0.4, 0.1, 0.0):
+            utterances = _stream_utterances(trailing)
+            lat, sentences, durations = asyncio.run(
+                _stream_latency(broker.port, bridge.port, agents, per_agent, utterances)
+            )
+            before = sum(1 for v in lat if v < 0) / len(lat)
+            lines.append(
+                f"| {trailing:.1f} s | {len(lat)} | {min(sentences)}-{max(sentences)} | "
+                f"{min(durations):.1f}-{max(durations):.1f} | {_pct(lat, 0.5):.1f} | "
+                f"{_pct(lat, 0.95):.1f} | {max(lat):.1f} | {before:.0%} |"
+            )
+    lines.append(
+        "\nTarget: p95 <= 30 ms. With 0.4 s of trailing silence the last sentence closes on its "
+        "pause before `end` arrives, so only the envelope and the assembly remain; with 0.1 s it "
+        "is still open at `end` and its features are computed after it. Load average (1 min): "
+        f"{load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
+        f"{os.cpu_count()} cores shared with other work."
+    )
+    return "\n".join(lines)
+
+
 def run(quick: bool) -> str:
     from agent_bridge.demo import load_clips
     from agent_bridge.testing import BridgeProcess, Mosquitto
@@ -440,6 +588,7 @@ def run(quick: bool) -> str:
         lines.append(f"| ticks more than a frame late | {health['frames_late']} |")
         lines.append(f"| resident memory, bridge + workers + forkserver | {rss:.0f} MB |")
         lines.append(f"| analysis workers | {health['workers']} |")
+    lines.append(streaming_section(quick))
     lines.append(
         f"\nLoad average (1 min) on the machine: {load_before:.1f} at the start, "
         f"{os.getloadavg()[0]:.1f} at the end, on {cores} cores: other work was running, so "
@@ -453,5 +602,7 @@ if __name__ == "__main__":
         clients_main(
             int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), float(sys.argv[5]), float(sys.argv[6])
         )
+    elif len(sys.argv) >= 2 and sys.argv[1] == "--streaming":
+        print(streaming_section("--quick" in sys.argv))
     else:
         print(run("--quick" in sys.argv))

@@ -16,12 +16,14 @@ from predictor.api import load_default_model, new_adapter, predict
 from predictor.audio import ANALYSIS_RATE, AudioLimits
 from predictor.errors import AudioLimitError, BadAudioError, ModelFileError, PredictorError
 from predictor.extract import (
+    Ahead,
     Extraction,
     StreamScan,
     extract_audio,
     extract_samples,
     finish_stream,
     scan_stream,
+    warm_up,
 )
 from predictor.model import Model, load_model
 
@@ -29,6 +31,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ANALYSIS_RATE",
+    "Ahead",
     "AudioLimitError",
     "AudioLimits",
     "BadAudioError",
@@ -47,4 +50,5 @@ __all__ = [
     "new_adapter",
     "predict",
     "scan_stream",
+    "warm_up",
 ]

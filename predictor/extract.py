@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -25,6 +26,7 @@ from predictor.envelope import voice_envelope_db
 from predictor.features import (
     DEFAULT_FEATURE_SET,
     FEATURE_SETS,
+    INTENSITY_MIN_PITCH_HZ,
     analyse,
     intensity_contour,
     sentence_features,
@@ -161,6 +163,25 @@ def extract_samples(
     return extract(audio, spans=spans, feature_set=feature_set)
 
 
+#: An open sentence followed by this much silence is analysed ahead (seconds): if it is still
+#: the same when it closes or the stream ends, that work is done. It is the analysis margin, so
+#: the features of the early analysis are exactly those of the late one.
+AHEAD_AFTER_S = ANALYSIS_MARGIN_S
+
+
+@dataclass(frozen=True)
+class Ahead:
+    """An open sentence analysed ahead of its closing.
+
+    Attributes:
+        span: the sentence as found, seconds from the start of the utterance.
+        features: its feature row, or ``None`` when it has too little voicing to be analysed.
+    """
+
+    span: tuple[float, float]
+    features: npt.NDArray[np.float64] | None
+
+
 @dataclass(frozen=True)
 class StreamScan:
     """What one look at the open part of a streamed utterance found.
@@ -175,12 +196,35 @@ class StreamScan:
             the next look.
         peak_amplitude: the loudest sample of the sentences analysed so far, with their margins
             (full scale 1.0; 0 before any); pass it to the next look.
+        ahead: the open sentence, analysed ahead once :data:`AHEAD_AFTER_S` of silence follows
+            it, or ``None``; pass it to the next look, which reuses it if the sentence is unchanged.
     """
 
     extraction: Extraction
     resume_s: float
     peak_db: float
     peak_amplitude: float = 0.0
+    ahead: Ahead | None = None
+
+
+def _on_frame_grid(samples: npt.NDArray[np.float64], rate: int, offset_s: float) -> Any:
+    """The samples as a Sound whose length puts Praat's intensity frames on a grid fixed to its
+    start: Praat centres its frames in the sound, so two looks from the same start with
+    different lengths would otherwise find an unchanged sentence a few milliseconds apart."""
+    import parselmouth
+
+    # Praat's To Intensity: window 6.4 / minimum pitch, step 0.8 / minimum pitch (64 and 8 ms).
+    window = round(6.4 / INTENSITY_MIN_PITCH_HZ * rate)
+    step = round(0.8 / INTENSITY_MIN_PITCH_HZ * rate)
+    # Two samples over a whole number of steps, so rounding never drops a frame.
+    frames = max(0, (len(samples) - window - 2) // step)
+    n = min(len(samples), window + frames * step + 2)
+    return parselmouth.Sound(samples[:n], sampling_frequency=rate, start_time=offset_s)
+
+
+def _same_span(a: tuple[float, float], b: tuple[float, float]) -> bool:
+    # Found on the same frames, so equal up to float rounding of the frame times.
+    return abs(a[0] - b[0]) < 1e-6 and abs(a[1] - b[1]) < 1e-6
 
 
 def _empty(duration: float, feature_set: str, envelope: npt.NDArray[np.float64]) -> Extraction:
@@ -198,23 +242,27 @@ def _scan(
     final: bool,
     spans: Sequence[tuple[float, float]] | None,
     feature_set: str,
+    ahead: Ahead | None = None,
 ) -> StreamScan:
     import parselmouth
 
     if feature_set not in FEATURE_SETS:
         raise ValueError(f"unknown feature set {feature_set!r}")
     heard = offset_s + audio.duration
-    nothing = StreamScan(_empty(heard, feature_set, np.zeros(0)), after_s, peak_db, peak_amplitude)
+    nothing = StreamScan(
+        _empty(heard, feature_set, np.zeros(0)), after_s, peak_db, peak_amplitude, ahead
+    )
     if audio.duration < MIN_SCAN_S:
         return nothing
     sound = parselmouth.Sound(
         audio.samples, sampling_frequency=audio.sample_rate, start_time=offset_s
     )
-    intensity = intensity_contour(sound)
+    intensity = intensity_contour(_on_frame_grid(audio.samples, audio.sample_rate, offset_s))
     t, db = intensity
     if len(t) == 0:
         return nothing
     peak = max(peak_db, float(np.max(db)))
+    still_open: tuple[float, float] | None = None
     if spans is not None:
         closed = []
         for span in clip_spans(spans, heard):
@@ -226,28 +274,50 @@ def _scan(
     else:
         step = float(t[1] - t[0]) if len(t) > 1 else 0.008
         found = pause_split(t, db, step, reference_db=peak_db if peak_db > -np.inf else None)
-        closed = list(found[: closed_count(found, heard, final=final)])
-    if not closed:
-        return StreamScan(nothing.extraction, after_s, peak, peak_amplitude)
-    region = (
-        max(offset_s, closed[0][0] - ANALYSIS_MARGIN_S),
-        min(heard, closed[-1][1] + ANALYSIS_MARGIN_S),
-    )
-    # The whole-utterance analysis judges voicing against the loudest sample from its first to
-    # its last sentence; the best a stream can do is the loudest of the sentences so far.
-    lo = max(0, round((region[0] - offset_s) * audio.sample_rate))
-    hi = round((region[1] - offset_s) * audio.sample_rate)
-    amplitude = max(peak_amplitude, float(np.max(np.abs(audio.samples[lo:hi]), initial=0.0)))
-    tracks = analyse(sound, intensity, region, feature_set, reference_peak=amplitude)
+        n = closed_count(found, heard, final=final)
+        closed = list(found[:n])
+        if n < len(found) and heard - found[n][1] >= AHEAD_AFTER_S:
+            still_open = found[n]
+
+    def analysed(spans_here: list[tuple[float, float]]) -> tuple[list[Ahead], float]:
+        """Features of consecutive spans (``None`` where too little voicing), and the
+        reference amplitude used."""
+        region = (
+            max(offset_s, spans_here[0][0] - ANALYSIS_MARGIN_S),
+            min(heard, spans_here[-1][1] + ANALYSIS_MARGIN_S),
+        )
+        # The whole-utterance analysis judges voicing against the loudest sample from its
+        # first to its last sentence; the best a stream can do is the loudest so far.
+        lo = max(0, round((region[0] - offset_s) * audio.sample_rate))
+        hi = round((region[1] - offset_s) * audio.sample_rate)
+        amp = max(peak_amplitude, float(np.max(np.abs(audio.samples[lo:hi]), initial=0.0)))
+        if ahead is not None and len(spans_here) == 1 and _same_span(spans_here[0], ahead.span):
+            return [ahead], amp  # analysed ahead, on the very same audio
+        tracks = analyse(sound, intensity, region, feature_set, reference_peak=amp)
+        out = []
+        for span in spans_here:
+            row = None
+            if voiced_frames(tracks, span) >= MIN_VOICED_FRAMES:
+                row = sentence_features(tracks, span, feature_set)
+            out.append(Ahead(span, row))
+        return out, amp
+
+    amplitude = peak_amplitude
     kept: list[tuple[float, float]] = []
     rows: list[npt.NDArray[np.float64]] = []
-    for span in closed:
-        if voiced_frames(tracks, span) >= MIN_VOICED_FRAMES:
-            kept.append(span)
-            rows.append(sentence_features(tracks, span, feature_set))
+    if closed:
+        results, amplitude = analysed(closed)
+        for result in results:
+            if result.features is not None:
+                kept.append(result.span)
+                rows.append(result.features)
+    next_ahead = None
+    if still_open is not None:
+        next_ahead = analysed([still_open])[0][0]
     features = np.vstack(rows) if rows else np.zeros((0, len(FEATURE_SETS[feature_set])))
     extraction = Extraction(heard, tuple(kept), features, feature_set, np.zeros(0), not kept)
-    return StreamScan(extraction, max(after_s, closed[-1][1]), peak, amplitude)
+    resume = max(after_s, closed[-1][1]) if closed else after_s
+    return StreamScan(extraction, resume, peak, amplitude, next_ahead)
 
 
 def scan_stream(
@@ -258,6 +328,7 @@ def scan_stream(
     after_s: float | None = None,
     peak_db: float = -np.inf,
     peak_amplitude: float = 0.0,
+    ahead: Ahead | None = None,
     final: bool = False,
     spans: Sequence[tuple[float, float]] | None = None,
     name: str = "utterance",
@@ -272,6 +343,11 @@ def scan_stream(
     and a sentence closes once :data:`~predictor.segment.MIN_PAUSE_S` of silence or a later
     sentence follows it; with ``spans`` (given by the sender for the whole utterance), a span
     closes once its end plus the margin has been heard.
+
+    Once :data:`AHEAD_AFTER_S` of silence follows the open sentence, it is analysed ahead
+    (:attr:`StreamScan.ahead`); a later look or :func:`finish_stream` that finds it unchanged
+    reuses those features, so the end of a stream seldom waits for a whole sentence's analysis.
+    A sentence that then grows (a pause within it) was analysed once for nothing.
 
     Differences from :func:`extract` on the whole utterance, all at sentence edges:
 
@@ -292,6 +368,7 @@ def scan_stream(
         after_s: sentences starting before this were analysed already (default ``offset_s``).
         peak_db: the previous look's :attr:`StreamScan.peak_db`.
         peak_amplitude: the previous look's :attr:`StreamScan.peak_amplitude`.
+        ahead: the previous look's :attr:`StreamScan.ahead`.
         final: the stream has ended: every sentence left is closed.
         spans: sentence spans the sender gave for the utterance, seconds.
         name: named in errors.
@@ -313,6 +390,7 @@ def scan_stream(
         final=final,
         spans=spans,
         feature_set=feature_set,
+        ahead=ahead,
     )
 
 
@@ -323,6 +401,7 @@ def finish_stream(
     resume_s: float = 0.0,
     peak_db: float = -np.inf,
     peak_amplitude: float = 0.0,
+    ahead: Ahead | None = None,
     spans: Sequence[tuple[float, float]] | None = None,
     name: str = "utterance",
     limits: AudioLimits | None = None,
@@ -336,6 +415,9 @@ def finish_stream(
         resume_s: the last :func:`scan_stream` look's ``resume_s`` (0 when there was none).
         peak_db: the last look's ``peak_db``.
         peak_amplitude: the last look's ``peak_amplitude``.
+        ahead: the last look's ``ahead``: when the trailing sentence is unchanged since, its
+            features are not computed again (the end then costs the envelope and a look at
+            the intensity).
         spans: as for :func:`scan_stream`.
         name: named in errors.
         limits: security limits, checked on the whole utterance.
@@ -352,7 +434,9 @@ def finish_stream(
     audio = prepare_samples(samples, sample_rate, name=name, limits=limits or DEFAULT_LIMITS)
     envelope = voice_envelope_db(audio.samples, audio.sample_rate)
     start_s = resume_s if spans is None else max(0.0, resume_s - ANALYSIS_MARGIN_S)
-    first = min(len(audio.samples), max(0, round(start_s * audio.sample_rate)))
+    # Floored like the looks' starts (a sample frame), so an unchanged sentence is found again
+    # on the same intensity frames and its features analysed ahead are reused.
+    first = min(len(audio.samples), max(0, int(start_s * audio.sample_rate)))
     tail = Audio(audio.samples[first:], audio.sample_rate, audio.source_rate)
     scan = _scan(
         tail,
@@ -363,6 +447,7 @@ def finish_stream(
         final=True,
         spans=spans,
         feature_set=feature_set,
+        ahead=ahead,
     )
     whole = Extraction(
         audio.duration,
@@ -373,3 +458,11 @@ def finish_stream(
         scan.extraction.no_speech,
     )
     return StreamScan(whole, scan.resume_s, scan.peak_db, scan.peak_amplitude)
+
+
+def warm_up() -> None:
+    """Import Praat and scipy and run every analysis once on a short tone, so the first real
+    utterance of a fresh process does not pay for loading them (about a second)."""
+    t = np.arange(int(0.6 * 16_000)) / 16_000
+    tone = 0.3 * np.sin(2 * np.pi * 150 * t) * (t > 0.05) * (t < 0.55)
+    extract_samples(tone, 16_000, name="warm-up")
