@@ -299,6 +299,8 @@ async def _load(broker_port: int, agents: int, seconds: float, clips: list[Any])
 
 STREAM_RATE = 16_000
 STREAM_CHUNK_S = 0.1
+#: Silence after the 0.1 s kept behind the last sentence's speech, seconds.
+TRAILING_S = [0.4, 0.1, 0.0]
 
 
 def _stream_utterances(trailing_s: float, count: int = 20) -> list[bytes]:
@@ -414,17 +416,19 @@ def streaming_section(quick: bool) -> str:
     lines = [
         "### Streamed input: `end` to the last sentence's WebSocket message\n",
         f"{agents} agents stream at once, each {per_agent} utterances back to back at real-time "
-        f"pace in {STREAM_CHUNK_S * 1000:.0f} ms chunks (`start`, `pcm/…`, `end`, QoS 1); an "
-        "utterance is two RAVDESS sentences trimmed to their speech, 0.4 s apart, then trailing "
-        "silence. Speech: RAVDESS files of actors 1-20 whose speech lasts 1.2-1.5 s. Latency: from the PUBACK of `end` to the `sentence` message of the "
-        "utterance's last sentence on a viewer's WebSocket (negative: it came before `end`). "
-        "Bridge: `emomorph serve`, one analysis worker per core.\n",
+        f"pace in {STREAM_CHUNK_S * 1000:.0f} ms chunks (`start`, `pcm/…`, `end`, QoS 1). An "
+        "utterance is two RAVDESS sentences (files of actors 1-20 whose speech lasts "
+        "1.2-1.5 s), each trimmed to its speech with 0.1 s kept either side, 0.4 s apart, "
+        "then the trailing silence of the row (so the last sentence's speech is followed by "
+        "0.1 s more than that). Latency: from the PUBACK of `end` to the `sentence` message of "
+        "the utterance's last sentence on a viewer's WebSocket (negative: it came before "
+        "`end`). Bridge: `emomorph serve`, one analysis worker per core.\n",
         "| trailing silence | utterances | sentences each | seconds each | p50 ms | p95 ms "
         "| max ms | last sentence before `end` |\n"
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     with Mosquitto() as broker, BridgeProcess(broker.url, client_id="bench-stream") as bridge:
-        for trailing in (0.4, 0.1, 0.0):
+        for trailing in TRAILING_S:
             utterances = _stream_utterances(trailing)
             lat, sentences, durations = asyncio.run(
                 _stream_latency(broker.port, bridge.port, agents, per_agent, utterances)
@@ -437,8 +441,10 @@ def streaming_section(quick: bool) -> str:
             )
     lines.append(
         "\nTarget: p95 <= 30 ms. With 0.4 s of trailing silence the last sentence closes on its "
-        "pause before `end` arrives, so only the envelope and the assembly remain; with 0.1 s it "
-        "is still open at `end` and its features are computed after it. Load average (1 min): "
+        "pause before `end` arrives; with 0.1 s it is still open at `end` but was analysed "
+        "ahead, so the end costs the envelope and a look at the intensity; with none it was "
+        "analysed ahead only when a look came at least 50 ms after its speech, else its "
+        "features are computed after `end`. Load average (1 min): "
         f"{load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
         f"{os.cpu_count()} cores shared with other work."
     )
@@ -603,6 +609,8 @@ if __name__ == "__main__":
             int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), float(sys.argv[5]), float(sys.argv[6])
         )
     elif len(sys.argv) >= 2 and sys.argv[1] == "--streaming":
+        if "--trailing" in sys.argv:
+            TRAILING_S[:] = [float(sys.argv[sys.argv.index("--trailing") + 1])]
         print(streaming_section("--quick" in sys.argv))
     else:
         print(run("--quick" in sys.argv))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from predictor.segment import clip_spans, pause_split
+from predictor.segment import clip_spans, closed_count, pause_split
 
 STEP = 0.01
 
@@ -52,3 +52,21 @@ def test_silence_and_too_little_speech_give_no_spans() -> None:
 def test_clip_spans_orders_clips_and_drops_empty() -> None:
     """Given spans are sorted, clipped to the audio and empty ones dropped."""
     assert clip_spans([(2.0, 5.0), (-1.0, 1.0), (3.5, 3.5)], 3.0) == ((0.0, 1.0), (2.0, 3.0))
+
+
+def test_a_reference_level_raises_the_threshold_of_a_quiet_part() -> None:
+    """Given the louder level heard earlier, a quiet stretch is judged against it (70 dB here
+    is 30 dB under a 100 dB reference, so it is silence)."""
+    t, db = contour((0.5, 1.5))
+    assert len(pause_split(t, db, STEP)) == 1
+    assert pause_split(t, db, STEP, reference_db=100.0) == ()
+
+
+def test_a_sentence_closes_after_a_pause_or_a_later_sentence() -> None:
+    """All but the last span are closed; the last once min_pause of silence follows it or the
+    stream has ended."""
+    spans = ((0.5, 1.5), (2.0, 3.0))
+    assert closed_count(spans, 3.1, final=False) == 1
+    assert closed_count(spans, 3.31, final=False) == 2
+    assert closed_count(spans, 3.1, final=True) == 2
+    assert closed_count((), 3.0, final=False) == 0

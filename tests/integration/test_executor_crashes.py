@@ -1,0 +1,87 @@
+"""Crash attribution in the analysis pool, with real worker processes that really die."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import os
+import signal
+
+import numpy as np
+import pytest
+import soundfile
+
+from agent_bridge.demo import load_clips
+from agent_bridge.errors import InputRejected
+from agent_bridge.executor import AnalysisExecutor, Outcome
+from agent_bridge.mqtt_in import AnalyzeWav
+
+pytestmark = pytest.mark.asyncio
+
+CLIP = load_clips()[0]
+
+
+def executor() -> AnalysisExecutor:
+    return AnalysisExecutor(
+        workers=2,
+        max_per_agent=8,
+        max_total=8,
+        timeout_s=60.0,
+        adapt=False,
+        backend="tests.integration.crashing_backend",
+    )
+
+
+def job(utterance: str, wav: bytes = CLIP.wav) -> AnalyzeWav:
+    return AnalyzeWav("crashy", utterance, wav, 0.0)
+
+
+async def test_only_the_culprit_gets_worker_crashed() -> None:
+    """A poison utterance crashes its worker while two others are in flight or queued: it gets
+    worker_crashed, the others are analysed, and the pool works afterwards."""
+    ex = executor()
+    await ex.start()
+    try:
+        jobs = [job("good-1"), job("poison"), job("good-2")]
+        for j in jobs:
+            ex.admit(j)
+        results = await asyncio.gather(*(ex.analyze(j) for j in jobs), return_exceptions=True)
+        assert isinstance(results[1], InputRejected), results[1]
+        assert results[1].code == "worker_crashed"
+        assert isinstance(results[0], Outcome), results[0]
+        assert isinstance(results[2], Outcome), results[2]
+        assert results[0].analysis.utterance == "good-1"
+        assert ex.crashes == 2  # once beside the others, once again alone
+        ex.admit(job("after"))
+        assert (await ex.analyze(job("after"))).analysis.utterance == "after"
+        assert ex.admission.total == 0
+    finally:
+        ex.close()
+
+
+async def test_a_worker_killed_from_outside_loses_no_utterance() -> None:
+    """SIGKILL one worker while two long utterances are analysed: both were only suspects, run
+    again one at a time, and are analysed."""
+    rng = np.random.default_rng(1)
+    buf = io.BytesIO()
+    audio, rate = soundfile.read(io.BytesIO(CLIP.wav), dtype="float32")
+    long_audio = np.tile(audio, 6) + rng.normal(0, 1e-3, 6 * len(audio)).astype(np.float32)
+    soundfile.write(buf, long_audio, rate, format="WAV", subtype="PCM_16")
+    wav = buf.getvalue()
+    ex = executor()
+    await ex.start()
+    try:
+        jobs = [job("long-1", wav), job("long-2", wav)]
+        for j in jobs:
+            ex.admit(j)
+        tasks = [asyncio.create_task(ex.analyze(j)) for j in jobs]
+        await asyncio.sleep(0.3)  # both are running, one per worker
+        os.kill(ex.worker_pids()[0], signal.SIGKILL)
+        results = await asyncio.gather(*tasks, return_exceptions=True)
+        assert [r.analysis.utterance for r in results if isinstance(r, Outcome)] == [
+            "long-1",
+            "long-2",
+        ], results
+        assert ex.crashes == 1
+    finally:
+        ex.close()

@@ -1,0 +1,116 @@
+"""The pure state of a stream's sentence-by-sentence analysis, and the assembler's views of an
+open stream."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from agent_bridge.incremental import LOOK_EVERY_S, MIN_LOOK_S, SPAN_MARGIN_S, StreamProgress
+from agent_bridge.streams import StreamAssembler
+from schemas import Magnitudes, SentenceAnalysis, UtteranceStart
+
+
+@dataclass
+class FakeScan:
+    """The fields of ``predictor.StreamScan`` the progress reads."""
+
+    resume_s: float
+    peak_db: float = 70.0
+    peak_amplitude: float = 0.5
+    ahead: object = None
+
+
+def sentence(index: int, start: float, end: float, happy: float = 0.5) -> SentenceAnalysis:
+    return SentenceAnalysis(index, start, end, Magnitudes(happy, 0.0, 0.0, 0.0, 0.0))
+
+
+def samples(n: int = 10) -> np.ndarray:
+    return np.zeros(n, np.float32)
+
+
+def test_looks_come_every_tenth_of_a_second_one_at_a_time() -> None:
+    """No look before MIN_LOOK_S of open audio, none while one is in flight, then one per
+    LOOK_EVERY_S of new audio."""
+    p = StreamProgress("a", "u", 16000)
+    assert not p.wants_look(MIN_LOOK_S - 0.01)
+    assert p.wants_look(MIN_LOOK_S)
+    look = p.next_look(samples(), 0.0, MIN_LOOK_S)
+    assert (look.offset_s, look.after_s, look.final) == (0.0, 0.0, False)
+    assert not p.wants_look(5.0)  # one in flight
+    p.took(FakeScan(0.0), ())
+    assert not p.wants_look(MIN_LOOK_S + LOOK_EVERY_S / 2)
+    assert p.wants_look(MIN_LOOK_S + LOOK_EVERY_S)
+    p.next_look(samples(), 0.0, 1.0)
+    p.look_failed()  # the queue was full: the next chunk may try again
+    assert p.wants_look(1.0 + LOOK_EVERY_S)
+
+
+def test_closed_sentences_are_renumbered_in_order_and_the_state_carries_over() -> None:
+    """Each look's sentences (numbered from 0) follow the ones before; resume, peaks and the
+    sentence analysed ahead go into the next look."""
+    p = StreamProgress("a", "u", 16000)
+    p.next_look(samples(), 0.0, 1.0)
+    new = p.took(FakeScan(1.5, 72.0, 0.4, "ahead-1"), (sentence(0, 0.2, 1.5),))
+    assert [s.index for s in new] == [0]
+    p.next_look(samples(), 1.5, 3.0)
+    new = p.took(FakeScan(3.1, 75.0, 0.6), (sentence(0, 2.0, 2.6, 0.1), sentence(1, 2.7, 3.1, 0.9)))
+    assert [(s.index, s.start) for s in new] == [(1, 2.0), (2, 2.7)]
+    assert p.look_from_s() == 3.1
+    look = p.next_look(samples(), 3.1, 3.5)
+    assert (look.after_s, look.peak_db, look.peak_amplitude) == (3.1, 75.0, 0.6)
+    final = p.final_look(samples(100))
+    assert final.final
+    assert final.after_s == 3.1
+
+
+def test_given_spans_look_a_margin_before_the_resume_point() -> None:
+    """With spans from start, a look's samples begin the analysis margin before the next span."""
+    p = StreamProgress("a", "u", 16000, spans=((0.0, 1.0), (1.0, 2.0)))
+    assert p.look_from_s() == 0.0
+    p.next_look(samples(), 0.0, 1.2)
+    p.took(FakeScan(1.0), (sentence(0, 0.0, 1.0),))
+    assert p.look_from_s() == pytest.approx(1.0 - SPAN_MARGIN_S)
+
+
+def test_analysis_joins_the_sentences_with_the_final_envelope() -> None:
+    """The utterance's analysis has every sentence, the whole duration and envelope."""
+
+    @dataclass
+    class FinalExtraction:
+        duration: float
+        envelope_db: np.ndarray
+
+    p = StreamProgress("a", "u", 16000)
+    p.next_look(samples(), 0.0, 2.0)
+    p.took(FakeScan(1.5), (sentence(0, 0.2, 1.5),))
+    p.final_look(samples())
+    p.took(FakeScan(3.0), (sentence(0, 2.0, 3.0, 0.8),))
+    analysis = p.analysis(FinalExtraction(3.2, np.full(320, -30.0)), "model-x")
+    assert [(s.index, s.start, s.magnitudes.happy) for s in analysis.sentences] == [
+        (0, 0.2, 0.5),
+        (1, 2.0, 0.8),
+    ]
+    assert (analysis.duration, len(analysis.envelope_db), analysis.model) == (3.2, 320, "model-x")
+    assert not analysis.no_speech
+    empty = StreamProgress("a", "v", 16000).analysis(FinalExtraction(1.0, np.zeros(100)), "m")
+    assert empty.no_speech
+    assert empty.sentences == ()
+
+
+def test_assembler_gives_the_open_part_of_a_stream() -> None:
+    """heard_s counts whole frames; samples_from starts at a frame at or before the time asked."""
+    asm = StreamAssembler(max_bytes=1 << 20, max_per_agent=4, max_total=8)
+    asm.start("a", "u", UtteranceStart(16000, 2), 0.0)
+    pcm = (np.arange(32000, dtype="<i2") % 1000).tobytes()  # 16000 stereo frames = 1 s
+    asm.chunk("a", "u", 0, pcm[:30001], 0.1)  # a partial frame at the end is not counted
+    assert asm.heard_s("a", "u") == pytest.approx(7500 / 16000)
+    x, offset = asm.samples_from("a", "u", 0.25)
+    assert offset == 0.25
+    assert len(x) == 7500 - 4000
+    assert asm.heard_s("a", "nope") == 0.0
+    assert asm.start_of("a", "u") == UtteranceStart(16000, 2)
+    with pytest.raises(KeyError):
+        asm.samples_from("a", "nope", 0.0)
