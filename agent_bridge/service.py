@@ -524,6 +524,7 @@ class Bridge:
             )
             self._streams[key] = driver
         driver.ended = job
+        driver.end_event.set()
         driver.admitted = True
         self._jobs[driver.task] = job
         driver.task.add_done_callback(lambda t: self._jobs.pop(t, None))
@@ -560,9 +561,22 @@ class Bridge:
                 samples, offset = self.assembler.samples_from(
                     agent, utterance, progress.look_from_s()
                 )
-                # A look in flight at the end is awaited: it has usually analysed the trailing
-                # sentence ahead, which the end's look then reuses.
-                scan = await ex.look(progress.next_look(samples, offset, heard))
+                look = asyncio.ensure_future(ex.look(progress.next_look(samples, offset, heard)))
+                ending = asyncio.ensure_future(driver.end_event.wait())
+                try:
+                    await asyncio.wait({look, ending}, return_when=asyncio.FIRST_COMPLETED)
+                finally:
+                    ending.cancel()
+                    if not look.done():
+                        # The end came first (or the stream failed): the end's look starts from
+                        # the same point at once, on another worker, rather than after this one
+                        # (whose result would be stale when the audio came in a burst).
+                        look.cancel()
+                if look.cancelled() or not look.done():
+                    await asyncio.gather(look, return_exceptions=True)
+                    progress.look_failed()
+                    continue
+                scan = look.result()
                 new = progress.took(scan, ex.predict_sentences(scan.extraction, agent, utterance))
                 self._announce(agent, utterance, new, ex.model_id)
                 driver.announced = len(progress.sentences)
@@ -722,6 +736,7 @@ class _StreamDriver:
     def __init__(self, progress: StreamProgress) -> None:
         self.progress = progress
         self.wake = asyncio.Event()  # set on each chunk and at the end
+        self.end_event = asyncio.Event()  # set at the end
         self.ended: AnalyzeSamples | None = None
         self.admitted = False  # the end's admission is held (released by the final look)
         self.announced = 0  # sentences published before the end
