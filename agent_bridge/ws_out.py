@@ -50,6 +50,9 @@ from schemas import validate_id as _validate_id
 
 log = logging.getLogger("emomorph.ws")
 
+#: ``/healthz`` fields answered without the token when one is set (enough for a probe).
+PUBLIC_HEALTH = ("status", "broker_connected", "version")
+
 
 class _HandshakeFailureFilter(logging.Filter):
     """websockets logs every failed opening handshake (an Origin not allowed, a malformed
@@ -260,9 +263,17 @@ class ViewerServer:
         if match.kind == "ws":
             return self._check_upgrade(request, match.agent or "", query)
         if match.kind == "healthz":
-            return json_reply(self.health())
+            body = self.health()
+            if not self._authorised(request, query):
+                # Probes need no token; the details (agent ids, counts) do.
+                body = {k: body[k] for k in PUBLIC_HEALTH if k in body}
+            return json_reply(body)
         if match.kind == "agents":
-            return json_reply(self.agents())
+            agents = self.agents()
+            if not self._authorised(request, query):
+                # The viewer's selector needs agent ids; which utterances were said does not.
+                agents = [{"agent": a["agent"], "viewers": a["viewers"]} for a in agents]
+            return json_reply(agents)
         if match.kind == "face":
             try:
                 data = await self._face_bytes()

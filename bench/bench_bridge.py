@@ -351,6 +351,7 @@ async def _stream_latency(
     counts: dict[tuple[str, str], int] = {}
     ended: dict[tuple[str, str], float] = {}
     durations: list[float] = []
+    errors: list[dict[str, Any]] = []
 
     async def watch(agent: str) -> None:
         async with websockets.connect(f"ws://127.0.0.1:{http_port}/ws/{agent}") as ws:
@@ -362,9 +363,14 @@ async def _stream_latency(
     async def analyses() -> None:
         async with aiomqtt.Client("127.0.0.1", broker_port) as client:
             await client.subscribe("eca/+/analysis", qos=1)
+            await client.subscribe("eca/+/error", qos=1)
             async for message in client.messages:
                 body = json.loads(bytes(message.payload))  # type: ignore[arg-type]
-                counts[(body["agent"], body["utterance"])] = len(body["sentences"])
+                if str(message.topic).endswith("/error"):
+                    errors.append(body)
+                    counts[(body["agent"], body["utterance"])] = 0
+                else:
+                    counts[(body["agent"], body["utterance"])] = len(body["sentences"])
 
     async def speak(agent: str, offset: int) -> None:
         async with aiomqtt.Client("127.0.0.1", broker_port) as client:
@@ -386,9 +392,14 @@ async def _stream_latency(
                 await client.publish(f"{base}/end", end, qos=1)
                 ended[(agent, uid)] = time.perf_counter()  # PUBACK: the broker has the end
                 durations.append(len(pcm) / 2 / STREAM_RATE)
-                async with asyncio.timeout(30):
-                    while (agent, uid) not in counts:  # noqa: ASYNC110 - polls a dict
-                        await asyncio.sleep(0.01)
+                try:
+                    # Generous: workers run at nice +10, so other load on the machine can
+                    # starve them for seconds; a real loss still fails the run.
+                    async with asyncio.timeout(120):
+                        while (agent, uid) not in counts:  # noqa: ASYNC110 - polls a dict
+                            await asyncio.sleep(0.01)
+                except TimeoutError:
+                    raise RuntimeError(f"no analysis of {agent}/{uid} within 120 s") from None
 
     names = [f"bench-stream{a}" for a in range(agents)]
     watchers = [asyncio.create_task(watch(n)) for n in names]
@@ -399,6 +410,8 @@ async def _stream_latency(
     for task in [*watchers, listener]:
         task.cancel()
     await asyncio.gather(*watchers, listener, return_exceptions=True)
+    if errors:
+        raise RuntimeError(f"the bridge rejected streamed utterances: {errors[:5]}")
     latencies, sentences = [], []
     for (agent, uid), t_end in ended.items():
         n = counts[(agent, uid)]
@@ -430,9 +443,14 @@ def streaming_section(quick: bool) -> str:
     with Mosquitto() as broker, BridgeProcess(broker.url, client_id="bench-stream") as bridge:
         for trailing in TRAILING_S:
             utterances = _stream_utterances(trailing)
-            lat, sentences, durations = asyncio.run(
-                _stream_latency(broker.port, bridge.port, agents, per_agent, utterances)
-            )
+            try:
+                lat, sentences, durations = asyncio.run(
+                    _stream_latency(broker.port, bridge.port, agents, per_agent, utterances)
+                )
+            except RuntimeError:
+                print(bridge.log_text()[-6000:], file=sys.stderr)
+                print(json.dumps(_health(bridge.port)), file=sys.stderr)
+                raise
             before = sum(1 for v in lat if v < 0) / len(lat)
             lines.append(
                 f"| {trailing:.1f} s | {len(lat)} | {min(sentences)}-{max(sentences)} | "

@@ -17,6 +17,7 @@ import socket
 import uuid
 from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 import aiomqtt
 import pytest
@@ -186,6 +187,46 @@ async def test_audio_needs_the_token(bridge: BridgeProcess, unique_id: str) -> N
     assert status == 401
     status, _ = await aget(bridge, f"/audio/{unique_id}/u1.wav?token={TOKEN}")
     assert status == 404  # authorised, but nothing cached under that id
+
+
+def _body(response: bytes) -> Any:
+    return json.loads(response.split(b"\r\n\r\n", 1)[1])
+
+
+async def test_status_details_need_the_token(
+    bridge: BridgeProcess, broker: Mosquitto, unique_id: str
+) -> None:
+    """With a token set, ``/healthz`` answers a probe with its status alone and ``/agents``
+    lists agents without what they said; with the token both are complete. The face and the
+    viewer's files stay public (no speech in them)."""
+    async with aiomqtt.Client("127.0.0.1", broker.port) as client:
+        await client.publish(f"eca/{unique_id}/utterance/said/wav", CLIP.wav, qos=1)
+    async with asyncio.timeout(30):
+        while True:
+            _, raw = await aget(bridge, f"/agents?token={TOKEN}")
+            mine = [a for a in _body(raw) if a["agent"] == unique_id]
+            if mine and mine[0]["audio"]:
+                break
+            await asyncio.sleep(0.1)
+    assert mine[0]["audio"] == ["said"]
+    status, raw = await aget(bridge, "/agents")
+    assert status == 200
+    public = [a for a in _body(raw) if a["agent"] == unique_id]
+    assert public == [{"agent": unique_id, "viewers": 0}]
+    status, raw = await aget(bridge, "/healthz")
+    assert status == 200
+    assert set(_body(raw)) == {"status", "broker_connected", "version"}
+    for authorised in ({"Authorization": f"Bearer {TOKEN}"}, {}):
+        target = "/healthz" if authorised else f"/healthz?token={TOKEN}"
+        status, raw = await asyncio.to_thread(raw_get, bridge.port, target, authorised)
+        body = _body(raw)
+        assert status == 200
+        assert unique_id in body["agents"]
+        assert "queues" in body
+    status, raw = await aget(bridge, "/healthz?token=wrong")
+    assert set(_body(raw)) == {"status", "broker_connected", "version"}
+    assert (await aget(bridge, "/models/face.glb"))[0] in {200, 503}
+    assert (await aget(bridge, "/"))[0] == 200
 
 
 async def test_websocket_origin_allowlist(bridge: BridgeProcess, unique_id: str) -> None:
