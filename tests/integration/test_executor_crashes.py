@@ -1,4 +1,5 @@
-"""Crash attribution in the analysis pool, with real worker processes that really die."""
+"""The analysis pool with real worker processes: crash attribution (workers that really die)
+and the queue places of stream looks."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import soundfile
 from agent_bridge.demo import load_clips
 from agent_bridge.errors import InputRejected
 from agent_bridge.executor import AnalysisExecutor, Outcome
+from agent_bridge.incremental import StreamProgress
 from agent_bridge.mqtt_in import AnalyzeWav
 
 pytestmark = pytest.mark.asyncio
@@ -83,5 +85,32 @@ async def test_a_worker_killed_from_outside_loses_no_utterance() -> None:
             "long-2",
         ], results
         assert ex.crashes == 1
+    finally:
+        ex.close()
+
+
+async def test_a_stream_look_holds_a_place_in_the_agent_queue() -> None:
+    """A look counts toward the agent's queue while it runs (one more utterance is then
+    refused with overloaded) and gives its place back when done."""
+    ex = AnalysisExecutor(workers=1, max_per_agent=2, max_total=8, timeout_s=60.0, adapt=False)
+    await ex.start()
+    try:
+        audio, rate = soundfile.read(io.BytesIO(CLIP.wav), dtype="float32")
+        waiting = job("waiting")
+        ex.admit(waiting)
+        assert ex.try_admit("crashy")  # the look's place
+        look = StreamProgress("crashy", "streamed", rate).next_look(audio, 0.0, len(audio) / rate)
+        running = asyncio.create_task(ex.look(look))
+        assert not ex.try_admit("crashy")
+        with pytest.raises(InputRejected) as refused:
+            ex.admit(job("one-too-many"))
+        assert refused.value.code == "overloaded"
+        scan = await running
+        assert scan.extraction.spans  # the clip's sentence closed on its trailing silence
+        assert ex.admission.depths() == {"crashy": 1}
+        sentences = ex.predict_sentences(scan.extraction, "crashy", "streamed")
+        assert len(sentences) == len(scan.extraction.spans)
+        assert (await ex.analyze(waiting)).analysis.utterance == "waiting"
+        assert ex.admission.total == 0
     finally:
         ex.close()
