@@ -57,6 +57,9 @@ from schemas import validate_id as _validate_id
 
 log = logging.getLogger("emomorph.ws")
 
+#: ``/healthz`` fields answered without the token when one is set (enough for a probe).
+PUBLIC_HEALTH = ("status", "broker_connected", "version")
+
 
 class _HandshakeFailureFilter(logging.Filter):
     """websockets logs every failed opening handshake (an Origin not allowed, a malformed
@@ -297,9 +300,16 @@ class ViewerServer:
             body = self.health()
             if self.mjpeg is not None:
                 body["render"] = self.mjpeg.stats()
+            if not self._authorised(request, query):
+                # Probes need no token; the details (agent ids, counts, render) do.
+                body = {k: body[k] for k in PUBLIC_HEALTH if k in body}
             return json_reply(body)
         if match.kind == "agents":
-            return json_reply(self.agents())
+            agents = self.agents()
+            if not self._authorised(request, query):
+                # The viewer's selector needs agent ids; which utterances were said does not.
+                agents = [{"agent": a["agent"], "viewers": a["viewers"]} for a in agents]
+            return json_reply(agents)
         if match.kind == "face":
             try:
                 data = await self._face_bytes()
