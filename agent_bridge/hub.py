@@ -16,7 +16,7 @@ style synchronous writes (no await per viewer), guarded by each connection's wri
 from __future__ import annotations
 
 import logging
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -74,6 +74,13 @@ class Viewer:
     sentences_dropped: int = 0
 
 
+VIEWER_COUNTERS = ("frames_sent", "frames_skipped", "sentences_dropped")
+
+
+def _viewer_counts(viewer: Viewer) -> dict[str, int]:
+    return {name: getattr(viewer, name) for name in VIEWER_COUNTERS}
+
+
 @dataclass(eq=False)
 class AgentState:
     """An agent the hub animates."""
@@ -115,6 +122,8 @@ class Hub:
         self.sentence_queue = sentence_queue
         self.agents: dict[str, AgentState] = {}
         self.frames_built = 0
+        # Counters of viewers that have left, so totals since start survive disconnects.
+        self._departed: Counter[str] = Counter()
 
     # agents -------------------------------------------------------------------------------------
     def agent(self, agent: str, now: float | None = None) -> AgentState:
@@ -211,9 +220,19 @@ class Hub:
 
     def remove_viewer(self, viewer: Viewer, now: float) -> None:
         state = self.agents.get(viewer.agent)
-        if state is not None:
+        if state is not None and viewer in state.viewers:
             state.viewers.discard(viewer)
             state.last_active = now
+            self._departed.update(_viewer_counts(viewer))
+
+    def viewer_totals(self) -> dict[str, int]:
+        """Frames sent and skipped and sentences dropped, over every viewer since start
+        (connected or gone)."""
+        totals = Counter(self._departed)
+        for state in self.agents.values():
+            for viewer in state.viewers:
+                totals.update(_viewer_counts(viewer))
+        return {name: totals[name] for name in VIEWER_COUNTERS}
 
     def set_rig(
         self,

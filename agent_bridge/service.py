@@ -695,7 +695,6 @@ class Bridge:
         period_ms = 1000.0 / self.config.fps
         errors = sorted(abs(i - period_ms) for i in self.intervals_ms)
         p99 = errors[int(0.99 * (len(errors) - 1))] if errors else None
-        viewers = [v for a in self.hub.agents.values() for v in a.viewers]
         return {
             "status": "ok" if self.connected else "degraded",
             "version": __version__,
@@ -720,9 +719,7 @@ class Bridge:
             "model": ex.model_id if ex else None,
             "counts": dict(self.counts),
             "frame_interval_error_p99_ms": None if p99 is None else round(p99, 2),
-            "frames_sent": sum(v.frames_sent for v in viewers),
-            "frames_skipped": sum(v.frames_skipped for v in viewers),
-            "sentences_dropped": sum(v.sentences_dropped for v in viewers),
+            **self.hub.viewer_totals(),
             "frames_late": self.frames_late,
             # Live asyncio tasks: a leak shows as a count that keeps growing.
             "tasks": len(asyncio.all_tasks()),

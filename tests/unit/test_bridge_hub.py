@@ -100,6 +100,22 @@ def test_slow_viewer_skips_frames_and_costs_others_nothing() -> None:
     assert json.loads(slow.texts[-1])["seq"] == 10  # the newest frame, not a backlog
 
 
+def test_viewer_totals_keep_the_counts_of_viewers_that_left() -> None:
+    """Health totals are since start: a stalled viewer's skips still count after it is closed."""
+    hub = _hub()
+    slow, fast = _Sink(backlog=10_000), _Sink()
+    v_slow = hub.add_viewer(slow, "r", "emotion", _Rig(), 0.0)
+    v_fast = hub.add_viewer(fast, "r", "emotion", _Rig(), 0.0)
+    for seq in range(5):
+        hub.tick(seq, seq / 30)
+    hub.remove_viewer(v_slow, 1.0)
+    hub.remove_viewer(v_slow, 1.0)  # a second close of the same viewer counts once
+    hub.tick(5, 5 / 30)
+    assert hub.viewer_totals() == {"frames_sent": 6, "frames_skipped": 5, "sentences_dropped": 0}
+    hub.remove_viewer(v_fast, 2.0)
+    assert hub.viewer_totals()["frames_sent"] == 6
+
+
 def test_sentence_queue_drops_oldest() -> None:
     """A stalled viewer keeps only the newest sentence messages."""
     hub = _hub(queue=2)
