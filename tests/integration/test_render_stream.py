@@ -296,18 +296,26 @@ async def test_client_cap(bridge: Bridge, unique_id: str) -> None:
     streams = bridge.server.mjpeg  # type: ignore[union-attr]
     await until(lambda: streams.client_count == 0, 10)  # other tests' clients are gone
     clients = [await MjpegReader.open(port, path_for(unique_id)) for _ in range(4)]
-    assert all(c.status == 200 for c in clients)
-    over = await MjpegReader.open(port, path_for(unique_id))
-    assert (over.status, over.body) == (503, b"too many render clients\n")
-    health = json.loads(await asyncio.to_thread(_get, f"http://127.0.0.1:{port}/healthz"))
-    assert health["render"]["clients"] == 4
-    assert health["render"]["rejected"] >= 1
-    await clients[0].close()
-    await until(lambda: streams.client_count < 4, 10)
-    again = await MjpegReader.open(port, path_for(unique_id))
-    assert again.status == 200
-    for c in [*clients[1:], again]:
-        await c.close()
+    try:
+        assert all(c.status == 200 for c in clients)
+        over = await MjpegReader.open(port, path_for(unique_id))
+        clients.append(over)
+        assert (over.status, over.body) == (503, b"too many render clients\n")
+        # Render counters are details: without the token /healthz gives status only.
+        url = f"http://127.0.0.1:{port}/healthz?token={TOKEN}"
+        health = json.loads(await asyncio.to_thread(_get, url))
+        assert health["render"]["clients"] == 4
+        assert health["render"]["rejected"] >= 1
+        public = json.loads(await asyncio.to_thread(_get, f"http://127.0.0.1:{port}/healthz"))
+        assert "render" not in public
+        await clients[0].close()
+        await until(lambda: streams.client_count < 4, 10)
+        again = await MjpegReader.open(port, path_for(unique_id))
+        clients.append(again)
+        assert again.status == 200
+    finally:
+        for c in clients:
+            await c.close()
 
 
 def _server(render: bool) -> ViewerServer:
