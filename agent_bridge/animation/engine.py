@@ -48,6 +48,25 @@ when it starts, and closing at the same rate after it. At a handover the mouth c
 value the previous utterance left over ``mouth_release_s`` (the mouth is a fast articulator:
 a longer fade would damp the first syllable).
 
+Streams. An utterance may also be fed while it arrives: ``begin(id, start)`` at its playback start,
+``extend(id, at, sentences=..., envelope_db=...)`` as sentences close and envelope samples are
+computed, ``finish(analysis, at)`` with the final analysis (or ``abandon(id, at)`` when the stream
+failed). ``at`` is when the caller learnt the news; the engine stores it relative to the
+utterance's start, so nothing fed at ``at`` changes any answer for a time before ``at`` and the
+face never jumps. A sentence event fires at ``max(sentence start, known)``; the talking gate's off
+and the end event of a stream fire at ``max(nominal time, finish)``; while the utterance is open it
+has neither (the face holds its last expression) and it is never at rest. With ``"queue"`` an
+utterance fed after an open one waits, unlaid, until that one finishes, and then starts no earlier
+than the finish. The mouth of a stream follows the envelope samples known so far: each sample's
+opening is mapped against the loudest sample up to it (the peak so far, not the whole utterance's
+peak); after the newest sample the mouth closes as after the last one (``mouth_release_s``) - it
+never invents speech - and when later samples arrive, or the final analysis replaces the streamed
+track, the mouth moves to the new track through an offset that eases out over ``mouth_release_s``.
+Everything fed before it is needed (sentences before their start, samples before their time, the
+finish before the last sentence's end) gives exactly the emotions and gate of ``feed(final,
+start)``; the mouth equals it from ``mouth_release_s`` after the finish on, and before that differs
+only where the peak so far was below the utterance's peak.
+
 Rest. When the last utterance's ramps and mouth are finished (:meth:`Engine.rest_time`) every
 channel is exactly 0 and ``utterance`` is ``None``.
 
@@ -64,6 +83,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_left, bisect_right
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -74,7 +94,7 @@ from agent_bridge.animation.channels import N_EMOTIONS, NEUTRAL_CHANNELS, Channe
 from agent_bridge.animation.errors import ConfigError
 from agent_bridge.animation.mouth import envelope_opening, smooth_attack_release, triangle
 from agent_bridge.animation.rig import Rig
-from schemas import Analysis
+from schemas import Analysis, SentenceAnalysis
 
 #: Ramp channels: the five emotions, then the talking gate.
 _N_RAMPS = N_EMOTIONS + 1
@@ -181,10 +201,37 @@ class _Carry:
 
 
 @dataclass(eq=False)
+class _MouthView:
+    """The mouth track of a stream as known from utterance time ``known`` on.
+
+    ``track`` None means the utterance's own (final) mouth; otherwise the first ``n`` samples of
+    the streamed track. ``offset`` eases out over ``mouth_release_s`` from ``known``.
+    """
+
+    known: float
+    track: list[float] | None
+    n: int
+    offset: float
+    rate: float = 100.0
+
+
+@dataclass(eq=False)
+class _StreamMouth:
+    """The streamed envelope's mouth track, built sample by sample (peak so far)."""
+
+    rate: float
+    track: list[float] = field(default_factory=list)
+    peak: float = -math.inf
+    y: float = 0.0
+    #: Envelope samples received (the track holds them only with the envelope mouth).
+    count: int = 0
+
+
+@dataclass(eq=False)
 class _Fed:
     """One fed utterance, with what the engine precomputes from it."""
 
-    analysis: Analysis
+    utterance: str
     start: float
     spans: tuple[tuple[float, float], ...]
     magnitudes: tuple[tuple[float, float, float, float, float], ...]
@@ -193,10 +240,15 @@ class _Fed:
     track_rate: float
     oscillator: tuple[tuple[float, float, float, float], ...]
     carry: _Carry | None = None
-
-    @property
-    def utterance(self) -> str:
-        return self.analysis.utterance
+    #: Per sentence (spans order), utterance time from which it is known; empty: always known.
+    known: tuple[float, ...] = ()
+    #: A stream that has not finished: no gate-off, no end event, never at rest.
+    open: bool = False
+    #: Utterance time the stream finished (its end and gate-off fire no earlier); -inf for feed.
+    finished: float = -math.inf
+    #: The stream's mouth views in time order; empty for a plain feed.
+    views: list[_MouthView] = field(default_factory=list)
+    stream: _StreamMouth | None = None
 
 
 @dataclass(eq=False)
@@ -219,6 +271,21 @@ def _ease(ramp: _Ramp, t: float) -> float:
     if u >= 1.0:
         return g
     return x0 + (g - x0) * (u * u * (3.0 - 2.0 * u))
+
+
+def _track_value(
+    track: Sequence[float], n: int, rate: float, tau: float, cfg: EngineConfig
+) -> float:
+    """The first ``n`` samples of a mouth track at ``tau``: interpolated, then closing."""
+    x = max(0.0, tau * rate)
+    last = n - 1
+    if last < 0:
+        return 0.0
+    if x < last:
+        i = int(x)
+        return track[i] + (track[i + 1] - track[i]) * (x - i)
+    after = (x - last) / rate / cfg.mouth_release_s
+    return track[last] * (1.0 - _smoothstep(after))
 
 
 def _smoothstep(u: float) -> float:
@@ -284,6 +351,138 @@ class Engine:
         if fed is None:
             return False
         fed.start = start
+        self._timeline = None
+        return True
+
+    # ----------------------------------------------------------------------------------------
+    # Streams (see "Streams" in the module header)
+
+    def begin(self, utterance_id: str, start: float, *, envelope_rate: float = 100.0) -> None:
+        """Open a streamed utterance playing from ``start``, with nothing known of it yet.
+
+        After calling this, call :meth:`extend` as sentences and envelope samples become known,
+        then :meth:`finish` with the final analysis, or :meth:`abandon`. Beginning an id that is
+        held replaces it, as :meth:`feed` does.
+
+        Raises:
+            ValueError: ``start`` or ``envelope_rate`` is not finite, or the rate is not > 0.
+        """
+        start = _finite(start, "start")
+        rate = _finite(envelope_rate, "envelope_rate")
+        if rate <= 0.0:
+            raise ValueError(f"envelope_rate must be > 0, got {envelope_rate!r}")
+        previous = self._fed.get(utterance_id)
+        fed = _Fed(str(utterance_id), start, (), (), 0.0, (), rate, (), open=True)
+        fed.stream = _StreamMouth(rate)
+        if previous is not None:
+            fed.carry = previous.carry
+        self._fed[fed.utterance] = fed
+        self._timeline = None
+        while len(self._fed) > self.config.max_utterances:
+            self._drop_leading(1)
+
+    def extend(
+        self,
+        utterance_id: str,
+        at: float,
+        *,
+        sentences: Sequence[SentenceAnalysis] = (),
+        envelope_db: Sequence[float] = (),
+    ) -> bool:
+        """Add what became known of an open stream at ``at`` (the caller's clock).
+
+        ``sentences`` are appended (closed sentences, in time order); ``envelope_db`` continues
+        the stream's envelope (dB, at the rate given to :meth:`begin`). Answers for times before
+        ``at`` are unchanged.
+
+        Returns:
+            False when no open stream with that id is held (never begun, finished, dropped).
+
+        Raises:
+            ValueError: ``at`` or an envelope sample is not finite.
+        """
+        at = _finite(at, "at")
+        fed = self._fed.get(utterance_id)
+        if fed is None or not fed.open or fed.stream is None:
+            return False
+        known = max(at - fed.start, fed.views[-1].known if fed.views else -math.inf)
+        if sentences:
+            ordered = sorted(sentences, key=lambda s: (s.start, s.end, s.index))
+            fed.spans += tuple((float(s.start), float(max(s.end, s.start))) for s in ordered)
+            fed.magnitudes += tuple(s.magnitudes.as_tuple() for s in ordered)
+            fed.known += (known,) * len(ordered)
+            fed.end = max(fed.end, fed.spans[-1][1])
+        levels = [_finite(v, "envelope sample") for v in envelope_db]
+        if levels and self.config.mouth == "envelope":
+            before = self._view_mouth(fed, known)
+            self._grow_track(fed.stream, levels)
+            if fed.views and fed.views[-1].known >= known:
+                fed.views.pop()  # same moment: one view
+                before = self._view_mouth(fed, known)
+            track = fed.stream.track
+            offset = before - _track_value(track, len(track), fed.stream.rate, known, self.config)
+            # Known before playback: nothing was shown that the new track must join.
+            fed.views.append(
+                _MouthView(known, track, len(track), offset if known > 0 else 0.0, fed.stream.rate)
+            )
+        if levels:
+            fed.stream.count += len(levels)
+            fed.end = max(fed.end, fed.stream.count / fed.stream.rate)
+        self._timeline = None
+        return True
+
+    def finish(self, analysis: Analysis, at: float) -> bool:
+        """Finish an open stream with its final analysis, known at ``at``.
+
+        Sentences equal (span and magnitudes) to extended ones, in the same place, keep the time
+        they were known; any other is known at ``at``. The mouth moves from the streamed track to
+        the analysis's own over ``mouth_release_s``. Answers before ``at`` are unchanged when the
+        analysis's sentences begin with the extended ones (as the bridge's do).
+
+        Returns:
+            False when no open stream with that id is held; then :meth:`feed` it instead.
+
+        Raises:
+            TypeError: ``analysis`` is not a :class:`schemas.Analysis`.
+            ValueError: ``at`` is not finite.
+        """
+        if not isinstance(analysis, Analysis):
+            raise TypeError(f"finish() takes a schemas.Analysis, got {type(analysis).__name__}")
+        at = _finite(at, "at")
+        fed = self._fed.get(analysis.utterance)
+        if fed is None or not fed.open:
+            return False
+        last = fed.views[-1].known if fed.views else -math.inf
+        known = max(at - fed.start, last)
+        done = self._prepare(analysis, fed.start)
+        done.carry = fed.carry
+        done.known = tuple(
+            fed.known[i]
+            if i < len(fed.spans) and fed.spans[i] == span and fed.magnitudes[i] == mags
+            else known
+            for i, (span, mags) in enumerate(zip(done.spans, done.magnitudes, strict=True))
+        )
+        done.finished = at - fed.start
+        before = self._view_mouth(fed, known)
+        done.views = [*fed.views, _MouthView(known, None, 0, 0.0)]
+        if known > 0:
+            done.views[-1].offset = before - self._base_mouth(done, known)
+        self._fed[done.utterance] = done
+        self._timeline = None
+        return True
+
+    def abandon(self, utterance_id: str, at: float) -> bool:
+        """End an open stream that will not finish (it failed) with what is known, at ``at``.
+
+        Returns:
+            False when no open stream with that id is held.
+        """
+        at = _finite(at, "at")
+        fed = self._fed.get(utterance_id)
+        if fed is None or not fed.open:
+            return False
+        fed.open = False
+        fed.finished = at - fed.start
         self._timeline = None
         return True
 
@@ -362,7 +561,7 @@ class Engine:
             tau = t - tl.starts[k]
             mouth = self._mouth(fed, tau, tl.entry_mouth[k])
             spans = fed.spans
-            talking = bool(spans) and spans[0][0] <= tau < spans[-1][1]
+            talking = bool(spans) and spans[0][0] <= tau and (fed.open or tau < spans[-1][1])
             shown = fed.utterance
         return Channels(
             values[0],
@@ -409,22 +608,52 @@ class Engine:
                 at_end = triangle(rest + speed * (e0 - s0))
                 oscillator.append((s0, e0, rest, at_end))
                 closing_from, closed_at = at_end, e0
-        return _Fed(analysis, start, spans, magnitudes, end, track, rate, tuple(oscillator))
+        return _Fed(
+            analysis.utterance, start, spans, magnitudes, end, track, rate, tuple(oscillator)
+        )
 
     def _mouth(self, fed: _Fed, tau: float, entry: float) -> float:
         cfg = self.config
+        value = self._view_mouth(fed, tau) if fed.views else self._base_mouth(fed, tau)
+        if tau < cfg.mouth_release_s:
+            value = entry + (value - entry) * _smoothstep(tau / cfg.mouth_release_s)
+        return min(1.0, max(0.0, value))
+
+    def _view_mouth(self, fed: _Fed, tau: float) -> float:
+        """A stream's mouth at utterance time ``tau`` from the views known by then."""
+        views = fed.views
+        j = bisect_right([v.known for v in views], tau) - 1
+        if j < 0:
+            return 0.0
+        view = views[j]
+        if view.track is None:
+            value = self._base_mouth(fed, tau)
+        else:
+            value = _track_value(view.track, view.n, view.rate, tau, self.config)
+        fade = (tau - view.known) / self.config.mouth_release_s
+        if fade < 1.0:
+            value += view.offset * (1.0 - _smoothstep(fade))
+        return value
+
+    def _grow_track(self, stream: _StreamMouth, levels: list[float]) -> None:
+        """Append mouth samples: opening against the peak so far, then the one-pole filter."""
+        cfg = self.config
+        up = 1.0 - math.exp(-1.0 / (stream.rate * cfg.mouth_attack_s))
+        down = 1.0 - math.exp(-1.0 / (stream.rate * cfg.mouth_release_s))
+        peak, y = stream.peak, stream.y
+        for v in levels:
+            peak = max(peak, v)
+            low = max(peak - cfg.envelope_range_db, cfg.envelope_floor_db)
+            x = 0.0 if peak <= low else min(1.0, max(0.0, (v - low) * (1.0 / (peak - low))))
+            y += (up if x > y else down) * (x - y)
+            stream.track.append(y)
+        stream.peak, stream.y = peak, y
+
+    def _base_mouth(self, fed: _Fed, tau: float) -> float:
+        """The mouth of a fed (or finished) utterance at ``tau``, before any handover fade."""
+        cfg = self.config
         if cfg.mouth == "envelope":
-            track = fed.track
-            x = tau * fed.track_rate
-            last = len(track) - 1
-            if last < 0:
-                value = 0.0
-            elif x < last:
-                i = int(x)
-                value = track[i] + (track[i + 1] - track[i]) * (x - i)
-            else:
-                after = (x - last) / fed.track_rate / cfg.mouth_release_s
-                value = track[last] * (1.0 - _smoothstep(after))
+            value = _track_value(fed.track, len(fed.track), fed.track_rate, tau, cfg)
         else:
             spans = fed.oscillator
             j = bisect_right(spans, (tau, math.inf)) - 1
@@ -436,12 +665,23 @@ class Engine:
                     value = triangle(rest + cfg.oscillator_rate * (tau - s0))
                 else:
                     value = max(0.0, at_end - cfg.oscillator_rate * (tau - e0))
-        if tau < cfg.mouth_release_s:
-            value = entry + (value - entry) * _smoothstep(tau / cfg.mouth_release_s)
-        return min(1.0, max(0.0, value))
+        return value
 
     def _mouth_done(self, fed: _Fed) -> float:
         """Utterance time from which the mouth stays closed (before any handover blend)."""
+        cfg = self.config
+        if fed.open:
+            return math.inf
+        if fed.views:
+            view = fed.views[-1]
+            if view.track is not None:
+                shown = (view.n - 1) / view.rate + cfg.mouth_release_s if view.n else 0.0
+            else:
+                shown = self._base_mouth_done(fed)
+            return max(view.known + cfg.mouth_release_s, shown)
+        return self._base_mouth_done(fed)
+
+    def _base_mouth_done(self, fed: _Fed) -> float:
         cfg = self.config
         if cfg.mouth == "envelope":
             if not fed.track:
@@ -464,14 +704,19 @@ class Engine:
             return _Timeline([], [], [], [], ())
         starts: list[float] = []
         previous_end = -math.inf
-        for fed in utts:
+        waiting = False
+        for k, fed in enumerate(utts):
             begin = fed.start
             if cfg.on_new_utterance == "queue":
+                if k > 0 and utts[k - 1].open:
+                    # Queued behind an open stream: not laid out until that one finishes.
+                    utts, waiting = utts[:k], True
+                    break
                 begin = max(begin, previous_end)
                 if fed.carry is not None:
                     begin = max(begin, fed.carry.not_before)
             starts.append(begin)
-            previous_end = begin + fed.end
+            previous_end = begin + max(fed.end, fed.finished)
         bounds = [*starts[1:], math.inf]
         carried = utts[0].carry
         initial_values = carried.ramps if carried is not None else (0.0,) * _N_RAMPS
@@ -507,12 +752,16 @@ class Engine:
             timeline.entry_mouth.append(mouth_entry)
             # (time, order at equal times, kind, payload)
             events: list[tuple[float, int, str, tuple[float, ...]]] = [(begin, 0, "handover", ())]
-            for (s0, _), mags in zip(fed.spans, fed.magnitudes, strict=True):
-                events.append((begin + s0, 1, "sentence", mags))
+            known = fed.known or (-math.inf,) * len(fed.spans)
+            for (s0, _), mags, seen in zip(fed.spans, fed.magnitudes, known, strict=True):
+                events.append((begin + max(s0, seen), 1, "sentence", mags))
             if fed.spans:
-                events.append((begin + fed.spans[0][0], 2, "gate_on", ()))
-                events.append((begin + fed.spans[-1][1], 3, "gate_off", ()))
-            events.append((begin + fed.end, 4, "end", ()))
+                events.append((begin + max(fed.spans[0][0], known[0]), 2, "gate_on", ()))
+                if not fed.open:
+                    gate_off = max(fed.spans[-1][1], fed.finished)
+                    events.append((begin + gate_off, 3, "gate_off", ()))
+            if not fed.open:
+                events.append((begin + max(fed.end, fed.finished), 4, "end", ()))
             events.sort(key=lambda e: (e[0], e[1]))
             for when, _, kind, payload in events:
                 if when >= bound and kind != "handover":
@@ -533,14 +782,17 @@ class Engine:
         ramp_done = max(ramp_ends)
         mouth_done = starts[last] + max(self._mouth_done(utts[last]), cfg.mouth_release_s)
         # The last handover's blend and the end event bound this from below as well.
-        timeline.rest = max(ramp_done, mouth_done, starts[last] + utts[last].end)
+        end = starts[last] + max(utts[last].end, utts[last].finished)
+        timeline.rest = math.inf if waiting or utts[last].open else max(ramp_done, mouth_done, end)
         return timeline
 
     def _drop_leading(self, count: int) -> None:
         """Drop the first ``count`` utterances of the timeline; the next one keeps its state."""
         tl = self._get_timeline()
         if count >= len(tl.utts):
-            self._fed.clear()
+            # Only what is laid out; utterances queued behind an open stream stay.
+            for fed in tl.utts:
+                del self._fed[fed.utterance]
             self._timeline = None
             return
         heir = tl.utts[count]
