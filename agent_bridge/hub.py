@@ -17,12 +17,19 @@ from __future__ import annotations
 
 import logging
 from collections import Counter, deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from agent_bridge.buffers import BoundedMap
-from schemas import Analysis, FrameMessage, RigMessage, SentenceAnalysis, SentenceMessage
+from schemas import (
+    Analysis,
+    FrameMessage,
+    Magnitudes,
+    RigMessage,
+    SentenceAnalysis,
+    SentenceMessage,
+)
 
 log = logging.getLogger("emomorph.hub")
 
@@ -49,6 +56,21 @@ class EngineLike(Protocol):
     def channels_at(self, t: float) -> Any: ...
 
     def prune(self, t: float) -> Any: ...
+
+    def begin(self, utterance_id: str, start: float) -> Any: ...
+
+    def extend(
+        self,
+        utterance_id: str,
+        at: float,
+        *,
+        sentences: Sequence[SentenceAnalysis] = ...,
+        envelope_db: Sequence[float] = ...,
+    ) -> bool: ...
+
+    def finish(self, analysis: Analysis, at: float) -> bool: ...
+
+    def abandon(self, utterance_id: str, at: float) -> bool: ...
 
 
 class Sink(Protocol):
@@ -167,6 +189,54 @@ class Hub:
         if announce:
             self._send_sentences(state, analysis.agent, analysis.utterance, analysis.sentences)
         return start
+
+    def begin(self, agent: str, utterance: str, start: float, now: float) -> float:
+        """Start animating a stream that plays from ``start`` (epoch seconds) while it arrives;
+        a playback event that came first wins over ``start``.
+
+        Returns:
+            the start time used.
+        """
+        state = self.agent(agent, now)
+        pending = state.pending_playback.pop(utterance)
+        if pending is not None:
+            start = pending
+        state.engine.begin(utterance, start)
+        state.starts.put(utterance, start)
+        state.last_utterance = utterance
+        return start
+
+    def extend(
+        self,
+        agent: str,
+        utterance: str,
+        now: float,
+        *,
+        sentences: Sequence[SentenceAnalysis] = (),
+        envelope_db: Sequence[float] = (),
+    ) -> bool:
+        """Give a begun stream's engine what is known of it at ``now``: closed sentences (as
+        published: rounded like the analysis codec, so the final analysis matches them) and
+        envelope samples. False when the stream is no longer animated (a later one replaced it)."""
+        state = self.agents.get(agent)
+        if state is None:
+            return False
+        published = [_as_published(s) for s in sentences]
+        return bool(
+            state.engine.extend(utterance, now, sentences=published, envelope_db=envelope_db)
+        )
+
+    def finish(self, analysis: Analysis, now: float) -> bool:
+        """Finish a begun stream with its final analysis; False when it is no longer held (then
+        :meth:`feed` it)."""
+        state = self.agents.get(analysis.agent)
+        return state is not None and bool(state.engine.finish(analysis, now))
+
+    def abandon(self, agent: str, utterance: str, now: float) -> None:
+        """A begun stream failed: its face relaxes from what was known."""
+        state = self.agents.get(agent)
+        if state is not None:
+            state.engine.abandon(utterance, now)
 
     def announce(
         self, agent: str, utterance: str, sentences: Iterable[SentenceAnalysis], now: float
@@ -291,3 +361,9 @@ class Hub:
             if utterance is not None:
                 state.last_utterance = utterance
         return written
+
+
+def _as_published(s: SentenceAnalysis) -> SentenceAnalysis:
+    """A sentence with the numbers the analysis message carries (4 decimals)."""
+    magnitudes = Magnitudes(*(round(v, 4) for v in s.magnitudes.as_tuple()))
+    return SentenceAnalysis(s.index, round(s.start, 4), round(s.end, 4), magnitudes)

@@ -56,6 +56,7 @@ from agent_bridge.mqtt_in import (
 )
 from agent_bridge.streams import StreamAssembler
 from agent_bridge.ws_out import RigProvider, ViewerServer
+from predictor.envelope import envelope_db_between, settled_count, window_first_frame
 from schemas import Analysis, EmotionMLDocument, SentenceAnalysis, SentenceEmotion, Status, Topics
 
 log = logging.getLogger("emomorph.bridge")
@@ -454,13 +455,22 @@ class Bridge:
             return
         self._analysed(job, outcome.analysis, outcome.analysis_ms, announced=0)
 
-    def _analysed(self, job: Job, result: Analysis, analysis_ms: float, *, announced: int) -> None:
+    def _analysed(
+        self,
+        job: Job,
+        result: Analysis,
+        analysis_ms: float,
+        *,
+        announced: int,
+        begun: float | None = None,
+    ) -> None:
         """Publish and animate a finished analysis whose first ``announced`` sentences were
-        published already (a stream's, as they closed)."""
+        published already (a stream's, as they closed). A stream whose face was begun at
+        ``begun`` is finished in the engine rather than fed."""
         now = time.time()
         start = self._playback.pop((job.agent, job.utterance))
         if start is None:
-            start = now + self.config.start_delay_s
+            start = begun if begun is not None else now + self.config.start_delay_s
         # Animate exactly what is published (its numbers rounded by the codec), so this bridge
         # and every bridge animating from the analysis message compute identical frames.
         payload = dataclasses.replace(result, started_at=start).encode()
@@ -468,7 +478,8 @@ class Bridge:
         self.counts["analysed"] += 1
         self._announce(job.agent, job.utterance, analysis.sentences[announced:], analysis.model)
         if self.animates:
-            self.hub.feed(analysis, start, now, announce=False)
+            if begun is None or not self.hub.finish(analysis, now):
+                self.hub.feed(analysis, start, now, announce=False)
             self._own.put((analysis.agent, analysis.utterance, start), None)
         document = EmotionMLDocument(analysis.agent, analysis.utterance, analysis.sentences)
         self._publish(self.topics.emotionml(job.agent), document.encode())
@@ -501,7 +512,36 @@ class Bridge:
                 self._drive_stream(driver), name=f"stream {agent}/{utterance}"[:200]
             )
             self._streams[key] = driver
+            if self.animates:
+                # A stream plays from its first chunk's arrival (plus start_delay_s, as an
+                # analysis from the moment it is ready), unless a playback event says otherwise.
+                now = time.time()
+                driver.start = self.hub.begin(
+                    agent, utterance, now + self.config.start_delay_s, now
+                )
+        if driver.start is not None:
+            self._stream_envelope(driver)
         driver.wake.set()
+
+    def _stream_envelope(self, driver: _StreamDriver) -> None:
+        """The envelope samples the new audio settled, to the face. Cheap numpy on the event
+        loop: only the new chunk and one window before it are read."""
+        agent, utterance = driver.progress.agent, driver.progress.utterance
+        rate = driver.progress.sample_rate
+        frames = round(self.assembler.heard_s(agent, utterance) * rate)
+        stop = settled_count(frames, rate)
+        if stop <= driver.envelope_done:
+            return
+        first_frame = window_first_frame(driver.envelope_done, rate)
+        samples, offset_s = self.assembler.samples_from(agent, utterance, first_frame / rate)
+        levels = envelope_db_between(
+            samples, round(offset_s * rate), rate, driver.envelope_done, stop
+        )
+        driver.envelope_done = stop
+        # Rounded as the analysis message rounds its envelope, so the final track matches.
+        self.hub.extend(
+            agent, utterance, time.time(), envelope_db=[round(float(v), 2) for v in levels]
+        )
 
     def _stream_ended(self, job: AnalyzeSamples) -> None:
         if self.executor is None or self._tg is None:
@@ -580,6 +620,8 @@ class Bridge:
                 new = progress.took(scan, ex.predict_sentences(scan.extraction, agent, utterance))
                 self._announce(agent, utterance, new, ex.model_id)
                 driver.announced = len(progress.sentences)
+                if driver.start is not None and new:
+                    self.hub.extend(agent, utterance, time.time(), sentences=new)
             t0 = time.perf_counter()
             final = progress.final_look(job.samples)
             driver.admitted = False  # the look releases the end's admission from here on
@@ -587,7 +629,11 @@ class Bridge:
             progress.took(scan, ex.predict_sentences(scan.extraction, agent, utterance))
             result = progress.analysis(scan.extraction, ex.model_id)
             self._analysed(
-                job, result, (time.perf_counter() - t0) * 1000.0, announced=driver.announced
+                job,
+                result,
+                (time.perf_counter() - t0) * 1000.0,
+                announced=driver.announced,
+                begun=driver.start,
             )
         except InputRejected as exc:
             self.assembler.drop(agent, utterance)  # its remaining chunks go quietly
@@ -604,6 +650,9 @@ class Bridge:
                 )
             )
         finally:
+            if driver.start is not None:
+                # A failed stream's face relaxes from what was known (no-op once finished).
+                self.hub.abandon(agent, utterance, time.time())
             if driver.admitted and ex is not None:
                 ex.admission.release(agent)
             if self._streams.get((agent, utterance)) is driver:
@@ -737,6 +786,8 @@ class _StreamDriver:
         self.ended: AnalyzeSamples | None = None
         self.admitted = False  # the end's admission is held (released by the final look)
         self.announced = 0  # sentences published before the end
+        self.start: float | None = None  # playback start of its face, once begun in the engine
+        self.envelope_done = 0  # envelope samples given to the engine
         self.task: asyncio.Task[None]
 
     def has_ended(self) -> bool:

@@ -4,6 +4,7 @@ Mosquitto, on real RAVDESS speech: three clips of one actor joined with pauses i
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import time
 from collections.abc import AsyncIterator
@@ -213,3 +214,59 @@ async def test_stream_with_given_spans_publishes_each_span_once_heard(
         events = [SentenceEmotion.decode(p) for p in out.of("emotion")]
         assert [e.sentence for e in events] == [0, 1]
         assert all(e.code != "bad_audio" for e in [ErrorEvent.decode(p) for p in out.of("error")])
+
+
+async def test_the_face_talks_and_emotes_while_the_stream_arrives(
+    bridge: Bridge, broker: Mosquitto, unique_id: str, speech: bytes
+) -> None:
+    """Frames before ``end`` follow the stream: the mouth moves with the audio received, the
+    first closed sentence's strongest emotion rises, and no frame jumps at the end."""
+    url = f"ws://127.0.0.1:{bridge.http_port}/ws/{unique_id}?profile=emotion"
+    frames: list[tuple[float, dict[str, object]]] = []
+    targets: list[str] = []
+    first_sentence: list[dict[str, object]] = []
+
+    async def watch(ws: websockets.ClientConnection) -> None:
+        async for raw in ws:
+            msg = json.loads(raw)
+            if msg["type"] == "rig":
+                targets[:] = msg["targets"]
+            elif msg["type"] == "frame" and msg["utterance"] == "live":
+                frames.append((time.monotonic(), msg))
+            elif msg["type"] == "sentence" and msg["sentence"] == 0:
+                first_sentence.append(msg)
+
+    async with Listener(broker, unique_id) as out, websockets.connect(url) as ws:
+        watcher = asyncio.create_task(watch(ws))
+        ended = await _stream(broker, unique_id, "live", speech)
+        await out.wait_for("analysis")
+        await asyncio.sleep(2.0)  # the face relaxes after the end
+        watcher.cancel()
+        assert out.errors() == []
+
+    mouth = targets.index("mouthOpen")
+    magnitudes = first_sentence[0]["magnitudes"]
+    assert isinstance(magnitudes, dict)
+    strongest = max(magnitudes, key=magnitudes.__getitem__)
+    channel = targets.index(strongest)
+    early = [m for t, m in frames if t < ended]
+    assert len(early) > 60  # the face showed the stream for seconds before its end
+    opening = [float(m["weights"][mouth]) for m in early]  # type: ignore[index]
+    assert max(opening) > 0.5 and np.std(opening) > 0.1, (max(opening), np.std(opening))
+    emotion = [float(m["weights"][channel]) for m in early]  # type: ignore[index]
+    assert max(emotion) >= 0.8 * float(magnitudes[strongest]), (strongest, max(emotion))
+    rise = next(t for (t, _), e in zip(frames, emotion, strict=False) if e > 0.0)
+    print(
+        f"before end: {len(early)} frames, mouth max {max(opening):.2f} sd {np.std(opening):.2f},"
+        f" {strongest} max {max(emotion):.2f} of {magnitudes[strongest]},"
+        f" rising {ended - rise:.2f} s before end"
+    )
+    # The ramp bound holds across the whole utterance, the finish included (frames may skip).
+    rate = bridge.hub.agent(unique_id).engine.config.max_emotion_rate
+    fps = bridge.config.fps
+    for (_, a), (_, b) in itertools.pairwise(frames):
+        steps = int(b["seq"]) - int(a["seq"])  # type: ignore[call-overload]
+        for i, name in enumerate(targets):
+            if name != "mouthOpen":
+                change = abs(float(b["weights"][i]) - float(a["weights"][i]))  # type: ignore[index]
+                assert change <= rate * steps / fps + 2e-3, (name, change, steps)

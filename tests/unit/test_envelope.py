@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from predictor.envelope import FLOOR_DB, voice_envelope_db
+from predictor.envelope import (
+    FLOOR_DB,
+    envelope_db_between,
+    settled_count,
+    voice_envelope_db,
+    window_first_frame,
+)
 
 
 def test_length_and_rate() -> None:
@@ -39,3 +45,21 @@ def test_rejects_multichannel() -> None:
     """Stereo input must be mixed down first."""
     with pytest.raises(ValueError, match="mono"):
         voice_envelope_db(np.zeros((100, 2)), 16000)
+
+
+def test_chunk_by_chunk_envelope_equals_the_whole() -> None:
+    """Settled samples computed from each 100 ms chunk plus the window before it equal the
+    whole audio's envelope, and every sample but the last window's settles by the end."""
+    rng = np.random.default_rng(1)
+    rate = 48000
+    x = rng.normal(0, 0.1, rate * 2) * np.repeat(rng.uniform(0, 1, 20), rate // 10)
+    whole = voice_envelope_db(x, rate)
+    done, parts = 0, []
+    for heard in range(4800, len(x) + 1, 4800):
+        stop = settled_count(heard, rate)
+        first_frame = window_first_frame(done, rate)
+        parts.append(envelope_db_between(x[first_frame:heard], first_frame, rate, done, stop))
+        done = stop
+    streamed = np.concatenate(parts)
+    assert len(whole) - 3 <= len(streamed) <= len(whole)
+    np.testing.assert_allclose(streamed, whole[: len(streamed)], atol=1e-6)
