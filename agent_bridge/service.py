@@ -14,7 +14,8 @@ actions), :class:`~agent_bridge.hub.Hub` (engines and viewers), the predictor (i
 :class:`~agent_bridge.executor.AnalysisExecutor`) and the animation engine.
 
 Time: frames are computed at ``t = seq / fps`` seconds since the epoch, and every analysis carries
-``started_at`` (the playback event's time, else the moment the analysis was ready), so every
+``started_at`` (the playback event's time, else the moment the analysis was ready, or for a
+stream the moment its first chunk arrived; both plus ``start_delay_s``), so every
 bridge that animates an agent computes the same frame for the same ``seq``.
 
 Outbound MQTT messages go through a bounded outbox (:data:`OUTBOX_LIMIT` messages; when full the

@@ -1,7 +1,8 @@
 """The pure animation engine: analyses in, weight frames out. No asyncio, no clock, no I/O.
 
 - :class:`Engine` / :class:`EngineConfig`: ``feed(analysis, start)``, ``channels_at(t)``,
-  ``frame_at(t, rig)``; the theory of operation is at the top of :mod:`.engine`.
+  ``frame_at(t, rig)``; a stream piece by piece with ``begin``, ``extend``, ``finish``; the
+  theory of operation is at the top of :mod:`.engine`.
 - :class:`Channels` / :data:`CHANNELS`: the face's six abstract channels.
 - :class:`Rig`, :class:`Profile`, :func:`load_profile`, :func:`retarget`: from channels to the
   weights of a particular mesh's morph targets; built-in profiles ``emotion``, ``arkit``, ``vrm``.

@@ -248,6 +248,8 @@ class _Fed:
     finished: float = -math.inf
     #: The stream's mouth views in time order; empty for a plain feed.
     views: list[_MouthView] = field(default_factory=list)
+    #: ``known`` of each view, for bisection.
+    view_times: list[float] = field(default_factory=list)
     stream: _StreamMouth | None = None
 
 
@@ -418,6 +420,7 @@ class Engine:
             self._grow_track(fed.stream, levels)
             if fed.views and fed.views[-1].known >= known:
                 fed.views.pop()  # same moment: one view
+                fed.view_times.pop()
                 before = self._view_mouth(fed, known)
             track = fed.stream.track
             offset = before - _track_value(track, len(track), fed.stream.rate, known, self.config)
@@ -425,6 +428,7 @@ class Engine:
             fed.views.append(
                 _MouthView(known, track, len(track), offset if known > 0 else 0.0, fed.stream.rate)
             )
+            fed.view_times.append(known)
         if levels:
             fed.stream.count += len(levels)
             fed.end = max(fed.end, fed.stream.count / fed.stream.rate)
@@ -465,6 +469,7 @@ class Engine:
         done.finished = at - fed.start
         before = self._view_mouth(fed, known)
         done.views = [*fed.views, _MouthView(known, None, 0, 0.0)]
+        done.view_times = [*fed.view_times, known]
         if known > 0:
             done.views[-1].offset = before - self._base_mouth(done, known)
         self._fed[done.utterance] = done
@@ -622,7 +627,7 @@ class Engine:
     def _view_mouth(self, fed: _Fed, tau: float) -> float:
         """A stream's mouth at utterance time ``tau`` from the views known by then."""
         views = fed.views
-        j = bisect_right([v.known for v in views], tau) - 1
+        j = bisect_right(fed.view_times, tau) - 1
         if j < 0:
             return 0.0
         view = views[j]
