@@ -566,7 +566,11 @@ class Engine:
             tau = t - tl.starts[k]
             mouth = self._mouth(fed, tau, tl.entry_mouth[k])
             spans = fed.spans
-            talking = bool(spans) and spans[0][0] <= tau and (fed.open or tau < spans[-1][1])
+            talking = False
+            if spans:
+                # As the gate: on once the first sentence is known, off no earlier than a finish.
+                on = max(spans[0][0], fed.known[0]) if fed.known else spans[0][0]
+                talking = on <= tau and (fed.open or tau < max(spans[-1][1], fed.finished))
             shown = fed.utterance
         return Channels(
             values[0],

@@ -251,9 +251,9 @@ async def test_the_face_talks_and_emotes_while_the_stream_arrives(
     channel = targets.index(strongest)
     early = [m for t, m in frames if t < ended]
     assert len(early) > 60  # the face showed the stream for seconds before its end
-    opening = [float(m["weights"][mouth]) for m in early]  # type: ignore[index]
+    opening = [float(m["weights"][mouth]) for m in early]
     assert max(opening) > 0.5 and np.std(opening) > 0.1, (max(opening), np.std(opening))
-    emotion = [float(m["weights"][channel]) for m in early]  # type: ignore[index]
+    emotion = [float(m["weights"][channel]) for m in early]
     assert max(emotion) >= 0.8 * float(magnitudes[strongest]), (strongest, max(emotion))
     rise = next(t for (t, _), e in zip(frames, emotion, strict=False) if e > 0.0)
     print(
@@ -265,8 +265,8 @@ async def test_the_face_talks_and_emotes_while_the_stream_arrives(
     rate = bridge.hub.agent(unique_id).engine.config.max_emotion_rate
     fps = bridge.config.fps
     for (_, a), (_, b) in itertools.pairwise(frames):
-        steps = int(b["seq"]) - int(a["seq"])  # type: ignore[call-overload]
+        steps = int(b["seq"]) - int(a["seq"])
         for i, name in enumerate(targets):
             if name != "mouthOpen":
-                change = abs(float(b["weights"][i]) - float(a["weights"][i]))  # type: ignore[index]
+                change = abs(float(b["weights"][i]) - float(a["weights"][i]))
                 assert change <= rate * steps / fps + 2e-3, (name, change, steps)

@@ -53,6 +53,11 @@ def channels(engine: Engine, t: float) -> tuple[float, ...]:
     return (*c.as_tuple(), c.mouth_limit)
 
 
+def everything(engine: Engine, t: float) -> tuple[object, ...]:
+    c = engine.channels_at(t)
+    return (*c.as_tuple(), c.mouth_limit, c.talking, c.utterance)
+
+
 def stream_live(engine: Engine, a: Analysis, plan: list[tuple[float, str, int]], finish_at: float):
     """Query at 60 fps while feeding each piece when its time comes; returns the frames seen."""
     engine.begin("u", START)
@@ -65,7 +70,7 @@ def stream_live(engine: Engine, a: Analysis, plan: list[tuple[float, str, int]],
         if not finished and finish_at <= t:
             assert engine.finish(a, finish_at)
             finished = True
-        seen.append((float(t), channels(engine, float(t))))
+        seen.append((float(t), everything(engine, float(t))))
     return seen
 
 
@@ -102,8 +107,8 @@ def test_late_stream_never_changes_what_was_shown_and_stays_in_range() -> None:
     mouth_step = max(abs(x - y) for x, y in itertools.pairwise(fed_mouth))
     previous = None
     for t, live in seen:
-        assert channels(engine, t) == live
-        assert all(0.0 <= v <= 1.0 for v in live)
+        assert everything(engine, t) == live
+        assert all(0.0 <= float(v) <= 1.0 for v in live[:7])
         if previous is not None:
             assert max(abs(x - y) for x, y in zip(live[:5], previous[:5], strict=True)) <= bound
             # The mouth moves about as fast as for the whole analysis fed at once (its peak so

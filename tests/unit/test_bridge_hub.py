@@ -169,3 +169,33 @@ def test_agent_count_is_bounded() -> None:
         hub.agent(name, now=float(i + 1))
     assert set(hub.agents) == {"watched", "c", "d"}
     assert hub.agents_evicted == 2
+
+
+def test_stream_begin_extend_finish_through_the_hub() -> None:
+    """A playback event that came first sets a stream's start; sentences are extended with the
+    numbers the analysis message carries, so finishing with the decoded analysis keeps every
+    answer already given."""
+    from agent_bridge.animation import Engine
+
+    hub = Hub(Engine, fps=30.0, buffer_bytes=1000, sentence_queue=4)
+    hub.playback("a", "s", 100.0, now=99.0)
+    assert hub.begin("a", "s", 100.5, now=99.5) == 100.0
+    raw = SentenceAnalysis(0, 0.123456789, 0.987654321, Magnitudes(0.712345678, 0, 0, 0, 0))
+    assert hub.extend("a", "s", 101.0, sentences=[raw], envelope_db=[-30.0] * 120)
+    engine = hub.agent("a").engine
+    assert isinstance(engine, Engine)
+    shown = [engine.channels_at(100.0 + k / 30) for k in range(60)]
+    final = Analysis(
+        agent="a",
+        utterance="s",
+        duration=1.2,
+        sentences=(raw,),
+        envelope_rate=100.0,
+        envelope_db=(-30.0,) * 120,
+        model="m",
+        started_at=100.0,
+    )
+    assert hub.finish(Analysis.decode(final.encode()), 102.0)
+    assert [engine.channels_at(100.0 + k / 30) for k in range(60)] == shown
+    assert shown[-1].happy > 0.5
+    assert not hub.finish(Analysis.decode(final.encode()), 102.5)  # finished already: feed it
