@@ -304,7 +304,8 @@ class Engine:
 
     Typical use by a shell that owns the clock: ``feed(analysis, start)`` when an analysis arrives,
     ``set_start(id, t)`` when its playback event arrives, ``frame_at(now, rig)`` on each tick and
-    ``prune(now)`` now and then.
+    ``prune(now)`` now and then; for a stream played as it arrives, ``begin(id, start)``, then
+    ``extend(id, now, ...)`` with each piece and ``finish(analysis, now)``.
     """
 
     def __init__(self, config: EngineConfig | None = None) -> None:

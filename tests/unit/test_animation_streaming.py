@@ -7,6 +7,8 @@ import itertools
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from agent_bridge.animation import Engine, EngineConfig
 from schemas import Analysis
@@ -40,12 +42,11 @@ def pieces(a: Analysis, sentence_lag: float, envelope_lag: float) -> list[tuple[
     return sorted(out)
 
 
-def deliver(engine: Engine, a: Analysis, piece: tuple[float, str, int]) -> None:
+def deliver(engine: Engine, a: Analysis, piece: tuple[float, str, int]) -> bool:
     at, kind, i = piece
     if kind == "sentence":
-        assert engine.extend("u", at, sentences=[a.sentences[i]])
-    else:
-        assert engine.extend("u", at, envelope_db=a.envelope_db[i : i + CHUNK])
+        return engine.extend("u", at, sentences=[a.sentences[i]])
+    return engine.extend("u", at, envelope_db=a.envelope_db[i : i + CHUNK])
 
 
 def channels(engine: Engine, t: float) -> tuple[float, ...]:
@@ -66,7 +67,7 @@ def stream_live(engine: Engine, a: Analysis, plan: list[tuple[float, str, int]],
     finished = False
     for t in START - 0.5 + np.arange(int(7.0 * 60)) / 60.0:
         while todo and todo[0][0] <= t:
-            deliver(engine, a, todo.pop(0))
+            assert deliver(engine, a, todo.pop(0))
         if not finished and finish_at <= t:
             assert engine.finish(a, finish_at)
             finished = True
@@ -84,7 +85,7 @@ def test_in_time_stream_equals_feeding_the_final_analysis() -> None:
     streamed = Engine()
     streamed.begin("u", START)
     for piece in sorted(plan):
-        deliver(streamed, a, piece)
+        assert deliver(streamed, a, piece)
     assert streamed.finish(a, START + 3.4)
     fed = Engine()
     fed.feed(a, START)
@@ -200,3 +201,42 @@ def test_abandon_relaxes_to_rest() -> None:
     assert engine.channels_at(rest).happy == 0.0
     engine.prune(rest)
     assert len(engine) == 0
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    sentence_lag=st.floats(-1.0, 1.0),
+    envelope_lag=st.floats(-0.2, 0.5),
+    finish_after=st.floats(-0.5, 1.0),
+    other_at=st.one_of(st.none(), st.floats(0.0, 5.0)),
+    mode=st.sampled_from(["interrupt", "queue"]),
+)
+def test_any_timing_keeps_what_was_shown(
+    sentence_lag: float,
+    envelope_lag: float,
+    finish_after: float,
+    other_at: float | None,
+    mode: str,
+) -> None:
+    """Whatever the lags, the finish time and another utterance fed meanwhile (interrupt or
+    queue): every frame shown live is the answer after everything was fed, and in [0, 1]."""
+    a = analysis()
+    other = make_analysis("v", 1.0, [(0.1, 0.8, (0.0, 0.0, 0.0, 0.0, 0.9))], seed=5)
+    engine = Engine(EngineConfig(on_new_utterance=mode))
+    plan = pieces(a, sentence_lag, envelope_lag)
+    engine.begin("u", START)
+    finish_at = START + a.duration + finish_after
+    seen = []
+    fed_other = other_at is None
+    for t in START - 0.2 + np.arange(int(7.0 * 30)) / 30.0:
+        while plan and plan[0][0] <= t:
+            deliver(engine, a, plan.pop(0))  # False after the finish: that piece came too late
+        if not fed_other and other_at is not None and START + other_at <= t:
+            engine.feed(other, float(t))
+            fed_other = True
+        if finish_at <= t and "u" in engine and engine.finish(a, finish_at):
+            finish_at = float("inf")
+        seen.append((float(t), everything(engine, float(t))))
+    for t, live in seen:
+        assert everything(engine, t) == live
+        assert all(0.0 <= float(v) <= 1.0 for v in live[:7])
