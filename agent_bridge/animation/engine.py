@@ -58,14 +58,15 @@ and the end event of a stream fire at ``max(nominal time, finish)``; while the u
 has neither (the face holds its last expression) and it is never at rest. With ``"queue"`` an
 utterance fed after an open one waits, unlaid, until that one finishes, and then starts no earlier
 than the finish. The mouth of a stream follows the envelope samples known so far: each sample's
-opening is mapped against the loudest sample up to it (the peak so far, not the whole utterance's
-peak); after the newest sample the mouth closes as after the last one (``mouth_release_s``) - it
-never invents speech - and when later samples arrive, or the final analysis replaces the streamed
-track, the mouth moves to the new track through an offset that eases out over ``mouth_release_s``.
-Everything fed before it is needed (sentences before their start, samples before their time, the
-finish before the last sentence's end) gives exactly the emotions and gate of ``feed(final,
-start)``; the mouth equals it from ``mouth_release_s`` after the finish on, and before that differs
-only where the peak so far was below the utterance's peak.
+opening is mapped against the loudest sample up to it or ``stream_peak_db``, whichever is louder
+(the peak so far, not the whole utterance's peak); after the newest sample the mouth closes as
+after the last one (``mouth_release_s``) - it never invents speech - and when later samples arrive,
+or the final analysis replaces the streamed track, the mouth moves to the new track through an
+offset that eases out over ``mouth_release_s``. Everything fed before it is needed (sentences
+before their start, samples before their time, the finish before the last sentence's end) gives
+exactly the emotions and gate of ``feed(final, start)``; the mouth equals it from
+``mouth_release_s`` after the finish on, and before that differs only where the peak so far was
+below the utterance's peak.
 
 Rest. When the last utterance's ramps and mouth are finished (:meth:`Engine.rest_time`) every
 channel is exactly 0 and ``utterance`` is ``None``.
@@ -126,6 +127,9 @@ class EngineConfig:
             it takes to close after the envelope ends, and the mouth's cross-fade at a handover.
         mouth_region_limit: while talking, the most emotion adds to a mouth-region target
             (0 = speech owns the mouth entirely, 1 = no limit).
+        stream_peak_db: the least peak a stream's mouth assumes while its audio arrives (the
+            RAVDESS median peak is about -31 dBFS): without it, breath or room noise before the
+            first word would be the loudest so far and open the mouth fully.
         on_new_utterance: ``"interrupt"`` (a new utterance cuts the current one, with a blend) or
             ``"queue"`` (it waits until the current one's audio ends).
         blend_s: duration of the handover blend between utterances and of the talking gate.
@@ -143,6 +147,7 @@ class EngineConfig:
     mouth_attack_s: float = 0.03
     mouth_release_s: float = 0.08
     mouth_region_limit: float = 0.5
+    stream_peak_db: float = -30.0
     on_new_utterance: Literal["interrupt", "queue"] = "interrupt"
     blend_s: float = 0.2
     max_utterances: int = 16
@@ -165,6 +170,8 @@ class EngineConfig:
                 raise ConfigError(f"EngineConfig.{name} must be a finite number > 0, got {value!r}")
         if not math.isfinite(self.envelope_floor_db):
             raise ConfigError("EngineConfig.envelope_floor_db must be finite")
+        if not math.isfinite(self.stream_peak_db):
+            raise ConfigError("EngineConfig.stream_peak_db must be finite")
         if not 0.0 <= self.mouth_region_limit <= 1.0:
             raise ConfigError("EngineConfig.mouth_region_limit must be in 0..1")
         if self.oscillator_step > 1.0:
@@ -646,15 +653,17 @@ class Engine:
         return value
 
     def _grow_track(self, stream: _StreamMouth, levels: list[float]) -> None:
-        """Append mouth samples: opening against the peak so far, then the one-pole filter."""
+        """Append mouth samples: opening against the peak so far (at least ``stream_peak_db``),
+        then the one-pole filter."""
         cfg = self.config
         up = 1.0 - math.exp(-1.0 / (stream.rate * cfg.mouth_attack_s))
         down = 1.0 - math.exp(-1.0 / (stream.rate * cfg.mouth_release_s))
         peak, y = stream.peak, stream.y
         for v in levels:
             peak = max(peak, v)
-            low = max(peak - cfg.envelope_range_db, cfg.envelope_floor_db)
-            x = 0.0 if peak <= low else min(1.0, max(0.0, (v - low) * (1.0 / (peak - low))))
+            top = max(peak, cfg.stream_peak_db)
+            low = max(top - cfg.envelope_range_db, cfg.envelope_floor_db)
+            x = 0.0 if top <= low else min(1.0, max(0.0, (v - low) * (1.0 / (top - low))))
             y += (up if x > y else down) * (x - y)
             stream.track.append(y)
         stream.peak, stream.y = peak, y
