@@ -65,8 +65,8 @@ or the final analysis replaces the streamed track, the mouth moves to the new tr
 offset that eases out over ``mouth_release_s``. Everything fed before it is needed (sentences
 before their start, samples before their time, the finish before the last sentence's end) gives
 exactly the emotions and gate of ``feed(final, start)``; the mouth equals it from
-``mouth_release_s`` after the finish on, and before that differs only where the peak so far was
-below the utterance's peak.
+``mouth_release_s`` after the finish on, and before that differs only where the peak so far (or
+``stream_peak_db``) is not the utterance's peak.
 
 Rest. When the last utterance's ramps and mouth are finished (:meth:`Engine.rest_time`) every
 channel is exactly 0 and ``utterance`` is ``None``.
@@ -95,7 +95,7 @@ from agent_bridge.animation.channels import N_EMOTIONS, NEUTRAL_CHANNELS, Channe
 from agent_bridge.animation.errors import ConfigError
 from agent_bridge.animation.mouth import envelope_opening, smooth_attack_release, triangle
 from agent_bridge.animation.rig import Rig
-from schemas import Analysis, SentenceAnalysis
+from schemas import ENVELOPE_RATE_HZ, Analysis, SentenceAnalysis
 
 #: Ramp channels: the five emotions, then the talking gate.
 _N_RAMPS = N_EMOTIONS + 1
@@ -219,7 +219,7 @@ class _MouthView:
     track: list[float] | None
     n: int
     offset: float
-    rate: float = 100.0
+    rate: float = ENVELOPE_RATE_HZ
 
 
 @dataclass(eq=False)
@@ -367,7 +367,9 @@ class Engine:
     # ----------------------------------------------------------------------------------------
     # Streams (see "Streams" in the module header)
 
-    def begin(self, utterance_id: str, start: float, *, envelope_rate: float = 100.0) -> None:
+    def begin(
+        self, utterance_id: str, start: float, *, envelope_rate: float = ENVELOPE_RATE_HZ
+    ) -> None:
         """Open a streamed utterance playing from ``start``, with nothing known of it yet.
 
         After calling this, call :meth:`extend` as sentences and envelope samples become known,
