@@ -258,6 +258,9 @@ async def test_broker_restart_mid_stream(unique_id: str) -> None:
             async with Outputs(broker, f"eca/{agent}/#") as out:
                 await publish(broker, (f"eca/{agent}/utterance/before/wav", CLIPS[0].wav))
                 await out.wait_until(lambda: "before" in out.analysed(), 60)
+            # The stream below interrupts what plays (it animates as it arrives), so see
+            # "before" on the viewer first.
+            await viewer.wait_for_utterance("before", 15)
             stream = stream_messages(f"eca/{agent}/utterance/across", CLIPS[1].wav)
             half = len(stream) // 2
             await publish(broker, *stream[:half])
