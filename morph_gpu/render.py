@@ -15,10 +15,13 @@ normal to its own texel of two float render targets (transform feedback returned
 Mesa 22.3 llvmpipe through moderngl 5.13, so we read pixels instead): :meth:`Renderer.blended`
 reads them back so tests can compare the GPU with :mod:`morph_gpu.blend` (within 1e-5).
 
-Frames are drawn into a multisampled framebuffer (MSAA, 4 samples by default), resolved, and read
-back as W x H RGBA, top row first. The context is a standalone EGL context (no display needed);
-Mesa's llvmpipe is enough. Weights follow :mod:`morph_gpu.blend`'s rule: NaN or infinity is a
-:class:`~morph_gpu.errors.WeightError`, finite values are clamped into [0, 1].
+Antialiasing is MSAA (a multisampled framebuffer, resolved) or a post-process edge filter on a
+single-sample frame (``"fxaa"``, :data:`_EDGE_AA_FS`): llvmpipe shades every MSAA sample, so
+there the filter is several times cheaper; ``antialias="auto"`` picks it on software
+rasterisers and MSAA on a GPU. Frames are read back as W x H RGBA, top row first. The context
+is a standalone EGL context (no display needed); Mesa's llvmpipe is enough. Weights follow
+:mod:`morph_gpu.blend`'s rule: NaN or infinity is a :class:`~morph_gpu.errors.WeightError`,
+finite values are clamped into [0, 1].
 """
 
 from __future__ import annotations
@@ -40,6 +43,10 @@ from morph_gpu.model import F32, MorphModel, Primitive
 _DELTA_ROW = 4096
 #: GL_RENDERER substrings of rasterisers that run on the CPU.
 _SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swiftshader", "swrast")
+#: Antialiasing modes of :class:`Renderer` (``"auto"`` resolves to one of them).
+ANTIALIAS_MODES = ("msaa", "fxaa", "none")
+#: Steps of the edge filter's walk along an edge (1, 1, 2, 2, 4, 4, 8, 8 pixels: 30 in all).
+_EDGE_SEARCH_STEPS = 8
 #: Largest frame side we allocate (a security limit for sizes from the network).
 MAX_SIDE = 4096
 
@@ -187,6 +194,134 @@ void main() {
 """
 
 
+# Post-process antialiasing (our own edge-aware filter in the spirit of FXAA). The frame is drawn
+# with one sample per pixel into a texture; this pass looks at each pixel's luma neighbourhood:
+#
+# 1. Pixels whose 3x3 cross has little luma contrast are copied unchanged (most of the frame:
+#    flat shading inside surfaces), so texture detail away from edges is not softened.
+# 2. Otherwise the edge is horizontal or vertical, whichever the second differences across rows
+#    or across columns say is stronger, and the pixel looks toward the neighbour across the edge
+#    that differs more from it.
+# 3. From the midpoint between the two it walks along the edge both ways (bilinear samples there
+#    average both sides) until the luma leaves the edge's mean by a quarter of the step: those are
+#    the staircase step's ends. A pixel near an end of the step, on the side whose colour the step
+#    turns into, is blended toward the other side by how close it is (0.5 at the end, 0 in the
+#    middle), which turns the staircase into a ramp.
+# 4. Single-pixel features (a thin highlight) get a smaller blend from the difference to their
+#    neighbourhood mean, capped so that eyes and lips keep their contrast.
+#
+# The blend is one bilinear sample offset across the edge by that fraction of a pixel.
+_FULLSCREEN_VS = """
+#version 330
+void main() {
+    // One triangle covering the viewport: (-1,-1), (3,-1), (-1,3).
+    vec2 p = vec2(float((gl_VertexID & 1) * 4 - 1), float((gl_VertexID & 2) * 2 - 1));
+    gl_Position = vec4(p, 0.0, 1.0);
+}
+"""
+
+_EDGE_AA_FS = """
+#version 330
+uniform sampler2D u_frame;  // the single-sample frame, bilinear, clamped to its edges
+uniform vec2 u_texel;       // 1 / frame size
+uniform ivec2 u_last;       // frame size - 1
+out vec4 frag;
+
+const float CONTRAST_MIN = 0.04;   // below this luma range a pixel is not on an edge
+const float CONTRAST_REL = 0.12;   // ... nor below this share of the brightest neighbour
+const float SUBPIXEL_CAP = 0.5;    // most a lone pixel is pulled toward its neighbours
+// Search steps along an edge: a uniform, not a constant, so the compiler keeps a real loop (an
+// unrolled one becomes masked straight-line code that llvmpipe runs for every pixel).
+uniform int u_search_steps;
+
+float luma(vec4 c) { return dot(c.rgb, vec3(0.299, 0.587, 0.114)); }
+// textureLod: no derivatives for a level of detail (there are no mipmaps), cheaper on llvmpipe.
+float luma_at(vec2 uv) { return luma(textureLod(u_frame, uv, 0.0)); }
+// Unfiltered fetches for the neighbourhood (far cheaper than bilinear samples on llvmpipe),
+// clamped at the frame's border.
+float luma_px(ivec2 p) { return luma(texelFetch(u_frame, clamp(p, ivec2(0), u_last), 0)); }
+
+void main() {
+    vec2 uv = gl_FragCoord.xy * u_texel;
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    vec4 centre = texelFetch(u_frame, px, 0);
+    float c = luma(centre);
+    float n = luma_px(px + ivec2(0, 1));
+    float s = luma_px(px + ivec2(0, -1));
+    float e = luma_px(px + ivec2(1, 0));
+    float w = luma_px(px + ivec2(-1, 0));
+    float lo = min(c, min(min(n, s), min(e, w)));
+    float hi = max(c, max(max(n, s), max(e, w)));
+    float range = hi - lo;
+    // No early return: llvmpipe runs the search loop below for every lane of a block unless
+    // each lane's own loop condition is false, so flat pixels start with the search done.
+    bool flat_ = range < max(CONTRAST_MIN, hi * CONTRAST_REL);
+    float ne = luma_px(px + ivec2(1, 1));
+    float nw = luma_px(px + ivec2(-1, 1));
+    float se = luma_px(px + ivec2(1, -1));
+    float sw = luma_px(px + ivec2(-1, -1));
+
+    // Step 2: which way the edge runs, and which side of it this pixel looks at.
+    // Second differences down the three columns (a horizontal edge) and along the three rows.
+    float down_cols = 2.0 * abs(n - 2.0 * c + s) + abs(nw - 2.0 * w + sw)
+        + abs(ne - 2.0 * e + se);
+    float along_rows = 2.0 * abs(e - 2.0 * c + w) + abs(nw - 2.0 * n + ne)
+        + abs(sw - 2.0 * s + se);
+    bool horizontal = down_cols >= along_rows;
+    vec2 along = horizontal ? vec2(u_texel.x, 0.0) : vec2(0.0, u_texel.y);
+    vec2 across = horizontal ? vec2(0.0, u_texel.y) : vec2(u_texel.x, 0.0);
+    float pos_side = horizontal ? n : e;
+    float neg_side = horizontal ? s : w;
+    float other = pos_side;
+    if (abs(neg_side - c) > abs(pos_side - c)) {
+        across = -across;
+        other = neg_side;
+    }
+    float gradient = abs(other - c);
+    float edge_luma = 0.5 * (c + other);
+
+    // Step 3: the ends of this step of the staircase.
+    vec2 mid = uv + 0.5 * across;
+    float limit = 0.25 * gradient;
+    vec2 uv_p = mid;
+    vec2 uv_n = mid;
+    float end_p = 0.0;
+    float end_n = 0.0;
+    bool done_p = flat_;
+    bool done_n = flat_;
+    for (int i = 0; i < u_search_steps && !(done_p && done_n); ++i) {
+        vec2 step = float(1 << (i / 2)) * along;  // 1, 1, 2, 2, 4, 4, 8, 8 pixels
+        if (!done_p) {
+            uv_p += step;
+            end_p = luma_at(uv_p) - edge_luma;
+            done_p = abs(end_p) >= limit;
+        }
+        if (!done_n) {
+            uv_n -= step;
+            end_n = luma_at(uv_n) - edge_luma;
+            done_n = abs(end_n) >= limit;
+        }
+    }
+    float dist_p = horizontal ? (uv_p.x - uv.x) / u_texel.x : (uv_p.y - uv.y) / u_texel.y;
+    float dist_n = horizontal ? (uv.x - uv_n.x) / u_texel.x : (uv.y - uv_n.y) / u_texel.y;
+    bool nearer_p = dist_p < dist_n;
+    float end_delta = nearer_p ? end_p : end_n;
+    // Blend only on the side the step turns into: the end's luma lies across the edge mean from
+    // this pixel's.
+    float edge_blend = ((c - edge_luma) < 0.0) != (end_delta < 0.0)
+        ? 0.5 - min(dist_p, dist_n) / (dist_p + dist_n)
+        : 0.0;
+
+    // Step 4: lone pixels.
+    float mean = (2.0 * (n + s + e + w) + (ne + nw + se + sw)) / 12.0;
+    float lone = clamp(abs(mean - c) / range, 0.0, 1.0);
+    lone = lone * lone * (3.0 - 2.0 * lone);
+    float blend = max(edge_blend, SUBPIXEL_CAP * lone * lone);
+    frag = flat_ ? centre : textureLod(u_frame, uv + blend * across, 0.0);
+}
+"""
+
+
 def _with_vertex_color(source: str, colors: bool) -> str:
     """The draw shader source for primitives with (``VERTEX_COLOR`` defined) or without vertex
     colours; the define goes right after the ``#version`` line."""
@@ -316,8 +451,13 @@ class Renderer:
     Args:
         model: what to draw; weights are indexed by ``model.target_names``.
         width, height: frame size in pixels (1 to :data:`MAX_SIDE`).
-        samples: MSAA samples (clamped to the driver's maximum; 0 or 1 turns MSAA off). On
-            llvmpipe MSAA is a large share of a frame's cost (see docs/benchmarks/render.md).
+        antialias: ``"msaa"`` (multisampling, ``samples`` per pixel), ``"fxaa"`` (one sample
+            per pixel, then a post-process edge filter), ``"none"``, or ``"auto"`` (default):
+            fxaa on a software rasteriser (llvmpipe, softpipe, SwiftShader: GL_RENDERER), which
+            shades every MSAA sample on the CPU, msaa on a GPU, which resolves it in hardware.
+            The mode in use is :attr:`antialias`.
+        samples: MSAA samples when the mode is msaa (clamped to the driver's maximum; 0 or 1
+            means no antialiasing). Ignored by the other modes.
         camera: defaults to :meth:`Camera.framing` of the model.
         background: RGBA clear colour in 0..1 (written as is, i.e. sRGB).
         morph: where to blend for drawing: ``"gpu"`` (delta textures in the vertex shader),
@@ -339,6 +479,7 @@ class Renderer:
         width: int = 512,
         height: int = 512,
         *,
+        antialias: str = "auto",
         samples: int = 4,
         camera: Camera | None = None,
         background: tuple[float, float, float, float] = (0.17, 0.18, 0.21, 1.0),
@@ -356,11 +497,19 @@ class Renderer:
         self.ctx = create_context() if context is None else context
         if morph not in ("auto", "gpu", "cpu"):
             raise RenderError(f"morph must be auto, gpu or cpu, not {morph!r}")
+        if antialias != "auto" and antialias not in ANTIALIAS_MODES:
+            raise RenderError(f"antialias must be auto, msaa, fxaa or none, not {antialias!r}")
         renderer = str(self.ctx.info.get("GL_RENDERER", "")).lower()
         software = any(name in renderer for name in _SOFTWARE_RENDERERS)
         #: Where targets are blended for drawing: "gpu" (delta textures in the vertex shader) or
         #: "cpu" (numpy, streamed into vertex buffers; faster when the GPU is emulated on the CPU).
         self.morph = ("cpu" if software else "gpu") if morph == "auto" else morph
+        if antialias == "auto":
+            antialias = "fxaa" if software else "msaa"
+        if antialias == "msaa" and samples <= 1:
+            antialias = "none"
+        #: The antialiasing in use: "msaa", "fxaa" or "none" (``"auto"`` resolved).
+        self.antialias = antialias
         self._resources: list[Any] = []
         try:
             self._build(samples)
@@ -395,20 +544,43 @@ class Renderer:
             for name, unit in (("u_pos_deltas", 0), ("u_nrm_deltas", 1), ("u_active", 2)):
                 if name in prog:
                     prog[name].value = unit
-        max_samples = int(ctx.max_samples)
-        self.samples = 0 if samples <= 1 else min(samples, max_samples)
+        #: MSAA samples per pixel actually used (0 unless the mode is msaa).
+        self.samples = min(samples, int(ctx.max_samples)) if self.antialias == "msaa" else 0
+        if self.antialias == "msaa" and self.samples <= 1:
+            self.antialias, self.samples = "none", 0
         size = (self.width, self.height)
-        self._fbo_ms = self._keep(
+        # _fbo_draw is what the scene is drawn into, _fbo what read() reads: the same framebuffer
+        # without antialiasing, the MSAA resolve target, or the edge filter's output.
+        self._edge_aa: tuple[Any, Any, Any] | None = None
+        if self.antialias == "fxaa":
+            frame = self._keep(ctx.texture(size, 4))
+            frame.filter = (ctx.LINEAR, ctx.LINEAR)
+            frame.repeat_x = frame.repeat_y = False
+            colour = frame
+        else:
+            colour = self._keep(ctx.renderbuffer(size, 4, samples=self.samples))
+        self._fbo_draw = self._keep(
             ctx.framebuffer(
-                color_attachments=[self._keep(ctx.renderbuffer(size, 4, samples=self.samples))],
+                color_attachments=[colour],
                 depth_attachment=self._keep(ctx.depth_renderbuffer(size, samples=self.samples)),
             )
         )
         self._fbo = (
-            self._keep(ctx.framebuffer(color_attachments=[self._keep(ctx.renderbuffer(size, 4))]))
-            if self.samples
-            else self._fbo_ms
+            self._fbo_draw
+            if self.antialias == "none"
+            else self._keep(
+                ctx.framebuffer(color_attachments=[self._keep(ctx.renderbuffer(size, 4))])
+            )
         )
+        if self.antialias == "fxaa":
+            prog = self._keep(
+                ctx.program(vertex_shader=_FULLSCREEN_VS, fragment_shader=_EDGE_AA_FS)
+            )
+            prog["u_frame"].value = 0
+            prog["u_texel"].value = (1.0 / self.width, 1.0 / self.height)
+            prog["u_last"].value = (self.width - 1, self.height - 1)
+            prog["u_search_steps"].value = _EDGE_SEARCH_STEPS
+            self._edge_aa = (prog, self._keep(ctx.vertex_array(prog, [])), frame)
         index = {name: i for i, name in enumerate(self.target_names)}
         self._prims: list[_GpuPrimitive] = []
         for mesh in self.model.meshes:
@@ -506,10 +678,10 @@ class Renderer:
         """Draw one frame into the framebuffer without reading it back (see :meth:`read`)."""
         w = self._weights(weights)
         ctx = self.ctx
-        self._fbo_ms.use()
+        self._fbo_draw.use()
         ctx.viewport = (0, 0, self.width, self.height)
         r, g, b, a = self.background
-        self._fbo_ms.clear(r, g, b, a, depth=1.0)
+        self._fbo_draw.clear(r, g, b, a, depth=1.0)
         ctx.enable(ctx.DEPTH_TEST)
         ctx.disable(ctx.CULL_FACE)
         view_proj = self.camera.view_projection(self.width / self.height)
@@ -541,8 +713,14 @@ class Renderer:
             else:
                 self._bind_weights(gp, w, prog)
                 gp.vao.render(ctx.TRIANGLES)
-        if self.samples:
-            ctx.copy_framebuffer(self._fbo, self._fbo_ms)
+        if self.antialias == "msaa":
+            ctx.copy_framebuffer(self._fbo, self._fbo_draw)
+        elif self._edge_aa is not None:
+            _, quad, frame = self._edge_aa
+            self._fbo.use()
+            ctx.disable(ctx.DEPTH_TEST)
+            frame.use(0)
+            quad.render(ctx.TRIANGLES, vertices=3)
 
     def read(self) -> npt.NDArray[np.uint8]:
         """The last drawn frame as (H, W, 4) RGBA, top row first."""

@@ -13,17 +13,20 @@ from PIL import Image
 from morph_gpu import blend_normals, blend_positions, default_face
 from morph_gpu.errors import RenderError, WeightError
 from morph_gpu.face import TARGET_NAMES
-from morph_gpu.render import Renderer
+from morph_gpu.model import Material, MorphMesh, MorphModel, Primitive
+from morph_gpu.render import Camera, Renderer
 
 pytestmark = pytest.mark.gl
 
 GOLDEN = Path(__file__).parent / "golden" / "face_happy_128.png"
+GOLDEN_EDGE_AA = Path(__file__).parent / "golden" / "face_happy_128_fxaa.png"
 
 
 @pytest.fixture(scope="module")
 def renderer(gl_context: Any) -> Any:
-    """A 128x128 renderer of the default face on the shared context."""
-    with Renderer(default_face(), 128, 128, context=gl_context) as r:
+    """A 128x128 renderer of the default face on the shared context, 4x MSAA (the golden frame's
+    antialiasing, pinned: the default depends on the driver)."""
+    with Renderer(default_face(), 128, 128, antialias="msaa", context=gl_context) as r:
         yield r
 
 
@@ -56,16 +59,97 @@ def test_neutral_blend_is_identity(renderer: Renderer) -> None:
         np.testing.assert_array_equal(pos, prim.positions)
 
 
-def test_golden_image(renderer: Renderer) -> None:
-    """The happy face at 128x128 matches the committed golden PNG within a tolerance."""
-    img = renderer.render(renderer.weights_by_name({"happy": 1.0}))
-    assert img.shape == (128, 128, 4)
+def _assert_matches_golden(img: np.ndarray, path: Path) -> None:
     if os.environ.get("EMOMORPH_REGEN_GOLDEN") == "1":
-        Image.fromarray(img, "RGBA").save(GOLDEN, optimize=True)
-    golden = np.asarray(Image.open(GOLDEN).convert("RGBA"))
+        Image.fromarray(img, "RGBA").save(path, optimize=True)
+    golden = np.asarray(Image.open(path).convert("RGBA"))
+    assert golden.shape == img.shape
     diff = np.abs(img.astype(np.int16) - golden.astype(np.int16))
     assert diff.mean() < 1.0
     assert np.mean(diff.max(axis=2) > 24) < 0.005
+
+
+def test_golden_image(renderer: Renderer) -> None:
+    """The happy face at 128x128, 4x MSAA, matches the committed golden PNG within a tolerance."""
+    assert renderer.antialias == "msaa"
+    img = renderer.render(renderer.weights_by_name({"happy": 1.0}))
+    assert img.shape == (128, 128, 4)
+    _assert_matches_golden(img, GOLDEN)
+
+
+def _luma_range(img: np.ndarray) -> np.ndarray:
+    """Each pixel's luma range over itself and its four neighbours (edges clamped), 0..1."""
+    luma = img[..., :3].astype(np.float64) @ np.array([0.299, 0.587, 0.114]) / 255.0
+    p = np.pad(luma, 1, mode="edge")
+    cross = np.stack([p[1:-1, 1:-1], p[:-2, 1:-1], p[2:, 1:-1], p[1:-1, 2:], p[1:-1, :-2]])
+    return np.asarray(cross.max(axis=0) - cross.min(axis=0))
+
+
+def test_edge_filter_leaves_flat_regions_alone(gl_context: Any) -> None:
+    """antialias="fxaa" on the face: pixels away from edges are the single-sample frame's
+    exactly; edge pixels change."""
+    model = default_face()
+    frames = {}
+    for mode in ("fxaa", "none"):
+        with Renderer(model, 160, 160, antialias=mode, context=gl_context) as r:
+            assert r.antialias == mode
+            frames[mode] = r.render(r.weights_by_name({"happy": 1.0})).astype(np.int16)
+    flat = _luma_range(frames["none"].astype(np.uint8)) < 0.03
+    assert 0.5 < flat.mean() < 0.995
+    np.testing.assert_array_equal(frames["fxaa"][flat], frames["none"][flat])
+    changed = np.abs(frames["fxaa"] - frames["none"]).max(axis=2) > 8
+    assert changed[~flat].mean() > 0.1
+
+
+def _triangle() -> MorphModel:
+    """A flat triangle facing the camera whose three edges run at different angles."""
+    pos = np.array([[-0.15, -0.12, 0.0], [0.17, -0.05, 0.0], [-0.02, 0.16, 0.0]], np.float32)
+    nrm = np.tile(np.array([0.0, 0.0, 1.0], np.float32), (3, 1))
+    zeros = np.zeros((1, 3, 3), np.float32)
+    prim = Primitive(
+        pos, nrm, np.array([[0, 1, 2]], np.uint32), zeros, zeros, material=Material("flat")
+    )
+    return MorphModel((MorphMesh("triangle", ("t0",), (prim,)),))
+
+
+def test_edge_filter_approaches_coverage(gl_context: Any) -> None:
+    """On a triangle's edges the filtered frame is far closer to 8x MSAA (close to exact
+    coverage) than the single-sample frame is."""
+    model = _triangle()
+    camera = Camera(target=(0.0, 0.0, 0.0), distance=1.0, pitch=0.0)
+    frames = {}
+    for mode, samples in (("msaa", 8), ("fxaa", 1), ("none", 1)):
+        with Renderer(
+            model, 96, 96, antialias=mode, samples=samples, camera=camera, context=gl_context
+        ) as r:
+            frames[mode] = r.render(None)[..., :3].astype(np.float64)
+    edge = np.abs(frames["none"] - frames["msaa"]).max(axis=2) > 8
+    assert edge.sum() > 100
+    off_fxaa = np.abs(frames["fxaa"] - frames["msaa"])[edge].mean()
+    off_none = np.abs(frames["none"] - frames["msaa"])[edge].mean()
+    assert off_fxaa < 0.6 * off_none, (off_fxaa, off_none)
+
+
+def test_golden_image_edge_filter(gl_context: Any) -> None:
+    """The happy face at 128x128 with the post-process filter matches its golden PNG."""
+    with Renderer(default_face(), 128, 128, antialias="fxaa", context=gl_context) as r:
+        img = r.render(r.weights_by_name({"happy": 1.0}))
+    _assert_matches_golden(img, GOLDEN_EDGE_AA)
+
+
+def test_antialias_auto_follows_the_rasteriser(gl_context: Any) -> None:
+    """auto is the edge filter on a software rasteriser, MSAA on a GPU; samples <= 1 with msaa
+    is none; an unknown mode is a RenderError."""
+    name = str(gl_context.info.get("GL_RENDERER", "")).lower()
+    software = any(s in name for s in ("llvmpipe", "softpipe", "swiftshader", "swrast"))
+    model = default_face()
+    with Renderer(model, 32, 32, context=gl_context) as r:
+        assert r.antialias == ("fxaa" if software else "msaa")
+        assert r.samples == (0 if software else min(4, int(gl_context.max_samples)))
+    with Renderer(model, 32, 32, antialias="msaa", samples=0, context=gl_context) as r:
+        assert (r.antialias, r.samples) == ("none", 0)
+    with pytest.raises(RenderError):
+        Renderer(model, 32, 32, antialias="smaa", context=gl_context)
 
 
 def test_expression_changes_pixels(renderer: Renderer) -> None:
