@@ -141,9 +141,13 @@ class BridgeConfig:
     whatever the number of clients)."""
     render_quality: int = 80
     """JPEG quality, 1..95."""
+    render_antialias: str = "auto"
+    """Antialiasing of the server-side render: ``auto`` (a post-process edge filter on a
+    software rasteriser such as llvmpipe, where MSAA is shaded per sample on the CPU; MSAA on a
+    GPU), ``msaa``, ``fxaa`` (the edge filter) or ``none``."""
     render_samples: int = 4
-    """MSAA samples of the server-side render (0: none; on a software rasteriser 0 makes a
-    frame of the default face 3 to 4 times cheaper, with jagged edges)."""
+    """MSAA samples of the server-side render when it uses MSAA (0: none; on a software
+    rasteriser 4x MSAA makes a frame of the default face 3 to 4 times dearer)."""
     render_max_clients: int = 16
     """MJPEG clients at once (all agents together); one more is answered 503."""
 
@@ -213,6 +217,10 @@ class BridgeConfig:
             raise ConfigError(f"render_fps must be in 1..{MAX_RENDER_FPS:g}, got {self.render_fps}")
         if not 1 <= self.render_quality <= 95:
             raise ConfigError(f"render_quality must be in 1..95, got {self.render_quality}")
+        if self.render_antialias not in ("auto", "msaa", "fxaa", "none"):
+            raise ConfigError(
+                f"render_antialias must be auto, msaa, fxaa or none, got {self.render_antialias!r}"
+            )
         if self.render_samples not in (0, 1, 2, 4, 8, 16):
             raise ConfigError(
                 f"render_samples must be 0, 1, 2, 4, 8 or 16, got {self.render_samples}"

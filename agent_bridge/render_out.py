@@ -157,6 +157,7 @@ class MjpegStreams:
 
         return RenderWorker(
             quality=self.config.render_quality,
+            antialias=self.config.render_antialias,
             samples=self.config.render_samples,
             max_pending=self.config.render_max_clients,
             isolation="process",

@@ -51,7 +51,8 @@ def write_gallery(folder: Path) -> list[Path]:
         path = folder / "grid.png"
         _small_png(render_grid(model, cells=5, cell_size=160, context=ctx), path)
         written.append(path)
-        with Renderer(model, 224, 224, context=ctx) as renderer:
+        # Stills for the docs: MSAA whatever the rasteriser.
+        with Renderer(model, 224, 224, antialias="msaa", context=ctx) as renderer:
             path = folder / "emotions.png"
             _small_png(_sheet(renderer, ["neutral", *EMOTION_TARGETS, "eyeBlinkLeft"], 4), path)
             written.append(path)
@@ -60,7 +61,7 @@ def write_gallery(folder: Path) -> list[Path]:
                 path = folder / f"emotion_{name}.png"
                 _small_png(Image.fromarray(img[..., :3], "RGB"), path)
                 written.append(path)
-        with Renderer(model, 144, 144, context=ctx) as renderer:
+        with Renderer(model, 144, 144, antialias="msaa", context=ctx) as renderer:
             path = folder / "arkit.png"
             _small_png(_sheet(renderer, list(ARKIT_TARGETS), 7), path)
             written.append(path)

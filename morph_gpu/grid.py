@@ -81,7 +81,10 @@ def render_grid(
         fill=(230, 230, 230),
         font=title,
     )
-    with Renderer(model, cell_size, cell_size, samples=4, context=context) as renderer:
+    # A still for print: MSAA whatever the rasteriser (a few cells; cost does not matter here).
+    with Renderer(
+        model, cell_size, cell_size, antialias="msaa", samples=4, context=context
+    ) as renderer:
         for r, row in enumerate(grid_weights(cells)):
             for c, weights in enumerate(row):
                 img: npt.NDArray[np.uint8] = renderer.render(renderer.weights_by_name(weights))

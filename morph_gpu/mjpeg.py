@@ -39,6 +39,8 @@ BOUNDARY = "emomorphframe"
 MJPEG_CONTENT_TYPE = f"multipart/x-mixed-replace; boundary={BOUNDARY}"
 #: Renderers kept alive at once, one per distinct frame size.
 MAX_SIZES = 4
+#: Values of ``RenderWorker(antialias=...)``.
+ANTIALIAS_CHOICES = ("auto", "msaa", "fxaa", "none")
 #: Largest side a caller may ask for (a security limit: sizes may come from a URL).
 MAX_STREAM_SIDE = 1024
 
@@ -78,8 +80,12 @@ class RenderWorker:
             context exists, so a machine without EGL fails fast). Only the default face with
             ``isolation="process"``.
         quality: JPEG quality 1..95.
-        samples: MSAA samples per pixel (0 or 1: none). On llvmpipe 4x MSAA makes a frame of
-            the default face 3 to 4 times as expensive (docs/benchmarks/render.md).
+        antialias: the renderer's antialiasing (:class:`morph_gpu.render.Renderer`):
+            ``"auto"`` (the post-process edge filter on a software rasteriser, MSAA on a GPU),
+            ``"msaa"``, ``"fxaa"`` or ``"none"``.
+        samples: MSAA samples per pixel when the mode is msaa (0 or 1: none). On llvmpipe 4x
+            MSAA makes a frame of the default face 3 to 4 times as expensive
+            (docs/benchmarks/render.md).
         max_pending: requests that may wait (see the module's drop policy).
         isolation: ``"thread"``: the worker thread renders (simple; but moderngl holds the GIL
             while the driver draws, so on a software rasteriser other threads, an event loop
@@ -95,6 +101,7 @@ class RenderWorker:
         model: MorphModel | None = None,
         *,
         quality: int = 80,
+        antialias: str = "auto",
         samples: int = 4,
         max_pending: int = 2,
         isolation: str = "thread",
@@ -103,6 +110,9 @@ class RenderWorker:
             raise ValueError(f"isolation must be thread or process, not {isolation!r}")
         if isolation == "process" and model is not None:
             raise ValueError("a render process draws the default face only")
+        if antialias not in ANTIALIAS_CHOICES:
+            raise ValueError(f"antialias must be one of {', '.join(ANTIALIAS_CHOICES)}")
+        self.antialias = antialias
         self.isolation = isolation
         self.model = model
         #: Target names of the face, the order of weight vectors (known once started).
@@ -197,9 +207,9 @@ class RenderWorker:
     def _run(self) -> None:
         try:
             backend: _Backend = (
-                _ProcessBackend(self.quality, self.samples)
+                _ProcessBackend(self.quality, self.samples, self.antialias)
                 if self.isolation == "process"
-                else _ThreadBackend(self.model, self.quality, self.samples)
+                else _ThreadBackend(self.model, self.quality, self.samples, self.antialias)
             )
         except Exception as exc:  # re-raised by start() in the caller's thread
             self._start_error = exc
@@ -234,11 +244,14 @@ class _Backend(Protocol):
 class _ThreadBackend:
     """Renders in the calling thread (the worker's): one renderer per size, LRU."""
 
-    def __init__(self, model: MorphModel | None, quality: int, samples: int = 4) -> None:
+    def __init__(
+        self, model: MorphModel | None, quality: int, samples: int = 4, antialias: str = "auto"
+    ) -> None:
         from morph_gpu.render import create_context
 
         self.quality = quality
         self.samples = samples
+        self.antialias = antialias
         self.ctx = create_context()
         try:
             self.gl_renderer = str(self.ctx.info.get("GL_RENDERER", ""))
@@ -260,7 +273,11 @@ class _ThreadBackend:
             if len(self.renderers) >= MAX_SIZES:
                 self.renderers.popitem(last=False)[1].close()
             self.renderers[size] = Renderer(
-                self.model, *size, samples=self.samples, context=self.ctx
+                self.model,
+                *size,
+                antialias=self.antialias,
+                samples=self.samples,
+                context=self.ctx,
             )
         self.renderers.move_to_end(size)
         return encode_jpeg(self.renderers[size].render(weights), self.quality)
@@ -314,9 +331,10 @@ class _ProcessBackend:
     next one.
     """
 
-    def __init__(self, quality: int, samples: int = 4) -> None:
+    def __init__(self, quality: int, samples: int = 4, antialias: str = "auto") -> None:
         self.quality = quality
         self.samples = samples
+        self.antialias = antialias
         self.proc: subprocess.Popen[bytes] | None = None
         self.target_names: tuple[str, ...] = ()
         self.gl_renderer = ""
@@ -324,7 +342,14 @@ class _ProcessBackend:
 
     def _spawn(self) -> None:
         proc = subprocess.Popen(  # noqa: S603 - our own module, run by our interpreter
-            [sys.executable, "-m", "morph_gpu.mjpeg", str(self.quality), str(self.samples)],
+            [
+                sys.executable,
+                "-m",
+                "morph_gpu.mjpeg",
+                str(self.quality),
+                str(self.samples),
+                self.antialias,
+            ],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
         )
@@ -383,7 +408,7 @@ class _ProcessBackend:
             self.proc = None
 
 
-def _child(quality: int, samples: int) -> int:
+def _child(quality: int, samples: int, antialias: str = "auto") -> int:
     """The render process: hello, then one reply per request until width 0 or EOF."""
     # Frames go out on the original stdout; anything else printing to fd 1 lands on stderr.
     out = os.fdopen(os.dup(1), "wb")
@@ -391,7 +416,7 @@ def _child(quality: int, samples: int) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when this process ends
     stdin = sys.stdin.buffer
     try:
-        backend = _ThreadBackend(None, quality, samples)
+        backend = _ThreadBackend(None, quality, samples, antialias)
     except RenderUnavailable as exc:
         _write_reply(out, b"U", str(exc).encode())
         return 1
@@ -417,5 +442,8 @@ def _child(quality: int, samples: int) -> int:
 
 
 if __name__ == "__main__":
-    args = [int(a) for a in sys.argv[1:3]]
-    raise SystemExit(_child(*(args + [80, 4][len(args) :])))
+    # argv: quality, MSAA samples, antialias mode (each optional, in that order).
+    numbers = [int(a) for a in sys.argv[1:3]]
+    quality, samples = numbers + [80, 4][len(numbers) :]
+    mode = sys.argv[3] if len(sys.argv) > 3 else "auto"
+    raise SystemExit(_child(quality, samples, mode if mode in ANTIALIAS_CHOICES else "auto"))

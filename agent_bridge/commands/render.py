@@ -78,6 +78,13 @@ def register(parser: argparse.ArgumentParser) -> None:
         default="envelope",
         help="talking mouth from the voice envelope or the paper's oscillator",
     )
+    parser.add_argument(
+        "--antialias",
+        choices=("auto", "msaa", "fxaa", "none"),
+        default="auto",
+        help="antialiasing: auto (a post-process edge filter on a software rasteriser such as "
+        "llvmpipe, 4x MSAA on a GPU), msaa, fxaa or none",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -206,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
     weights = np.zeros(len(face.target_names), dtype=np.float32)
     proc: subprocess.Popen[bytes] | None = None
     try:
-        with Renderer(face, *args.size) as renderer:
+        with Renderer(face, *args.size, antialias=args.antialias) as renderer:
             if ffmpeg:
                 proc = subprocess.Popen(  # noqa: S603 - fixed argv, no shell
                     _ffmpeg_command(ffmpeg, args.size, fps, args.file, args.out),

@@ -113,9 +113,17 @@ def test_a_killed_render_process_is_replaced(process_worker: RenderWorker) -> No
     assert process_worker.child_pid not in (None, pid)
 
 
-def test_samples_reach_the_render_process(process_worker: RenderWorker) -> None:
-    """samples=0 draws without MSAA in the child: the same face, only the edges differ."""
-    with RenderWorker(isolation="process", samples=0) as aliased:
-        a = np.asarray(Image.open(io.BytesIO(aliased.render_jpeg(None, (96, 96)))), float)
-    b = np.asarray(Image.open(io.BytesIO(process_worker.render_jpeg(None, (96, 96)))), float)
-    assert 0.05 < np.abs(a - b).mean() < 3.0
+def test_antialias_and_samples_reach_the_render_process() -> None:
+    """antialias="none" and MSAA with samples=0 draw the same frame in the child; 4x MSAA and
+    the edge filter draw the same face with other edges."""
+    frames = {}
+    for mode, samples in (("none", 4), ("msaa", 0), ("msaa", 4), ("fxaa", 4)):
+        with RenderWorker(isolation="process", antialias=mode, samples=samples) as worker:
+            frames[mode, samples] = worker.render_jpeg(None, (96, 96))
+    assert frames["none", 4] == frames["msaa", 0]
+    aliased = np.asarray(Image.open(io.BytesIO(frames["none", 4])), float)
+    for key in (("msaa", 4), ("fxaa", 4)):
+        smooth = np.asarray(Image.open(io.BytesIO(frames[key])), float)
+        assert 0.05 < np.abs(aliased - smooth).mean() < 3.0, key
+    with pytest.raises(ValueError, match="antialias"):
+        RenderWorker(antialias="smaa")

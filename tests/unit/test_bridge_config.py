@@ -61,6 +61,7 @@ def test_bridge_table_and_env_config_file(tmp_path: Path) -> None:
         ({"render_quality": 100}, "render_quality"),
         ({"render_max_clients": 0}, "render_max_clients"),
         ({"render_samples": 3}, "render_samples"),
+        ({"render_antialias": "smaa"}, "render_antialias"),
     ],
 )
 def test_invalid_settings_name_the_setting(flags: dict[str, object], fragment: str) -> None:
