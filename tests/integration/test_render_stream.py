@@ -299,7 +299,9 @@ async def test_client_cap(bridge: Bridge, unique_id: str) -> None:
     assert all(c.status == 200 for c in clients)
     over = await MjpegReader.open(port, path_for(unique_id))
     assert (over.status, over.body) == (503, b"too many render clients\n")
-    health = json.loads(await asyncio.to_thread(_get, f"http://127.0.0.1:{port}/healthz"))
+    health = json.loads(
+        await asyncio.to_thread(_get, f"http://127.0.0.1:{port}/healthz?token={TOKEN}")
+    )
     assert health["render"]["clients"] == 4
     assert health["render"]["rejected"] >= 1
     await clients[0].close()
