@@ -1,16 +1,19 @@
 """Renderer throughput: frames per second at 512x512, ours beside a raw moderngl loop.
 
 Synthetic spheres of 10k and 100k vertices with 6 and 52 morph targets, every target active (the
-worst case for our active-target list). Three loops on the same EGL context, mesh, 4x MSAA
-framebuffer and read-back mode:
+worst case for our active-target list). Loops on the same EGL context and mesh:
 
-- ``raw static``: a minimal Lambert shader, no morphing (the floor any renderer pays);
-- ``raw attributes`` (6 targets only): deltas as vertex attributes, the paper's approach, which
-  GL_MAX_VERTEX_ATTRIBS (16) caps;
-- ``morph_gpu``: :class:`morph_gpu.render.Renderer` as it comes (``morph="auto"``: the numpy
-  blend streamed into vertex buffers on llvmpipe), lit and tone mapped; rows below it: the
-  delta-texture path (``morph="gpu"``), the same without MSAA, and our pipeline with the raw
-  loop's Lambert fragment shader swapped in (what our lighting costs).
+- the peer raw loop, a minimal Lambert shader, at 4x MSAA and without antialiasing:
+  ``raw attributes`` (6 targets) has the deltas as vertex attributes, the paper's approach,
+  which GL_MAX_VERTEX_ATTRIBS (16) caps; ``raw static`` (52 targets) does no morphing at all
+  (the floor any renderer pays);
+- :class:`morph_gpu.render.Renderer` as it comes (``antialias="auto"``, ``morph="auto"``), and
+  with each antialiasing mode set, lit (our shading) or with the raw loop's Lambert fragment
+  shader swapped in, plus the delta-texture path (``morph="gpu"``).
+
+Every row's overhead is against the peer at the same MSAA sample count, so a Lambert row's
+overhead is our machinery alone (the morph through numpy or the delta textures, uploads, state
+changes, the edge filter where used), and a lit row's adds our shading choice.
 
 The loops run interleaved, several rounds each, so a burst of load from other jobs hits all of
 them. Cost is CPU time per frame (``time.process_time``: this process and llvmpipe's threads),
@@ -135,7 +138,7 @@ def _costs(steps: dict[str, Callable[[], None]], seconds: float) -> dict[str, tu
 class _RawLoop:
     """A minimal moderngl draw loop on the same context and framebuffer setup."""
 
-    def __init__(self, ctx: Any, model: MorphModel, targets: int) -> None:
+    def __init__(self, ctx: Any, model: MorphModel, targets: int, samples: int) -> None:
         prim = model.meshes[0].primitives[0]
         decl = "\n".join(f"in vec3 in_t{i};" for i in range(targets))
         total = "\n    ".join(f"p += u_w[{i}] * in_t{i};" for i in range(targets))
@@ -152,11 +155,12 @@ class _RawLoop:
         self.ibo = ctx.buffer(prim.indices.tobytes())
         self.vao = ctx.vertex_array(self.prog, content, index_buffer=self.ibo, index_element_size=4)
         size = (SIZE, SIZE)
-        self.color = ctx.renderbuffer(size, 4, samples=4)
-        self.depth = ctx.depth_renderbuffer(size, samples=4)
+        self.samples = samples
+        self.color = ctx.renderbuffer(size, 4, samples=samples)
+        self.depth = ctx.depth_renderbuffer(size, samples=samples)
         self.fbo_ms = ctx.framebuffer([self.color], self.depth)
         self.resolve_rb = ctx.renderbuffer(size, 4)
-        self.fbo = ctx.framebuffer([self.resolve_rb])
+        self.fbo = ctx.framebuffer([self.resolve_rb]) if samples else self.fbo_ms
         cam = Camera.framing(model)
         self.prog["u_view_proj"].write(cam.view_projection(1.0))
         if targets:
@@ -167,7 +171,8 @@ class _RawLoop:
         self.fbo_ms.clear(0.1, 0.1, 0.1, 1.0, depth=1.0)
         self.ctx.enable(self.ctx.DEPTH_TEST)
         self.vao.render()
-        self.ctx.copy_framebuffer(self.fbo, self.fbo_ms)
+        if self.samples:
+            self.ctx.copy_framebuffer(self.fbo, self.fbo_ms)
         if read:
             self.fbo.read(components=4)
         else:
@@ -179,8 +184,7 @@ class _RawLoop:
             self.ibo,
             *self.buffers,
             self.prog,
-            self.fbo_ms,
-            self.fbo,
+            *({self.fbo_ms, self.fbo}),
             self.color,
             self.depth,
             self.resolve_rb,
@@ -214,35 +218,57 @@ void main() {
 """
 
 
-def _measure(ctx: Any, vertices: int, targets: int, seconds: float) -> list[tuple[Any, ...]]:
-    """Rows (label, fps, CPU ms, peer fps, peer CPU ms, peer) for one mesh and target count."""
+#: Our variants: label -> (antialias, samples, Lambert shader, morph, also with read-back).
+_VARIANTS: dict[str, tuple[str, int, bool, str, bool]] = {
+    "as it comes": ("auto", 4, False, "auto", True),
+    "msaa, lit": ("msaa", 4, False, "auto", True),
+    "msaa, Lambert": ("msaa", 4, True, "auto", False),
+    "none, lit": ("none", 4, False, "auto", False),
+    "none, Lambert": ("none", 4, True, "auto", True),
+    "fxaa, Lambert": ("fxaa", 4, True, "auto", False),
+    "none, Lambert, morph=gpu": ("none", 4, True, "gpu", False),
+}
+
+
+def _renderer(ctx: Any, model: MorphModel, variant: tuple[str, int, bool, str, bool]) -> Renderer:
     import morph_gpu.render as render_module
 
-    model = sphere_model(vertices, targets)
-    weights = np.full(targets, 0.5, np.float32)
-    static = _RawLoop(ctx, model, 0)
-    attrib = _RawLoop(ctx, model, targets) if targets <= 14 else None
-    renderers = {
-        "auto": Renderer(model, SIZE, SIZE, samples=4, context=ctx),
-        "gpu": Renderer(model, SIZE, SIZE, samples=4, context=ctx, morph="gpu"),
-        "auto, samples=0": Renderer(model, SIZE, SIZE, samples=0, context=ctx),
-    }
+    antialias, samples, lambert, morph, _ = variant
     shader = render_module._DRAW_FS
-    render_module._DRAW_FS = _LAMBERT_FS
+    if lambert:
+        render_module._DRAW_FS = _LAMBERT_FS
     try:
-        renderers["auto, Lambert shader"] = Renderer(model, SIZE, SIZE, samples=4, context=ctx)
+        return Renderer(
+            model, SIZE, SIZE, antialias=antialias, samples=samples, context=ctx, morph=morph
+        )
     finally:
         render_module._DRAW_FS = shader
+
+
+def _aa_label(antialias: str, samples: int) -> str:
+    return f"{samples}x MSAA" if antialias == "msaa" else antialias
+
+
+def _measure(ctx: Any, vertices: int, targets: int, seconds: float) -> list[tuple[Any, ...]]:
+    """Rows (vertices, targets, read-back, label, AA, fps, CPU ms, peer, peer AA, peer fps,
+    peer CPU ms) for one mesh and target count."""
+    model = sphere_model(vertices, targets)
+    weights = np.full(targets, 0.5, np.float32)
+    attributes = targets <= 14
+    peer = "raw attributes" if attributes else "raw static"
+    raws = {
+        samples: _RawLoop(ctx, model, targets if attributes else 0, samples) for samples in (4, 0)
+    }
+    renderers = {label: _renderer(ctx, model, v) for label, v in _VARIANTS.items()}
     rows = []
     try:
         for read in (False, True):
             steps: dict[str, Callable[[], None]] = {
-                "raw static": lambda read=read: static.frame(read)
+                f"peer {samples}": lambda read=read, loop=loop: loop.frame(read)
+                for samples, loop in raws.items()
             }
-            if attrib is not None:
-                steps["raw attributes"] = lambda read=read, loop=attrib: loop.frame(read)
-            for name, r in renderers.items():
-                if read and name != "auto":
+            for label, r in renderers.items():
+                if read and not _VARIANTS[label][4]:
                     continue
 
                 def ours(r: Renderer = r, read: bool = read) -> None:
@@ -252,21 +278,30 @@ def _measure(ctx: Any, vertices: int, targets: int, seconds: float) -> list[tupl
                         r.draw(weights)
                         ctx.finish()
 
-                steps[name] = ours
+                steps[label] = ours
             costs = _costs(steps, seconds)
-            peer = "raw attributes" if attrib is not None else "raw static"
-            label = "yes" if read else "no"
-            rows += [
-                (vertices, targets, label, name, *costs[name], *costs[peer], peer)
-                for name in renderers
-                if name in costs
-            ]
+            for label, r in renderers.items():
+                if label not in costs:
+                    continue
+                peer_samples = 4 if r.antialias == "msaa" else 0
+                rows.append(
+                    (
+                        vertices,
+                        targets,
+                        "yes" if read else "no",
+                        label,
+                        _aa_label(r.antialias, r.samples),
+                        *costs[label],
+                        peer,
+                        _aa_label("msaa" if peer_samples else "none", peer_samples),
+                        *costs[f"peer {peer_samples}"],
+                    )
+                )
     finally:
         for r in renderers.values():
             r.close()
-        static.release()
-        if attrib is not None:
-            attrib.release()
+        for loop in raws.values():
+            loop.release()
     return rows
 
 
@@ -303,13 +338,22 @@ def face_costs(runs: int) -> list[tuple[str, float, float]]:
     return rows
 
 
+_WORKER_AA = {"msaa": "4x MSAA", "none": "no antialiasing", "fxaa": "edge filter (fxaa)"}
+
+
 def mjpeg_rates(seconds: float) -> list[tuple[str, int, float, float]]:
     """(mode, side, frames/s, mean JPEG bytes) of the render worker, weights changing."""
     from morph_gpu.mjpeg import RenderWorker
 
     rows = []
-    for samples, side in ((4, 160), (4, 320), (0, 320)):
-        with RenderWorker(isolation="process", samples=samples) as worker:
+    for antialias, side in (
+        ("msaa", 160),
+        ("msaa", 320),
+        ("none", 320),
+        ("fxaa", 160),
+        ("fxaa", 320),
+    ):
+        with RenderWorker(isolation="process", antialias=antialias, samples=4) as worker:
             names = worker.target_names
             weights = np.zeros(len(names), np.float32)
             worker.render_jpeg(weights, (side, side))
@@ -323,7 +367,7 @@ def mjpeg_rates(seconds: float) -> list[tuple[str, int, float, float]]:
                 size += len(worker.render_jpeg(weights, (side, side)))
                 count += 1
             rate = count / (time.perf_counter() - began)
-            mode = f"render process, {samples}x MSAA" if samples else "render process, no MSAA"
+            mode = f"render process, {_WORKER_AA[antialias]}"
             rows.append((mode, side, rate, size / max(count, 1)))
     return rows
 
@@ -362,23 +406,28 @@ def run(quick: bool) -> str:
     faces = face_costs(2 if quick else 3)
     streams = mjpeg_rates(2.0 if quick else 5.0)
 
+    load = os.getloadavg()
     lines = [
-        f"GL renderer `{renderer_name}`, {platform.machine()}, {SIZE}x{SIZE}, 4x MSAA unless "
-        "said, every target active at weight 0.5; loops interleaved; CPU ms per frame is the "
-        "median (this process and llvmpipe's threads), fps the fastest frame"
-        f"{' (quick run)' if quick else ''}. Overhead: morph_gpu's CPU time per frame over the "
-        "peer raw loop's (raw attributes: the paper's deltas as vertex attributes; raw static: "
-        "no morphing, for target counts over the 16-attribute limit).",
+        f"GL renderer `{renderer_name}`, {platform.machine()}, {SIZE}x{SIZE}, every target "
+        "active at weight 0.5; loops interleaved; CPU ms per frame is the median (this process "
+        "and llvmpipe's threads), fps the fastest frame"
+        f"{' (quick run)' if quick else ''}; load average {load[0]:.2f} / {load[1]:.2f} / "
+        f"{load[2]:.2f} (1 / 5 / 15 min) at the end of the run. morph_gpu rows: antialiasing "
+        '(`as it comes` is `antialias="auto"`), and lit (our shading) or with the peer\'s '
+        "Lambert fragment shader. Overhead: morph_gpu's CPU time per frame over the peer raw "
+        "loop's at the same MSAA sample count (raw attributes: the paper's deltas as vertex "
+        "attributes; raw static: no morphing, for target counts over the 16-attribute limit); "
+        "on Lambert rows it is our machinery alone.",
         "",
-        "| vertices | targets | read-back | morph_gpu | fps | CPU ms | peer | peer fps "
-        "| peer CPU ms | overhead |",
-        "| ---: | ---: | :---: | --- | ---: | ---: | --- | ---: | ---: | ---: |",
+        "| vertices | targets | read-back | morph_gpu | AA | fps | CPU ms | peer | peer AA "
+        "| peer fps | peer CPU ms | overhead |",
+        "| ---: | ---: | :---: | --- | --- | ---: | ---: | --- | --- | ---: | ---: | ---: |",
     ]
-    for v, t, read, name, fps, ms, pfps, pms, peer in rows:
+    for v, t, read, name, aa, fps, ms, peer, peer_aa, pfps, pms in rows:
         over = (ms / pms - 1.0) * 100.0
         lines.append(
-            f"| {v:,} | {t} | {read} | {name} | {fps:.1f} | {ms:.1f} | {peer} | {pfps:.1f} "
-            f"| {pms:.1f} | {over:+.0f} % |"
+            f"| {v:,} | {t} | {read} | {name} | {aa} | {fps:.1f} | {ms:.1f} | {peer} "
+            f"| {peer_aa} | {pfps:.1f} | {pms:.1f} | {over:+.0f} % |"
         )
     lines += [
         "",
