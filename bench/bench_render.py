@@ -210,10 +210,11 @@ const vec3 v_col = vec3(1.0);
 out vec4 frag;
 void main() {
     float lambert = max(dot(normalize(v_nrm), vec3(0.3, 0.5, 0.8)), 0.0);
-    // The unused uniforms are kept alive (the renderer sets them) at no visible cost.
+    // The unused uniforms are kept alive (the renderer sets them) at no visible cost; v_pos
+    // (for the view vector of our specular) is not read, so the linker drops that varying.
     float keep = 1e-9 * (u_shininess + u_spec_norm + u_wrap + float(u_double_sided));
     vec3 lit = vec3(0.2 + 0.8 * lambert) * v_col * u_base_color.rgb;
-    frag = vec4(lit + keep + 1e-9 * (u_eye + v_pos), 1.0);
+    frag = vec4(lit + keep + 1e-9 * u_eye, 1.0);
 }
 """
 
