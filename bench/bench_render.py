@@ -195,12 +195,6 @@ class _RawLoop:
 _LAMBERT_FS = """
 #version 330
 uniform vec4 u_base_color;
-uniform float u_shininess;
-uniform float u_spec_norm;
-uniform float u_wrap;
-uniform int u_double_sided;
-uniform vec3 u_eye;
-in vec3 v_pos;
 in vec3 v_nrm;
 #ifdef VERTEX_COLOR
 in vec3 v_col;
@@ -209,12 +203,9 @@ const vec3 v_col = vec3(1.0);
 #endif
 out vec4 frag;
 void main() {
+    // The peer's shading; the renderer skips the uniforms of ours that this does not read.
     float lambert = max(dot(normalize(v_nrm), vec3(0.3, 0.5, 0.8)), 0.0);
-    // The unused uniforms are kept alive (the renderer sets them) at no visible cost; v_pos
-    // (for the view vector of our specular) is not read, so the linker drops that varying.
-    float keep = 1e-9 * (u_shininess + u_spec_norm + u_wrap + float(u_double_sided));
-    vec3 lit = vec3(0.2 + 0.8 * lambert) * v_col * u_base_color.rgb;
-    frag = vec4(lit + keep + 1e-9 * u_eye, 1.0);
+    frag = vec4(vec3(0.2 + 0.8 * lambert) * v_col * u_base_color.rgb, 1.0);
 }
 """
 

@@ -146,6 +146,7 @@ uniform vec4 u_base_color;
 uniform float u_shininess;    // Blinn-Phong exponent from roughness, computed per draw
 uniform float u_spec_norm;    // (shininess + 8) / (8 pi), energy normalisation
 uniform float u_wrap;
+uniform float u_wrap_norm;    // 1 / (1 + u_wrap), per draw: llvmpipe does not hoist uniform math
 uniform int u_double_sided;
 uniform vec3 u_eye;
 in vec3 v_pos;
@@ -158,7 +159,7 @@ const vec3 v_col = vec3(1.0);  // no colour attribute: one varying less to set u
 out vec4 frag;
 
 float diffuse(vec3 n, vec3 l) {
-    return max((dot(n, l) + u_wrap) / (1.0 + u_wrap), 0.0);
+    return max((dot(n, l) + u_wrap) * u_wrap_norm, 0.0);
 }
 
 vec3 key_light(vec3 n, vec3 v, vec3 albedo, vec3 l, vec3 radiance) {
@@ -688,16 +689,26 @@ class Renderer:
         eye = tuple(float(v) for v in self.camera.eye())
         for prog in self._draw_programs.values():
             prog["u_view_proj"].write(view_proj)
-            prog["u_eye"].value = eye
+            if "u_eye" in prog:
+                prog["u_eye"].value = eye
         for gp in self._prims:
             mat = gp.prim.material
             prog = gp.program
-            prog["u_base_color"].value = mat.base_color
             shininess = max(2.0 / max(mat.roughness**4, 1e-4) - 2.0, 1.0)
-            prog["u_shininess"].value = shininess
-            prog["u_spec_norm"].value = (shininess + 8.0) / (8.0 * math.pi)
-            prog["u_wrap"].value = 0.35 if mat.name == "skin" else 0.0
-            prog["u_double_sided"].value = int(mat.double_sided)
+            wrap = 0.35 if mat.name == "skin" else 0.0
+            material = {
+                "u_base_color": mat.base_color,
+                "u_shininess": shininess,
+                "u_spec_norm": (shininess + 8.0) / (8.0 * math.pi),
+                "u_wrap": wrap,
+                "u_wrap_norm": 1.0 / (1.0 + wrap),
+                "u_double_sided": int(mat.double_sided),
+            }
+            # A fragment shader that does not read one (a simpler one swapped in, as the
+            # benchmark does) has it optimised away.
+            for name, value in material.items():
+                if name in prog:
+                    prog[name].value = value
             if gp.cpu_vao is not None and gp.cpu_buffers is not None:
                 local = w[gp.mesh_targets] if gp.mesh_targets.size else np.zeros(0, np.float32)
                 prim = gp.prim
