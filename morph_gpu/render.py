@@ -17,8 +17,8 @@ reads them back so tests can compare the GPU with :mod:`morph_gpu.blend` (within
 
 Antialiasing is MSAA (a multisampled framebuffer, resolved) or a post-process edge filter on a
 single-sample frame (``"fxaa"``, :data:`_EDGE_AA_FS`): llvmpipe shades every MSAA sample, so
-there the filter adds a sixth of what 4x MSAA adds to a frame of the default face (8 against
-51 ms of CPU at 512 x 512); ``antialias="auto"`` picks it on software rasterisers and MSAA on
+there the filter adds a sixth of what 4x MSAA adds to a frame of the default face (7.5 against
+50 ms of CPU at 512 x 512); ``antialias="auto"`` picks it on software rasterisers and MSAA on
 a GPU. Frames are read back as W x H RGBA, top row first. The context
 is a standalone EGL context (no display needed); Mesa's llvmpipe is enough. Weights follow
 :mod:`morph_gpu.blend`'s rule: NaN or infinity is a :class:`~morph_gpu.errors.WeightError`,
