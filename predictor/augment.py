@@ -1,0 +1,91 @@
+"""Training-data augmentation for speaker variety (pure signal transforms, no I/O).
+
+A model trained on a few actors learns their voices along with their emotions. Transformed copies
+of each training file (a shorter or longer vocal tract, a higher or lower voice, faster or slower
+speech) widen the range of voices it sees. Copies keep their source's labels and are only ever
+made of training speakers; each (speaker, transform) pair counts as a speaker of its own for the
+per-speaker normalisation, because a shifted voice is a different voice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Largest denominator of the rational resampling ratio (keeps the polyphase filter small).
+MAX_RATIO_DENOMINATOR = 100
+
+
+@dataclass(frozen=True)
+class Augmentation:
+    """One transform: ``kind`` ``"speed"`` (resampling: pitch, formants and tempo scale together
+    by ``factor``) or ``"gender"`` (Praat Change gender: formants scaled by ``factor``, pitch
+    median by ``pitch_factor``, duration kept)."""
+
+    kind: str
+    factor: float
+    pitch_factor: float = 1.0
+
+    @property
+    def name(self) -> str:
+        """Short name, also the suffix of the pseudo-speaker (``"speed1.1"``)."""
+        if self.kind == "speed":
+            return f"speed{self.factor:g}"
+        return f"gender{self.factor:g}p{self.pitch_factor:g}"
+
+    def to_json(self) -> dict[str, object]:
+        """Plain JSON for model metadata."""
+        return {"kind": self.kind, "factor": self.factor, "pitch_factor": self.pitch_factor}
+
+
+def speed_perturb(samples: FloatArray, factor: float) -> FloatArray:
+    """Play ``samples`` ``factor`` times faster at the same rate (all frequencies x ``factor``,
+    duration / ``factor``), by polyphase resampling with a rational ratio."""
+    if not factor > 0:
+        raise ValueError(f"factor must be positive, not {factor!r}")
+    x = np.asarray(samples, np.float64)
+    ratio = Fraction(factor).limit_denominator(MAX_RATIO_DENOMINATOR)
+    if ratio == 1:
+        return x.copy()
+    from scipy.signal import resample_poly
+
+    # new length = old / factor: upsample by the denominator, downsample by the numerator
+    return np.asarray(resample_poly(x, ratio.denominator, ratio.numerator), np.float64)
+
+
+def change_gender(
+    samples: FloatArray, sample_rate: int, formant_factor: float, pitch_factor: float
+) -> FloatArray:
+    """Praat ``Change gender`` (pitch 75-600 Hz; duration and pitch range kept): formants scaled
+    by ``formant_factor``, the pitch median by ``pitch_factor``."""
+    import parselmouth
+    from parselmouth.praat import call
+
+    sound = parselmouth.Sound(np.asarray(samples, np.float64), sampling_frequency=sample_rate)
+    median = 0.0
+    if pitch_factor != 1.0:
+        pitch = sound.to_pitch(time_step=0.01, pitch_floor=75.0, pitch_ceiling=600.0)
+        median = float(call(pitch, "Get quantile", 0.0, 0.0, 0.5, "Hertz"))
+        median = median * pitch_factor if np.isfinite(median) else 0.0
+    out = call(sound, "Change gender", 75.0, 600.0, formant_factor, median, 1.0, 1.0)
+    y = np.asarray(out.values[0], np.float64)
+    return y[: len(samples)] if len(y) > len(samples) else y
+
+
+def augment(samples: FloatArray, sample_rate: int, aug: Augmentation) -> FloatArray:
+    """``samples`` transformed by ``aug`` (same sample rate)."""
+    if aug.kind == "speed":
+        return speed_perturb(samples, aug.factor)
+    if aug.kind == "gender":
+        return change_gender(samples, sample_rate, aug.factor, aug.pitch_factor)
+    raise ValueError(f"unknown augmentation kind {aug.kind!r}")
+
+
+def augmented_speaker(speaker: str, aug: Augmentation) -> str:
+    """Pseudo-speaker of a transformed copy (its own normalisation statistics)."""
+    return f"{speaker}~{aug.name}"
