@@ -23,8 +23,9 @@ from threadpoolctl import threadpool_limits
 
 from predictor import extract_samples, load_default_model, predict
 from predictor.audio import read_audio
+from predictor.augment import DEFAULT_AUGMENTATIONS, Augmentation
 from predictor.corpus import corpus_features, read_manifest
-from predictor.train import DEFAULT_GRID, QUICK_GRID, nested_cv
+from predictor.train import DEFAULT_GRID, QUICK_GRID, AugmentedFeatures, nested_cv
 from schemas import EMOTIONS
 
 TITLE = "Predictor: emotion magnitudes from speech"
@@ -34,11 +35,11 @@ CACHE = ROOT / ".cache"
 
 
 #: Rows of the accuracy table: label, feature set, leading columns kept (None: all), speaker
-#: adaptation of the features, RBF feature weighting, output adaptation. The last row is the
-#: recipe of the shipped model.
-CV_ROWS: tuple[tuple[str, str, int | None, bool, str, bool], ...] = (
-    ("paper 33, no adaptation", "paper33", None, False, "none", False),
-    ("paper 33, online speaker adaptation", "paper33", None, True, "none", False),
+#: adaptation of the features, RBF feature weighting, output adaptation, augmented training
+#: copies. The last row is the recipe of the shipped model.
+CV_ROWS: tuple[tuple[str, str, int | None, bool, str, bool, bool], ...] = (
+    ("paper 33, no adaptation", "paper33", None, False, "none", False, False),
+    ("paper 33, online speaker adaptation", "paper33", None, True, "none", False, False),
     (
         "extended first 84 (previous default), online speaker adaptation",
         "extended",
@@ -46,8 +47,17 @@ CV_ROWS: tuple[tuple[str, str, int | None, bool, str, bool], ...] = (
         True,
         "none",
         False,
+        False,
     ),
-    ("extended, relevance weighting, no adaptation", "extended", None, False, "relevance", False),
+    (
+        "extended, relevance weighting, no adaptation",
+        "extended",
+        None,
+        False,
+        "relevance",
+        False,
+        False,
+    ),
     (
         "extended, relevance weighting, online adaptation of features",
         "extended",
@@ -55,13 +65,26 @@ CV_ROWS: tuple[tuple[str, str, int | None, bool, str, bool], ...] = (
         True,
         "relevance",
         False,
+        False,
     ),
     (
-        "**extended, relevance weighting, online adaptation of features and outputs (shipped)**",
+        "extended, relevance weighting, online adaptation of features and outputs "
+        "(previous default)",
         "extended",
         None,
         True,
         "relevance",
+        True,
+        False,
+    ),
+    (
+        "**extended, relevance weighting, features and outputs adapted online, training "
+        "augmented with voice-shifted copies (shipped)**",
+        "extended",
+        None,
+        True,
+        "relevance",
+        True,
         True,
     ),
 )
@@ -72,10 +95,17 @@ def _cv_rows(quick: bool) -> tuple[list[tuple[str, dict[str, object]]], dict[str
     grid = QUICK_GRID if quick else DEFAULT_GRID
     rows: list[tuple[str, dict[str, object]]] = []
     baseline: dict[str, object] = {}
-    for label, feature_set, columns, adapt, weighting, outputs in CV_ROWS:
+    for label, feature_set, columns, adapt, weighting, outputs, augmented in CV_ROWS:
         x = corpus_features(manifest, feature_set, cache_dir=CACHE)
+        copies: list[AugmentedFeatures] = []
+        if augmented:
+            copies = [
+                (aug, corpus_features(manifest, feature_set, cache_dir=CACHE, augmentation=aug))
+                for aug in DEFAULT_AUGMENTATIONS
+            ]
         if columns is not None:
             x = x[:, :columns]
+            copies = [(aug, c[:, :columns]) for aug, c in copies]
         cv = nested_cv(
             x,
             manifest.targets,
@@ -84,10 +114,17 @@ def _cv_rows(quick: bool) -> tuple[list[tuple[str, dict[str, object]]], dict[str
             grid=grid,
             weighting=weighting,
             adapt_outputs=outputs,
+            augmented=copies,
         )
         rows.append((label, cv.model.to_json()))
         baseline = cv.baseline.to_json()
     return rows, baseline
+
+
+def _describe(aug: Augmentation) -> str:
+    if aug.kind == "speed":
+        return f"speed x{aug.factor:g}"
+    return f"Praat Change gender (formants x{aug.factor:g}, pitch median x{aug.pitch_factor:g})"
 
 
 def _cv_table(rows: list[tuple[str, dict[str, object]]], baseline: dict[str, object]) -> str:
@@ -227,7 +264,10 @@ def run(quick: bool) -> str:
             "adaptation: each prediction re-centred on the training mean by the running mean "
             "of the actor's predictions so far (same warm-up). Relevance weighting: each "
             "standardised feature scaled by its largest |Pearson r| with an emotion on the "
-            "training folds.",
+            "training folds. Augmented: each training actor's files also as "
+            + ", ".join(_describe(aug) for aug in DEFAULT_AUGMENTATIONS)
+            + " copies (labels of the source; normalised with the actor's own files; in the "
+            "training folds only, never scored).",
             "",
             _cv_table(rows, baseline),
             "",

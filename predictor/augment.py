@@ -43,6 +43,13 @@ class Augmentation:
         return {"kind": self.kind, "factor": self.factor, "pitch_factor": self.pitch_factor}
 
 
+#: The shipped recipe's copies (screened on grouped CV, see docs/PREDICTOR.md).
+DEFAULT_AUGMENTATIONS: tuple[Augmentation, ...] = (
+    Augmentation("gender", 0.9, 0.9),
+    Augmentation("gender", 1.1, 1.1),
+)
+
+
 def speed_perturb(samples: FloatArray, factor: float) -> FloatArray:
     """Play ``samples`` ``factor`` times faster at the same rate (all frequencies x ``factor``,
     duration / ``factor``), by polyphase resampling with a rational ratio."""

@@ -3,8 +3,9 @@
 Reads RAVDESS ``labels.csv`` (the label mapping of :mod:`predictor.corpus`), extracts the
 ``extended`` features (cached in ``.cache/``), runs a nested speaker-grouped cross-validation for
 the unseen-speaker metrics stored in the model, searches the hyperparameters with ``GroupKFold``
-by actor on all 20 actors, fits on all of them and writes ``predictor/data/default_model.npz`` and
-``.json`` with the CC BY-NC-SA 4.0 notice and RAVDESS attribution. Deterministic: libsvm's SVR
+by actor on all 20 actors, fits on all of them (with transformed copies of the training files,
+:data:`predictor.augment.DEFAULT_AUGMENTATIONS`) and writes ``predictor/data/default_model.npz``
+and ``.json`` with the CC BY-NC-SA 4.0 notice and RAVDESS attribution. Deterministic: libsvm's SVR
 has no randomness and the folds are fixed by actor.
 """
 
@@ -32,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     """Build the default model; returns the exit status."""
     import numpy as np
 
+    from predictor.augment import DEFAULT_AUGMENTATIONS
     from predictor.corpus import corpus_features, read_manifest
     from predictor.features import FEATURE_SETS
     from predictor.progress import ProgressBar
@@ -50,6 +52,19 @@ def main(argv: list[str] | None = None) -> int:
     if np.isnan(x).any():
         _say("build_default: a corpus file gave no speech", err=True)
         return 1
+    copies = [
+        (
+            aug,
+            corpus_features(
+                manifest,
+                args.feature_set,
+                cache_dir=args.cache,
+                augmentation=aug,
+                progress=ProgressBar(f"features {aug.name}"),
+            ),
+        )
+        for aug in DEFAULT_AUGMENTATIONS
+    ]
     model = train_from_features(
         x,
         manifest.targets,
@@ -58,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         feature_names=FEATURE_SETS[args.feature_set],
         adapt=True,
         nested=True,
+        augmented=copies,
         progress=ProgressBar("training"),
         extra_meta={
             **RAVDESS_NOTICE,

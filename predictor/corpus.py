@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from predictor.audio import read_audio
+from predictor.audio import Audio, read_audio
+from predictor.augment import Augmentation
 from predictor.errors import PredictorError
 from schemas import EMOTIONS
 
@@ -127,12 +128,19 @@ def read_manifest(path: str | Path) -> Manifest:
     return Manifest(tuple(paths), tuple(speakers), np.vstack(targets))
 
 
-def file_features(path: Path, feature_set: str) -> npt.NDArray[np.float64]:
-    """One feature vector for one file: the trimmed utterance as one sentence."""
+def file_features(
+    path: Path, feature_set: str, augmentation: Augmentation | None = None
+) -> npt.NDArray[np.float64]:
+    """One feature vector for one file: the trimmed utterance as one sentence (of the file's
+    transformed copy, with ``augmentation``)."""
+    from predictor.augment import augment
     from predictor.extract import extract, find_sentences
     from predictor.features import FEATURE_SETS
 
     audio = read_audio(path)
+    if augmentation is not None:
+        samples = augment(audio.samples, audio.sample_rate, augmentation)
+        audio = Audio(samples, audio.sample_rate, audio.source_rate)
     found = find_sentences(audio)
     if not found:
         return np.full(len(FEATURE_SETS[feature_set]), np.nan)
@@ -147,14 +155,18 @@ def _lower_priority() -> None:
     os.nice(10)  # corpus extraction is background work on a shared machine (once per worker)
 
 
-def _worker(args: tuple[str, str]) -> npt.NDArray[np.float64]:
-    return file_features(Path(args[0]), args[1])
+def _worker(args: tuple[str, str, Augmentation | None]) -> npt.NDArray[np.float64]:
+    return file_features(Path(args[0]), args[1], args[2])
 
 
-def _cache_key(paths: Iterable[Path], feature_set: str) -> str:
+def _cache_key(
+    paths: Iterable[Path], feature_set: str, augmentation: Augmentation | None = None
+) -> str:
     from predictor.features import FEATURE_SETS, FEATURES_VERSION
 
     h = hashlib.sha256(f"{feature_set}|v{FEATURES_VERSION}".encode())
+    if augmentation is not None:
+        h.update(f"|augment:{augmentation.to_json()}".encode())
     h.update(",".join(FEATURE_SETS[feature_set]).encode())
     for p in paths:
         st = p.stat()
@@ -168,25 +180,28 @@ def corpus_features(
     *,
     cache_dir: Path | None = None,
     workers: int = 2,
+    augmentation: Augmentation | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> npt.NDArray[np.float64]:
     """Feature matrix of every manifest file (rows may be NaN where a file had no speech).
 
     The ``extended`` set is computed (its first 33 columns are ``paper33``) and the columns of
     ``feature_set`` returned. Cached in ``cache_dir`` as ``.npz`` keyed by the file list, sizes,
-    mtimes and feature names.
+    mtimes and feature names (and the ``augmentation``: features of each file's transformed
+    copy, :mod:`predictor.augment`).
     """
     from predictor.features import EXTENDED_FEATURES, FEATURE_SETS
 
     columns = [EXTENDED_FEATURES.index(n) for n in FEATURE_SETS[feature_set]]
     cache_file = None
     if cache_dir is not None:
-        key = _cache_key(manifest.paths, "extended")
-        cache_file = cache_dir / f"features-extended-{key}.npz"
+        key = _cache_key(manifest.paths, "extended", augmentation)
+        tag = "" if augmentation is None else f"-{augmentation.name}"
+        cache_file = cache_dir / f"features-extended{tag}-{key}.npz"
         if cache_file.exists():
             with np.load(cache_file, allow_pickle=False) as z:
                 return np.asarray(z["features"], np.float64)[:, columns]
-    jobs = [(str(p), "extended") for p in manifest.paths]
+    jobs = [(str(p), "extended", augmentation) for p in manifest.paths]
     rows: list[npt.NDArray[np.float64]] = []
     with ProcessPoolExecutor(max_workers=max(1, workers), initializer=_lower_priority) as pool:
         for i, row in enumerate(pool.map(_worker, jobs, chunksize=8), start=1):

@@ -13,6 +13,9 @@ Protocol (never a single split):
   files in a fixed shuffled order, each normalised with the statistics of the files before it and
   itself, as the bridge does live.
 - The baseline predicts the training part's mean magnitudes.
+- Augmentation (:mod:`predictor.augment`): transformed copies of the *training* speakers' files
+  join their training part (same labels, same speaker, so a copy never crosses a fold and is
+  normalised with its speaker's own files); validation and test rows are always originals.
 """
 
 from __future__ import annotations
@@ -26,11 +29,18 @@ import numpy as np
 import numpy.typing as npt
 
 from predictor.adapt import DEFAULT_WARMUP, RunningStats, SpeakerAdapter, shrunk_moments
+from predictor.augment import Augmentation
 from predictor.model import Model
 from schemas import EMOTIONS
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 Progress = Callable[[int, int], None]
+#: Transformed copies of the corpus: the transform and feature rows aligned with the original
+#: rows (NaN where a copy gave no speech; such copies are left out).
+AugmentedFeatures = tuple[Augmentation, FloatArray]
+#: How copies are normalised (recorded in the model): with their speaker's original files.
+AUGMENTATION_NORMALISATION = "pooled with the speaker's own files"
 
 #: The default search grid. gamma around scikit-learn's "scale" (1 / n_features on standardised
 #: data) for both feature sets; epsilon below the 0.5 label step.
@@ -147,6 +157,26 @@ def online_adapt_outputs(
     return out
 
 
+def with_copies(
+    x: FloatArray,
+    y: FloatArray,
+    speakers: Sequence[str],
+    copies: Sequence[FloatArray],
+) -> tuple[FloatArray, FloatArray, list[str], BoolArray]:
+    """Rows ``x`` followed by each copy's rows that have no NaN (labels and speaker of their
+    source), and the mask of the original rows."""
+    xs, ys, ss, orig = [x], [y], [list(speakers)], [np.ones(len(x), bool)]
+    for c in copies:
+        if c.shape != x.shape:
+            raise ValueError(f"copy rows {c.shape} do not match the original rows {x.shape}")
+        keep = np.asarray(~np.isnan(c).any(axis=1), bool)
+        xs.append(c[keep])
+        ys.append(y[keep])
+        ss.append([s for s, k in zip(speakers, keep.tolist(), strict=True) if k])
+        orig.append(np.zeros(int(keep.sum()), bool))
+    return np.vstack(xs), np.vstack(ys), [s for part in ss for s in part], np.concatenate(orig)
+
+
 def _fit(
     x: FloatArray, y: FloatArray, params: dict[str, float], weighting: str = DEFAULT_WEIGHTING
 ) -> Any:
@@ -176,9 +206,13 @@ def grid_search(
     grid: dict[str, tuple[float, ...]] = DEFAULT_GRID,
     n_splits: int = 5,
     weighting: str = DEFAULT_WEIGHTING,
+    scored: BoolArray | None = None,
     progress: Progress | None = None,
 ) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """Best hyperparameters by ``GroupKFold`` by speaker (x already normalised as wanted).
+
+    ``scored`` marks the rows that are predicted and scored in the validation folds (the
+    originals, when augmented copies are among the rows; copies still train). Default: all.
 
     Returns:
         The best parameters and every candidate's scores.
@@ -186,18 +220,20 @@ def grid_search(
     from sklearn.model_selection import GroupKFold
 
     groups = np.asarray(speakers)
+    keep = np.ones(len(x), bool) if scored is None else np.asarray(scored, bool)
     folds = list(GroupKFold(n_splits=min(n_splits, len(set(speakers)))).split(x, y, groups))
     candidates = _grid(grid)
     results: list[dict[str, Any]] = []
     done, total = 0, len(candidates) * len(folds)
     for params in candidates:
         pred = np.zeros_like(y)
-        for train, test in folds:
+        for train, test_all in folds:
+            test = test_all[keep[test_all]]
             pred[test] = _fit(x[train], y[train], params, weighting).predict(x[test])
             done += 1
             if progress is not None:
                 progress(done, total)
-        m = metrics(pred, y)
+        m = metrics(pred[keep], y[keep])
         results.append({"params": params, "mean_r": m.mean_r, "mean_rmse": m.mean_rmse})
     best = max(results, key=lambda r: (round(r["mean_r"], 4), -r["mean_rmse"]))
     return dict(best["params"]), results
@@ -238,12 +274,15 @@ def nested_cv(
     warmup: float = DEFAULT_WARMUP,
     weighting: str = DEFAULT_WEIGHTING,
     adapt_outputs: bool | None = None,
+    augmented: Sequence[AugmentedFeatures] = (),
     progress: Progress | None = None,
 ) -> CVResult:
     """Accuracy on speakers never used in training or tuning (see the module docstring).
 
     ``adapt_outputs`` (default: ``adapt``) re-centres each test speaker's predictions online
     (:meth:`predictor.adapt.SpeakerAdapter.adapt_outputs`) around the training mean.
+    ``augmented`` copies of the outer training speakers' rows join each training part (and the
+    inner search's training folds); the outer folds are made on the original rows.
     """
     if adapt_outputs is None:
         adapt_outputs = adapt
@@ -259,12 +298,15 @@ def nested_cv(
     for i, (train, test) in enumerate(outer):
         tr_speakers = [speakers[j] for j in train]
         te_speakers = [speakers[j] for j in test]
+        x_all, y_train, all_speakers, original = with_copies(
+            x[train], y[train], tr_speakers, [c[train] for _, c in augmented]
+        )
         if adapt:
             prior = population_prior(x[train], tr_speakers)
-            x_train = normalise_speakers(x[train], tr_speakers, prior, warmup)
+            x_train = normalise_speakers(x_all, all_speakers, prior, warmup)
             x_test = online_normalise(x[test], te_speakers, prior, warmup)
         else:
-            x_train, x_test = x[train], x[test]
+            x_train, x_test = x_all, x[test]
 
         def inner_progress(done: int, total: int, fold: int = i) -> None:
             if progress is not None:
@@ -272,15 +314,16 @@ def nested_cv(
 
         params, _ = grid_search(
             x_train,
-            y[train],
-            tr_speakers,
+            y_train,
+            all_speakers,
             grid=grid,
             n_splits=inner_splits,
             weighting=weighting,
+            scored=original,
             progress=inner_progress,
         )
         chosen.append(params)
-        pred[test] = _fit(x_train, y[train], params, weighting).predict(x_test)
+        pred[test] = _fit(x_train, y_train, params, weighting).predict(x_test)
         if adapt_outputs:
             pred[test] = online_adapt_outputs(
                 pred[test], te_speakers, y[train].mean(axis=0), warmup
@@ -318,14 +361,19 @@ def train_model(
     warmup: float = DEFAULT_WARMUP,
     weighting: str = DEFAULT_WEIGHTING,
     adapt_outputs: bool | None = None,
+    augmented: Sequence[AugmentedFeatures] = (),
     extra_meta: dict[str, Any] | None = None,
 ) -> Model:
-    """Fit on all rows and export a :class:`Model` (``adapt_outputs`` defaults to ``adapt``)."""
+    """Fit on all rows (and their ``augmented`` copies) and export a :class:`Model`
+    (``adapt_outputs`` defaults to ``adapt``); the copies' transforms go into the metadata."""
     if adapt_outputs is None:
         adapt_outputs = adapt
+    x_all, y_all, all_speakers, _ = with_copies(x, y, speakers, [c for _, c in augmented])
+    if augmented:
+        extra_meta = {**(extra_meta or {}), "augmentation": augmentation_meta(augmented)}
     if adapt:
         prior = population_prior(x, speakers)
-        est = _fit(normalise_speakers(x, speakers, prior, warmup), y, params, weighting)
+        est = _fit(normalise_speakers(x_all, all_speakers, prior, warmup), y_all, params, weighting)
         return Model.from_estimator(
             est,
             feature_set=feature_set,
@@ -339,7 +387,7 @@ def train_model(
         )
     if adapt_outputs:
         raise ValueError("output adaptation needs speaker adaptation")
-    est = _fit(x, y, params, weighting)
+    est = _fit(x_all, y_all, params, weighting)
     return Model.from_estimator(
         est, feature_set=feature_set, feature_names=feature_names, extra_meta=extra_meta
     )
@@ -353,6 +401,16 @@ RAVDESS_NOTICE = {
     "Emotional Speech and Song (RAVDESS). PLoS ONE 13(5): e0196391. "
     "doi:10.1371/journal.pone.0196391. Data: doi:10.5281/zenodo.1188976.",
 }
+
+
+def augmentation_meta(augmented: Sequence[AugmentedFeatures]) -> dict[str, Any]:
+    """What a model records of its training copies."""
+    return {
+        "copies": [aug.to_json() for aug, _ in augmented],
+        "normalisation": AUGMENTATION_NORMALISATION,
+        "labels": "each copy has its source file's labels",
+        "rows": [int((~np.isnan(c).any(axis=1)).sum()) for _, c in augmented],
+    }
 
 
 def grid_by_name(name: str) -> dict[str, tuple[float, ...]]:
@@ -376,10 +434,12 @@ def train_from_features(
     warmup: float = DEFAULT_WARMUP,
     weighting: str = DEFAULT_WEIGHTING,
     adapt_outputs: bool | None = None,
+    augmented: Sequence[AugmentedFeatures] = (),
     progress: Progress | None = None,
     extra_meta: dict[str, Any] | None = None,
 ) -> Model:
-    """Search hyperparameters with ``GroupKFold`` by speaker, then fit on every row.
+    """Search hyperparameters with ``GroupKFold`` by speaker, then fit on every row (with the
+    ``augmented`` copies in every training part, scored on originals only).
 
     With ``nested`` the metrics of a nested cross-validation (tuned model on unseen speakers) go
     into the model's ``cv_metrics``; otherwise the best grid-search scores.
@@ -407,6 +467,7 @@ def train_from_features(
             warmup=warmup,
             weighting=weighting,
             adapt_outputs=adapt_outputs,
+            augmented=augmented,
             progress=stage(0, steps_nested),
         )
         adapted = (
@@ -416,21 +477,28 @@ def train_from_features(
             if adapt
             else ""
         )
+        copies = (
+            "; training parts augmented with transformed copies, scored on original files only"
+            if augmented
+            else ""
+        )
         cv_metrics = {
-            "protocol": "nested GroupKFold by speaker: outer 5, inner 4" + adapted,
+            "protocol": "nested GroupKFold by speaker: outer 5, inner 4" + adapted + copies,
             **result.to_json(),
         }
+    x_all, y_all, all_speakers, original = with_copies(x, y, speakers, [c for _, c in augmented])
     if adapt:
         prior = population_prior(x, speakers)
-        x_search = normalise_speakers(x, speakers, prior, warmup)
+        x_search = normalise_speakers(x_all, all_speakers, prior, warmup)
     else:
-        x_search = x
+        x_search = x_all
     params, results = grid_search(
         x_search,
-        y,
-        speakers,
+        y_all,
+        all_speakers,
         grid=grid,
         weighting=weighting,
+        scored=original,
         progress=stage(steps_nested, steps_search),
     )
     best = max(results, key=lambda r: (round(r["mean_r"], 4), -r["mean_rmse"]))
@@ -451,6 +519,7 @@ def train_from_features(
         warmup=warmup,
         weighting=weighting,
         adapt_outputs=adapt_outputs,
+        augmented=augmented,
         extra_meta=meta,
     )
 
@@ -466,6 +535,7 @@ def grouped_cv_fixed(
     n_splits: int = 5,
     weighting: str = DEFAULT_WEIGHTING,
     adapt_outputs: bool | None = None,
+    augmented: Sequence[AugmentedFeatures] = (),
 ) -> CVResult:
     """``GroupKFold`` by speaker with fixed hyperparameters (a model's recipe, re-fitted per
     fold); test speakers adapted online when ``adapt``."""
@@ -479,4 +549,5 @@ def grouped_cv_fixed(
         warmup=warmup,
         weighting=weighting,
         adapt_outputs=adapt_outputs,
+        augmented=augmented,
     )

@@ -136,3 +136,31 @@ def test_predict_xml_outputs(ravdess: Path, capsys: pytest.CaptureFixture[str]) 
     assert len(doc.sentences) >= 1
     assert main(["predict", "--xml", "tags", path]) == 0
     assert '<emotion sent="1" happy="' in capsys.readouterr().out
+
+
+def test_augmented_copies_shift_the_voice(ravdess: Path) -> None:
+    """On real speech: Change gender copies (formants and pitch x1.1 / x0.9) move the F0 mean by
+    about 10 %, the spectral centroid and voiced-frame F3 the same way, and keep the duration;
+    the speed x1.1 copy is about 1/1.1 as long and 10 % higher."""
+    from predictor.augment import Augmentation
+    from predictor.corpus import file_features
+    from predictor.features import EXTENDED_FEATURES
+
+    col = {name: i for i, name in enumerate(EXTENDED_FEATURES)}
+    path = ravdess / "Actor_01" / "03-01-01-01-01-01-01.flac"
+    original = file_features(path, "extended")
+    up = file_features(path, "extended", Augmentation("gender", 1.1, 1.1))
+    down = file_features(path, "extended", Augmentation("gender", 0.9, 0.9))
+    speed = file_features(path, "extended", Augmentation("speed", 1.1))
+
+    def ratio(row: np.ndarray, name: str) -> float:
+        return float(row[col[name]] / original[col[name]])
+
+    for row, factor in ((up, 1.1), (down, 0.9), (speed, 1.1)):
+        assert np.isfinite(row).all()
+        assert ratio(row, "f0_mean_hz") == pytest.approx(factor, abs=0.03)
+    for name in ("spectral_centroid_hz", "f3_voiced_mean_hz"):
+        assert ratio(down, name) < 0.98 and ratio(up, name) > 1.02 and ratio(speed, name) > 1.02
+    for row in (up, down):
+        assert ratio(row, "duration_s") == pytest.approx(1.0, abs=0.03)
+    assert ratio(speed, "duration_s") == pytest.approx(1 / 1.1, abs=0.03)
