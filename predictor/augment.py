@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -91,6 +92,18 @@ def augment(samples: FloatArray, sample_rate: int, aug: Augmentation) -> FloatAr
     if aug.kind == "gender":
         return change_gender(samples, sample_rate, aug.factor, aug.pitch_factor)
     raise ValueError(f"unknown augmentation kind {aug.kind!r}")
+
+
+def augmentations_from_meta(meta: dict[str, Any]) -> tuple[Augmentation, ...]:
+    """The training copies a model's metadata records (none for a model trained without)."""
+    copies = meta.get("augmentation", {}).get("copies", [])
+    try:
+        return tuple(
+            Augmentation(str(c["kind"]), float(c["factor"]), float(c.get("pitch_factor", 1.0)))
+            for c in copies
+        )
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ValueError(f"bad augmentation metadata: {copies!r}") from exc
 
 
 def augmented_speaker(speaker: str, aug: Augmentation) -> str:

@@ -62,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
     from predictor import PredictorError, load_model
     from predictor.api import load_default_model
+    from predictor.augment import augmentations_from_meta
     from predictor.corpus import corpus_features, read_manifest
     from predictor.features import EXTENDED_FEATURES
     from predictor.progress import ProgressBar
@@ -84,13 +85,30 @@ def run(args: argparse.Namespace) -> int:
             progress=ProgressBar("features"),
         )
         # The model's own columns, by name (an older model may read fewer than the set has now).
-        x = x[:, [EXTENDED_FEATURES.index(n) for n in model.feature_names]]
+        columns = [EXTENDED_FEATURES.index(n) for n in model.feature_names]
+        x = x[:, columns]
+        # The recipe's training copies (cross-validation modes re-fit with them).
+        copies = [
+            (
+                aug,
+                corpus_features(
+                    manifest,
+                    "extended",
+                    cache_dir=Path(args.cache),
+                    workers=args.workers,
+                    augmentation=aug,
+                    progress=ProgressBar(f"features {aug.name}"),
+                )[:, columns],
+            )
+            for aug in (augmentations_from_meta(model.meta) if args.mode != "as-is" else ())
+        ]
     except PredictorError as exc:
         _say(f"emomorph evaluate: {exc}", err=True)
         return 2
     keep = [bool(v) for v in np.asarray(np.isfinite(x).all(axis=1), dtype=bool)]
     x, y = x[np.asarray(keep)], manifest.targets[np.asarray(keep)]
     speakers = [s for s, k in zip(manifest.speakers, keep, strict=True) if k]
+    copies = [(aug, c[np.asarray(keep)]) for aug, c in copies]
     adapt = model.speaker_normalised and not args.no_adapt
     hp = model.meta["hyperparameters"]
     params = {
@@ -118,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
                 warmup=model.warmup,
                 weighting=weighting,
                 adapt_outputs=adapt_outputs,
+                augmented=copies,
                 progress=ProgressBar("cross-validation"),
             )
         else:
@@ -130,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
                 warmup=model.warmup,
                 weighting=weighting,
                 adapt_outputs=adapt_outputs,
+                augmented=copies,
             )
         result = cv.to_json()
     report = {
@@ -137,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
         "manifest": str(args.manifest),
         "mode": args.mode,
         "adaptation": adapt,
+        "augmentation": [aug.name for aug, _ in copies],
         "files": sum(keep),
         "speakers": len(set(speakers)),
         "metrics": result,

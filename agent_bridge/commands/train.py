@@ -43,6 +43,11 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="also run a nested CV and store its unseen-speaker metrics",
     )
     parser.add_argument(
+        "--augment",
+        action="store_true",
+        help="train also on voice-shifted copies of the files (the shipped recipe; slower)",
+    )
+    parser.add_argument(
         "--cache", default=".cache", metavar="DIR", help="feature cache folder (default .cache)"
     )
     parser.add_argument("--workers", type=int, default=2, help="feature extraction processes")
@@ -53,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from predictor import PredictorError
+    from predictor.augment import DEFAULT_AUGMENTATIONS
     from predictor.corpus import corpus_features, read_manifest
     from predictor.features import FEATURE_SETS
     from predictor.progress import ProgressBar
@@ -67,6 +73,20 @@ def run(args: argparse.Namespace) -> int:
             workers=args.workers,
             progress=ProgressBar("features"),
         )
+        copies = [
+            (
+                aug,
+                corpus_features(
+                    manifest,
+                    args.feature_set,
+                    cache_dir=Path(args.cache),
+                    workers=args.workers,
+                    augmentation=aug,
+                    progress=ProgressBar(f"features {aug.name}"),
+                ),
+            )
+            for aug in (DEFAULT_AUGMENTATIONS if args.augment else ())
+        ]
     except PredictorError as exc:
         _say(f"emomorph train: {exc}", err=True)
         return 2
@@ -75,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     if not all(keep):
         _say(f"emomorph train: {keep.count(False)} files without speech left out", err=True)
     speakers = [s for s, k in zip(manifest.speakers, keep, strict=True) if k]
+    copies = [(aug, c[np.asarray(keep)]) for aug, c in copies]
     model = train_from_features(
         x[np.asarray(keep)],
         manifest.targets[np.asarray(keep)],
@@ -84,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         adapt=not args.no_adapt,
         grid=grid_by_name(args.grid),
         nested=args.nested,
+        augmented=copies,
         progress=ProgressBar("training"),
         extra_meta={
             "training": {

@@ -8,6 +8,7 @@ import pytest
 from predictor.augment import (
     Augmentation,
     augment,
+    augmentations_from_meta,
     augmented_speaker,
     change_gender,
     speed_perturb,
@@ -71,3 +72,12 @@ def test_augment_dispatch_and_names() -> None:
     assert speed.to_json() == {"kind": "speed", "factor": 1.1, "pitch_factor": 1.0}
     with pytest.raises(ValueError, match="unknown augmentation"):
         augment(x, RATE, Augmentation("echo", 1.0))
+
+
+def test_augmentations_from_meta_round_trip_and_errors() -> None:
+    augs = (Augmentation("gender", 0.9, 0.9), Augmentation("speed", 1.1))
+    meta = {"augmentation": {"copies": [a.to_json() for a in augs]}}
+    assert augmentations_from_meta(meta) == augs
+    assert augmentations_from_meta({}) == ()
+    with pytest.raises(ValueError, match="bad augmentation metadata"):
+        augmentations_from_meta({"augmentation": {"copies": [{"kind": "speed"}]}})
