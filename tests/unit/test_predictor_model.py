@@ -10,6 +10,7 @@ import pytest
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from predictor import ModelFileError, load_default_model, load_model
+from predictor.augment import DEFAULT_AUGMENTATIONS, augmentations_from_meta
 from predictor.estimator import EmotionSVR
 from predictor.features import EXTENDED_FEATURES, PAPER_FEATURES
 from predictor.model import ARRAYS_V1, FORMAT_VERSION, Model, _sha256
@@ -190,6 +191,8 @@ def test_shipped_model_loads_with_its_notice() -> None:
     assert model.meta["cv_metrics"]["model"]["mean_r"] > 0.5
     assert model.output_adaptation
     assert model.meta["hyperparameters"]["feature_weighting"] == "relevance"
+    assert augmentations_from_meta(model.meta) == DEFAULT_AUGMENTATIONS
+    assert model.meta["augmentation"]["rows"] == [1039] * len(DEFAULT_AUGMENTATIONS)
     assert load_default_model() is model
 
 
