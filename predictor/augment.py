@@ -2,9 +2,10 @@
 
 A model trained on a few actors learns their voices along with their emotions. Transformed copies
 of each training file (a shorter or longer vocal tract, a higher or lower voice, faster or slower
-speech) widen the range of voices it sees. Copies keep their source's labels and are only ever
-made of training speakers; each (speaker, transform) pair counts as a speaker of its own for the
-per-speaker normalisation, because a shifted voice is a different voice.
+speech) widen the range of voices it sees. Copies keep their source's labels, are only ever made
+of training speakers and stay with their speaker: :mod:`predictor.train` normalises them with that
+speaker's own files, so the shift survives the per-speaker z-scores (normalising each copy as a
+speaker of its own screened worse; docs/PREDICTOR.md).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ class Augmentation:
 
     @property
     def name(self) -> str:
-        """Short name, also the suffix of the pseudo-speaker (``"speed1.1"``)."""
+        """Short name (``"speed1.1"``), used in cache file names and reports."""
         if self.kind == "speed":
             return f"speed{self.factor:g}"
         return f"gender{self.factor:g}p{self.pitch_factor:g}"
@@ -104,8 +105,3 @@ def augmentations_from_meta(meta: dict[str, Any]) -> tuple[Augmentation, ...]:
         )
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise ValueError(f"bad augmentation metadata: {copies!r}") from exc
-
-
-def augmented_speaker(speaker: str, aug: Augmentation) -> str:
-    """Pseudo-speaker of a transformed copy (its own normalisation statistics)."""
-    return f"{speaker}~{aug.name}"

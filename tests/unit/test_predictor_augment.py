@@ -9,7 +9,6 @@ from predictor.augment import (
     Augmentation,
     augment,
     augmentations_from_meta,
-    augmented_speaker,
     change_gender,
     speed_perturb,
 )
@@ -67,7 +66,6 @@ def test_augment_dispatch_and_names() -> None:
     speed = Augmentation("speed", 1.1)
     assert np.array_equal(augment(x, RATE, speed), speed_perturb(x, 1.1))
     assert speed.name == "speed1.1"
-    assert augmented_speaker("7", speed) == "7~speed1.1"
     assert Augmentation("gender", 1.1, 1.1).name == "gender1.1p1.1"
     assert speed.to_json() == {"kind": "speed", "factor": 1.1, "pitch_factor": 1.0}
     with pytest.raises(ValueError, match="unknown augmentation"):
