@@ -127,6 +127,46 @@ def test_train_and_evaluate_commands(
     assert np.isfinite(metrics["model"]["mean_rmse"])
 
 
+def test_train_augment_records_copies_and_evaluate_reuses_them(
+    ravdess: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`emomorph train --augment` stores the copies in the model; `evaluate --mode fixed`
+    re-fits with the same copies (named in its JSON report)."""
+    from predictor import load_model
+    from predictor.augment import DEFAULT_AUGMENTATIONS, augmentations_from_meta
+
+    with (ravdess / "labels.csv").open(newline="") as f:
+        rows = [
+            r
+            for r in csv.DictReader(f)
+            if int(r["actor"]) <= 5
+            and r["repetition"] == "1"
+            and r["statement"].startswith("Kids")
+            and r["intensity"] == "strong"
+            and r["emotion"] != "disgust"  # left out by the label mapping
+        ]  # 5 actors: evaluate's fixed mode folds by 5 speakers
+    manifest = tmp_path / "m.csv"
+    with manifest.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["path", "speaker", "emotion", "intensity"])
+        for r in rows:
+            w.writerow([str(ravdess / r["path"]), r["actor"], r["emotion"], r["intensity"]])
+    out, cache = tmp_path / "model", str(tmp_path / "cache")
+    common = ["--cache", cache, "--workers", "1"]
+    train = ["train", str(manifest), "--out", str(out), "--grid", "quick", "--augment"]
+    assert main([*train, *common]) == 0
+    model = load_model(out)
+    assert augmentations_from_meta(model.meta) == DEFAULT_AUGMENTATIONS
+    assert model.meta["augmentation"]["rows"] == [len(rows)] * len(DEFAULT_AUGMENTATIONS)
+    report = tmp_path / "metrics.json"
+    evaluate = ["evaluate", str(manifest), "--model", str(out), "--mode", "fixed"]
+    assert main([*evaluate, *common, "--json", str(report)]) == 0
+    capsys.readouterr()
+    result = json.loads(report.read_text())
+    assert result["augmentation"] == [aug.name for aug in DEFAULT_AUGMENTATIONS]
+    assert np.isfinite(result["metrics"]["model"]["mean_rmse"])
+
+
 def test_predict_xml_outputs(ravdess: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """`--xml emotionml` prints a big6 EmotionML document that decodes; `--xml tags` the
     paper's tag per sentence."""
