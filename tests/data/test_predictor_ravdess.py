@@ -127,6 +127,46 @@ def test_train_and_evaluate_commands(
     assert np.isfinite(metrics["model"]["mean_rmse"])
 
 
+def test_train_augment_records_copies_and_evaluate_reuses_them(
+    ravdess: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`emomorph train --augment` stores the copies in the model; `evaluate --mode fixed`
+    re-fits with the same copies (named in its JSON report)."""
+    from predictor import load_model
+    from predictor.augment import DEFAULT_AUGMENTATIONS, augmentations_from_meta
+
+    with (ravdess / "labels.csv").open(newline="") as f:
+        rows = [
+            r
+            for r in csv.DictReader(f)
+            if int(r["actor"]) <= 5
+            and r["repetition"] == "1"
+            and r["statement"].startswith("Kids")
+            and r["intensity"] == "strong"
+            and r["emotion"] != "disgust"  # left out by the label mapping
+        ]  # 5 actors: evaluate's fixed mode folds by 5 speakers
+    manifest = tmp_path / "m.csv"
+    with manifest.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["path", "speaker", "emotion", "intensity"])
+        for r in rows:
+            w.writerow([str(ravdess / r["path"]), r["actor"], r["emotion"], r["intensity"]])
+    out, cache = tmp_path / "model", str(tmp_path / "cache")
+    common = ["--cache", cache, "--workers", "1"]
+    train = ["train", str(manifest), "--out", str(out), "--grid", "quick", "--augment"]
+    assert main([*train, *common]) == 0
+    model = load_model(out)
+    assert augmentations_from_meta(model.meta) == DEFAULT_AUGMENTATIONS
+    assert model.meta["augmentation"]["rows"] == [len(rows)] * len(DEFAULT_AUGMENTATIONS)
+    report = tmp_path / "metrics.json"
+    evaluate = ["evaluate", str(manifest), "--model", str(out), "--mode", "fixed"]
+    assert main([*evaluate, *common, "--json", str(report)]) == 0
+    capsys.readouterr()
+    result = json.loads(report.read_text())
+    assert result["augmentation"] == [aug.name for aug in DEFAULT_AUGMENTATIONS]
+    assert np.isfinite(result["metrics"]["model"]["mean_rmse"])
+
+
 def test_predict_xml_outputs(ravdess: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """`--xml emotionml` prints a big6 EmotionML document that decodes; `--xml tags` the
     paper's tag per sentence."""
@@ -136,3 +176,31 @@ def test_predict_xml_outputs(ravdess: Path, capsys: pytest.CaptureFixture[str]) 
     assert len(doc.sentences) >= 1
     assert main(["predict", "--xml", "tags", path]) == 0
     assert '<emotion sent="1" happy="' in capsys.readouterr().out
+
+
+def test_augmented_copies_shift_the_voice(ravdess: Path) -> None:
+    """On real speech: Change gender copies (formants and pitch x1.1 / x0.9) move the F0 mean by
+    about 10 %, the spectral centroid and voiced-frame F3 the same way, and keep the duration;
+    the speed x1.1 copy is about 1/1.1 as long and 10 % higher."""
+    from predictor.augment import Augmentation
+    from predictor.corpus import file_features
+    from predictor.features import EXTENDED_FEATURES
+
+    col = {name: i for i, name in enumerate(EXTENDED_FEATURES)}
+    path = ravdess / "Actor_01" / "03-01-01-01-01-01-01.flac"
+    original = file_features(path, "extended")
+    up = file_features(path, "extended", Augmentation("gender", 1.1, 1.1))
+    down = file_features(path, "extended", Augmentation("gender", 0.9, 0.9))
+    speed = file_features(path, "extended", Augmentation("speed", 1.1))
+
+    def ratio(row: np.ndarray, name: str) -> float:
+        return float(row[col[name]] / original[col[name]])
+
+    for row, factor in ((up, 1.1), (down, 0.9), (speed, 1.1)):
+        assert np.isfinite(row).all()
+        assert ratio(row, "f0_mean_hz") == pytest.approx(factor, abs=0.03)
+    for name in ("spectral_centroid_hz", "f3_voiced_mean_hz"):
+        assert ratio(down, name) < 0.98 and ratio(up, name) > 1.02 and ratio(speed, name) > 1.02
+    for row in (up, down):
+        assert ratio(row, "duration_s") == pytest.approx(1.0, abs=0.03)
+    assert ratio(speed, "duration_s") == pytest.approx(1 / 1.1, abs=0.03)
