@@ -612,12 +612,13 @@ def run(quick: bool) -> str:
         lines.append(f"| ticks more than a frame late | {health['frames_late']} |")
         lines.append(f"| resident memory, bridge + workers + forkserver | {rss:.0f} MB |")
         lines.append(f"| analysis workers | {health['workers']} |")
-    lines.append(streaming_section(quick))
     lines.append(
         f"\nLoad average (1 min) on the machine: {load_before:.1f} at the start, "
         f"{os.getloadavg()[0]:.1f} at the end, on {cores} cores: other work was running, so "
-        "these figures are upper bounds on what the bridge itself costs."
+        "these figures are upper bounds on what the bridge itself costs.\n"
     )
+    # The streaming section reports its own load average.
+    lines.append(streaming_section(quick))
     return "\n".join(lines)
 
 
