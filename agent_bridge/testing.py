@@ -6,6 +6,8 @@ Used by emomorph's own tests and offered to users through the pytest plugin
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import os
 import random
 import shutil
@@ -15,8 +17,14 @@ import subprocess
 import tempfile
 import time
 import weakref
+from collections.abc import AsyncIterator
 from pathlib import Path
 from types import TracebackType
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from agent_bridge.config import BridgeConfig
+    from agent_bridge.service import Bridge
 
 
 class ComponentMissingError(RuntimeError):
@@ -250,3 +258,37 @@ class BridgeProcess:
     def close(self) -> None:
         """Close and delete the log file (after :meth:`stop`)."""
         self._close_log()
+
+
+@contextlib.asynccontextmanager
+async def bridge_in_process(
+    config: BridgeConfig, *, ready_within: float = 60.0, stop_within: float = 20.0
+) -> AsyncIterator[Bridge]:
+    """Run a :class:`~agent_bridge.service.Bridge` on the current event loop until the block ends.
+
+    Yields once the bridge is ready (HTTP port bound, broker connected). A bridge that fails to
+    start raises its own exception here, not a timeout.
+    """
+    from agent_bridge.service import Bridge
+
+    service = Bridge(config)
+    task = asyncio.create_task(service.run(), name="bridge-in-process")
+    ready = asyncio.create_task(service.ready.wait())
+    try:
+        await asyncio.wait({task, ready}, timeout=ready_within, return_when="FIRST_COMPLETED")
+    finally:
+        ready.cancel()
+    if task.done():
+        task.result()  # raises why it stopped
+        raise RuntimeError("the bridge stopped before it was ready")
+    if not service.ready.is_set():
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        raise TimeoutError(f"the bridge was not ready within {ready_within:g} s")
+    try:
+        yield service
+    finally:
+        service.stop()
+        async with asyncio.timeout(stop_within):
+            await task

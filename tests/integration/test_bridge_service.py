@@ -33,7 +33,7 @@ from agent_bridge.config import load_config
 from agent_bridge.demo import load_clips
 from agent_bridge.pytest_plugin import require
 from agent_bridge.service import Bridge
-from agent_bridge.testing import Mosquitto
+from agent_bridge.testing import Mosquitto, bridge_in_process
 from schemas import Analysis, EmotionMLDocument, ErrorEvent, SentenceEmotion, parse_wav_header
 
 pytestmark = [pytest.mark.broker, pytest.mark.asyncio(loop_scope="module")]
@@ -62,14 +62,8 @@ async def bridge(broker: Mosquitto) -> AsyncIterator[Bridge]:
         },
         environ={},
     )
-    service = Bridge(config)
-    task = asyncio.create_task(service.run(), name="bridge-under-test")
-    async with asyncio.timeout(60):
-        await service.ready.wait()
-    yield service
-    service.stop()
-    async with asyncio.timeout(15):
-        await task
+    async with bridge_in_process(config) as service:
+        yield service
 
 
 class Listener:

@@ -19,7 +19,7 @@ import websockets
 from agent_bridge.config import load_config
 from agent_bridge.service import Bridge
 from agent_bridge.streams import pcm_to_wav
-from agent_bridge.testing import Mosquitto
+from agent_bridge.testing import Mosquitto, bridge_in_process
 from predictor import extract_audio
 from predictor.audio import read_audio
 from schemas import Analysis, ErrorEvent, SentenceEmotion
@@ -52,14 +52,8 @@ async def bridge(broker: Mosquitto) -> AsyncIterator[Bridge]:
         },
         environ={},
     )
-    service = Bridge(config)
-    task = asyncio.create_task(service.run(), name="bridge-under-test")
-    async with asyncio.timeout(60):
-        await service.ready.wait()
-    yield service
-    service.stop()
-    async with asyncio.timeout(15):
-        await task
+    async with bridge_in_process(config) as service:
+        yield service
 
 
 @pytest.fixture(scope="module")

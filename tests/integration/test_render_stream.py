@@ -34,7 +34,7 @@ from agent_bridge.demo import load_clips
 from agent_bridge.hub import Hub
 from agent_bridge.pytest_plugin import require
 from agent_bridge.service import Bridge
-from agent_bridge.testing import Mosquitto
+from agent_bridge.testing import Mosquitto, bridge_in_process
 from agent_bridge.ws_out import RigProvider, ViewerServer
 from morph_gpu.errors import RenderUnavailable
 from morph_gpu.mjpeg import BOUNDARY, MJPEG_CONTENT_TYPE
@@ -142,22 +142,11 @@ async def bridge(broker: Mosquitto) -> AsyncIterator[Bridge]:
         },
         environ={},
     )
-    service = Bridge(config)
-    task = asyncio.create_task(service.run(), name="render-bridge")
     try:
-        await until(lambda: service.ready.is_set() or task.done(), 120)
-    except TimeoutError:
-        task.cancel()
-        raise
-    if task.done():
-        exc = task.exception()
-        if isinstance(exc, RenderUnavailable):
-            require(str(exc))
-        raise AssertionError(f"bridge did not start: {exc!r}")
-    yield service
-    service.stop()
-    async with asyncio.timeout(20):
-        await task
+        async with bridge_in_process(config, ready_within=120) as service:
+            yield service
+    except RenderUnavailable as exc:
+        require(str(exc))
 
 
 async def speak(broker: Mosquitto, bridge: Bridge, agent: str, clip_index: int = 0) -> float:
