@@ -813,15 +813,16 @@ components:
         sentence:
           type: integer
           minimum: 0
-          description: "sentence index, from 0"
+          maximum: 10000
+          description: "sentence index in the utterance, from 0"
         start:
           type: number
           minimum: 0.0
-          description: "seconds from the utterance start"
+          description: "sentence start, seconds from the utterance start"
         end:
           type: number
           minimum: 0.0
-          description: "seconds from the utterance start"
+          description: "sentence end, seconds from the utterance start"
         magnitudes:
           type: object
           properties:

@@ -477,10 +477,11 @@ class PcmChunk:
 
 
 @dataclass(frozen=True)
-class SentenceEmotion(JsonMessage):
-    """Magnitudes of one sentence, published on ``eca/{agent}/emotion``."""
+class SentenceMagnitudes(JsonMessage):
+    """Base of the two messages that carry one sentence's magnitudes: ``emotion`` on MQTT
+    (:class:`SentenceEmotion`) and ``sentence`` to viewers (:class:`schemas.ws.SentenceMessage`).
+    """
 
-    TYPE: ClassVar[str] = "emotion"
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field("agent", "id", "agent id"),
         Field("utterance", "id", "utterance id"),
@@ -494,7 +495,6 @@ class SentenceEmotion(JsonMessage):
         Field("start", "number", "sentence start, seconds from the utterance start", minimum=0.0),
         Field("end", "number", "sentence end, seconds from the utterance start", minimum=0.0),
         MAGNITUDES_FIELD,
-        Field("model", "string", "model id that produced the magnitudes", max_length=200),
     )
 
     agent: str
@@ -503,7 +503,6 @@ class SentenceEmotion(JsonMessage):
     start: float
     end: float
     magnitudes: Magnitudes
-    model: str
 
     def _to_json(self) -> dict[str, Any]:
         return {
@@ -513,13 +512,28 @@ class SentenceEmotion(JsonMessage):
             "start": round(self.start, 4),
             "end": round(self.end, 4),
             "magnitudes": self.magnitudes.to_json(),
-            "model": self.model,
         }
 
     @classmethod
-    def _from_fields(cls, values: dict[str, Any]) -> SentenceEmotion:
+    def _from_fields(cls, values: dict[str, Any]) -> Self:
         values["magnitudes"] = Magnitudes(**values["magnitudes"])
         return super()._from_fields(values)
+
+
+@dataclass(frozen=True)
+class SentenceEmotion(SentenceMagnitudes):
+    """Magnitudes of one sentence, published on ``eca/{agent}/emotion``."""
+
+    TYPE: ClassVar[str] = "emotion"
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        *SentenceMagnitudes.FIELDS,
+        Field("model", "string", "model id that produced the magnitudes", max_length=200),
+    )
+
+    model: str
+
+    def _to_json(self) -> dict[str, Any]:
+        return {**super()._to_json(), "model": self.model}
 
 
 SENTENCE_FIELDS: tuple[Field, ...] = (

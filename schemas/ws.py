@@ -12,7 +12,11 @@ from typing import Any, ClassVar
 
 from schemas._fields import Field
 from schemas.errors import SchemaError
-from schemas.messages import MAGNITUDES_FIELD, JsonMessage, Magnitudes, parse_json
+from schemas.messages import (
+    JsonMessage,
+    SentenceMagnitudes,
+    parse_json,
+)
 
 #: Largest message a viewer may send (a security limit; a hello with 1,000 names fits easily).
 MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
@@ -110,40 +114,10 @@ class FrameMessage(JsonMessage):
 
 
 @dataclass(frozen=True)
-class SentenceMessage(JsonMessage):
+class SentenceMessage(SentenceMagnitudes):
     """A sentence's magnitudes, sent to viewers as soon as the analysis arrives."""
 
     TYPE: ClassVar[str] = "sentence"
-    FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("agent", "id", "agent id"),
-        Field("utterance", "id", "utterance id"),
-        Field("sentence", "integer", "sentence index, from 0", minimum=0),
-        Field("start", "number", "seconds from the utterance start", minimum=0.0),
-        Field("end", "number", "seconds from the utterance start", minimum=0.0),
-        MAGNITUDES_FIELD,
-    )
-
-    agent: str
-    utterance: str
-    sentence: int
-    start: float
-    end: float
-    magnitudes: Magnitudes
-
-    def _to_json(self) -> dict[str, Any]:
-        return {
-            "agent": self.agent,
-            "utterance": self.utterance,
-            "sentence": self.sentence,
-            "start": round(self.start, 4),
-            "end": round(self.end, 4),
-            "magnitudes": self.magnitudes.to_json(),
-        }
-
-    @classmethod
-    def _from_fields(cls, values: dict[str, Any]) -> SentenceMessage:
-        values["magnitudes"] = Magnitudes(**values["magnitudes"])
-        return super()._from_fields(values)
 
 
 @dataclass(frozen=True)
