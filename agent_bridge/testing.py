@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from agent_bridge.config import BridgeConfig
-    from agent_bridge.service import Bridge
+    from agent_bridge.shell.service import Bridge
 
 
 class ComponentMissingError(RuntimeError):
@@ -264,12 +264,12 @@ class BridgeProcess:
 async def bridge_in_process(
     config: BridgeConfig, *, ready_within: float = 60.0, stop_within: float = 20.0
 ) -> AsyncIterator[Bridge]:
-    """Run a :class:`~agent_bridge.service.Bridge` on the current event loop until the block ends.
+    """Run a :class:`~agent_bridge.shell.service.Bridge` on the running loop until the block ends.
 
     Yields once the bridge is ready (HTTP port bound, broker connected). A bridge that fails to
     start raises its own exception here, not a timeout.
     """
-    from agent_bridge.service import Bridge
+    from agent_bridge.shell.service import Bridge
 
     service = Bridge(config)
     task = asyncio.create_task(service.run(), name="bridge-in-process")

@@ -470,7 +470,7 @@ def streaming_section(quick: bool) -> str:
 
 
 def run(quick: bool) -> str:
-    from agent_bridge.demo import load_clips
+    from agent_bridge.shell.demo import load_clips
     from agent_bridge.testing import BridgeProcess, Mosquitto
 
     clips = load_clips()

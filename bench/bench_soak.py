@@ -31,7 +31,7 @@ import aiomqtt
 import psutil
 import websockets
 
-from agent_bridge.demo import load_clips
+from agent_bridge.shell.demo import load_clips
 from agent_bridge.testing import BridgeProcess, Mosquitto
 from schemas import Analysis, ErrorEvent, Playback
 

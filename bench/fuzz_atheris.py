@@ -24,8 +24,8 @@ import atheris
 
 with atheris.instrument_imports():
     from agent_bridge.errors import InputRejected
-    from agent_bridge.mqtt_in import InputRouter
-    from agent_bridge.streams import StreamAssembler
+    from agent_bridge.inputs.mqtt import InputRouter
+    from agent_bridge.inputs.streams import StreamAssembler
     from schemas import SchemaError, Topics, parse_wav_header
 
     try:

@@ -26,10 +26,10 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from agent_bridge.config import load_config
-    from agent_bridge.demo import run_demo
     from agent_bridge.errors import ConfigError
     from agent_bridge.logs import setup_logging
-    from agent_bridge.runner import run_reporting_os_errors
+    from agent_bridge.shell.demo import run_demo
+    from agent_bridge.shell.runner import run_reporting_os_errors
 
     try:
         config = load_config(flags_from(args), config_file=args.config)

@@ -117,7 +117,7 @@ def reporting_render_unavailable(main: Callable[[], int], prog: str) -> int:
 def run(args: argparse.Namespace) -> int:
     from agent_bridge.config import load_config
     from agent_bridge.errors import ConfigError
-    from agent_bridge.runner import run_bridge
+    from agent_bridge.shell.runner import run_bridge
 
     try:
         config = load_config(flags_from(args), config_file=args.config)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from agent_bridge.demo import load_clips
+from agent_bridge.shell.demo import load_clips
 from agent_bridge.testing import Mosquitto
 from tests.browser.harness import Bridge
 

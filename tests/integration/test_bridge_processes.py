@@ -20,7 +20,7 @@ import pytest
 import websockets
 
 from agent_bridge.client import BridgeClient
-from agent_bridge.demo import load_clips
+from agent_bridge.shell.demo import load_clips
 from agent_bridge.testing import BridgeProcess, Mosquitto
 from schemas import Analysis, ErrorEvent
 

@@ -30,9 +30,9 @@ from websockets.exceptions import ConnectionClosed
 
 from agent_bridge.client import BridgeClient, BridgeClientError
 from agent_bridge.config import load_config
-from agent_bridge.demo import load_clips
 from agent_bridge.pytest_plugin import require
-from agent_bridge.service import Bridge
+from agent_bridge.shell.demo import load_clips
+from agent_bridge.shell.service import Bridge
 from agent_bridge.testing import Mosquitto, bridge_in_process
 from schemas import Analysis, EmotionMLDocument, ErrorEvent, SentenceEmotion, parse_wav_header
 

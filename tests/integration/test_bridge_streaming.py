@@ -17,8 +17,8 @@ import pytest_asyncio
 import websockets
 
 from agent_bridge.config import load_config
-from agent_bridge.service import Bridge
-from agent_bridge.streams import pcm_to_wav
+from agent_bridge.inputs.streams import pcm_to_wav
+from agent_bridge.shell.service import Bridge
 from agent_bridge.testing import Mosquitto, bridge_in_process
 from predictor import extract_audio
 from predictor.audio import read_audio

@@ -15,10 +15,10 @@ import websockets
 from websockets.exceptions import InvalidStatus
 
 import agent_bridge.animation as animation
-from agent_bridge.buffers import AudioCache
 from agent_bridge.config import BridgeConfig
-from agent_bridge.hub import Hub
-from agent_bridge.ws_out import RigProvider, ViewerServer
+from agent_bridge.core.buffers import AudioCache
+from agent_bridge.core.hub import Hub
+from agent_bridge.outputs.websocket import RigProvider, ViewerServer
 
 TOKEN = "s3cret-token"
 

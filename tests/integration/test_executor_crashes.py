@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 import soundfile
 
-from agent_bridge.demo import load_clips
+from agent_bridge.analysis.executor import AnalysisExecutor, Outcome
 from agent_bridge.errors import InputRejected
-from agent_bridge.executor import AnalysisExecutor, Outcome
-from agent_bridge.incremental import StreamProgress
-from agent_bridge.mqtt_in import AnalyzeWav
+from agent_bridge.inputs.incremental import StreamProgress
+from agent_bridge.inputs.mqtt import AnalyzeWav
+from agent_bridge.shell.demo import load_clips
 
 pytestmark = pytest.mark.asyncio
 

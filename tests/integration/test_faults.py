@@ -27,8 +27,8 @@ import psutil
 import pytest
 import websockets
 
-from agent_bridge.demo import Clip, load_clips
 from agent_bridge.pytest_plugin import require
+from agent_bridge.shell.demo import Clip, load_clips
 from agent_bridge.testing import BridgeProcess, ComponentMissingError, Mosquitto
 from schemas import Analysis, ErrorEvent, parse_wav_header
 

@@ -9,7 +9,7 @@ from collections.abc import AsyncIterator
 import pytest_asyncio
 from websockets.http11 import Request
 
-from agent_bridge.front import MAX_HEAD_BYTES, Front
+from agent_bridge.web.front import MAX_HEAD_BYTES, Front
 
 
 class Recorder(asyncio.Protocol):

@@ -28,14 +28,14 @@ import pytest
 import pytest_asyncio
 from PIL import Image
 
-from agent_bridge.buffers import AudioCache
 from agent_bridge.config import BridgeConfig, load_config
-from agent_bridge.demo import load_clips
-from agent_bridge.hub import Hub
+from agent_bridge.core.buffers import AudioCache
+from agent_bridge.core.hub import Hub
+from agent_bridge.outputs.websocket import RigProvider, ViewerServer
 from agent_bridge.pytest_plugin import require
-from agent_bridge.service import Bridge
+from agent_bridge.shell.demo import load_clips
+from agent_bridge.shell.service import Bridge
 from agent_bridge.testing import Mosquitto, bridge_in_process
-from agent_bridge.ws_out import RigProvider, ViewerServer
 from morph_gpu.errors import RenderUnavailable
 from morph_gpu.mjpeg import BOUNDARY, MJPEG_CONTENT_TYPE
 

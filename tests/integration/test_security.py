@@ -25,7 +25,7 @@ import pytest_asyncio
 import websockets
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
-from agent_bridge.demo import load_clips
+from agent_bridge.shell.demo import load_clips
 from agent_bridge.testing import BridgeProcess, Mosquitto
 from schemas import MAX_CLIENT_MESSAGE_BYTES, MAX_ID_BYTES, ErrorEvent
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from agent_bridge.buffers import AdmissionCounter, AudioCache, BoundedMap
+from agent_bridge.core.buffers import AdmissionCounter, AudioCache, BoundedMap
 
 
 def test_audio_cache_keeps_last_n_per_agent() -> None:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from agent_bridge.front import RequestHeadError, parse_request_head
-from agent_bridge.http import (
+from agent_bridge.web.front import RequestHeadError, parse_request_head
+from agent_bridge.web.http import (
     Route,
     bytes_reply,
     content_type,

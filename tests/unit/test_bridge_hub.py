@@ -10,7 +10,7 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-from agent_bridge.hub import Hub
+from agent_bridge.core.hub import Hub
 from schemas import Analysis, Magnitudes, SentenceAnalysis
 
 

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from agent_bridge.incremental import LOOK_EVERY_S, MIN_LOOK_S, SPAN_MARGIN_S, StreamProgress
-from agent_bridge.streams import StreamAssembler
+from agent_bridge.inputs.incremental import LOOK_EVERY_S, MIN_LOOK_S, SPAN_MARGIN_S, StreamProgress
+from agent_bridge.inputs.streams import StreamAssembler
 from schemas import Magnitudes, SentenceAnalysis, UtteranceStart
 
 

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 
 from agent_bridge.errors import InputRejected
-from agent_bridge.mqtt_in import (
+from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
     InputRouter,
     PlaybackAt,
 )
-from agent_bridge.streams import StreamAssembler, pcm_to_wav, s16le_to_mono
+from agent_bridge.inputs.streams import StreamAssembler, pcm_to_wav, s16le_to_mono
 from schemas import Analysis, Magnitudes, SentenceAnalysis, Topics, parse_wav_header
 
 

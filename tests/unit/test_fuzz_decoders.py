@@ -33,16 +33,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agent_bridge.config import BridgeConfig, load_config
-from agent_bridge.demo import load_clips
 from agent_bridge.errors import ConfigError, InputRejected
-from agent_bridge.mqtt_in import (
+from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
     InputRouter,
     PlaybackAt,
 )
-from agent_bridge.streams import StreamAssembler
+from agent_bridge.inputs.streams import StreamAssembler
+from agent_bridge.shell.demo import load_clips
 from schemas import (
     ERROR_CODES,
     MAX_ID_BYTES,

@@ -11,7 +11,7 @@ from typing import Any
 
 from agent_bridge.config import BridgeConfig
 from agent_bridge.logs import setup_logging
-from agent_bridge.service import Bridge
+from agent_bridge.shell.service import Bridge
 
 log = logging.getLogger("emomorph")
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from agent_bridge.incremental import Look
+from agent_bridge.inputs.incremental import Look
 
 _backend: ModuleType | None = None
 #: Added to the workers' nice value (lower scheduling priority than the event loop).

@@ -1,7 +1,7 @@
 """The one HTTP + WebSocket port: websockets' asyncio server with a ``process_request`` hook,
-behind :mod:`agent_bridge.front`, which takes ``GET /render/...`` (the MJPEG stream of
-:mod:`agent_bridge.render_out`, which websockets' complete-body responses cannot carry) and hands
-every other connection to websockets untouched.
+behind :mod:`agent_bridge.web.front`, which takes ``GET /render/...`` (the MJPEG stream of
+:mod:`agent_bridge.outputs.render`, which websockets' complete-body responses cannot carry)
+and hands every other connection to websockets untouched.
 
 Viewer protocol (``ws://HOST:PORT/ws/{agent}?profile=emotion|arkit|vrm&token=…``): the server
 writes a :class:`schemas.RigMessage`, then :class:`schemas.FrameMessage` at the frame rate and
@@ -36,10 +36,12 @@ from websockets.http11 import Request, Response
 from websockets.protocol import State
 from websockets.server import ServerProtocol
 
-from agent_bridge.buffers import AudioCache, BoundedMap
 from agent_bridge.config import BridgeConfig
-from agent_bridge.front import Front
-from agent_bridge.http import (
+from agent_bridge.core.buffers import AudioCache, BoundedMap
+from agent_bridge.core.hub import Hub, RigLike, Viewer
+from agent_bridge.outputs.render import MjpegStreams
+from agent_bridge.web.front import Front
+from agent_bridge.web.http import (
     RENDER_PREFIX,
     Reply,
     bytes_reply,
@@ -50,8 +52,6 @@ from agent_bridge.http import (
     static_reply,
     text_reply,
 )
-from agent_bridge.hub import Hub, RigLike, Viewer
-from agent_bridge.render_out import MjpegStreams
 from schemas import MAX_CLIENT_MESSAGE_BYTES, PROFILES, SchemaError, decode_client_message
 from schemas import validate_id as _validate_id
 
@@ -122,7 +122,7 @@ class RigProvider:
 
 
 class _ConnectionSink:
-    """A :class:`~agent_bridge.hub.Sink` over a websockets connection: synchronous writes into
+    """A :class:`~agent_bridge.core.hub.Sink` over a websockets connection: synchronous writes into
     its transport (the way ``websockets.broadcast`` writes), and the unsent byte count."""
 
     __slots__ = ("conn",)

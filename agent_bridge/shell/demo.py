@@ -21,12 +21,12 @@ from pathlib import Path
 import aiomqtt
 
 from agent_bridge.config import BridgeConfig
-from agent_bridge.service import Bridge
+from agent_bridge.shell.service import Bridge
 from schemas import Playback, Topics
 
 log = logging.getLogger("emomorph.demo")
 
-CLIPS_DIR = Path(__file__).resolve().parent / "demo_clips"
+CLIPS_DIR = Path(__file__).resolve().parents[1] / "demo_clips"
 #: RAVDESS emotion codes (third field of the file name) to our names.
 RAVDESS_EMOTIONS = {
     "01": "neutral",
@@ -174,7 +174,7 @@ async def run_demo(
     animation: str = "agent_bridge.animation",
 ) -> None:
     """Broker, bridge and sample publisher until SIGINT/SIGTERM."""
-    from agent_bridge.runner import serve_until_signal
+    from agent_bridge.shell.runner import serve_until_signal
 
     broker, port = await start_broker()
     if port != 1883:

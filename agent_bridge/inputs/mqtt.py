@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agent_bridge.errors import InputRejected
-from agent_bridge.streams import StreamAssembler, pcm_to_wav
+from agent_bridge.inputs.streams import StreamAssembler, pcm_to_wav
 from schemas import (
     Analysis,
     PcmChunk,

@@ -9,9 +9,9 @@ One :class:`asyncio.TaskGroup` owns the named tasks::
     stream …  one task per open stream: looks at its audio as it arrives, analyses each sentence
               once it closes, publishes it at once, and at ``end`` finishes the utterance
 
-Pure parts it drives: :class:`~agent_bridge.mqtt_in.InputRouter` (topics and payloads to
-actions), :class:`~agent_bridge.hub.Hub` (engines and viewers), the predictor (in workers, through
-:class:`~agent_bridge.executor.AnalysisExecutor`) and the animation engine.
+Pure parts it drives: :class:`~agent_bridge.inputs.mqtt.InputRouter` (topics and payloads to
+actions), :class:`~agent_bridge.core.hub.Hub` (engines and viewers), the predictor (in workers,
+through :class:`~agent_bridge.analysis.executor.AnalysisExecutor`) and the animation engine.
 
 Time: frames are computed at ``t = seq / fps`` seconds since the epoch, and every analysis carries
 ``started_at`` (the playback event's time, else the moment the analysis was ready, or for a
@@ -41,13 +41,13 @@ from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
 from agent_bridge import __version__
-from agent_bridge.buffers import AudioCache, BoundedMap
+from agent_bridge.analysis.executor import AnalysisExecutor, Job
 from agent_bridge.config import BridgeConfig
+from agent_bridge.core.buffers import AudioCache, BoundedMap
+from agent_bridge.core.hub import EngineLike, Hub
 from agent_bridge.errors import InputRejected
-from agent_bridge.executor import AnalysisExecutor, Job
-from agent_bridge.hub import EngineLike, Hub
-from agent_bridge.incremental import StreamProgress
-from agent_bridge.mqtt_in import (
+from agent_bridge.inputs.incremental import StreamProgress
+from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
@@ -55,8 +55,8 @@ from agent_bridge.mqtt_in import (
     PlaybackAt,
     StreamGrew,
 )
-from agent_bridge.streams import StreamAssembler
-from agent_bridge.ws_out import RigProvider, ViewerServer
+from agent_bridge.inputs.streams import StreamAssembler
+from agent_bridge.outputs.websocket import RigProvider, ViewerServer
 from predictor.envelope import envelope_db_between, settled_count, window_first_frame
 from schemas import Analysis, EmotionMLDocument, SentenceAnalysis, SentenceEmotion, Status, Topics
 

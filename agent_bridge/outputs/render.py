@@ -15,8 +15,8 @@ Any ``<img src=".../render/agent.mjpeg">`` shows it; no WebGL is needed in the c
   client so holds at most that much plus one frame (and a send buffer bounded by ``SO_SNDBUF``),
   and costs the other clients nothing: writes are synchronous and never awaited per client.
 - Limits: ``render_max_clients`` clients in all (503 past it); the token and Origin rules of
-  ``/ws`` (checked by :class:`agent_bridge.ws_out.ViewerServer`); 404 for an agent the hub does
-  not know. Anything a client sends after its request is read and discarded.
+  ``/ws`` (checked by :class:`agent_bridge.outputs.websocket.ViewerServer`); 404 for an agent
+  the hub does not know. Anything a client sends after its request is read and discarded.
 - Shutdown: each client gets the closing boundary and its connection is closed (aborted when
   it has unsent bytes), the channel tasks are cancelled, and the worker thread is joined.
 """
@@ -36,7 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agent_bridge.config import BridgeConfig
-from agent_bridge.hub import Hub
+from agent_bridge.core.hub import Hub
 
 log = logging.getLogger("emomorph.render")
 

@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from agent_bridge.buffers import BoundedMap
+from agent_bridge.core.buffers import BoundedMap
 from schemas import (
     Analysis,
     FrameMessage,

@@ -8,7 +8,7 @@ because the adapter is per-agent state.
 
 Bounds and policies:
 
-- admission (:class:`~agent_bridge.buffers.AdmissionCounter`): at most ``max_queue_per_agent``
+- admission (:class:`~agent_bridge.core.buffers.AdmissionCounter`): at most ``max_queue_per_agent``
   utterances of one agent and ``max_queue_total`` in all are waiting or in analysis; one more is
   refused with an ``overloaded`` error event, never dropped silently;
 - a worker that dies (segfault, OOM kill) breaks the pool, and every job in flight in it fails;
@@ -33,11 +33,11 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
-from agent_bridge import worker
-from agent_bridge.buffers import AdmissionCounter
+from agent_bridge.analysis import worker
+from agent_bridge.core.buffers import AdmissionCounter
 from agent_bridge.errors import InputRejected
-from agent_bridge.incremental import Look
-from agent_bridge.mqtt_in import AnalyzeSamples, AnalyzeWav
+from agent_bridge.inputs.incremental import Look
+from agent_bridge.inputs.mqtt import AnalyzeSamples, AnalyzeWav
 from schemas import ERROR_CODES, Analysis, SentenceAnalysis
 
 log = logging.getLogger("emomorph.executor")
@@ -197,7 +197,7 @@ class AnalysisExecutor:
         return Outcome(analysis, (time.perf_counter() - t0) * 1000.0)
 
     async def look(self, look: Look) -> Any:
-        """Run one look at a stream (see :mod:`agent_bridge.incremental`); the caller admitted
+        """Run one look at a stream (:mod:`~agent_bridge.inputs.incremental`); the caller admitted
         it with :meth:`try_admit`, and its admission is released when done.
 
         Returns:

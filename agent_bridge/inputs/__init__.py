@@ -1,0 +1,1 @@
+"""MQTT input: topics and payloads to actions, stream assembly, incremental analysis; pure."""

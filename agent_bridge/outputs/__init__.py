@@ -1,0 +1,1 @@
+"""Outputs: consumers of the frame stream (WebSocket viewers, the MJPEG renderer)."""

@@ -1,0 +1,1 @@
+"""The asyncio shell: the bridge process, its runner, the embedded demo."""
