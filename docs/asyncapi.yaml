@@ -754,7 +754,7 @@ components:
         version:
           type: integer
           minimum: 1
-          maximum: 1
+          maximum: 2
           description: "message schema version"
         seq:
           type: integer
@@ -779,6 +779,29 @@ components:
             minimum: 0.0
             maximum: 1.0
           description: "weights in rig order, each 0..1"
+        pose:
+          type: object
+          properties:
+            head:
+              type: array
+              maxItems: 4
+              minItems: 4
+              items:
+                type: number
+                minimum: -1.0
+                maximum: 1.0
+              description: "unit quaternion [x, y, z, w], glTF frame (+Y up, +Z out of the face), relative to rest"
+            eyes:
+              type: array
+              maxItems: 4
+              minItems: 4
+              items:
+                type: number
+                minimum: -1.0
+                maximum: 1.0
+              description: "unit quaternion [x, y, z, w], glTF frame (+Y up, +Z out of the face), relative to rest"
+          required: []
+          description: "version 2: rotations of the head and the eyes; a part nothing drives is absent"
       required:
         - type
         - seq
@@ -786,7 +809,7 @@ components:
         - utterance
         - weights
       title: FrameMessage
-      description: "One frame of weights, in the order of the last rig message."
+      description: "One frame of weights, in the order of the last rig message, and the pose if driven."
     SentenceMessage:
       type: object
       properties:

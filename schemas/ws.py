@@ -7,10 +7,12 @@ for a rig retargeted to the client mesh's morph-target names.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from schemas._fields import Field
+from schemas.channels import Pose
 from schemas.errors import SchemaError
 from schemas.messages import (
     JsonMessage,
@@ -81,11 +83,27 @@ class RigMessage(JsonMessage):
         }
 
 
+_QUAT = Field(
+    "q",
+    "array",
+    "unit quaternion [x, y, z, w], glTF frame (+Y up, +Z out of the face), relative to rest",
+    items=Field("c", "number", minimum=-1.0, maximum=1.0),
+    min_items=4,
+    max_items=4,
+)
+
+
 @dataclass(frozen=True)
 class FrameMessage(JsonMessage):
-    """One frame of weights, in the order of the last rig message."""
+    """One frame of weights, in the order of the last rig message, and the pose if driven.
+
+    Version 2 adds ``pose``. A frame without a pose is encoded exactly as version 1 (and says
+    ``"version": 1``), so clients written for version 1 read every frame of a face whose head and
+    eyes nothing drives; a viewer that asks for ``pose=0`` on ``/ws`` never gets one.
+    """
 
     TYPE: ClassVar[str] = "frame"
+    VERSION: ClassVar[int] = 2
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field("seq", "integer", "frame counter, increasing by 1 per frame", minimum=0),
         Field("t", "number", "frame time, seconds on the bridge's clock"),
@@ -97,20 +115,48 @@ class FrameMessage(JsonMessage):
             items=Field("w", "number", minimum=0.0, maximum=1.0),
             max_items=MAX_TARGETS,
         ),
+        Field(
+            "pose",
+            "object",
+            "version 2: rotations of the head and the eyes; a part nothing drives is absent",
+            required=False,
+            sub=(
+                dataclasses.replace(_QUAT, name="head", required=False),
+                dataclasses.replace(_QUAT, name="eyes", required=False),
+            ),
+        ),
     )
 
     seq: int
     t: float
     utterance: str | None
     weights: tuple[float, ...]
+    pose: Pose | None = None
 
     def _to_json(self) -> dict[str, Any]:
-        return {
+        body: dict[str, Any] = {
             "seq": self.seq,
             "t": round(self.t, 4),
             "utterance": self.utterance,
             "weights": [round(w, 4) for w in self.weights],
         }
+        if self.pose is not None and not self.pose.is_empty():
+            body["pose"] = self.pose.to_json()
+        return body
+
+    def to_json(self) -> dict[str, Any]:
+        body = super().to_json()
+        if "pose" not in body:
+            body["version"] = 1  # what a version-1 client expects, byte for byte
+        return body
+
+    @classmethod
+    def _from_fields(cls, values: dict[str, Any]) -> FrameMessage:
+        pose = values.pop("pose", None)
+        values.pop("type", None)
+        values.pop("version", None)
+        values["weights"] = tuple(values["weights"])
+        return cls(**values, pose=None if pose is None else Pose.from_json(pose))
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@
 """
 
 from agent_bridge.animation.channels import CHANNELS, NEUTRAL_CHANNELS, Channels
-from agent_bridge.animation.engine import Engine, EngineConfig
+from agent_bridge.animation.engine import Engine, EngineConfig, LayerFactory
 from agent_bridge.animation.errors import AnimationError, ConfigError, ProfileError
 from agent_bridge.animation.profiles import (
     BUILTIN_PROFILES,
@@ -31,6 +31,7 @@ __all__ = [
     "ConfigError",
     "Engine",
     "EngineConfig",
+    "LayerFactory",
     "Profile",
     "ProfileError",
     "Retarget",

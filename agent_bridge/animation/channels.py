@@ -1,56 +1,160 @@
-"""The six animation channels the engine produces and every rig consumes."""
+"""The face's state at one instant: every channel's value, the talking facts, the pose.
+
+Channels are declared once, in :mod:`schemas.channels`; this module holds the engine's output
+type. :data:`CHANNELS` (names, index order) is re-exported for the rigs and profiles.
+
+The mouth-region rule, stated once: while the mouth talks, the channels of the groups in
+:data:`MOUTH_LIMITED_GROUPS` (emotion) may add at most :attr:`Channels.mouth_limit` to a
+mouth-region target (jaw, lips, cheeks), and every other channel (the mouth's own) adds on top.
+Speech owns the mouth, emotion keeps the rest of the face, in the spirit of VRM 1.0's
+``overrideMouth`` ("blend"). The engine computes the limit; :class:`~.rig.Rig` applies it.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
 
-#: Channel order of :meth:`Channels.as_array` and of the columns of every rig's gain matrix:
-#: the five emotions of :data:`schemas.EMOTIONS`, then the talking mouth.
-CHANNELS: tuple[str, ...] = ("happy", "sad", "angry", "afraid", "surprised", "mouthOpen")
+from schemas.channels import CHANNEL_INDEX, CHANNEL_NAMES, ChannelGroup, Pose
+from schemas.channels import CHANNELS as CHANNEL_SPECS
+
+#: Channel names in index order: the columns of every rig's gain matrix.
+CHANNELS: tuple[str, ...] = CHANNEL_NAMES
 #: Number of emotion channels (the first five of :data:`CHANNELS`).
-N_EMOTIONS = 5
+N_EMOTIONS = sum(1 for c in CHANNEL_SPECS if c.group == "emotion")
+#: Groups whose channels the mouth-region limit applies to (see the module docstring).
+MOUTH_LIMITED_GROUPS: frozenset[ChannelGroup] = frozenset({"emotion"})
+#: Per channel (index order), whether the mouth-region limit applies to it.
+MOUTH_LIMITED: tuple[bool, ...] = tuple(c.group in MOUTH_LIMITED_GROUPS for c in CHANNEL_SPECS)
+
+_ZEROS = (0.0,) * len(CHANNELS)
 
 
-@dataclass(frozen=True, slots=True)
 class Channels:
-    """The face's abstract state at one instant.
+    """The face's abstract state at one instant (immutable).
 
-    Attributes:
-        happy: expression channel, 0..1.
-        sad: expression channel, 0..1.
-        angry: expression channel, 0..1.
-        afraid: expression channel, 0..1.
-        surprised: expression channel, 0..1.
-        mouthOpen: talking mouth opening, 0 (closed) .. 1 (fully open).
+    Args:
+        values: every channel's value in :data:`CHANNELS` order (zeros when omitted).
         talking: the shown utterance is between its first sentence's start and its last
             sentence's end.
-        utterance: id of the utterance being shown, or ``None`` when the face is at rest.
+        utterance: id of the utterance being shown, or ``None`` when none is.
         mouth_limit: the most that emotion may add to any mouth-region target at this instant
-            (1 = no limit). It eases from 1 to ``EngineConfig.mouth_region_limit`` while talking;
-            :meth:`Rig.weights <agent_bridge.animation.rig.Rig.weights>` applies it.
+            (1 = no limit); it eases to ``EngineConfig.mouth_region_limit`` while talking.
+        pose: head and eye rotations, or ``None`` when no layer drives them.
+        **named: channel values by name (``Channels(happy=1.0)``), over ``values``.
+
+    Raises:
+        KeyError: a name in ``named`` is not a channel.
+        ValueError: ``values`` does not have one value per channel.
     """
 
-    happy: float = 0.0
-    sad: float = 0.0
-    angry: float = 0.0
-    afraid: float = 0.0
-    surprised: float = 0.0
-    mouthOpen: float = 0.0  # noqa: N815 - the channel's public name (matches rig target names)
-    talking: bool = False
-    utterance: str | None = None
-    mouth_limit: float = 1.0
+    __slots__ = ("mouth_limit", "pose", "talking", "utterance", "values")
 
-    def as_tuple(self) -> tuple[float, float, float, float, float, float]:
-        """The six channel values in :data:`CHANNELS` order."""
-        return (self.happy, self.sad, self.angry, self.afraid, self.surprised, self.mouthOpen)
+    values: tuple[float, ...]
+    talking: bool
+    utterance: str | None
+    mouth_limit: float
+    pose: Pose | None
+
+    def __init__(
+        self,
+        values: Sequence[float] | None = None,
+        *,
+        talking: bool = False,
+        utterance: str | None = None,
+        mouth_limit: float = 1.0,
+        pose: Pose | None = None,
+        **named: float,
+    ) -> None:
+        vals = _ZEROS if values is None else tuple(values)
+        if len(vals) != len(CHANNELS):
+            raise ValueError(f"Channels needs {len(CHANNELS)} values, got {len(vals)}")
+        if named:
+            listed = list(vals)
+            for name, value in named.items():
+                index = CHANNEL_INDEX.get(name)
+                if index is None:
+                    raise KeyError(f"unknown channel {name!r}")
+                listed[index] = float(value)
+            vals = tuple(listed)
+        object.__setattr__(self, "values", vals)
+        object.__setattr__(self, "talking", talking)
+        object.__setattr__(self, "utterance", utterance)
+        object.__setattr__(self, "mouth_limit", mouth_limit)
+        object.__setattr__(self, "pose", pose)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError("Channels is immutable")
+
+    def __getitem__(self, name: str) -> float:
+        """The value of channel ``name``.
+
+        Raises:
+            KeyError: not a channel.
+        """
+        return self.values[CHANNEL_INDEX[name]]
+
+    def items(self) -> Iterator[tuple[str, float]]:
+        """(name, value) for every channel, in index order."""
+        return zip(CHANNELS, self.values, strict=True)
+
+    def as_dict(self) -> Mapping[str, float]:
+        """Channel values by name."""
+        return dict(self.items())
+
+    def as_tuple(self) -> tuple[float, ...]:
+        """Every channel value in :data:`CHANNELS` order."""
+        return self.values
 
     def as_array(self) -> npt.NDArray[np.float64]:
-        """The six channel values in :data:`CHANNELS` order, as a new float64 array."""
-        return np.array(self.as_tuple(), dtype=np.float64)
+        """Every channel value in :data:`CHANNELS` order, as a new float64 array."""
+        return np.array(self.values, dtype=np.float64)
 
+    # The five emotions and the talking mouth by attribute, as before channels were open.
+    @property
+    def happy(self) -> float:
+        return self.values[0]
+
+    @property
+    def sad(self) -> float:
+        return self.values[1]
+
+    @property
+    def angry(self) -> float:
+        return self.values[2]
+
+    @property
+    def afraid(self) -> float:
+        return self.values[3]
+
+    @property
+    def surprised(self) -> float:
+        return self.values[4]
+
+    @property
+    def mouthOpen(self) -> float:  # noqa: N802 - the channel's public name
+        return self.values[_MOUTH_OPEN]
+
+    def _key(self) -> tuple[object, ...]:
+        return (self.values, self.talking, self.utterance, self.mouth_limit, self.pose)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Channels):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{n}={v:.3f}" for n, v in self.items() if v)
+        extra = f", utterance={self.utterance!r}" if self.utterance is not None else ""
+        return f"Channels({shown}{extra}, talking={self.talking}, mouth_limit={self.mouth_limit})"
+
+
+_MOUTH_OPEN = CHANNEL_INDEX["mouthOpen"]
 
 #: The face at rest.
 NEUTRAL_CHANNELS = Channels()

@@ -1,18 +1,19 @@
-"""Rigs: from the six channels to the weights of a mesh's morph targets.
+"""Rigs: from the channels to the weights of a mesh's morph targets.
 
 A :class:`Rig` is a gain matrix ``G`` (one row per target, one column per channel in
 :data:`~agent_bridge.animation.channels.CHANNELS` order) and a mouth-region mask. The weight of
 target ``j`` is::
 
-    emotion_j = sum over the five emotions e of G[j, e] * channel_e
-    if j is a mouth-region target: emotion_j = min(emotion_j, channels.mouth_limit)
-    w_j = clip(emotion_j + G[j, mouthOpen] * channels.mouthOpen, 0, 1)
+    limited_j = sum over the emotion channels c of G[j, c] * channel_c
+    if j is a mouth-region target: limited_j = min(limited_j, channels.mouth_limit)
+    w_j = clip(limited_j + sum over every other channel c of G[j, c] * channel_c, 0, 1)
 
 which is the paper's ``M = Mn + sum_q w_q (Mt_q - Mn)`` with each emotion spread over the targets
-that express it, plus the rule that speech owns the mouth while talking. Weights are computed in
-plain Python floats over a precomputed sparse table: on arrays this small numpy's per-call
-overhead dominates, so the float loop is as fast as numpy for the 52 ARKit targets and two to
-three times faster for the 6- and 18-target rigs (``bench/bench_animation.py`` measures both).
+that express it, plus the mouth-region rule of :mod:`~agent_bridge.animation.channels` (speech
+owns the mouth while talking). Weights are computed in plain Python floats over a precomputed
+sparse table: on arrays this small numpy's per-call overhead dominates, so the float loop is as
+fast as numpy for the 52 ARKit targets and two to three times faster for the 6- and 18-target
+rigs (``bench/bench_animation.py`` measures both).
 """
 
 from __future__ import annotations
@@ -22,9 +23,9 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from agent_bridge.animation.channels import CHANNELS, N_EMOTIONS, Channels
+from agent_bridge.animation.channels import CHANNELS, MOUTH_LIMITED, Channels
 
-_MOUTH = N_EMOTIONS
+_LIMITED = np.array(MOUTH_LIMITED, dtype=bool)
 
 
 class Rig:
@@ -32,7 +33,7 @@ class Rig:
 
     Args:
         targets: target names, in the order weights are produced.
-        gains: ``len(targets) x 6`` matrix, columns in ``CHANNELS`` order.
+        gains: ``len(targets) x len(CHANNELS)`` matrix, columns in ``CHANNELS`` order.
         mouth_region: per target, whether it belongs to the mouth region (lips, jaw, cheeks),
             where emotion is limited while talking. Defaults to no target.
         profile: name of the profile this rig was built from, for messages.
@@ -73,15 +74,15 @@ class Rig:
         self._mouth_region = region
         self.profile = profile
         # Sparse table of the driven targets, one entry per distinct (row, region) so that
-        # Left/Right pairs are computed once: (emotion terms, mouth gain, mouth region, indices).
+        # Left/Right pairs are computed once: (limited terms, free terms, mouth region, indices).
         groups: dict[tuple[tuple[float, ...], bool], list[int]] = {}
         for j, row in enumerate(matrix.tolist()):
             if any(g != 0.0 for g in row):
                 groups.setdefault((tuple(row), region[j]), []).append(j)
         self._table = tuple(
             (
-                tuple((e, g) for e, g in enumerate(row[:N_EMOTIONS]) if g != 0.0),
-                row[_MOUTH],
+                tuple((c, g) for c, g in enumerate(row) if g != 0.0 and MOUTH_LIMITED[c]),
+                tuple((c, g) for c, g in enumerate(row) if g != 0.0 and not MOUTH_LIMITED[c]),
                 in_mouth,
                 tuple(indices),
             )
@@ -91,7 +92,7 @@ class Rig:
 
     @property
     def gains(self) -> npt.NDArray[np.float64]:
-        """The gain matrix (read-only), ``len(targets) x 6``."""
+        """The gain matrix (read-only), ``len(targets) x len(CHANNELS)``."""
         return self._gains
 
     @property
@@ -107,17 +108,17 @@ class Rig:
 
     def weights(self, channels: Channels) -> npt.NDArray[np.float64]:
         """Weights for ``channels`` in :attr:`targets` order: float64, each in [0, 1]."""
-        c = (channels.happy, channels.sad, channels.angry, channels.afraid, channels.surprised)
-        mouth = channels.mouthOpen
+        c = channels.values
         limit = channels.mouth_limit
         out = [0.0] * len(self.targets)
-        for terms, mouth_gain, in_mouth, indices in self._table:
+        for limited, free, in_mouth, indices in self._table:
             value = 0.0
-            for e, g in terms:
-                value += g * c[e]
+            for k, g in limited:
+                value += g * c[k]
             if in_mouth and value > limit:
                 value = limit
-            value += mouth_gain * mouth
+            for k, g in free:
+                value += g * c[k]
             value = 1.0 if value > 1.0 else (value if value > 0.0 else 0.0)
             for j in indices:
                 out[j] = value
@@ -126,9 +127,10 @@ class Rig:
     def weights_numpy(self, channels: Channels) -> npt.NDArray[np.float64]:
         """The same weights computed with numpy matrix products (the benchmark's comparison)."""
         values = channels.as_array()
-        emotion = self._gains[:, :N_EMOTIONS] @ values[:N_EMOTIONS]
+        limited = self._gains[:, _LIMITED] @ values[_LIMITED]
         if channels.mouth_limit < 1.0:
             region = self._region_index
-            emotion[region] = np.minimum(emotion[region], channels.mouth_limit)
-        emotion += self._gains[:, _MOUTH] * values[_MOUTH]
-        return np.clip(emotion, 0.0, 1.0)
+            limited[region] = np.minimum(limited[region], channels.mouth_limit)
+        limited += self._gains[:, ~_LIMITED] @ values[~_LIMITED]
+        clipped: npt.NDArray[np.float64] = np.clip(limited, 0.0, 1.0)
+        return clipped

@@ -78,7 +78,12 @@ ARKIT_52 = [
 ]
 
 unit = st.floats(0.0, 1.0)
-channels = st.builds(Channels, unit, unit, unit, unit, unit, unit, st.booleans(), st.none(), unit)
+channels = st.builds(
+    Channels,
+    st.lists(unit, min_size=len(CHANNELS), max_size=len(CHANNELS)),
+    talking=st.booleans(),
+    mouth_limit=unit,
+)
 
 
 def test_builtin_profiles_load_with_their_targets() -> None:

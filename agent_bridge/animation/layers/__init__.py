@@ -1,0 +1,23 @@
+"""The layers of the face, one module each; the engine samples them in this order.
+
+To add a layer: write a module here whose class follows :class:`~.base.Layer` (its channels
+declared in :mod:`schemas.channels`), and add its class to :data:`DEFAULT_LAYERS` below, where
+its place is its precedence (a layer may read the channels of those before it).
+"""
+
+from agent_bridge.animation.layers.base import FaceDraft, Layer, Timeline, Utterance
+from agent_bridge.animation.layers.emotion import EmotionLayer
+from agent_bridge.animation.layers.mouth import MouthLayer
+
+#: The layers every engine has unless given others, in precedence order.
+DEFAULT_LAYERS = (EmotionLayer, MouthLayer)
+
+__all__ = [
+    "DEFAULT_LAYERS",
+    "EmotionLayer",
+    "FaceDraft",
+    "Layer",
+    "MouthLayer",
+    "Timeline",
+    "Utterance",
+]
