@@ -17,13 +17,14 @@ import subprocess
 import tempfile
 import time
 import weakref
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from agent_bridge.config import BridgeConfig
+    from agent_bridge.outputs import OutputBuilder
     from agent_bridge.shell.service import Bridge
 
 
@@ -262,16 +263,22 @@ class BridgeProcess:
 
 @contextlib.asynccontextmanager
 async def bridge_in_process(
-    config: BridgeConfig, *, ready_within: float = 60.0, stop_within: float = 20.0
+    config: BridgeConfig,
+    *,
+    ready_within: float = 60.0,
+    stop_within: float = 20.0,
+    outputs: Sequence[OutputBuilder] | None = None,
 ) -> AsyncIterator[Bridge]:
     """Run a :class:`~agent_bridge.shell.service.Bridge` on the running loop until the block ends.
 
     Yields once the bridge is ready (HTTP port bound, broker connected). A bridge that fails to
-    start raises its own exception here, not a timeout.
+    start raises its own exception here, not a timeout. ``outputs`` replaces the registered
+    output builders (a test adds its own output this way).
     """
+    from agent_bridge.outputs import OUTPUTS
     from agent_bridge.shell.service import Bridge
 
-    service = Bridge(config)
+    service = Bridge(config, outputs=OUTPUTS if outputs is None else outputs)
     task = asyncio.create_task(service.run(), name="bridge-in-process")
     ready = asyncio.create_task(service.ready.wait())
     try:

@@ -1,15 +1,16 @@
 """``GET /render/{agent}.mjpeg``: the face rendered on the server, as a multipart JPEG stream.
 
-Any ``<img src=".../render/agent.mjpeg">`` shows it; no WebGL is needed in the client.
+Any ``<img src=".../render/agent.mjpeg">`` shows it; no WebGL is needed in the client. An output
+of the frame stream (:mod:`agent_bridge.outputs.base`): it wants the agents someone watches here.
 
-- Rendering never runs on the event loop: one :class:`morph_gpu.mjpeg.RenderWorker` thread owns
-  the GL context; the loop hands it weight vectors and awaits JPEG bytes.
-- Once per agent per frame: each watched agent has one :class:`_Channel` whose task samples the
-  agent's engine at ``t = seq / render_fps`` (epoch seconds, the ticker's clock), renders one
-  JPEG, and offers that same part to every client of the agent. While the weights do not change
-  (a face at rest) the last JPEG is sent again without rendering. At most one render per agent
-  is in flight; a render slower than the frame period makes the channel skip to the current
-  frame, never queue.
+- Rendering never runs on the event loop: one :class:`morph_gpu.mjpeg.RenderWorker` (a process)
+  owns the GL context; the loop hands it weight vectors and gets JPEG bytes back.
+- Once per agent per render frame: of the ticker's frames (``fps``), those that start a new
+  ``render_fps`` period are rendered, one JPEG per agent however many clients watch it, and that
+  same part goes to every client of the agent. At most one render per agent is in flight; a frame
+  that comes while one is still rendering is skipped (counted), never queued.
+- While the weights do not change (a face at rest) nothing is rendered or sent, except the last
+  part once every :data:`KEEPALIVE_S`, so proxies and clients see a live stream at a trickle.
 - Latest frame wins per client: a frame is written to a client only while its unsent bytes are
   at most ``viewer_buffer_bytes``; otherwise that client skips the frame (counted). A stalled
   client so holds at most that much plus one frame (and a send buffer bounded by ``SO_SNDBUF``),
@@ -18,28 +19,34 @@ Any ``<img src=".../render/agent.mjpeg">`` shows it; no WebGL is needed in the c
   ``/ws`` (checked by :class:`agent_bridge.outputs.websocket.ViewerServer`); 404 for an agent
   the hub does not know. Anything a client sends after its request is read and discarded.
 - Shutdown: each client gets the closing boundary and its connection is closed (aborted when
-  it has unsent bytes), the channel tasks are cancelled, and the worker thread is joined.
+  it has unsent bytes), and the render process is stopped.
 """
 
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import logging
 import math
 import socket
-import time
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from agent_bridge.config import BridgeConfig
-from agent_bridge.core.hub import Hub
+from agent_bridge.outputs.base import Frame, RigLike
+from schemas import SentenceAnalysis
+
+if TYPE_CHECKING:
+    from agent_bridge.outputs import OutputContext
 
 log = logging.getLogger("emomorph.render")
 
+#: While the face does not change, its last part is sent again this often (seconds).
+KEEPALIVE_S = 1.0
 #: The stream's response head (no Content-Length: the body ends when the connection closes).
 _HEAD_FIELDS = (
     ("Cache-Control", "no-store"),
@@ -99,16 +106,19 @@ class MjpegClient(asyncio.Protocol):
 
 
 class _Channel:
-    """The clients of one agent and the task that renders their frames."""
+    """The clients of one agent and what was last rendered for them."""
 
     def __init__(self, agent: str) -> None:
         self.agent = agent
         self.clients: set[MjpegClient] = set()
-        self.task: asyncio.Task[None] | None = None
+        self.period = -1  # the render_fps period of the last frame taken
+        self.rendering = False
         self.last_weights: npt.NDArray[np.float32] | None = None
         self.last_part: bytes | None = None
+        self.last_sent_t = -math.inf
         self.frames_rendered = 0
         self.frames_reused = 0
+        self.frames_busy = 0
 
 
 class MjpegStreams:
@@ -116,7 +126,6 @@ class MjpegStreams:
 
     Args:
         config: settings (``render_*``, ``viewer_buffer_bytes``, ``profile``).
-        hub: agents and their engines (read only: frames are sampled, never fed).
         rig_for: ``rig_for(profile, target_names)`` returns the rig for the face's targets
             (``RigProvider.retarget(...).rig``: it drives the names it matched, in its own
             ``targets`` order); the profile is ``config.profile``.
@@ -124,19 +133,19 @@ class MjpegStreams:
             ``morph_gpu.mjpeg.RenderWorker`` for the default face.
 
     Call :meth:`start` (raises ``RenderUnavailable`` when there is no EGL), then :meth:`open`
-    for each request, and :meth:`close` at shutdown.
+    for each request, and :meth:`close` at shutdown; frames come through :meth:`consume`.
     """
+
+    name = "render"
 
     def __init__(
         self,
         config: BridgeConfig,
-        hub: Hub,
-        rig_for: Callable[[str, tuple[str, ...]], Any],
+        rig_for: Callable[[str, tuple[str, ...]], RigLike],
         *,
         worker_factory: Callable[[], Any] | None = None,
     ) -> None:
         self.config = config
-        self.hub = hub
         self.rig_for = rig_for
         self.size = config.render_dimensions
         self.fps = config.render_fps
@@ -145,12 +154,14 @@ class MjpegStreams:
         self.channels: dict[str, _Channel] = {}
         self.rejected = 0
         self.closing = False
-        self._rig: Any = None
+        self._rig: RigLike | None = None
         self._slots = np.zeros(0, np.int64)  # where each rig target sits in the face's order
         self._target_count = 0
         self._closing_part = b""
         self._content_type = ""
         self._part: Callable[[bytes], bytes] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.failures = 0
 
     def _default_worker(self) -> Any:
         from morph_gpu.mjpeg import RenderWorker
@@ -174,6 +185,7 @@ class MjpegStreams:
         self._content_type = MJPEG_CONTENT_TYPE
         self._closing_part = f"--{BOUNDARY}--\r\n".encode("ascii")
         self._part = multipart_part
+        self._loop = asyncio.get_running_loop()
         worker = await asyncio.to_thread(self._worker_factory)
         await asyncio.to_thread(worker.start)
         try:
@@ -198,8 +210,9 @@ class MjpegStreams:
 
     def stats(self) -> dict[str, int]:
         """Counters for ``/healthz`` (``render``): clients and agents watched now, requests
-        refused, frames rendered and re-sent unchanged by the channels alive, frames sent and
-        skipped (latest frame wins) to the clients connected now."""
+        refused, frames rendered, re-sent unchanged and skipped while a render was in flight by
+        the channels alive, frames sent and skipped (latest frame wins) to the clients connected
+        now."""
         clients = [c for ch in self.channels.values() for c in ch.clients]
         return {
             "clients": len(clients),
@@ -207,6 +220,7 @@ class MjpegStreams:
             "rejected": self.rejected,
             "frames_rendered": sum(ch.frames_rendered for ch in self.channels.values()),
             "frames_reused": sum(ch.frames_reused for ch in self.channels.values()),
+            "frames_busy": sum(ch.frames_busy for ch in self.channels.values()),
             "frames_sent": sum(c.frames_sent for c in clients),
             "frames_skipped": sum(c.frames_skipped for c in clients),
         }
@@ -238,81 +252,127 @@ class MjpegStreams:
         if channel.last_part is not None:
             client.transport = transport  # the newest frame at once, before the next tick
             client.offer(channel.last_part)
-        if channel.task is None:
-            channel.task = asyncio.create_task(self._run(channel), name=f"render-{agent}"[:80])
         return client
 
     def remove(self, client: MjpegClient) -> None:
         channel = self.channels.get(client.agent)
         if channel is not None:
             channel.clients.discard(client)
+            if not channel.clients and not channel.rendering:
+                del self.channels[client.agent]
 
-    # frames ---------------------------------------------------------------------------------
-    def weights_at(self, agent: str, t: float) -> npt.NDArray[np.float32]:
-        """The face's weights (worker target order) for ``agent`` at epoch time ``t``."""
+    # the output seam ------------------------------------------------------------------------
+    def wants(self, agent: str) -> bool:
+        channel = self.channels.get(agent)
+        return channel is not None and bool(channel.clients)
+
+    def watchers(self, agent: str) -> int:
+        channel = self.channels.get(agent)
+        return 0 if channel is None else len(channel.clients)
+
+    def counters(self) -> dict[str, int]:
+        return self.stats()
+
+    def sentences(self, agent: str, utterance: str, sentences: Sequence[SentenceAnalysis]) -> None:
+        """The stream shows the face only."""
+
+    def consume(self, frames: Sequence[Frame]) -> None:
+        """Render the frames that start a new render period, one per agent at a time."""
+        if self.worker is None or self.closing or self._rig is None:
+            return
+        for frame in frames:
+            channel = self.channels.get(frame.agent)
+            if channel is None or not channel.clients:
+                continue
+            period = math.floor(frame.t * self.fps + 1e-6)
+            if period == channel.period:
+                continue
+            channel.period = period
+            weights = self.face_weights(frame)
+            last = channel.last_weights
+            if channel.last_part is not None and last is not None and np.array_equal(weights, last):
+                if frame.t - channel.last_sent_t >= KEEPALIVE_S:
+                    channel.frames_reused += 1
+                    self._send(channel, channel.last_part, frame.t)
+                continue
+            if channel.rendering:
+                channel.frames_busy += 1
+                continue
+            channel.rendering = True
+            future = self.worker.submit(weights, self.size)
+            future.add_done_callback(
+                lambda f, ch=channel, w=weights, t=frame.t: self._from_worker(ch, w, t, f)
+            )
+
+    def face_weights(self, frame: Frame) -> npt.NDArray[np.float32]:
+        """The frame's weights in the face's target order."""
         weights = np.zeros(self._target_count, np.float32)
-        state = self.hub.agents.get(agent)
-        if state is not None:  # else forgotten while idle: the face at rest
-            weights[self._slots] = self._rig.weights(state.engine.channels_at(t))
+        if self._rig is not None:
+            weights[self._slots] = frame.weights(self._rig)
         return weights
 
-    async def _run(self, channel: _Channel) -> None:
+    def _from_worker(
+        self,
+        channel: _Channel,
+        weights: npt.NDArray[np.float32],
+        t: float,
+        future: concurrent.futures.Future[bytes],
+    ) -> None:
+        # Called in the worker's thread: the result is handled on the loop.
+        if self._loop is not None:
+            with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
+                self._loop.call_soon_threadsafe(self._rendered, channel, weights, t, future)
+
+    def _rendered(
+        self,
+        channel: _Channel,
+        weights: npt.NDArray[np.float32],
+        t: float,
+        future: concurrent.futures.Future[bytes],
+    ) -> None:
         from morph_gpu.errors import MorphError
         from morph_gpu.mjpeg import FrameDropped
 
-        assert self._part is not None  # start() ran
-        fps = self.fps
-        seq = math.floor(time.time() * fps)
-        failures = 0
+        channel.rendering = False
+        if not channel.clients and self.channels.get(channel.agent) is channel:
+            del self.channels[channel.agent]
+        if self.closing or future.cancelled():
+            return
         try:
-            while channel.clients and not self.closing:
-                seq += 1
-                delay = seq / fps - time.time()
-                if delay < -1.0 / fps:
-                    seq = math.floor(time.time() * fps)  # behind: the current frame, no backlog
-                elif delay > 0:
-                    await asyncio.sleep(delay)
-                weights = self.weights_at(channel.agent, seq / fps)
-                part = channel.last_part
-                last = channel.last_weights
-                if part is None or last is None or not np.array_equal(weights, last):
-                    try:
-                        jpeg = await asyncio.wrap_future(self.worker.submit(weights, self.size))
-                    except FrameDropped:
-                        continue
-                    except MorphError as exc:
-                        failures += 1
-                        if failures == 1 or failures % 100 == 0:
-                            log.error(  # noqa: TRY400 - the message says it all
-                                "rendering %s failed (%d): %s", channel.agent, failures, exc
-                            )
-                        await asyncio.sleep(1.0 / fps)
-                        continue
-                    part = self._part(jpeg)
-                    channel.last_weights, channel.last_part = weights, part
-                    channel.frames_rendered += 1
-                else:
-                    channel.frames_reused += 1
-                for client in list(channel.clients):
-                    client.offer(part)
-        finally:
-            channel.task = None
-            if not channel.clients and self.channels.get(channel.agent) is channel:
-                del self.channels[channel.agent]
+            jpeg = future.result()
+        except FrameDropped:
+            return
+        except MorphError as exc:
+            self.failures += 1
+            if self.failures == 1 or self.failures % 100 == 0:
+                log.error("rendering %s failed (%d): %s", channel.agent, self.failures, exc)  # noqa: TRY400
+            return
+        assert self._part is not None  # start() ran
+        part = self._part(jpeg)
+        channel.last_weights, channel.last_part = weights, part
+        channel.frames_rendered += 1
+        self._send(channel, part, t)
+
+    def _send(self, channel: _Channel, part: bytes, t: float) -> None:
+        channel.last_sent_t = t
+        for client in list(channel.clients):
+            client.offer(part)
 
     # shutdown -------------------------------------------------------------------------------
     async def close(self) -> None:
-        """End every stream, stop the channel tasks and the GL thread; idempotent."""
+        """End every stream and stop the render process; idempotent."""
         self.closing = True
-        tasks = []
         for channel in list(self.channels.values()):
             for client in list(channel.clients):
                 client.finish(self._closing_part)
-            if channel.task is not None:
-                channel.task.cancel()
-                tasks.append(channel.task)
-        if tasks:
-            await asyncio.gather(*tasks, return_exceptions=True)
         worker, self.worker = self.worker, None
         if worker is not None:
             await asyncio.to_thread(worker.close)
+
+
+def build(context: OutputContext) -> MjpegStreams | None:
+    """The MJPEG output, when ``render`` is on."""
+    if not context.config.render:
+        return None
+    rigs = context.rigs
+    return MjpegStreams(context.config, lambda profile, names: rigs.retarget(profile, names).rig)

@@ -37,9 +37,11 @@ from websockets.protocol import State
 from websockets.server import ServerProtocol
 
 from agent_bridge.config import BridgeConfig
-from agent_bridge.core.buffers import AudioCache, BoundedMap
-from agent_bridge.core.hub import Hub, RigLike, Viewer
+from agent_bridge.core.buffers import AudioCache
+from agent_bridge.core.hub import Hub
+from agent_bridge.core.rigs import RigProvider
 from agent_bridge.outputs.render import MjpegStreams
+from agent_bridge.outputs.viewers import Viewer, ViewerFanout
 from agent_bridge.web.front import Front
 from agent_bridge.web.http import (
     RENDER_PREFIX,
@@ -84,46 +86,9 @@ logging.getLogger("websockets.server").addFilter(_HandshakeFailureFilter())
 FACE_WAIT_S = 7.0
 
 
-class RigProvider:
-    """Profile rigs and retargeted rigs, cached (retargeting is per mesh, not per frame).
-
-    Args:
-        animation: the animation module (``agent_bridge.animation``).
-    """
-
-    def __init__(self, animation: Any) -> None:
-        self.animation = animation
-        self._profiles: dict[str, Any] = {}
-        self._rigs: dict[str, RigLike] = {}
-        self._retargeted: BoundedMap[tuple[str, tuple[str, ...]], Any] = BoundedMap(64)
-
-    def profile(self, name: str) -> Any:
-        prof = self._profiles.get(name)
-        if prof is None:
-            prof = self.animation.load_profile(name)
-            self._profiles[name] = prof
-        return prof
-
-    def rig(self, name: str) -> RigLike:
-        rig = self._rigs.get(name)
-        if rig is None:
-            rig = self.profile(name).rig()
-            self._rigs[name] = rig
-        return rig
-
-    def retarget(self, name: str, targets: tuple[str, ...]) -> Any:
-        """``animation.retarget(profile, targets)``: ``.rig``, ``.unmatched``, ``.missing``."""
-        key = (name, targets)
-        result = self._retargeted.get(key)
-        if result is None:
-            result = self.animation.retarget(self.profile(name), list(targets))
-            self._retargeted.put(key, result)
-        return result
-
-
 class _ConnectionSink:
-    """A :class:`~agent_bridge.core.hub.Sink` over a websockets connection: synchronous writes into
-    its transport (the way ``websockets.broadcast`` writes), and the unsent byte count."""
+    """A :class:`~agent_bridge.outputs.viewers.Sink` over a websockets connection: synchronous
+    writes into its transport (as ``websockets.broadcast`` writes), and the unsent byte count."""
 
     __slots__ = ("conn",)
 
@@ -164,11 +129,13 @@ class ViewerServer:
 
     Args:
         config: settings (limits, token, origins, viewer root).
-        hub: agents and viewers.
+        hub: agents and their engines.
+        viewers: the WebSocket output, where each connection becomes a viewer.
         rigs: rig profiles.
         audio: recent utterance audio.
         health: returns the ``/healthz`` body.
         face: returns the default face's GLB bytes (called once, in a thread).
+        mjpeg: the MJPEG output, started, when ``render`` is on (its route is served here).
         serve_viewers: whether ``/ws`` is open (not in the ``analyze`` role).
     """
 
@@ -176,15 +143,18 @@ class ViewerServer:
         self,
         config: BridgeConfig,
         hub: Hub,
+        viewers: ViewerFanout,
         rigs: RigProvider,
         audio: AudioCache,
         *,
         health: Callable[[], dict[str, Any]],
         face: Callable[[], bytes],
+        mjpeg: MjpegStreams | None = None,
         serve_viewers: bool = True,
     ) -> None:
         self.config = config
         self.hub = hub
+        self.viewers = viewers
         self.rigs = rigs
         self.audio = audio
         self.health = health
@@ -197,7 +167,7 @@ class ViewerServer:
         self.connections: set[ServerConnection] = set()
         self.rejected = 0
         #: The MJPEG streams (``render`` on and this bridge serves viewers), else ``None``.
-        self.mjpeg: MjpegStreams | None = None
+        self.mjpeg = mjpeg if serve_viewers else None
 
     @property
     def port(self) -> int:
@@ -208,19 +178,12 @@ class ViewerServer:
         return int(sock.getsockname()[1])
 
     async def start(self) -> None:
-        """Start the render worker (with ``render``), then bind the port.
+        """Bind the port.
 
         Raises:
-            RenderUnavailable: ``render`` is on and no EGL context can be made (before binding).
             OSError: the port is taken.
         """
         cfg = self.config
-        if cfg.render and self.serve_viewers:
-            mjpeg = MjpegStreams(
-                cfg, self.hub, lambda profile, targets: self.rigs.retarget(profile, targets).rig
-            )
-            await mjpeg.start()
-            self.mjpeg = mjpeg
         # What websockets.asyncio.server.serve() does, with the listening socket ours (the
         # front), through websockets' public classes: Server, ServerProtocol, ServerConnection.
         server = Server(
@@ -244,20 +207,13 @@ class ViewerServer:
 
         openers = {b"GET " + RENDER_PREFIX.encode(): self._open_render} if self.mjpeg else {}
         front = Front(websocket_connection, openers, head_timeout_s=10.0)
-        try:
-            server.wrap(await front.listen(cfg.http_host, cfg.http_port))
-        except OSError:
-            if self.mjpeg is not None:
-                await self.mjpeg.close()
-            raise
+        server.wrap(await front.listen(cfg.http_host, cfg.http_port))
         self._server = server
         if self.config.prebuild_face:
             self.warm_face()
 
     async def close(self, code: int = 1001, reason: str = "server shutting down") -> None:
         """Close every viewer with ``code`` (1001, going away) and stop listening."""
-        if self.mjpeg is not None:
-            await self.mjpeg.close()
         if self._server is None:
             return
         for conn in list(self.connections):
@@ -405,11 +361,10 @@ class ViewerServer:
         if allowed is not None and request.headers.get("Origin") not in allowed:
             self.rejected += 1
             return text_reply(403, "origin not allowed")
-        if self.hub.viewer_count() >= self.config.max_viewers:
+        if self.viewers.count() >= self.config.max_viewers:
             self.rejected += 1
             return text_reply(503, "too many viewers")
-        state = self.hub.agents.get(agent)
-        if state is not None and len(state.viewers) >= self.config.max_viewers_per_agent:
+        if self.viewers.watchers(agent) >= self.config.max_viewers_per_agent:
             self.rejected += 1
             return text_reply(503, "too many viewers of this agent")
         return None
@@ -462,7 +417,7 @@ class ViewerServer:
         return [
             {
                 "agent": name,
-                "viewers": len(state.viewers),
+                "viewers": self.viewers.watchers(name),
                 "utterance": state.last_utterance,
                 "audio": self.audio.utterances(name),
             }
@@ -490,8 +445,13 @@ class ViewerServer:
         self._bound_send_buffer(conn)
         viewer: Viewer | None = None
         try:
-            viewer = self.hub.add_viewer(
-                _ConnectionSink(conn), agent, profile, self.rigs.rig(profile), time.time()
+            self.hub.agent(agent, time.time())
+            viewer = self.viewers.add(
+                _ConnectionSink(conn),
+                agent,
+                profile,
+                self.rigs.rig(profile),
+                pose=query.get("pose") != "0",
             )
             async for message in conn:
                 if isinstance(message, bytes):
@@ -503,10 +463,11 @@ class ViewerServer:
                     await conn.close(1008, f"bad message: {str(exc)[:100]}")
                     break
                 result = self.rigs.retarget(profile, tuple(hello.targets))
-                self.hub.set_rig(viewer, result.rig, result.unmatched, result.missing)
+                self.viewers.set_rig(viewer, result.rig, result.unmatched, result.missing)
         except ConnectionClosed:
             pass
         finally:
             if viewer is not None:
-                self.hub.remove_viewer(viewer, time.time())
+                self.viewers.remove(viewer)
+                self.hub.touch(agent, time.time())
             self.connections.discard(conn)

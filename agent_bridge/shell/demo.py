@@ -171,7 +171,6 @@ async def run_demo(
     *,
     loop_clips: bool = True,
     backend: str = "predictor",
-    animation: str = "agent_bridge.animation",
 ) -> None:
     """Broker, bridge and sample publisher until SIGINT/SIGTERM."""
     from agent_bridge.shell.runner import serve_until_signal
@@ -180,7 +179,7 @@ async def run_demo(
     if port != 1883:
         log.warning("port 1883 is taken; the demo broker listens on 127.0.0.1:%d instead", port)
     config = demo_config(base, port)
-    bridge = Bridge(config, backend=backend, animation=animation)
+    bridge = Bridge(config, backend=backend)
     topics = bridge.topics
     clips = load_clips()
     stop = bridge.stopping

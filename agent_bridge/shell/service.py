@@ -27,13 +27,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import importlib
 import logging
 import math
 import random
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import aiomqtt
@@ -42,9 +41,12 @@ from paho.mqtt.properties import Properties
 
 from agent_bridge import __version__
 from agent_bridge.analysis.executor import AnalysisExecutor, Job
+from agent_bridge.animation import Engine, EngineConfig
 from agent_bridge.config import BridgeConfig
 from agent_bridge.core.buffers import AudioCache, BoundedMap
+from agent_bridge.core.frames import FrameFanout
 from agent_bridge.core.hub import EngineLike, Hub
+from agent_bridge.core.rigs import RigProvider
 from agent_bridge.errors import InputRejected
 from agent_bridge.inputs.incremental import StreamProgress
 from agent_bridge.inputs.mqtt import (
@@ -56,7 +58,11 @@ from agent_bridge.inputs.mqtt import (
     StreamGrew,
 )
 from agent_bridge.inputs.streams import StreamAssembler
-from agent_bridge.outputs.websocket import RigProvider, ViewerServer
+from agent_bridge.outputs import OUTPUTS, OutputBuilder, OutputContext
+from agent_bridge.outputs.base import Output
+from agent_bridge.outputs.render import MjpegStreams
+from agent_bridge.outputs.viewers import VIEWER_COUNTERS, ViewerFanout
+from agent_bridge.outputs.websocket import ViewerServer
 from predictor.envelope import envelope_db_between, settled_count, window_first_frame
 from schemas import Analysis, EmotionMLDocument, SentenceAnalysis, SentenceEmotion, Status, Topics
 
@@ -71,13 +77,24 @@ CATCH_UP_FRAMES = 5
 INTERVALS_KEPT = 1000
 
 
+def default_engine() -> EngineLike:
+    """An engine with the default tuning and layers.
+
+    ``EngineConfig.fps`` is the paper's reference rate for the oscillator step (30 fps), not the
+    tick rate: the engine is sampled at any rate, so the bridge's fps is not passed here.
+    """
+    return Engine(EngineConfig())
+
+
 class Bridge:
     """The emomorph service.
 
     Args:
         config: all settings.
         backend: module name of the predictor (``predictor``).
-        animation: module name of the animation engine (``agent_bridge.animation``).
+        engine_factory: makes each agent's animation engine (the default engine and layers).
+        outputs: the output builders (default: every registered one,
+            :data:`agent_bridge.outputs.OUTPUTS`).
 
     Call :meth:`run` (it returns after :meth:`stop`); :attr:`ready` is set once the HTTP port is
     bound and the first MQTT connection is subscribed.
@@ -88,7 +105,8 @@ class Bridge:
         config: BridgeConfig,
         *,
         backend: str = "predictor",
-        animation: str = "agent_bridge.animation",
+        engine_factory: Callable[[], EngineLike] = default_engine,
+        outputs: Sequence[OutputBuilder] = OUTPUTS,
     ) -> None:
         self.config = config
         self.topics = Topics(config.prefix)
@@ -112,15 +130,14 @@ class Bridge:
             if self.analyzes
             else None
         )
-        self._animation_name = animation
-        self._animation: Any = None
-        self.hub = Hub(
-            self._new_engine,
-            fps=config.fps,
-            buffer_bytes=config.viewer_buffer_bytes,
-            sentence_queue=config.sentence_queue,
-            max_agents=config.max_agents,
-        )
+        self.rigs = RigProvider()
+        context = OutputContext(config, self.rigs)
+        built = (make(context) for make in outputs) if self.animates else ()
+        self.outputs: list[Output] = [o for o in built if o is not None]
+        self.hub = Hub(engine_factory, max_agents=config.max_agents)
+        self.frames = FrameFanout(self.hub, self.outputs)
+        self.hub.watched = self.frames.watched
+        self.hub.on_sentences = self.frames.sentences
         self.audio = AudioCache(
             per_agent=config.audio_cache_utterances, max_bytes=config.audio_cache_bytes
         )
@@ -143,23 +160,11 @@ class Bridge:
         self.started = time.time()
 
     # wiring -------------------------------------------------------------------------------------
-    def _new_engine(self) -> EngineLike:
-        anim = self._animation_module()
-        # EngineConfig.fps is the paper's reference rate for the oscillator step (30 fps), not the
-        # tick rate: the engine is sampled at any rate, so the bridge's fps is not passed here.
-        engine: EngineLike = anim.Engine(anim.EngineConfig())
-        return engine
-
-    def _animation_module(self) -> Any:
-        if self._animation is None:
-            self._animation = importlib.import_module(self._animation_name)
-        return self._animation
-
     @staticmethod
     def _default_face() -> bytes:
-        morph_gpu = importlib.import_module("morph_gpu")
-        data: bytes = morph_gpu.default_face_glb()
-        return data
+        from morph_gpu import default_face_glb  # only when a viewer asks: GL libraries are heavy
+
+        return default_face_glb()
 
     @property
     def http_port(self) -> int:
@@ -182,13 +187,27 @@ class Bridge:
         ``shutdown`` events, publish ``offline``, close viewers with 1001 and return."""
         if self.executor is not None:
             await self.executor.start()
+        started: list[Output] = []
+        try:
+            for output in self.outputs:
+                await output.start()
+                started.append(output)
+            viewers = next(o for o in self.outputs if isinstance(o, ViewerFanout))
+            mjpeg = next((o for o in self.outputs if isinstance(o, MjpegStreams)), None)
+        except BaseException:
+            await self._close_outputs(started)
+            if self.executor is not None:
+                self.executor.close()
+            raise
         self.server = ViewerServer(
             self.config,
             self.hub,
-            RigProvider(self._animation_module()),
+            viewers if self.animates else ViewerFanout(fps=1.0, buffer_bytes=0, sentence_queue=1),
+            self.rigs,
             self.audio,
             health=self.health,
             face=self._default_face,
+            mjpeg=mjpeg,
             serve_viewers=self.animates,
         )
         try:
@@ -205,9 +224,18 @@ class Bridge:
         finally:
             if self.executor is not None:
                 self.executor.close()
+            await self._close_outputs(started)
             if self.server is not None:
                 await self.server.close(1001, "bridge shutting down")
             log.info("bridge stopped")
+
+    @staticmethod
+    async def _close_outputs(outputs: Sequence[Output]) -> None:
+        for output in outputs:
+            try:
+                await output.close()
+            except Exception:
+                log.exception("closing output %s failed", output.name)
 
     # MQTT ---------------------------------------------------------------------------------------
     def _client(self) -> aiomqtt.Client:
@@ -716,7 +744,7 @@ class Bridge:
             self.intervals_ms.append((now - last) * 1000.0)
             last = now
             try:
-                self.hub.tick(seq, seq / fps)
+                self.frames.tick(seq, seq / fps)
             except Exception:
                 log.exception("frame %d failed", seq)
             if delay <= 0:
@@ -754,7 +782,7 @@ class Bridge:
             "protocol": self.config.protocol,
             "fps": self.config.fps,
             "agents": sorted(self.hub.agents),
-            "viewers": self.hub.viewer_count(),
+            "viewers": sum(o.watchers(a) for o in self.outputs for a in self.hub.agents),
             "queues": {
                 "analysis_total": ex.admission.total if ex else 0,
                 "analysis_per_agent": ex.admission.depths() if ex else {},
@@ -769,12 +797,21 @@ class Bridge:
             "model": ex.model_id if ex else None,
             "counts": dict(self.counts),
             "frame_interval_error_p99_ms": None if p99 is None else round(p99, 2),
-            **self.hub.viewer_totals(),
+            **self._viewer_totals(),
+            "outputs": self.frames.counters(),
             "frames_late": self.frames_late,
             # Live asyncio tasks: a leak shows as a count that keeps growing.
             "tasks": len(asyncio.all_tasks()),
             "uptime_s": round(time.time() - self.started, 1),
         }
+
+    def _viewer_totals(self) -> dict[str, int]:
+        """The WebSocket viewers' totals since start, as /healthz has always shown them."""
+        for output in self.outputs:
+            if isinstance(output, ViewerFanout):
+                counts = output.counters()
+                return {k: counts[k] for k in VIEWER_COUNTERS}
+        return dict.fromkeys(VIEWER_COUNTERS, 0)
 
 
 class _StreamDriver:

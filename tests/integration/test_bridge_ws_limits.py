@@ -18,7 +18,9 @@ import agent_bridge.animation as animation
 from agent_bridge.config import BridgeConfig
 from agent_bridge.core.buffers import AudioCache
 from agent_bridge.core.hub import Hub
-from agent_bridge.outputs.websocket import RigProvider, ViewerServer
+from agent_bridge.core.rigs import RigProvider
+from agent_bridge.outputs.viewers import ViewerFanout
+from agent_bridge.outputs.websocket import ViewerServer
 
 TOKEN = "s3cret-token"
 
@@ -34,15 +36,16 @@ async def server() -> AsyncIterator[ViewerServer]:
         ping_interval_s=0.5,
         ping_timeout_s=0.5,
     )
-    hub = Hub(
-        lambda: animation.Engine(animation.EngineConfig(fps=config.fps)),
+    hub = Hub(lambda: animation.Engine(animation.EngineConfig(fps=config.fps)))
+    viewers = ViewerFanout(
         fps=config.fps,
         buffer_bytes=config.viewer_buffer_bytes,
         sentence_queue=config.sentence_queue,
     )
+    hub.watched = viewers.wants
     audio = AudioCache(per_agent=2, max_bytes=1 << 20)
     audio.put("robot", "u1", b"RIFF....WAVE")
-    srv = ViewerServer(config, hub, RigProvider(animation), audio, health=dict, face=bytes)
+    srv = ViewerServer(config, hub, viewers, RigProvider(), audio, health=dict, face=bytes)
     await srv.start()
     yield srv
     await srv.close()
@@ -106,7 +109,7 @@ async def test_silent_client_is_closed_by_ping_timeout(server: ViewerServer) -> 
         silent = await websockets.connect(url, ping_interval=None)
         silent.transport.pause_reading()  # reads nothing, so it never answers a ping
         async with asyncio.timeout(8):  # ping 0.5 s + pong timeout 0.5 s + close 2 s
-            while server.hub.viewer_count() > 1:  # noqa: ASYNC110 - polls the server's state
+            while server.viewers.count() > 1:  # noqa: ASYNC110 - polls the server's state
                 await asyncio.sleep(0.1)
         await healthy.send(json.dumps({"type": "hello", "version": 1, "targets": ["happy"]}))
         async with asyncio.timeout(5):

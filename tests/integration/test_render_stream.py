@@ -12,6 +12,7 @@ import contextlib
 import io
 import itertools
 import json
+import math
 import os
 import socket
 import subprocess
@@ -30,11 +31,16 @@ from PIL import Image
 
 from agent_bridge.config import BridgeConfig, load_config
 from agent_bridge.core.buffers import AudioCache
+from agent_bridge.core.frames import FrameFanout
 from agent_bridge.core.hub import Hub
-from agent_bridge.outputs.websocket import RigProvider, ViewerServer
+from agent_bridge.core.rigs import RigProvider
+from agent_bridge.outputs import OUTPUTS, OutputContext
+from agent_bridge.outputs.render import MjpegStreams
+from agent_bridge.outputs.viewers import ViewerFanout
+from agent_bridge.outputs.websocket import ViewerServer
 from agent_bridge.pytest_plugin import require
 from agent_bridge.shell.demo import load_clips
-from agent_bridge.shell.service import Bridge
+from agent_bridge.shell.service import Bridge, default_engine
 from agent_bridge.testing import Mosquitto, bridge_in_process
 from morph_gpu.errors import RenderUnavailable
 from morph_gpu.mjpeg import BOUNDARY, MJPEG_CONTENT_TYPE
@@ -307,27 +313,61 @@ async def test_client_cap(bridge: Bridge, unique_id: str) -> None:
             await c.close()
 
 
-def _server(render: bool) -> ViewerServer:
-    import agent_bridge.animation as animation
+class _Served:
+    """The viewer server with the registered outputs and a ticker, as the bridge runs them,
+    without MQTT: one agent, ``robot``, at rest."""
 
-    config = BridgeConfig(
-        http_port=0, render=render, render_size="64", render_fps=20.0, prebuild_face=False
-    )
-    hub = Hub(
-        lambda: animation.Engine(animation.EngineConfig()),
-        fps=config.fps,
-        buffer_bytes=config.viewer_buffer_bytes,
-        sentence_queue=config.sentence_queue,
-    )
-    hub.agent("robot")
-    return ViewerServer(
-        config,
-        hub,
-        RigProvider(animation),
-        AudioCache(per_agent=1, max_bytes=1),
-        health=dict,
-        face=bytes,
-    )
+    def __init__(self, render: bool) -> None:
+        self.config = BridgeConfig(
+            http_port=0, render=render, render_size="64", render_fps=20.0, prebuild_face=False
+        )
+        self.hub = Hub(default_engine)
+        self.hub.agent("robot")
+        rigs = RigProvider()
+        built = (make(OutputContext(self.config, rigs)) for make in OUTPUTS)
+        self.outputs = [o for o in built if o is not None]
+        self.frames = FrameFanout(self.hub, self.outputs)
+        self.mjpeg = next((o for o in self.outputs if isinstance(o, MjpegStreams)), None)
+        viewers = next(o for o in self.outputs if isinstance(o, ViewerFanout))
+        self.server = ViewerServer(
+            self.config,
+            self.hub,
+            viewers,
+            rigs,
+            AudioCache(per_agent=1, max_bytes=1),
+            health=dict,
+            face=bytes,
+            mjpeg=self.mjpeg,
+        )
+        self._ticker: asyncio.Task[None] | None = None
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    async def start(self) -> None:
+        for output in self.outputs:
+            await output.start()
+        await self.server.start()
+        self._ticker = asyncio.create_task(self._tick())
+
+    async def _tick(self) -> None:
+        fps = self.config.fps
+        while True:
+            seq = math.floor(time.time() * fps) + 1
+            await asyncio.sleep(max(0.0, seq / fps - time.time()))
+            self.frames.tick(seq, seq / fps)
+
+    async def close(self) -> None:
+        if self._ticker is not None:
+            self._ticker.cancel()
+        await self.server.close()
+        for output in self.outputs:
+            await output.close()
+
+
+def _server(render: bool) -> _Served:
+    return _Served(render)
 
 
 async def test_render_off_is_404() -> None:
