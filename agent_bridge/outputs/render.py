@@ -7,8 +7,9 @@ of the frame stream (:mod:`agent_bridge.outputs.base`): it wants the agents some
   owns the GL context; the loop hands it weight vectors and gets JPEG bytes back.
 - Once per agent per render frame: of the ticker's frames (``fps``), those that start a new
   ``render_fps`` period are rendered, one JPEG per agent however many clients watch it, and that
-  same part goes to every client of the agent. At most one render per agent is in flight; a frame
-  that comes while one is still rendering is skipped (counted), never queued.
+  same part goes to every client of the agent. At most one render per agent is in flight; of the
+  frames that come meanwhile only the newest waits, and is rendered next (older ones are skipped
+  and counted): a slow render makes the stream skip to the current frame, never queue.
 - While the weights do not change (a face at rest) nothing is rendered or sent, except the last
   part once every :data:`KEEPALIVE_S`, so proxies and clients see a live stream at a trickle.
 - Latest frame wins per client: a frame is written to a client only while its unsent bytes are
@@ -113,6 +114,8 @@ class _Channel:
         self.clients: set[MjpegClient] = set()
         self.period = -1  # the render_fps period of the last frame taken
         self.rendering = False
+        #: The newest frame that came while rendering (rendered next; an older one is skipped).
+        self.waiting: tuple[npt.NDArray[np.float32], float] | None = None
         self.last_weights: npt.NDArray[np.float32] | None = None
         self.last_part: bytes | None = None
         self.last_sent_t = -math.inf
@@ -296,13 +299,16 @@ class MjpegStreams:
                     self._send(channel, channel.last_part, frame.t)
                 continue
             if channel.rendering:
-                channel.frames_busy += 1
+                if channel.waiting is not None:
+                    channel.frames_busy += 1  # skipped for a newer one
+                channel.waiting = (weights, frame.t)
                 continue
-            channel.rendering = True
-            future = self.worker.submit(weights, self.size)
-            future.add_done_callback(
-                lambda f, ch=channel, w=weights, t=frame.t: self._from_worker(ch, w, t, f)
-            )
+            self._submit(channel, weights, frame.t)
+
+    def _submit(self, channel: _Channel, weights: npt.NDArray[np.float32], t: float) -> None:
+        channel.rendering = True
+        future = self.worker.submit(weights, self.size)
+        future.add_done_callback(lambda f: self._from_worker(channel, weights, t, f))
 
     def face_weights(self, frame: Frame) -> npt.NDArray[np.float32]:
         """The frame's weights in the face's target order."""
@@ -334,10 +340,13 @@ class MjpegStreams:
         from morph_gpu.mjpeg import FrameDropped
 
         channel.rendering = False
+        waiting, channel.waiting = channel.waiting, None
         if not channel.clients and self.channels.get(channel.agent) is channel:
             del self.channels[channel.agent]
         if self.closing or future.cancelled():
             return
+        if waiting is not None and channel.clients and self.worker is not None:
+            self._submit(channel, *waiting)  # the newest frame next, whatever this one gave
         try:
             jpeg = future.result()
         except FrameDropped:

@@ -35,7 +35,7 @@ from agent_bridge.core.frames import FrameFanout
 from agent_bridge.core.hub import Hub
 from agent_bridge.core.rigs import RigProvider
 from agent_bridge.outputs import OUTPUTS, OutputContext
-from agent_bridge.outputs.render import MjpegStreams
+from agent_bridge.outputs.render import KEEPALIVE_S, MjpegStreams
 from agent_bridge.outputs.viewers import ViewerFanout
 from agent_bridge.outputs.websocket import ViewerServer
 from agent_bridge.pytest_plugin import require
@@ -176,7 +176,7 @@ async def test_rejections_follow_the_ws_rules(bridge: Bridge, unique_id: str) ->
     port = bridge.http_port
     r = await MjpegReader.open(port, path_for(unique_id))
     assert (r.status, r.body) == (404, b"no such agent (not seen since this bridge started)\n")
-    bridge.hub.agent(unique_id)  # now known (as after an analysis or a /ws viewer)
+    bridge.hub.agent(unique_id, time.time())  # now known (as after an analysis or a /ws viewer)
     assert (await MjpegReader.open(port, path_for(unique_id, None))).status == 401
     assert (await MjpegReader.open(port, path_for(unique_id, "wrong"))).status == 401
     foreign = {"Origin": "http://evil.example"}
@@ -199,7 +199,7 @@ async def test_speech_animates_the_stream(
     """Real speech makes the face move on the stream (the mouth region changes frame to frame
     while talking) and come back to rest; three clients share one render per frame."""
     port = bridge.http_port
-    bridge.hub.agent(unique_id)
+    bridge.hub.agent(unique_id, time.time())
     clients = [await MjpegReader.open(port, path_for(unique_id)) for _ in range(3)]
     assert [c.status for c in clients] == [200, 200, 200]
     rest = await clients[0].part()
@@ -251,17 +251,29 @@ async def test_speech_animates_the_stream(
         Image.fromarray(strip).save(Path(FRAMES_DIR) / "mjpeg_speech_strip.png")
 
 
+async def _keep_talking(broker: Mosquitto, agent: str) -> None:
+    """Publish clip after clip for ``agent`` (a new utterance each), until cancelled."""
+    clip = CLIPS[0]
+    async with aiomqtt.Client("127.0.0.1", broker.port) as client:
+        for n in itertools.count():
+            await client.publish(f"eca/{agent}/utterance/talk{n}/wav", clip.wav, qos=1)
+            await asyncio.sleep(max(0.5, clip.duration - 0.5))
+
+
 @pytest.mark.broker
-async def test_stalled_client_costs_others_nothing(bridge: Bridge, unique_id: str) -> None:
+async def test_stalled_client_costs_others_nothing(
+    bridge: Bridge, broker: Mosquitto, unique_id: str
+) -> None:
     """A client that never reads skips frames (bounded memory); a reading client of the same
-    agent keeps getting frames at the stream's rate meanwhile."""
+    agent keeps getting frames at the stream's rate meanwhile (while the face moves)."""
     port = bridge.http_port
-    bridge.hub.agent(unique_id)
+    bridge.hub.agent(unique_id, time.time())
     stalled = socket.create_connection(("127.0.0.1", port))
     stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     stalled.sendall(f"GET {path_for(unique_id)} HTTP/1.1\r\nHost: x\r\n\r\n".encode())
     reader = await MjpegReader.open(port, path_for(unique_id))
     streams = bridge.server.mjpeg  # type: ignore[union-attr]
+    talking = asyncio.create_task(_keep_talking(broker, unique_id))
     try:
         async with asyncio.timeout(60):
             while True:
@@ -279,7 +291,26 @@ async def test_stalled_client_costs_others_nothing(bridge: Bridge, unique_id: st
         assert transport.get_write_buffer_size() <= bridge.config.viewer_buffer_bytes + 64_000
         assert stuck[0].frames_skipped > 0
     finally:
+        talking.cancel()
         stalled.close()
+        await reader.close()
+
+
+@pytest.mark.broker
+async def test_a_face_at_rest_is_not_sent_again_each_frame(bridge: Bridge, unique_id: str) -> None:
+    """While nothing changes the stream carries one keepalive part a second, not one a frame."""
+    bridge.hub.agent(unique_id, time.time())
+    reader = await MjpegReader.open(bridge.http_port, path_for(unique_id))
+    try:
+        first = await reader.part()
+        began, parts = time.monotonic(), []
+        while time.monotonic() - began < 3.0:
+            part = await reader.part()
+            assert part is not None
+            parts.append(part)
+        assert len(parts) <= 3.0 / KEEPALIVE_S + 1  # FPS would give 30
+        assert set(parts) == {first}  # the same rendered face, sent again
+    finally:
         await reader.close()
 
 
@@ -287,7 +318,7 @@ async def test_stalled_client_costs_others_nothing(bridge: Bridge, unique_id: st
 async def test_client_cap(bridge: Bridge, unique_id: str) -> None:
     """Past render_max_clients (4 here) the next client gets 503; a slot frees on disconnect."""
     port = bridge.http_port
-    bridge.hub.agent(unique_id)
+    bridge.hub.agent(unique_id, time.time())
     streams = bridge.server.mjpeg  # type: ignore[union-attr]
     await until(lambda: streams.client_count == 0, 10)  # other tests' clients are gone
     clients = [await MjpegReader.open(port, path_for(unique_id)) for _ in range(4)]
