@@ -232,3 +232,31 @@ def test_stream_begin_extend_finish_through_the_hub() -> None:
     assert [engine.channels_at(100.0 + k / 30) for k in range(60)] == shown
     assert shown[-1].happy > 0.5
     assert not hub.finish(Analysis.decode(final.encode()), 102.5)  # finished already: feed it
+
+
+def test_pose_goes_to_viewers_that_accept_it() -> None:
+    """A posed frame reaches a default viewer as version 2 and a ``pose=0`` viewer as version 1,
+    each encoded once."""
+    from agent_bridge.animation import Channels
+    from agent_bridge.outputs.base import Frame
+    from schemas.channels import Pose
+
+    viewers = ViewerFanout(fps=30.0, buffer_bytes=1000, sentence_queue=4)
+    modern, legacy = _Sink(), _Sink()
+    rig = _PoseRig()
+    viewers.add(modern, "r", "emotion", rig)
+    viewers.add(legacy, "r", "emotion", rig, pose=False)
+    face = Channels(happy=0.5, pose=Pose(head=(0.0, 0.0, 0.0, 1.0)))
+    viewers.consume([Frame("r", 7, 7 / 30, face)])
+    new, old = json.loads(modern.texts[-1]), json.loads(legacy.texts[-1])
+    assert (new["version"], new["pose"]) == (2, {"head": [0.0, 0.0, 0.0, 1.0]})
+    assert old["version"] == 1 and "pose" not in old
+    assert new["weights"] == old["weights"] == [0.5]
+    assert viewers.frames_built == 2
+
+
+class _PoseRig:
+    targets = ("happy",)
+
+    def weights(self, channels: Any) -> tuple[float]:
+        return (channels.happy,)

@@ -36,6 +36,14 @@ from schemas import (
     parse_wav_header,
     validate_id,
 )
+from schemas.channels import (
+    CHANNEL_NAMES,
+    CHANNELS,
+    GROUPS,
+    Pose,
+    channel,
+    channels_in,
+)
 
 
 def sample_analysis() -> Analysis:
@@ -385,3 +393,58 @@ def test_paper_tags() -> None:
     )
     assert len(tags) == 2
     assert all(e in tags[1] for e in EMOTIONS)
+
+
+def test_a_frame_without_pose_is_a_version_1_frame() -> None:
+    """Frames nothing poses are byte for byte what version-1 clients always got."""
+    frame = FrameMessage(12, 4.5, "u1", (0.0, 0.25))
+    assert frame.encode() == (
+        b'{"type":"frame","version":1,"seq":12,"t":4.5,"utterance":"u1","weights":[0.0,0.25]}'
+    )
+
+
+def test_a_posed_frame_is_version_2_and_round_trips() -> None:
+    """A pose makes the frame version 2; head and eyes are rounded unit quaternions."""
+    half = math.radians(10.0) / 2
+    pose = Pose(head=(math.sin(half), 0.0, 0.0, math.cos(half)))
+    frame = FrameMessage(3, 1.0, None, (0.5,), pose)
+    obj = json.loads(frame.encode())
+    assert obj["version"] == 2
+    assert obj["pose"] == {"head": [round(math.sin(half), 4), 0.0, 0.0, round(math.cos(half), 4)]}
+    back = FrameMessage.decode(frame.encode())
+    assert back.pose is not None and back.pose.eyes is None
+    assert back.pose.head == pytest.approx(pose.head, abs=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("pose", "why"),
+    [
+        ({"head": [0, 0, 0.5, 0.5]}, "not a unit quaternion"),
+        ({"head": [0, 0, 0, 2]}, "must be <= 1.0"),
+        ({"head": [0, 0, 1]}, "fewer than 4 items"),
+        ({"eyes": [0, 0, "x", 1]}, "must be a number"),
+        ([0, 0, 0, 1], "must be an object"),
+    ],
+)
+def test_a_bad_pose_is_refused_by_name(pose: object, why: str) -> None:
+    """A frame's pose from the network is checked: shape, parts, unit length."""
+    obj = {"type": "frame", "version": 2, "seq": 1, "t": 0.0, "utterance": None, "weights": []}
+    with pytest.raises(SchemaError, match=why):
+        FrameMessage.from_json({**obj, "pose": pose})
+
+
+def test_a_newer_frame_version_than_known_is_refused() -> None:
+    """Version 3 is refused rather than misread."""
+    obj = {"type": "frame", "version": 3, "seq": 1, "t": 0.0, "utterance": None, "weights": []}
+    with pytest.raises(SchemaError, match="version"):
+        FrameMessage.from_json(obj)
+
+
+def test_channels_are_declared_once_with_groups() -> None:
+    """schemas.channels names every channel once, in groups, emotions first."""
+    assert CHANNEL_NAMES[:5] == EMOTIONS
+    assert channels_in("mouth")[0] == "mouthOpen"
+    assert len(set(CHANNEL_NAMES)) == len(CHANNEL_NAMES)
+    assert all(c.group in GROUPS and c.low < c.high and c.doc for c in CHANNELS)
+    with pytest.raises(KeyError, match="unknown channel 'nose'"):
+        channel("nose")
