@@ -65,7 +65,19 @@ _EMOTION_DOCS = {
 CHANNELS: tuple[Channel, ...] = (
     *(Channel(e, "emotion", _EMOTION_DOCS[e]) for e in EMOTIONS),
     Channel("mouthOpen", "mouth", "talking mouth opening: 0 closed, 1 fully open"),
+    Channel("eyeBlinkLeft", "eyes", "the face's left upper lid: 0 open at rest, 1 closed"),
+    Channel("eyeBlinkRight", "eyes", "the face's right upper lid: 0 open at rest, 1 closed"),
+    # Gaze as weights, for rigs that look with shapes; 1 is EYE_LOOK_FULL_DEG (pose.eyes has
+    # the same gaze as a rotation, for rigs with eye bones). Left/right: the face's own.
+    Channel("eyeLookUp", "eyes", "both eyes look up: 0 ahead, 1 fully up"),
+    Channel("eyeLookDown", "eyes", "both eyes look down: 0 ahead, 1 fully down"),
+    Channel("eyeLookLeft", "eyes", "both eyes look to the face's left: 0 ahead, 1 fully"),
+    Channel("eyeLookRight", "eyes", "both eyes look to the face's right: 0 ahead, 1 fully"),
 )
+
+#: The gaze angle (degrees) an eyeLook channel at 1 stands for (ARKit's eyeLook* shapes at 1
+#: turn the eye by about this much).
+EYE_LOOK_FULL_DEG = 30.0
 
 #: Channel names in index order.
 CHANNEL_NAMES: tuple[str, ...] = tuple(c.name for c in CHANNELS)

@@ -10,7 +10,7 @@
 """
 
 from agent_bridge.animation.channels import CHANNELS, NEUTRAL_CHANNELS, Channels
-from agent_bridge.animation.engine import Engine, EngineConfig, LayerFactory
+from agent_bridge.animation.engine import Engine, EngineConfig, LayerFactory, agent_seed
 from agent_bridge.animation.errors import AnimationError, ConfigError, ProfileError
 from agent_bridge.animation.profiles import (
     BUILTIN_PROFILES,
@@ -36,6 +36,7 @@ __all__ = [
     "ProfileError",
     "Retarget",
     "Rig",
+    "agent_seed",
     "load_profile",
     "name_key",
     "retarget",

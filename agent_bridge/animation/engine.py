@@ -59,15 +59,17 @@ value is finite and in [0, 1].
 
 from __future__ import annotations
 
+import hashlib
 import math
 from bisect import bisect_right
-from collections.abc import Callable, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from agent_bridge.animation.channels import CHANNELS, NEUTRAL_CHANNELS, Channels
-from agent_bridge.animation.layers import DEFAULT_LAYERS
+from agent_bridge.animation.layers import DEFAULT_LAYERS, SPEECH_LAYERS
 from agent_bridge.animation.layers.base import (
     Carry,
     FaceDraft,
@@ -81,10 +83,22 @@ from agent_bridge.animation.tuning import EngineConfig
 from schemas import ENVELOPE_RATE_HZ, Analysis, SentenceAnalysis
 from schemas.channels import CHANNEL_INDEX, Pose
 
-__all__ = ["Engine", "EngineConfig", "LayerFactory"]
+__all__ = ["Engine", "EngineConfig", "LayerFactory", "agent_seed"]
 
-#: Makes a layer for an engine's tuning.
-LayerFactory = Callable[[EngineConfig], Layer]
+
+class LayerFactory(Protocol):
+    """A layer class (or anything alike): its ``name``, and a constructor taking the engine's
+    tuning and the layer's own settings (``None``: its defaults)."""
+
+    name: str
+
+    def __call__(self, config: EngineConfig, settings: object | None = None) -> Layer: ...
+
+
+def agent_seed(agent: str) -> int:
+    """A stable seed for an agent id: the same in every process and Python version (a hash of
+    its UTF-8 bytes, never Python's randomised ``hash``)."""
+    return int.from_bytes(hashlib.blake2b(agent.encode(), digest_size=8).digest(), "big")
 
 
 class Engine:
@@ -94,6 +108,9 @@ class Engine:
         config: tuning; the defaults suit a talking head at conversational pace.
         layers: factories of the layers, in precedence order (default: the registered ones,
             :data:`agent_bridge.animation.layers.DEFAULT_LAYERS`).
+        settings: per layer name, that layer's settings (``[animation.NAME]``); absent: defaults.
+        seed: what a layer's randomness is seeded with, besides time (:func:`agent_seed` of the
+            agent id): every process that animates the agent shows the same blinks and nods.
 
     Raises:
         ValueError: a layer writes a channel that is not declared, or one another layer writes.
@@ -105,11 +122,20 @@ class Engine:
     """
 
     def __init__(
-        self, config: EngineConfig | None = None, *, layers: Sequence[LayerFactory] | None = None
+        self,
+        config: EngineConfig | None = None,
+        *,
+        layers: Sequence[LayerFactory] | None = None,
+        settings: Mapping[str, object] | None = None,
+        seed: int = 0,
     ) -> None:
         self.config = config if config is not None else EngineConfig()
-        factories = DEFAULT_LAYERS if layers is None else tuple(layers)
-        self.layers: tuple[Layer, ...] = tuple(make(self.config) for make in factories)
+        self.seed = int(seed)
+        factories: Sequence[LayerFactory] = DEFAULT_LAYERS if layers is None else tuple(layers)
+        given = settings or {}
+        self.layers: tuple[Layer, ...] = tuple(
+            make(self.config, given.get(make.name)) for make in factories
+        )
         owner: dict[str, str] = {}
         for layer in self.layers:
             for name in layer.channels:
@@ -125,6 +151,12 @@ class Engine:
         self._timeline: Timeline | None = None
         self._rest = -math.inf
         self._limit_span = 1.0 - self.config.mouth_region_limit
+
+    @classmethod
+    def speech_only(cls, config: EngineConfig | None = None) -> Engine:
+        """The paper's face: emotion and the talking mouth, no eyes or head (never moves at
+        rest)."""
+        return cls(config, layers=SPEECH_LAYERS)
 
     # ----------------------------------------------------------------------------------------
     # Feeding
@@ -402,7 +434,7 @@ class Engine:
                     begin = max(begin, utt.carry.not_before)
             starts.append(begin)
             previous_end = begin + max(utt.end, utt.finished)
-        timeline = Timeline(utts, starts, [*starts[1:], math.inf], waiting)
+        timeline = Timeline(utts, starts, [*starts[1:], math.inf], waiting, self.seed)
         for layer in self.layers:
             layer.layout(timeline)
         if not utts:

@@ -71,7 +71,7 @@ class Hub:
     """Agents and their engines.
 
     Args:
-        engine_factory: makes a fresh engine for a new agent.
+        engine_factory: makes a fresh engine for a new agent (given its id, which seeds it).
         max_agents: agents held at once (the least recently active unwatched one goes first).
         watched: whether some output's client watches an agent (watched agents are kept).
         on_sentences: where sentence magnitudes go as they become known (the outputs).
@@ -79,7 +79,7 @@ class Hub:
 
     def __init__(
         self,
-        engine_factory: Callable[[], EngineLike],
+        engine_factory: Callable[[str], EngineLike],
         *,
         max_agents: int = 1000,
         watched: Callable[[str], bool] = lambda agent: False,
@@ -98,7 +98,7 @@ class Hub:
         if state is None:
             if len(self.agents) >= self.max_agents:
                 self._evict_one()
-            state = AgentState(self.engine_factory())
+            state = AgentState(self.engine_factory(agent))
             self.agents[agent] = state
         if now is not None:
             state.last_active = now

@@ -41,7 +41,7 @@ from paho.mqtt.properties import Properties
 
 from agent_bridge import __version__
 from agent_bridge.analysis.executor import AnalysisExecutor, Job
-from agent_bridge.animation import Engine, EngineConfig
+from agent_bridge.animation import Engine, EngineConfig, agent_seed
 from agent_bridge.config import BridgeConfig
 from agent_bridge.core.buffers import AudioCache, BoundedMap
 from agent_bridge.core.frames import FrameFanout
@@ -77,13 +77,13 @@ CATCH_UP_FRAMES = 5
 INTERVALS_KEPT = 1000
 
 
-def default_engine() -> EngineLike:
-    """An engine with the default tuning and layers.
+def default_engine(agent: str) -> EngineLike:
+    """An engine with the default tuning and layers, seeded by the agent's id.
 
     ``EngineConfig.fps`` is the paper's reference rate for the oscillator step (30 fps), not the
     tick rate: the engine is sampled at any rate, so the bridge's fps is not passed here.
     """
-    return Engine(EngineConfig())
+    return Engine(EngineConfig(), seed=agent_seed(agent))
 
 
 class Bridge:
@@ -105,7 +105,7 @@ class Bridge:
         config: BridgeConfig,
         *,
         backend: str = "predictor",
-        engine_factory: Callable[[], EngineLike] = default_engine,
+        engine_factory: Callable[[str], EngineLike] = default_engine,
         outputs: Sequence[OutputBuilder] = OUTPUTS,
     ) -> None:
         self.config = config

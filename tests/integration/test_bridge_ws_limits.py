@@ -36,7 +36,7 @@ async def server() -> AsyncIterator[ViewerServer]:
         ping_interval_s=0.5,
         ping_timeout_s=0.5,
     )
-    hub = Hub(lambda: animation.Engine(animation.EngineConfig(fps=config.fps)))
+    hub = Hub(lambda agent: animation.Engine(animation.EngineConfig(fps=config.fps)))
     viewers = ViewerFanout(
         fps=config.fps,
         buffer_bytes=config.viewer_buffer_bytes,

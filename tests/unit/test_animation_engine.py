@@ -105,7 +105,7 @@ def test_channels_and_weights_are_finite_and_in_unit_range(
     config: EngineConfig, first: Analysis, second: Analysis, gap: float, probes: list[float]
 ) -> None:
     """Every channel and every rig weight is finite and within [0, 1] at any time."""
-    engine = Engine(config)
+    engine = Engine.speech_only(config)
     engine.feed(first, 1.0)
     engine.feed(second, 1.0 + first.duration + gap)
     for t in [*probes, *np.linspace(0.0, 15.0, 120)]:
@@ -127,7 +127,7 @@ def test_per_frame_change_is_bounded(
     config: EngineConfig, first: Analysis, second: Analysis, gap: float
 ) -> None:
     """Emotion channels move at most 1.5/T per second and the mouth at its documented rate."""
-    engine = Engine(config)
+    engine = Engine.speech_only(config)
     engine.feed(first, 0.0)
     engine.feed(second, first.duration + gap)
     rest = engine.rest_time()
@@ -159,7 +159,7 @@ def test_30_and_60_fps_sample_the_same_trajectory(
     config: EngineConfig, first: Analysis, second: Analysis, gap: float, t0: float
 ) -> None:
     """30 fps frames equal every other 60 fps frame; in between, 60 fps stays on the same curve."""
-    engine = Engine(config)
+    engine = Engine.speech_only(config)
     engine.feed(first, 0.0)
     engine.feed(second, first.duration + gap)
     end = (engine.rest_time() or 0.0) + 0.5
@@ -188,7 +188,7 @@ def test_face_returns_to_neutral_after_the_relax_time(
 ) -> None:
     """From the end of the audio plus relax_s on, every channel and weight is exactly 0."""
     config = EngineConfig(relax_s=relax, mouth=mouth)  # type: ignore[arg-type]
-    engine = Engine(config)
+    engine = Engine.speech_only(config)
     engine.feed(analysis, start)
     end = max([analysis.duration] + [s.end for s in analysis.sentences])
     rest = engine.rest_time()
@@ -214,7 +214,7 @@ def test_query_order_does_not_matter(
     config: EngineConfig, first: Analysis, second: Analysis, gap: float, seed: int
 ) -> None:
     """channels_at is a pure function of t: shuffled queries give identical answers."""
-    engine = Engine(config)
+    engine = Engine.speech_only(config)
     engine.feed(first, 0.0)
     engine.feed(second, first.duration + gap)
     times = list(np.linspace(-1.0, 12.0, 200))
@@ -223,7 +223,7 @@ def test_query_order_does_not_matter(
     random.Random(seed).shuffle(shuffled)
     answers = {t: engine.channels_at(t) for t in shuffled}
     assert [answers[t] for t in times] == ordered
-    other = Engine(config)  # fed in the other order
+    other = Engine.speech_only(config)  # fed in the other order
     other.feed(second, first.duration + gap)
     other.feed(first, 0.0)
     assert [other.channels_at(t) for t in times] == ordered
@@ -237,7 +237,7 @@ def test_identical_frames_in_another_process() -> None:
         sys.path.insert(0, sys.argv[1])
         from test_animation_engine import RIGS, make_analysis
         from agent_bridge.animation import Engine
-        e = Engine()
+        e = Engine.speech_only()
         e.feed(make_analysis("u1", 3.0, [(0.4, 1.5, (0.9, 0, 0, 0, 0.2)),
                                          (1.7, 2.8, (0, 0.7, 0.1, 0, 0))], seed=7), 5.0)
         e.feed(make_analysis("u2", 2.0, [(0.1, 1.8, (0, 0, 0.8, 0.3, 0))], seed=8), 7.2)
@@ -257,7 +257,7 @@ def test_identical_frames_in_another_process() -> None:
         for seed in ("1", "2")
     ]
     assert runs[0] == runs[1]
-    engine = Engine()
+    engine = Engine.speech_only()
     engine.feed(make_analysis("u2", 2.0, [(0.1, 1.8, (0, 0, 0.8, 0.3, 0))], seed=8), 7.2)
     engine.feed(
         make_analysis(
@@ -274,7 +274,7 @@ def test_identical_frames_in_another_process() -> None:
 def test_channels_follow_sentences_hold_between_and_relax() -> None:
     """During a sentence the channels reach its magnitudes; between sentences they hold."""
     config = EngineConfig(attack_s=0.2, release_s=0.3, relax_s=1.0)
-    engine = Engine(config)
+    engine = Engine.speech_only(config)
     analysis = make_analysis(
         "u1", 4.0, [(0.5, 1.5, (0.8, 0, 0, 0, 0.4)), (2.5, 3.5, (0.2, 0.6, 0, 0, 0))]
     )
@@ -295,7 +295,7 @@ def test_channels_follow_sentences_hold_between_and_relax() -> None:
 
 def test_mouth_region_limit_eases_in_while_talking() -> None:
     """mouth_limit goes to mouth_region_limit while talking and back to 1 afterwards."""
-    engine = Engine(EngineConfig(mouth_region_limit=0.25, blend_s=0.2))
+    engine = Engine.speech_only(EngineConfig(mouth_region_limit=0.25, blend_s=0.2))
     engine.feed(make_analysis("u1", 3.0, [(0.5, 2.0, (1, 0, 0, 0, 0))]), 0.0)
     assert engine.channels_at(0.4).mouth_limit == 1.0
     assert engine.channels_at(0.6).mouth_limit == pytest.approx(0.625)
@@ -309,7 +309,7 @@ def test_mouth_region_limit_eases_in_while_talking() -> None:
 
 def test_interrupt_blends_into_the_new_utterance() -> None:
     """A new utterance cuts the current one at its start; the expression blends, never jumps."""
-    engine = Engine(EngineConfig(blend_s=0.2, attack_s=0.3, release_s=0.3))
+    engine = Engine.speech_only(EngineConfig(blend_s=0.2, attack_s=0.3, release_s=0.3))
     engine.feed(make_analysis("a", 5.0, [(0.0, 5.0, (1, 0, 0, 0, 0))]), 0.0)
     engine.feed(make_analysis("b", 3.0, [(0.1, 3.0, (0, 1, 0, 0, 0))]), 2.0)
     assert engine.channels_at(1.99).utterance == "a"
@@ -325,7 +325,7 @@ def test_interrupt_blends_into_the_new_utterance() -> None:
 
 def test_queue_waits_for_the_current_utterance() -> None:
     """In queue mode a new utterance starts when the current one's audio ends."""
-    engine = Engine(EngineConfig(on_new_utterance="queue"))
+    engine = Engine.speech_only(EngineConfig(on_new_utterance="queue"))
     engine.feed(make_analysis("a", 5.0, [(0.0, 5.0, (1, 0, 0, 0, 0))]), 0.0)
     engine.feed(make_analysis("b", 3.0, [(0.1, 3.0, (0, 1, 0, 0, 0))]), 2.0)
     engine.feed(make_analysis("c", 1.0, [(0.0, 1.0, (0, 0, 1, 0, 0))]), 2.5)
@@ -342,7 +342,7 @@ def test_queue_waits_for_the_current_utterance() -> None:
 def test_set_start_retimes_an_utterance() -> None:
     """After set_start the same trajectory plays shifted to the new start."""
     analysis = make_analysis("u1", 2.0, [(0.2, 1.8, (0.5, 0, 0.7, 0, 0))], seed=3)
-    engine = Engine()
+    engine = Engine.speech_only()
     engine.feed(analysis, 100.0)
     before = [engine.channels_at(100.0 + k / 30) for k in range(120)]
     assert engine.set_start("u1", 250.0)
@@ -364,7 +364,7 @@ def test_prune_keeps_answers_from_its_time_on(
     config: EngineConfig, items: list[Analysis], gaps: list[float], cut: float
 ) -> None:
     """Pruning at t changes nothing for times >= t and frees what is finished."""
-    full, pruned = Engine(config), Engine(config)
+    full, pruned = Engine.speech_only(config), Engine.speech_only(config)
     start = 0.0
     for k, analysis in enumerate(items):
         renamed = make_analysis(
@@ -389,7 +389,7 @@ def test_prune_keeps_answers_from_its_time_on(
 
 def test_utterance_bound_drops_the_earliest() -> None:
     """At most max_utterances are kept; the earliest go first and the newest is never lost."""
-    engine = Engine(EngineConfig(max_utterances=4, on_new_utterance="queue"))
+    engine = Engine.speech_only(EngineConfig(max_utterances=4, on_new_utterance="queue"))
     for k in range(20):
         engine.feed(make_analysis(f"u{k}", 1.0, [(0.0, 1.0, (0.5, 0, 0, 0, 0))]), float(k) / 10)
     assert len(engine) == 4
@@ -400,7 +400,7 @@ def test_utterance_bound_drops_the_earliest() -> None:
 
 def test_refeeding_an_utterance_replaces_it() -> None:
     """Feeding the same utterance id again replaces the earlier analysis."""
-    engine = Engine()
+    engine = Engine.speech_only()
     engine.feed(make_analysis("u1", 2.0, [(0.0, 2.0, (1, 0, 0, 0, 0))]), 0.0)
     engine.feed(make_analysis("u1", 2.0, [(0.0, 2.0, (0, 0, 1, 0, 0))]), 0.0)
     assert len(engine) == 1
@@ -410,11 +410,11 @@ def test_refeeding_an_utterance_replaces_it() -> None:
 
 def test_empty_engine_is_neutral() -> None:
     """With nothing fed the face is at rest at every time."""
-    engine = Engine()
+    engine = Engine.speech_only()
     assert engine.channels_at(0.0) == NEUTRAL_CHANNELS
     assert engine.rest_time() is None
     assert not engine.frame_at(5.0, RIGS["vrm"]).any()
-    assert NEUTRAL_CHANNELS.as_array().tolist() == [0.0] * 6
+    assert NEUTRAL_CHANNELS.as_array().tolist() == [0.0] * len(CHANNELS)
 
 
 @pytest.mark.parametrize(
@@ -439,7 +439,7 @@ def test_bad_config_is_rejected(bad: dict[str, object]) -> None:
 
 def test_feed_rejects_what_is_not_an_analysis() -> None:
     """feed() takes only schemas.Analysis and a finite start time."""
-    engine = Engine()
+    engine = Engine.speech_only()
     with pytest.raises(TypeError):
         engine.feed({"utterance": "x"}, 0.0)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="start"):
@@ -459,7 +459,7 @@ def test_interrupt_shows_the_latest_started_utterance(
     items: list[Analysis], starts: list[float], probes: list[float]
 ) -> None:
     """Interrupt mode: at any t the shown utterance is the one that started last (ties by id)."""
-    engine = Engine()
+    engine = Engine.speech_only()
     fed = {}
     for k, analysis in enumerate(items):
         renamed = make_analysis(
@@ -487,7 +487,7 @@ def test_queue_plays_utterances_back_to_back_in_start_order(
     items: list[Analysis], starts: list[float]
 ) -> None:
     """Queue mode: each starts at its own start or when the previous one ends, if that is later."""
-    engine = Engine(EngineConfig(on_new_utterance="queue"))
+    engine = Engine.speech_only(EngineConfig(on_new_utterance="queue"))
     ends = {}
     for k, analysis in enumerate(items):
         engine.feed(analysis_named(analysis, f"u{k}"), starts[k])

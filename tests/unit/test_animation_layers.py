@@ -7,7 +7,7 @@ import math
 import pytest
 
 from agent_bridge.animation import Engine, EngineConfig, load_profile
-from agent_bridge.animation.layers import DEFAULT_LAYERS, FaceDraft, Timeline
+from agent_bridge.animation.layers import DEFAULT_LAYERS, SPEECH_LAYERS, FaceDraft, Timeline
 from schemas import Analysis, Magnitudes, SentenceAnalysis
 
 
@@ -18,7 +18,7 @@ class NodWhenHappy:
     channels: tuple[str, ...] = ()
     living = False
 
-    def __init__(self, config: EngineConfig) -> None:
+    def __init__(self, config: EngineConfig, settings: object | None = None) -> None:
         self.laid_out = 0
 
     def layout(self, timeline: Timeline) -> None:
@@ -42,7 +42,7 @@ class Breathing:
     channels: tuple[str, ...] = ()
     living = True
 
-    def __init__(self, config: EngineConfig) -> None:
+    def __init__(self, config: EngineConfig, settings: object | None = None) -> None:
         pass
 
     def layout(self, timeline: Timeline) -> None:
@@ -65,7 +65,7 @@ def _happy(utterance: str = "u1") -> Analysis:
 
 def test_a_toy_layer_reads_the_layers_before_it_and_drives_the_pose() -> None:
     """A layer registered from the test sees the emotion channels and sets pose.head."""
-    engine = Engine(layers=(*DEFAULT_LAYERS, NodWhenHappy))
+    engine = Engine(layers=(*SPEECH_LAYERS, NodWhenHappy))
     engine.feed(_happy(), 0.0)
     face = engine.channels_at(1.5)
     assert face.happy > 0.9
@@ -77,23 +77,23 @@ def test_a_toy_layer_reads_the_layers_before_it_and_drives_the_pose() -> None:
     assert isinstance(nod, NodWhenHappy) and nod.laid_out >= 1
 
 
-def test_without_the_toy_layer_nothing_drives_the_pose() -> None:
-    """The default layers leave pose absent, so frames stay version 1."""
-    engine = Engine()
+def test_without_a_pose_layer_nothing_drives_the_pose() -> None:
+    """The speech layers leave pose absent, so frames stay version 1."""
+    engine = Engine.speech_only()
     engine.feed(_happy(), 0.0)
     assert engine.channels_at(1.5).pose is None
 
 
 def test_a_living_layer_is_sampled_at_rest() -> None:
     """A living layer keeps moving after the utterance layers are at rest."""
-    engine = Engine(layers=(*DEFAULT_LAYERS, Breathing))
+    engine = Engine(layers=(*SPEECH_LAYERS, Breathing))
     engine.feed(_happy(), 0.0)
     rest = engine.rest_time()
     assert rest is not None
     idle = engine.channels_at(rest + 10.0)
     assert idle.utterance is None and idle.happy == 0.0
     assert idle.pose is not None and idle.pose.eyes is not None
-    assert Engine(layers=(*DEFAULT_LAYERS, Breathing)).channels_at(3.0).pose is not None
+    assert Engine(layers=(*SPEECH_LAYERS, Breathing)).channels_at(3.0).pose is not None
 
 
 def test_layers_keep_their_precedence_in_rig_weights() -> None:

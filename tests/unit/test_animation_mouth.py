@@ -29,7 +29,7 @@ def speaking(start: float, end: float, duration: float, envelope: list[float] | 
 
 def test_oscillator_steps_005_per_frame_and_turns_at_0_and_1() -> None:
     """At 30 fps the oscillator moves 0.05 per frame: 0, 0.05, ..., 1, 0.95, ..., 0, 0.05."""
-    engine = Engine(EngineConfig(mouth="oscillator"))
+    engine = Engine.speech_only(EngineConfig(mouth="oscillator"))
     engine.feed(speaking(0.5, 4.5, 5.0), 0.0)
     frames = [engine.channels_at(0.5 + k / 30).mouthOpen for k in range(90)]
     expected = [
@@ -50,7 +50,7 @@ def test_oscillator_steps_005_per_frame_and_turns_at_0_and_1() -> None:
 @given(fps=st.sampled_from([24.0, 30.0, 50.0, 60.0, 144.0]), offset=st.floats(0.0, 1.0))
 def test_oscillator_is_a_rate_not_a_per_frame_step(fps: float, offset: float) -> None:
     """At any frame rate the mouth moves 1.5 per second (0.05 x 30) and stays on the triangle."""
-    engine = Engine(EngineConfig(mouth="oscillator"))
+    engine = Engine.speech_only(EngineConfig(mouth="oscillator"))
     engine.feed(speaking(0.5, 4.5, 5.0), 0.0)
     times = 0.7 + offset + np.arange(int(2 * fps)) / fps
     values = np.array([engine.channels_at(t).mouthOpen for t in times])
@@ -60,7 +60,7 @@ def test_oscillator_is_a_rate_not_a_per_frame_step(fps: float, offset: float) ->
 
 def test_oscillator_closes_after_the_sentence_and_is_still_before_it() -> None:
     """Outside sentences the oscillator does not run: closed before, closing at 1.5/s after."""
-    engine = Engine(EngineConfig(mouth="oscillator"))
+    engine = Engine.speech_only(EngineConfig(mouth="oscillator"))
     engine.feed(speaking(1.0, 1.5, 3.0), 0.0)
     assert engine.channels_at(0.9).mouthOpen == 0.0
     at_end = engine.channels_at(1.5).mouthOpen
@@ -89,7 +89,7 @@ def test_attack_release_smoothing_rises_faster_than_it_falls() -> None:
 def test_envelope_mouth_opens_on_loud_frames_and_closes_in_pauses() -> None:
     """Envelope mode: open where the voice is loud, closed in silence and after the end."""
     env = [-90.0] * 50 + [-20.0] * 50 + [-90.0] * 50 + [-25.0] * 50 + [-90.0] * 50
-    engine = Engine()
+    engine = Engine.speech_only()
     engine.feed(speaking(0.5, 2.0, 2.5, env), 10.0)
     assert engine.channels_at(10.3).mouthOpen == 0.0
     assert engine.channels_at(10.95).mouthOpen > 0.95

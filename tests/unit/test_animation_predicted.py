@@ -32,7 +32,7 @@ def test_rigs_animate_the_predictors_analyses(ravdess: Path) -> None:
             utterance=f"file-{k}",
         )
         assert analysis.sentences, name
-        engine = Engine()
+        engine = Engine.speech_only()
         engine.feed(analysis, 100.0)
         rest = engine.rest_time()
         assert rest is not None

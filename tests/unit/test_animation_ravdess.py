@@ -69,7 +69,7 @@ def test_envelope_mouth_correlates_with_the_voice_envelope(ravdess: Path) -> Non
     correlations = []
     for row in pick_rows(ravdess, per_actor=2):
         analysis = load_analysis(ravdess, row)
-        engine = Engine()
+        engine = Engine.speech_only()
         engine.feed(analysis, 0.0)
         times = np.arange(len(analysis.envelope_db)) / analysis.envelope_rate
         mouth = np.array([engine.channels_at(t).mouthOpen for t in times])
@@ -86,7 +86,7 @@ def test_envelope_mouth_correlation_over_the_whole_corpus(ravdess: Path) -> None
     correlations = []
     for row in rows:
         analysis = load_analysis(ravdess, row)
-        engine = Engine()
+        engine = Engine.speech_only()
         engine.feed(analysis, 0.0)
         times = np.arange(len(analysis.envelope_db)) / analysis.envelope_rate
         mouth = np.array([engine.channels_at(t).mouthOpen for t in times])
@@ -122,7 +122,7 @@ def test_rigs_are_driven_by_real_analyses(ravdess: Path) -> None:
     for row in pick_rows(ravdess):
         analysis = load_analysis(ravdess, row)
         sentence = analysis.sentences[0]
-        engine = Engine()
+        engine = Engine.speech_only()
         engine.feed(analysis, 50.0)
         rest = engine.rest_time()
         assert rest is not None

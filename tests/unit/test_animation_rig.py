@@ -89,8 +89,8 @@ channels = st.builds(
 def test_builtin_profiles_load_with_their_targets() -> None:
     """emotion, arkit and vrm load from package data with the documented targets."""
     emotion = load_profile("emotion")
-    assert emotion.targets == CHANNELS
-    np.testing.assert_array_equal(emotion.gains, np.eye(6))
+    assert emotion.targets == CHANNELS[:6]  # the paper's meshes: five emotions, mouthOpen
+    np.testing.assert_array_equal(emotion.gains, np.eye(6, len(CHANNELS)))
     arkit = load_profile("arkit")
     assert sorted(arkit.targets) == sorted(ARKIT_52)
     assert len(arkit.targets) == 52
@@ -180,12 +180,13 @@ def test_mouth_region_limit_caps_emotion_not_speech(ch: Channels) -> None:
 
 def test_rig_rejects_bad_shapes() -> None:
     """A gain matrix that does not fit the targets, or holds NaN, is refused."""
-    with pytest.raises(ValueError, match="2 x 6"):
-        Rig(["a", "b"], np.zeros((3, 6)))
+    n = len(CHANNELS)
+    with pytest.raises(ValueError, match=f"2 x {n}"):
+        Rig(["a", "b"], np.zeros((3, n)))
     with pytest.raises(ValueError, match="finite"):
-        Rig(["a"], [[np.nan, 0, 0, 0, 0, 0]])
+        Rig(["a"], [[np.nan] + [0.0] * (n - 1)])
     with pytest.raises(ValueError, match="one flag per target"):
-        Rig(["a"], np.zeros((1, 6)), [True, False])
+        Rig(["a"], np.zeros((1, n)), [True, False])
 
 
 # --------------------------------------------------------------------------------------------
@@ -276,7 +277,8 @@ def test_retarget_vrm0_names_through_aliases() -> None:
         "Surprised": "surprised",
     }
     assert fit.unmatched == ()
-    assert fit.missing == ("ee",)
+    # ee drives afraid; the right lid and the lookAt shapes are the eye layer's.
+    assert fit.missing == ("ee", "blinkRight", "lookUp", "lookDown", "lookLeft", "lookRight")
 
 
 def test_name_key_examples() -> None:

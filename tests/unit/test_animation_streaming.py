@@ -82,12 +82,12 @@ def test_in_time_stream_equals_feeding_the_final_analysis() -> None:
     a = analysis(peak_first=True)
     plan = [(START - 0.05, "sentence", s.index) for s in a.sentences]
     plan += [(START + i / 100.0 - 0.05, "envelope", i) for i in range(0, len(a.envelope_db), CHUNK)]
-    streamed = Engine()
+    streamed = Engine.speech_only()
     streamed.begin("u", START)
     for piece in sorted(plan):
         assert deliver(streamed, a, piece)
     assert streamed.finish(a, START + 3.4)
-    fed = Engine()
+    fed = Engine.speech_only()
     fed.feed(a, START)
     for t in START - 0.2 + np.arange(400) / 73.0:
         assert channels(streamed, t) == pytest.approx(channels(fed, t), abs=1e-12)
@@ -99,10 +99,10 @@ def test_late_stream_never_changes_what_was_shown_and_stays_in_range() -> None:
     shown live equals the answer after everything was fed, each value is in [0, 1], and the
     emotions move no faster than the ramp bound."""
     a = analysis()
-    engine = Engine()
+    engine = Engine.speech_only()
     seen = stream_live(engine, a, pieces(a, 0.3, 0.03), START + 3.85)
     bound = engine.config.max_emotion_rate / 60.0 + 1e-9
-    fed = Engine()
+    fed = Engine.speech_only()
     fed.feed(a, START)
     fed_mouth = [fed.channels_at(t).mouthOpen for t, _ in seen]
     mouth_step = max(abs(x - y) for x, y in itertools.pairwise(fed_mouth))
@@ -122,7 +122,7 @@ def test_emotion_rises_while_the_stream_is_open_and_the_mouth_talks() -> None:
     """The first sentence's emotion rises once it is known, before the finish; the mouth moves
     during the stream; at the end the streamed face rests like the fed one."""
     a = analysis()
-    engine = Engine()
+    engine = Engine.speech_only()
     seen = dict(stream_live(engine, a, pieces(a, 0.3, 0.03), START + 3.85))
     known = START + 1.1 + 0.3
     during = [c for t, c in seen.items() if known + 0.35 <= t < START + 3.85]
@@ -139,7 +139,7 @@ def test_mouth_closes_after_the_newest_sample_and_catches_up_smoothly() -> None:
     """With no envelope after 1.0 s the mouth closes over mouth_release_s and stays closed; the
     late samples then bring it back without a jump."""
     a = analysis()
-    engine = Engine()
+    engine = Engine.speech_only()
     engine.begin("u", START)
     assert engine.extend("u", START, envelope_db=a.envelope_db[:100])
     release = engine.config.mouth_release_s
@@ -157,7 +157,7 @@ def test_mouth_closes_after_the_newest_sample_and_catches_up_smoothly() -> None:
 def test_news_before_playback_start_and_queries_before_it() -> None:
     """Pieces known before the start, and times before it, are fine: neutral before the start."""
     a = analysis()
-    engine = Engine()
+    engine = Engine.speech_only()
     engine.begin("u", START)
     assert engine.extend("u", START - 5.0, sentences=a.sentences[:1], envelope_db=a.envelope_db)
     assert engine.channels_at(START - 1.0).happy == 0.0
@@ -171,14 +171,14 @@ def test_interrupt_and_queue_with_an_open_stream() -> None:
     finish and starts no earlier than it."""
     a = analysis()
     other = make_analysis("v", 1.0, [(0.1, 0.8, (0.0, 0.0, 0.0, 0.0, 0.9))], seed=5)
-    engine = Engine()
+    engine = Engine.speech_only()
     engine.begin("u", START)
     engine.extend("u", START + 0.1, envelope_db=a.envelope_db[:50])
     engine.feed(other, START + 1.0)
     assert engine.channels_at(START + 1.5).utterance == "v"
     assert not engine.extend("w", START, envelope_db=[-20.0])
 
-    queued = Engine(EngineConfig(on_new_utterance="queue"))
+    queued = Engine.speech_only(EngineConfig(on_new_utterance="queue"))
     queued.begin("u", START)
     queued.extend("u", START + 0.1, sentences=a.sentences[:1], envelope_db=a.envelope_db[:50])
     queued.feed(other, START + 1.0)
@@ -191,7 +191,7 @@ def test_interrupt_and_queue_with_an_open_stream() -> None:
 def test_abandon_relaxes_to_rest() -> None:
     """A failed stream ends with what is known and the face comes to rest."""
     a = analysis()
-    engine = Engine()
+    engine = Engine.speech_only()
     engine.begin("u", START)
     engine.extend("u", START + 1.4, sentences=a.sentences[:1], envelope_db=a.envelope_db[:150])
     assert engine.abandon("u", START + 2.0)
@@ -222,7 +222,7 @@ def test_any_timing_keeps_what_was_shown(
     queue): every frame shown live is the answer after everything was fed, and in [0, 1]."""
     a = analysis()
     other = make_analysis("v", 1.0, [(0.1, 0.8, (0.0, 0.0, 0.0, 0.0, 0.9))], seed=5)
-    engine = Engine(EngineConfig(on_new_utterance=mode))
+    engine = Engine.speech_only(EngineConfig(on_new_utterance=mode))
     plan = pieces(a, sentence_lag, envelope_lag)
     engine.begin("u", START)
     finish_at = START + a.duration + finish_after

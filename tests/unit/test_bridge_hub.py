@@ -89,7 +89,7 @@ class _Bridge:
 
 
 def _hub(queue: int = 4, max_agents: int = 1000) -> _Bridge:
-    hub = Hub(_Engine, max_agents=max_agents)
+    hub = Hub(lambda agent: _Engine(), max_agents=max_agents)
     viewers = ViewerFanout(fps=30.0, buffer_bytes=1000, sentence_queue=queue)
     frames = FrameFanout(hub, [viewers])
     hub.watched, hub.on_sentences = frames.watched, frames.sentences
@@ -210,7 +210,7 @@ def test_stream_begin_extend_finish_through_the_hub() -> None:
     answer already given."""
     from agent_bridge.animation import Engine
 
-    hub = Hub(Engine)
+    hub = Hub(lambda agent: Engine())
     hub.playback("a", "s", 100.0, now=99.0)
     assert hub.begin("a", "s", 100.5, now=99.5) == 100.0
     raw = SentenceAnalysis(0, 0.123456789, 0.987654321, Magnitudes(0.712345678, 0, 0, 0, 0))

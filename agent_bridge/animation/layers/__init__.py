@@ -7,14 +7,24 @@ its place is its precedence (a layer may read the channels of those before it).
 
 from agent_bridge.animation.layers.base import FaceDraft, Layer, Timeline, Utterance
 from agent_bridge.animation.layers.emotion import EmotionLayer
+from agent_bridge.animation.layers.eyes import EyesLayer, EyesSettings
+from agent_bridge.animation.layers.head import HeadLayer, HeadSettings
 from agent_bridge.animation.layers.mouth import MouthLayer
 
-#: The layers every engine has unless given others, in precedence order.
-DEFAULT_LAYERS = (EmotionLayer, MouthLayer)
+#: The layers of what is said: the paper's face (emotion as morph weights, a talking mouth).
+SPEECH_LAYERS = (EmotionLayer, MouthLayer)
+#: The layers every engine has unless given others, in precedence order: what is said, then
+#: the living face (eyes read the emotion channels; the head reads them too).
+DEFAULT_LAYERS = (*SPEECH_LAYERS, EyesLayer, HeadLayer)
 
 __all__ = [
     "DEFAULT_LAYERS",
+    "SPEECH_LAYERS",
     "EmotionLayer",
+    "EyesLayer",
+    "EyesSettings",
+    "HeadLayer",
+    "HeadSettings",
     "FaceDraft",
     "Layer",
     "MouthLayer",

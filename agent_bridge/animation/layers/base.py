@@ -112,12 +112,14 @@ class Timeline:
         starts: effective start of each.
         bounds: the next one's start (``inf`` for the last): each is shown in [start, bound).
         waiting: something is queued behind an open stream.
+        seed: the engine's seed (its agent's), for layers that draw random numbers.
     """
 
     utts: list[Utterance]
     starts: list[float]
     bounds: list[float]
     waiting: bool = False
+    seed: int = 0
 
 
 class FaceDraft:

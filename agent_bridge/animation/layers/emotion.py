@@ -60,7 +60,8 @@ class EmotionLayer:
     channels: tuple[str, ...] = EMOTIONS
     living = False
 
-    def __init__(self, config: EngineConfig) -> None:
+    def __init__(self, config: EngineConfig, settings: object | None = None) -> None:
+        # Tuned by EngineConfig (its fields predate per-layer settings); ``settings`` is unused.
         self.config = config
         self._times: list[float] = []
         self._ramps: list[tuple[Ramp, ...]] = []

@@ -101,7 +101,8 @@ class MouthLayer:
     channels: tuple[str, ...] = ("mouthOpen",)
     living = False
 
-    def __init__(self, config: EngineConfig) -> None:
+    def __init__(self, config: EngineConfig, settings: object | None = None) -> None:
+        # Tuned by EngineConfig (its fields predate per-layer settings); ``settings`` is unused.
         self.config = config
         self._mouths: list[_Mouth] = []
         self._starts: list[float] = []

@@ -1,0 +1,318 @@
+"""The eye layer: blinks, gaze and lids that follow the voice and the emotion; a living layer.
+
+Blinks. Candidate blinks come from a renewal process drawn per block of :data:`BLOCK_S` seconds
+(:mod:`.seeded`: a pure function of the agent's seed and the block), at least
+``MIN_GAP_S`` apart, :data:`CANDIDATE_RATE` per minute. Each candidate is kept with probability
+``rate / CANDIDATE_RATE``, where the rate is decided at the candidate's own time: ``rest_rate``
+(17/min, the middle of the 15-20 people show at rest) while nothing is said, ``speaking_rate``
+(9/min) inside a sentence, both lowered by the surprise of the sentence being said (surprise:
+eyes wide, few blinks). After each sentence end a blink follows with probability
+``sentence_end_p`` unless one is near. A blink closes fast and opens slower (close 80 ms, held
+40 ms, open 160 ms, each scaled by 0.8-1.15 per blink), and one in eight is a double blink. Since
+candidates keep their gap and a double blink ends before the next can start, no blink begins
+while the lids are closed.
+
+Lids. Sad lids hang lower and angry ones narrow: ``eyeBlink = base + (1 - base) * blink`` with
+``base = 0.25 sad + 0.12 angry`` from the emotion channels of this instant (surprise widens the
+eyes through the rigs' eyeWide shapes).
+
+Gaze. Fixations last 0.5-3 s, each a small shift (within 2.5 degrees sideways and 1.5 up or
+down) reached by a 50 ms saccade; while talking the shifts shrink (the speaker holds the viewer's
+eyes). At the start of each utterance the eyes glance away (6-12 degrees to one side, a little up
+or down, for 0.6-1.2 s: drawn from the utterance id) and come back; sadness looks down (up to 12
+degrees). The gaze goes out twice: as ``pose.eyes`` (for eye bones) and as the eyeLook channels
+(for rigs that look with shapes; 1 = :data:`schemas.channels.EYE_LOOK_FULL_DEG`).
+
+Every value is a pure function of the timeline, the seed and ``t``; nothing is kept per frame.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from dataclasses import dataclass
+from functools import lru_cache
+
+from agent_bridge.animation.errors import ConfigError
+from agent_bridge.animation.layers.base import FaceDraft, Timeline
+from agent_bridge.animation.layers.rotation import quat_from_angles
+from agent_bridge.animation.layers.seeded import exponential, smoothstep, uniforms
+from agent_bridge.animation.tuning import EngineConfig
+from schemas.channels import CHANNEL_INDEX, EYE_LOOK_FULL_DEG
+
+#: Length of one block of drawn blinks and fixations, seconds.
+BLOCK_S = 20.0
+#: Candidate blinks per minute (the most any state keeps).
+CANDIDATE_RATE = 24.0
+#: Least time between two candidate blink onsets, seconds (longer than a double blink).
+MIN_GAP_S = 0.8
+#: Blink phases at scale 1, seconds: closing, closed, opening.
+CLOSE_S, HOLD_S, OPEN_S = 0.08, 0.04, 0.16
+#: Onset of a double blink's second closure after its first, seconds (at scale 1).
+DOUBLE_AFTER_S = 0.3
+#: A fixation's saccade, seconds.
+SACCADE_S = 0.05
+
+_BLINK_L = CHANNEL_INDEX["eyeBlinkLeft"]
+_BLINK_R = CHANNEL_INDEX["eyeBlinkRight"]
+_UP, _DOWN = CHANNEL_INDEX["eyeLookUp"], CHANNEL_INDEX["eyeLookDown"]
+_LEFT, _RIGHT = CHANNEL_INDEX["eyeLookLeft"], CHANNEL_INDEX["eyeLookRight"]
+_SAD, _ANGRY = CHANNEL_INDEX["sad"], CHANNEL_INDEX["angry"]
+
+
+@dataclass(frozen=True)
+class EyesSettings:
+    """``[animation.eyes]``: blinks and gaze (rates per minute, angles in degrees).
+
+    Attributes:
+        enabled: off leaves lids open and eyes ahead (no eye channels, no ``pose.eyes``).
+        rest_rate: blinks per minute while nothing is said.
+        speaking_rate: blinks per minute inside a sentence.
+        sentence_end_p: chance of a blink just after a sentence ends.
+        gaze_scale: scales every gaze movement (0 keeps the eyes on the viewer).
+        pose: also send the gaze as ``pose.eyes`` (for rigs with eye bones).
+    """
+
+    enabled: bool = True
+    rest_rate: float = 17.0
+    speaking_rate: float = 9.0
+    sentence_end_p: float = 0.6
+    gaze_scale: float = 1.0
+    pose: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("rest_rate", "speaking_rate"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= CANDIDATE_RATE:
+                raise ConfigError(f"animation.eyes.{name} must be in 0..{CANDIDATE_RATE:g}")
+        if not 0.0 <= self.sentence_end_p <= 1.0:
+            raise ConfigError("animation.eyes.sentence_end_p must be in 0..1")
+        if not 0.0 <= self.gaze_scale <= 3.0:
+            raise ConfigError("animation.eyes.gaze_scale must be in 0..3")
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    onset: float
+    keep: float  # uniform: kept when below rate / CANDIDATE_RATE
+    scale: float  # duration scale
+    double: bool
+
+
+@dataclass(frozen=True)
+class _Fixation:
+    onset: float
+    yaw: float
+    pitch: float
+
+
+@lru_cache(maxsize=64)
+def _onsets(seed: int, block: int) -> tuple[float, ...]:
+    return tuple(c.onset for c in _candidates(seed, block))
+
+
+@lru_cache(maxsize=64)
+def _fixation_onsets(seed: int, block: int) -> tuple[float, ...]:
+    return tuple(f.onset for f in _fixations(seed, block))
+
+
+@lru_cache(maxsize=64)
+def _candidates(seed: int, block: int) -> tuple[_Candidate, ...]:
+    """The candidate blinks of one block (pure; cached because every frame asks again)."""
+    u = uniforms(seed, "blink", block, 4 * 64)
+    start, end = block * BLOCK_S, (block + 1) * BLOCK_S
+    mean = 60.0 / CANDIDATE_RATE - MIN_GAP_S
+    out: list[_Candidate] = []
+    t = start + MIN_GAP_S / 2 + exponential(u[0], mean)
+    i = 1
+    while t < end - MIN_GAP_S / 2 and i + 3 < len(u):
+        out.append(_Candidate(t, u[i], 0.8 + 0.35 * u[i + 1], u[i + 2] < 0.125))
+        t += MIN_GAP_S + exponential(u[i + 3], mean)
+        i += 4
+    return tuple(out)
+
+
+@lru_cache(maxsize=64)
+def _fixations(seed: int, block: int) -> tuple[_Fixation, ...]:
+    """The fixations of one block: onset and target (degrees), the first at the block's start."""
+    u = uniforms(seed, "gaze", block, 3 * 64)
+    start, end = block * BLOCK_S, (block + 1) * BLOCK_S
+    out: list[_Fixation] = []
+    t, i = start, 0
+    while t < end and i + 2 < len(u):
+        out.append(_Fixation(t, 2.5 * (2 * u[i] - 1), 1.5 * (2 * u[i + 1] - 1)))
+        t += 0.5 + 2.5 * u[i + 2]
+        i += 3
+    return tuple(out)
+
+
+def _blink_shape(dt: float, scale: float) -> float:
+    """One closure's lid value ``dt`` seconds after its onset."""
+    close, hold, opening = CLOSE_S * scale, HOLD_S * scale, OPEN_S * scale
+    if dt < 0.0:
+        return 0.0
+    if dt < close:
+        return smoothstep(dt / close)
+    if dt < close + hold:
+        return 1.0
+    return 1.0 - smoothstep((dt - close - hold) / opening)
+
+
+def blink_duration(scale: float, double: bool) -> float:
+    """How long a blink (a double one included) keeps the lids from rest, seconds."""
+    one = (CLOSE_S + HOLD_S + OPEN_S) * scale
+    return DOUBLE_AFTER_S * scale + one if double else one
+
+
+class EyesLayer:
+    """Blinks, gaze and lids (see the module docstring)."""
+
+    name = "eyes"
+    channels: tuple[str, ...] = (
+        "eyeBlinkLeft",
+        "eyeBlinkRight",
+        "eyeLookUp",
+        "eyeLookDown",
+        "eyeLookLeft",
+        "eyeLookRight",
+    )
+    living = True
+
+    def __init__(self, config: EngineConfig, settings: object | None = None) -> None:
+        if settings is not None and not isinstance(settings, EyesSettings):
+            raise TypeError(f"eyes settings must be EyesSettings, got {type(settings).__name__}")
+        self.settings = settings if settings is not None else EyesSettings()
+        self._timeline = Timeline([], [], [])
+        # Per laid-out utterance: sentence spans on the caller's clock with their surprise, and
+        # the sentence-end blink times; the glance of each utterance.
+        self._speech: list[tuple[float, float, float]] = []
+        self._speech_starts: list[float] = []
+        self._end_blinks: list[tuple[float, float]] = []
+        self._glances: list[tuple[float, float, float, float]] = []
+
+    # layout ---------------------------------------------------------------------------------
+    def layout(self, timeline: Timeline) -> None:
+        self._timeline = timeline
+        speech: list[tuple[float, float, float]] = []
+        glances: list[tuple[float, float, float, float]] = []
+        for k, utt in enumerate(timeline.utts):
+            begin, bound = timeline.starts[k], timeline.bounds[k]
+            known = utt.known or (-math.inf,) * len(utt.spans)
+            for (s0, e0), mags, seen in zip(utt.spans, utt.magnitudes, known, strict=True):
+                a, b = begin + max(s0, seen), min(begin + e0, bound)
+                if a < b:
+                    speech.append((a, b, mags[4]))
+            u = uniforms(timeline.seed, f"glance:{utt.utterance}", 0, 4)
+            side = 1.0 if u[0] < 0.5 else -1.0
+            glances.append(
+                (begin, side * (6.0 + 6.0 * u[1]), 4.0 * (2 * u[2] - 1), 0.6 + 0.6 * u[3])
+            )
+        speech.sort()
+        self._speech = speech
+        self._speech_starts = [s for s, _, _ in speech]
+        self._glances = glances
+        ends: list[tuple[float, float]] = []
+        for _, e, _ in speech:
+            u = uniforms(timeline.seed, "sentence-end", int(e * 1000), 2)
+            if u[0] < self.settings.sentence_end_p:
+                ends.append((e + 0.1 + 0.2 * u[1], 0.8 + 0.35 * u[1]))
+        self._end_blinks = ends
+
+    # blinks ---------------------------------------------------------------------------------
+    def _surprise_and_talking(self, t: float) -> tuple[float, bool]:
+        i = bisect_right(self._speech_starts, t) - 1
+        if i < 0:
+            return 0.0, False
+        _, e, surprise = self._speech[i]
+        return surprise, t < e
+
+    def _kept(self, c: _Candidate) -> bool:
+        cfg = self.settings
+        surprise, talking = self._surprise_and_talking(c.onset)
+        rate = cfg.speaking_rate if talking else cfg.rest_rate
+        rate *= 1.0 - 0.6 * surprise
+        return c.keep < rate / CANDIDATE_RATE
+
+    def blink_at(self, t: float) -> float:
+        """The blink's lid value at ``t`` (0 open, 1 closed), before the emotional lids."""
+        seed = self._timeline.seed
+        block = math.floor(t / BLOCK_S)
+        value = 0.0
+        # A blink lasts less than MIN_GAP_S, so only the latest candidate before t can show.
+        i = bisect_right(_onsets(seed, block), t) - 1
+        blocks = _candidates(seed, block) if i >= 0 else _candidates(seed, block - 1)
+        if blocks:
+            c = blocks[i] if i >= 0 else blocks[-1]
+            dt = t - c.onset
+            if 0.0 <= dt < blink_duration(c.scale, c.double) and self._kept(c):
+                value = _blink_shape(dt, c.scale)
+                if c.double:
+                    value = max(value, _blink_shape(dt - DOUBLE_AFTER_S * c.scale, c.scale))
+        j = bisect_right(self._end_blinks, (t, math.inf)) - 1
+        if j >= 0:
+            onset, scale = self._end_blinks[j]
+            dt = t - onset
+            if dt < blink_duration(scale, False) and self._end_blink_free(onset):
+                value = max(value, _blink_shape(dt, scale))
+        return value
+
+    def _end_blink_free(self, onset: float) -> bool:
+        """A sentence-end blink shows only where no kept candidate is within ``MIN_GAP_S``."""
+        block = math.floor(onset / BLOCK_S)
+        for b in (block - 1, block, block + 1):
+            for c in _candidates(self._timeline.seed, b):
+                if abs(c.onset - onset) < MIN_GAP_S and self._kept(c):
+                    return False
+        return True
+
+    # gaze -----------------------------------------------------------------------------------
+    def gaze_at(self, t: float, shown: int, gate: float, sad: float) -> tuple[float, float]:
+        """Gaze (degrees): to the face's left, and up; ``shown`` as in :meth:`sample`."""
+        seed = self._timeline.seed
+        block = math.floor(t / BLOCK_S)
+        fixes = _fixations(seed, block)
+        j = bisect_right(_fixation_onsets(seed, block), t) - 1
+        current = fixes[j]
+        if j > 0:
+            previous = fixes[j - 1]
+        else:
+            prior = _fixations(seed, block - 1)
+            previous = prior[-1] if prior else current
+        s = smoothstep((t - current.onset) / SACCADE_S)
+        shrink = 1.0 - 0.5 * gate
+        yaw = shrink * (previous.yaw + (current.yaw - previous.yaw) * s)
+        pitch = shrink * (previous.pitch + (current.pitch - previous.pitch) * s)
+        for k in (shown - 1, shown):  # a glance outlasts its utterance only at a quick handover
+            if 0 <= k < len(self._glances):
+                begin, g_yaw, g_pitch, hold = self._glances[k]
+                if begin <= t < begin + hold + 0.25:
+                    rise = smoothstep((t - begin) / 0.12)
+                    w = rise * (1.0 - smoothstep((t - begin - hold) / 0.25))
+                    yaw += w * g_yaw
+                    pitch += w * g_pitch
+        pitch -= 12.0 * sad
+        scale = self.settings.gaze_scale
+        return scale * yaw, scale * pitch
+
+    # sampling -------------------------------------------------------------------------------
+    def sample(self, t: float, shown: int, face: FaceDraft) -> None:
+        if not self.settings.enabled:
+            return
+        values = face.values
+        base = min(0.6, 0.25 * values[_SAD] + 0.12 * values[_ANGRY])
+        lid = base + (1.0 - base) * self.blink_at(t)
+        values[_BLINK_L] = values[_BLINK_R] = lid
+        yaw, up = self.gaze_at(t, shown, face.gate, values[_SAD])
+        full = EYE_LOOK_FULL_DEG
+        values[_LEFT] = min(1.0, max(0.0, yaw / full))
+        values[_RIGHT] = min(1.0, max(0.0, -yaw / full))
+        values[_UP] = min(1.0, max(0.0, up / full))
+        values[_DOWN] = min(1.0, max(0.0, -up / full))
+        if self.settings.pose:
+            face.eyes = quat_from_angles(yaw, -up)  # looking up is a negative pitch
+
+    def carry(self, index: int) -> object:
+        return None  # nothing of the eyes depends on utterances that were dropped
+
+    def rest_time(self) -> float:
+        return -math.inf

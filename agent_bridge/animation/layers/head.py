@@ -1,0 +1,232 @@
+"""The head layer: nods and turns on stressed syllables, posture from emotion, drift and
+breathing; a living layer that drives ``pose.head`` only (no morph channel).
+
+Stress. The voice envelope (RMS dB, 100 Hz) is smoothed over 50 ms; a local maximum within
+:data:`STRESS_RANGE_DB` of the loudest sample so far, confirmed by the samples after it and at
+least :data:`STRESS_GAP_S` after the previous one, is a stressed syllable. Each gives a nod
+(the head tips down and back, up to ``nod_deg`` for the most prominent) and a smaller turn to a
+side drawn from the syllable's time; both are raised-cosine bumps :data:`BUMP_S` long that start
+:data:`LEAD_S` before the syllable's peak (a beat gesture leads the stress a little). A stream's
+syllables are found as its envelope arrives, so a bump never starts before the syllable was known
+(it starts then instead): nothing fed at time ``at`` moves the head before ``at``.
+
+Posture follows the emotion channels of this instant (so it eases with them): sadness lowers the
+head, anger lowers it as it pushes forward, surprise lifts it back, happiness tilts it. Drift is
+three slow sines per axis (periods of 5-17 s, phases from the agent's seed); breathing a small
+pitch swing at 0.24 Hz. The sum is bounded softly (``limit * tanh(x / limit)``, ``limit`` at most
+15 degrees), so no angle reaches the limit and the motion stays smooth.
+
+Turn it off with ``enabled = false`` (the paper's morph-only face: no ``pose.head``).
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from dataclasses import dataclass, field
+
+from agent_bridge.animation.errors import ConfigError
+from agent_bridge.animation.layers.base import FaceDraft, Streamed, Timeline, Utterance
+from agent_bridge.animation.layers.rotation import quat_from_angles
+from agent_bridge.animation.layers.seeded import uniforms
+from agent_bridge.animation.tuning import EngineConfig
+from schemas.channels import CHANNEL_INDEX
+
+#: Loudest-so-far minus this is the least level of a stressed syllable, dB.
+STRESS_RANGE_DB = 12.0
+#: Least time between two stressed syllables, seconds.
+STRESS_GAP_S = 0.25
+#: Envelope samples after a peak that confirm it (and its smoothing half-width).
+CONFIRM = 3
+#: Length of a nod or turn, seconds; and how long before the syllable's peak it starts.
+BUMP_S, LEAD_S = 0.45, 0.12
+#: Hard bound of every angle, degrees (the issue's ±15).
+MAX_DEG = 15.0
+
+_SAD, _ANGRY = CHANNEL_INDEX["sad"], CHANNEL_INDEX["angry"]
+_HAPPY, _SURPRISED = CHANNEL_INDEX["happy"], CHANNEL_INDEX["surprised"]
+
+
+@dataclass(frozen=True)
+class HeadSettings:
+    """``[animation.head]`` (angles in degrees).
+
+    Attributes:
+        enabled: off: no ``pose.head`` at all (the paper's morph-only face).
+        nod_deg: the nod of the most prominent syllable.
+        turn_deg: the side turn of the most prominent syllable.
+        posture_scale: scales the emotional posture (0: none).
+        drift_scale: scales the idle drift and breathing (0: a still head at rest).
+        limit_deg: the soft bound of every angle, at most 15.
+    """
+
+    enabled: bool = True
+    nod_deg: float = 4.0
+    turn_deg: float = 2.0
+    posture_scale: float = 1.0
+    drift_scale: float = 1.0
+    limit_deg: float = 12.0
+
+    def __post_init__(self) -> None:
+        for name in ("nod_deg", "turn_deg"):
+            if not 0.0 <= getattr(self, name) <= MAX_DEG:
+                raise ConfigError(f"animation.head.{name} must be in 0..{MAX_DEG:g}")
+        for name in ("posture_scale", "drift_scale"):
+            if not 0.0 <= getattr(self, name) <= 3.0:
+                raise ConfigError(f"animation.head.{name} must be in 0..3")
+        if not 0.0 < self.limit_deg <= MAX_DEG:
+            raise ConfigError(f"animation.head.limit_deg must be in (0, {MAX_DEG:g}]")
+
+
+@dataclass(eq=False)
+class _Stress:
+    """Stressed syllables found so far in one envelope: (bump start, prominence 0..1, side)."""
+
+    beats: list[tuple[float, float, float]] = field(default_factory=list)
+    levels: list[float] = field(default_factory=list)
+    smooth: list[float] = field(default_factory=list)
+    peak: float = -math.inf
+    last_beat: float = -math.inf
+    steps_done: int = 0
+    checked: int = 0  # smoothed samples looked at for peaks
+
+
+def _grow(stress: _Stress, levels: tuple[float, ...], rate: float, known: float, seed: int) -> None:
+    """Append envelope samples and confirm the syllables they complete (known at ``known``)."""
+    stress.levels.extend(levels)
+    n = len(stress.levels)
+    width = CONFIRM
+    # Smoothed value i needs samples up to i + width; confirmation of i needs i + width more.
+    for i in range(len(stress.smooth), max(0, n - width)):
+        window = stress.levels[max(0, i - width) : i + width + 1]
+        stress.smooth.append(sum(window) / len(window))
+    sm = stress.smooth
+    for i in range(max(1, stress.checked), len(sm) - width):
+        v = sm[i]
+        stress.peak = max(stress.peak, stress.levels[i])
+        floor = stress.peak - STRESS_RANGE_DB
+        when = i / rate
+        if (
+            v > floor
+            and v >= max(sm[i - 1], *sm[i + 1 : i + width + 1])
+            and when - stress.last_beat >= STRESS_GAP_S
+        ):
+            prominence = min(1.0, (v - floor) / STRESS_RANGE_DB)
+            side = 1.0 if uniforms(seed, "turn", int(when * 1000), 1)[0] < 0.5 else -1.0
+            stress.beats.append((max(when - LEAD_S, known), prominence, side))
+            stress.last_beat = when
+    stress.checked = max(stress.checked, len(sm) - width)
+
+
+def _bump(u: float) -> float:
+    """A raised-cosine bump over u in [0, 1], 0 outside, 1 in the middle."""
+    if u <= 0.0 or u >= 1.0:
+        return 0.0
+    return 0.5 - 0.5 * math.cos(2.0 * math.pi * u)
+
+
+class HeadLayer:
+    """Head rotation from the voice and the emotion (see the module docstring)."""
+
+    name = "head"
+    channels: tuple[str, ...] = ()
+    living = True
+
+    def __init__(self, config: EngineConfig, settings: object | None = None) -> None:
+        if settings is not None and not isinstance(settings, HeadSettings):
+            raise TypeError(f"head settings must be HeadSettings, got {type(settings).__name__}")
+        self.settings = settings if settings is not None else HeadSettings()
+        self._beats: list[tuple[float, float, float]] = []  # caller's clock, sorted
+        self._beat_starts: list[float] = []
+        self._drift: tuple[tuple[float, float, float], ...] = ()
+        self._drift_seed = 0
+        self._seed = 0
+
+    def layout(self, timeline: Timeline) -> None:
+        self._seed = timeline.seed
+        beats: list[tuple[float, float, float]] = []
+        for k, utt in enumerate(timeline.utts):
+            begin, bound = timeline.starts[k], timeline.bounds[k]
+            for start, prominence, side in self._stress(utt).beats:
+                at = begin + start
+                if at < bound:  # a bump begun before the next utterance runs to its end
+                    beats.append((at, prominence, side))
+        beats.sort()
+        self._beats = beats
+        self._beat_starts = [b[0] for b in beats]
+        if not self._drift or self._drift_seed != timeline.seed:
+            self._drift_seed = timeline.seed
+            u = uniforms(timeline.seed, "drift", 0, 18)
+            # Per axis (yaw, pitch, roll): three sines (amplitude degrees, period s, phase).
+            amps = ((1.2, 0.6, 0.3), (0.8, 0.4, 0.2), (0.5, 0.25, 0.15))
+            drift = []
+            for axis in range(3):
+                for j in range(3):
+                    period, phase = u[6 * axis + 2 * j], u[6 * axis + 2 * j + 1]
+                    drift.append((amps[axis][j], 5.0 + 12.0 * period, 2 * math.pi * phase))
+            self._drift = tuple(drift)
+
+    def _stress(self, utt: Utterance) -> _Stress:
+        """The utterance's syllables: from its streamed envelope as it arrived, else whole."""
+        streamed = utt.streamed
+        if streamed is not None:
+            return self._streamed(streamed)
+        cached = utt.cache.get(self.name)
+        if isinstance(cached, _Stress):
+            return cached
+        stress = _Stress()
+        padded = utt.envelope_db + utt.envelope_db[-1:] * (2 * CONFIRM)  # confirms a last peak
+        _grow(stress, padded, utt.envelope_rate, -math.inf, self._seed)
+        utt.cache[self.name] = stress
+        return stress
+
+    def _streamed(self, streamed: Streamed) -> _Stress:
+        state = streamed.cache.get(self.name)
+        if not isinstance(state, _Stress):
+            state = _Stress()
+            streamed.cache[self.name] = state
+        for known, levels in streamed.steps[state.steps_done :]:
+            _grow(state, levels, streamed.rate, known, self._seed)
+        state.steps_done = len(streamed.steps)
+        return state
+
+    def angles_at(self, t: float, face: FaceDraft) -> tuple[float, float, float]:
+        """Yaw (to the face's left), pitch (down) and roll (to its right), degrees, at ``t``."""
+        cfg = self.settings
+        yaw = pitch = roll = 0.0
+        i = bisect_right(self._beat_starts, t)
+        j = i - 1
+        while j >= 0 and t - self._beats[j][0] < BUMP_S:
+            start, prominence, side = self._beats[j]
+            b = _bump((t - start) / BUMP_S) * prominence
+            pitch += cfg.nod_deg * b
+            yaw += cfg.turn_deg * b * side
+            j -= 1
+        v = face.values
+        posture = cfg.posture_scale
+        pitch += posture * (7.0 * v[_SAD] + 5.0 * v[_ANGRY] - 6.0 * v[_SURPRISED])
+        roll += posture * 4.0 * v[_HAPPY]
+        drift = cfg.drift_scale
+        if drift:
+            axes = [0.0, 0.0, 0.0]
+            for n, (amp, period, phase) in enumerate(self._drift):
+                axes[n // 3] += amp * math.sin(2 * math.pi * t / period + phase)
+            yaw += drift * axes[0]
+            pitch += drift * (axes[1] + 0.3 * math.sin(2 * math.pi * 0.24 * t))
+            roll += drift * axes[2]
+        limit = cfg.limit_deg
+        return (
+            limit * math.tanh(yaw / limit),
+            limit * math.tanh(pitch / limit),
+            limit * math.tanh(roll / limit),
+        )
+
+    def sample(self, t: float, shown: int, face: FaceDraft) -> None:
+        if self.settings.enabled:
+            face.head = quat_from_angles(*self.angles_at(t, face))
+
+    def carry(self, index: int) -> object:
+        return None
+
+    def rest_time(self) -> float:
+        return -math.inf

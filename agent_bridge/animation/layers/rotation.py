@@ -1,0 +1,39 @@
+"""Angles to the pose's quaternions (glTF's frame: +Y up, +Z out of the face, right-handed).
+
+Conventions, from the face's own point of view: *yaw* turns it to its left (about +Y), *pitch*
+tips it down (about +X, which points to the face's left), *roll* tilts its top toward its right
+shoulder (about +Z). The head rotation is yaw, then pitch, then roll, each about the axes the
+previous ones moved (q = q_yaw * q_pitch * q_roll).
+"""
+
+from __future__ import annotations
+
+import math
+
+from schemas.channels import Quat
+
+
+def quat_from_angles(yaw_deg: float, pitch_deg: float, roll_deg: float = 0.0) -> Quat:
+    """The unit quaternion (x, y, z, w) for yaw, pitch and roll in degrees."""
+    hy, hp, hr = (math.radians(a) / 2.0 for a in (yaw_deg, pitch_deg, roll_deg))
+    cy, sy = math.cos(hy), math.sin(hy)
+    cp, sp = math.cos(hp), math.sin(hp)
+    cr, sr = math.cos(hr), math.sin(hr)
+    # q_y(yaw) * q_x(pitch) * q_z(roll), each (x, y, z, w)
+    x = cy * sp * cr + sy * cp * sr
+    y = sy * cp * cr - cy * sp * sr
+    z = cy * cp * sr - sy * sp * cr
+    w = cy * cp * cr + sy * sp * sr
+    return (x, y, z, w)
+
+
+def forward(q: Quat) -> tuple[float, float, float]:
+    """Where the face's forward (+Z) points after the rotation ``q``."""
+    x, y, z, w = q
+    return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
+def angle_between(a: Quat, b: Quat) -> float:
+    """The rotation angle from ``a`` to ``b``, in degrees."""
+    dot = abs(sum(p * q for p, q in zip(a, b, strict=True)))
+    return math.degrees(2.0 * math.acos(min(1.0, dot)))
