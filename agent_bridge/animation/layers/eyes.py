@@ -5,9 +5,9 @@ Blinks. Candidate blinks come from a renewal process drawn per block of :data:`B
 ``MIN_GAP_S`` apart, :data:`CANDIDATE_RATE` per minute. Each candidate is kept with probability
 ``rate / CANDIDATE_RATE``, where the rate is decided at the candidate's own time: ``rest_rate``
 (17/min, the middle of the 15-20 people show at rest) while nothing is said, ``speaking_rate``
-(9/min) inside a sentence, both lowered by the surprise of the sentence being said (surprise:
+(7/min) inside a sentence, both lowered by the surprise of the sentence being said (surprise:
 eyes wide, few blinks). After each sentence end a blink follows with probability
-``sentence_end_p`` unless one is near. A blink closes fast and opens slower (close 80 ms, held
+``sentence_end_p`` (0.25) unless one is near. A blink closes fast and opens slower (close 80 ms, held
 40 ms, open 160 ms, each scaled by 0.8-1.15 per blink), and one in eight is a double blink. Since
 candidates keep their gap and a double blink ends before the next can start, no blink begins
 while the lids are closed.
@@ -75,8 +75,8 @@ class EyesSettings:
 
     enabled: bool = True
     rest_rate: float = 17.0
-    speaking_rate: float = 9.0
-    sentence_end_p: float = 0.6
+    speaking_rate: float = 7.0
+    sentence_end_p: float = 0.25
     gaze_scale: float = 1.0
     pose: bool = True
 
