@@ -3,6 +3,7 @@ voice, emotion in lids, gaze and posture, determinism across processes and frame
 
 from __future__ import annotations
 
+import itertools
 import math
 import subprocess
 import sys
@@ -63,7 +64,7 @@ def test_idle_blinks_at_a_human_rate_and_shape() -> None:
     assert 12.0 <= rate <= 24.0, rate
     median = float(np.median([d for _, d in closures]))
     assert 0.08 <= median <= 0.2, median
-    for (a, _), (b, _) in zip(closures, closures[1:], strict=False):
+    for (a, _), (b, _) in itertools.pairwise(closures):
         assert lids[a:b].min() < 0.2  # reopened before the next closure
     # Closing (0.1 -> 0.9) is faster than opening (0.9 -> 0.1) in a typical blink.
     onset = closures[len(closures) // 2][0]
@@ -111,8 +112,8 @@ def test_gaze_and_head_stay_bounded_and_smooth(seconds: float) -> None:
     eyes = [f.pose.eyes for f in frames]
     rest = quat_from_angles(0.0, 0.0)
     assert max(angle_between(rest, q) for q in heads) < 15.0
-    head_speed = [angle_between(a, b) * FPS for a, b in zip(heads, heads[1:], strict=False)]
-    eye_speed = [angle_between(a, b) * FPS for a, b in zip(eyes, eyes[1:], strict=False)]
+    head_speed = [angle_between(a, b) * FPS for a, b in itertools.pairwise(heads)]
+    eye_speed = [angle_between(a, b) * FPS for a, b in itertools.pairwise(eyes)]
     assert max(head_speed) < 60.0, max(head_speed)
     assert max(eye_speed) < 600.0, max(eye_speed)
     for q in heads + eyes:
@@ -128,7 +129,7 @@ def test_head_motion_follows_the_voice() -> None:
     engine.feed(analysis, 0.0)
     frames = _track(engine, 0.0, 40.0, 100.0)
     heads = [f.pose.head for f in frames]
-    speed = np.array([angle_between(a, b) for a, b in zip(heads, heads[1:], strict=False)])
+    speed = np.array([angle_between(a, b) for a, b in itertools.pairwise(heads)])
     energy = 10.0 ** (np.array(analysis.envelope_db[: len(speed)]) / 20.0)
     r = float(np.corrcoef(speed, energy)[0, 1])
     assert r >= 0.3, r

@@ -7,8 +7,8 @@ Blinks. Candidate blinks come from a renewal process drawn per block of :data:`B
 (17/min, the middle of the 15-20 people show at rest) while nothing is said, ``speaking_rate``
 (7/min) inside a sentence, both lowered by the surprise of the sentence being said (surprise:
 eyes wide, few blinks). After each sentence end a blink follows with probability
-``sentence_end_p`` (0.25) unless one is near. A blink closes fast and opens slower (close 80 ms, held
-40 ms, open 160 ms, each scaled by 0.8-1.15 per blink), and one in eight is a double blink. Since
+``sentence_end_p`` (0.25) unless one is near. A blink closes fast and opens slower (close 80 ms,
+held 40 ms, open 160 ms, each scaled by 0.8-1.15 per blink), one in eight is a double blink. Since
 candidates keep their gap and a double blink ends before the next can start, no blink begins
 while the lids are closed.
 
