@@ -1,7 +1,8 @@
 """Animation engine: the cost of one frame (channels, then rig weights) on one core.
 
-Target: one frame of a 52-target ARKit rig in at most 20 us on one core, so one process can
-animate thousands of agents at 30 fps. Run: ``python -m bench animation [--quick]``.
+Target: one frame of a 52-target ARKit rig with every layer on (emotion, mouth, eyes, head) in at
+most 20 us on one core, so one process can animate thousands of agents at 30 fps. Rows for the
+speech layers alone (the paper's face) stand beside it. Run: ``python -m bench animation``.
 """
 
 from __future__ import annotations
@@ -91,13 +92,13 @@ def run(quick: bool) -> str:
     ]
     times = [5.5 + k / 30 for k in range(90)]  # spread over the timeline's events
     for mouth in ("envelope", "oscillator"):
-        engine = Engine(EngineConfig(mouth=mouth))  # type: ignore[arg-type]
+        engine = Engine.speech_only(EngineConfig(mouth=mouth))  # type: ignore[arg-type]
         engine.feed(_utterance("u1", 6.0, 1), 0.0)
         engine.feed(_utterance("u2", 6.0, 2), 5.0)
         cycle = iter(times * (number * repeat // len(times) + 2))
         timing = _per_call_us(lambda e=engine, c=cycle: e.channels_at(next(c)), number, repeat)
-        lines.append(_row(f"`engine.channels_at(t)`, {mouth} mouth", "-", timing))
-    engine = Engine()
+        lines.append(_row(f"`engine.channels_at(t)`, speech layers, {mouth} mouth", "-", timing))
+    engine = Engine(seed=1)
     engine.feed(_utterance("u1", 6.0, 1), 0.0)
     engine.feed(_utterance("u2", 6.0, 2), 5.0)
     channels = engine.channels_at(6.0)
@@ -113,10 +114,21 @@ def run(quick: bool) -> str:
         lines.append(
             _row(f"`rig.weights_numpy(ch)`, numpy matrix product, {name}", str(len(rig)), dense)
         )
+    cycle = iter(times * (number * repeat // len(times) + 2))
+    living = _per_call_us(lambda: engine.channels_at(next(cycle)), number, repeat)
+    lines.append(_row("`engine.channels_at(t)`, every layer (eyes, head)", "-", living))
     arkit = load_profile("arkit").rig()
+    speech = Engine.speech_only()
+    speech.feed(_utterance("u1", 6.0, 1), 0.0)
+    speech.feed(_utterance("u2", 6.0, 2), 5.0)
+    cycle = iter(times * (number * repeat // len(times) + 2))
+    paper = _per_call_us(lambda: speech.frame_at(next(cycle), arkit), number, repeat)
+    lines.append(_row("`engine.frame_at(t, rig)`, ARKit, speech layers", str(len(arkit)), paper))
     cycle = iter(times * (number * repeat // len(times) + 2))
     frame = _per_call_us(lambda: engine.frame_at(next(cycle), arkit), number, repeat)
-    lines.append(_row("**`engine.frame_at(t, rig)`**, ARKit", str(len(arkit)), frame, bold=True))
+    lines.append(
+        _row("**`engine.frame_at(t, rig)`**, ARKit, every layer", str(len(arkit)), frame, True)
+    )
     feed_engine = Engine()
     long_utterance = _utterance("long", 60.0, 3)
     feed = _per_call_us(lambda: feed_engine.feed(long_utterance, 0.0), 5 if quick else 20, 3)
@@ -127,8 +139,9 @@ def run(quick: bool) -> str:
     best = frame[0]
     lines += [
         "",
-        f"One ARKit frame (channels + 52 weights): **{best:.1f} us** best, {frame[1]:.1f} us "
-        f"median (target <= {TARGET_US:.0f} us: {'met' if best <= TARGET_US else 'NOT met'}); "
+        f"One ARKit frame with every layer (channels + 52 weights): **{best:.1f} us** best, "
+        f"{frame[1]:.1f} us median (target <= {TARGET_US:.0f} us: "
+        f"{'met' if best <= TARGET_US else 'NOT met'}; speech layers alone {paper[0]:.1f} us); "
         f"about {1e6 / best / 30:,.0f} agents at 30 fps per core. `Rig.weights` uses the float "
         "loop; the numpy path is the reference it is tested against. `feed` runs once per "
         "utterance (envelope smoothing and the timeline), not per frame.",

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from schemas.errors import SchemaError
 from schemas.messages import EMOTIONS
@@ -133,12 +133,12 @@ def _quat(value: Any, where: str) -> Quat:
     return (x, y, z, w)
 
 
-@dataclass(frozen=True, slots=True)
-class Pose:
+class Pose(NamedTuple):
     """Rotations of the head and the eyes (``None``: nothing drives that part).
 
-    Built by the engine on every frame, so the constructor does not re-check what the engine
-    computed; :meth:`from_json` validates what comes from the network.
+    Built by the engine on every frame (a named tuple: cheap to build, immutable), so the
+    constructor does not re-check what the engine computed; :meth:`from_json` validates what
+    comes from the network.
 
     Attributes:
         head: the head's rotation relative to rest (neck and head bones share it as the

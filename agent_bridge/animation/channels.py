@@ -33,7 +33,9 @@ _ZEROS = (0.0,) * len(CHANNELS)
 
 
 class Channels:
-    """The face's abstract state at one instant (immutable).
+    """The face's abstract state at one instant (immutable by contract: every frame builds a new
+    one, and nothing may change one after it is built; the attributes are plain for speed, as
+    an engine builds one per agent per frame).
 
     Args:
         values: every channel's value in :data:`CHANNELS` order (zeros when omitted).
@@ -79,14 +81,29 @@ class Channels:
                     raise KeyError(f"unknown channel {name!r}")
                 listed[index] = float(value)
             vals = tuple(listed)
-        object.__setattr__(self, "values", vals)
-        object.__setattr__(self, "talking", talking)
-        object.__setattr__(self, "utterance", utterance)
-        object.__setattr__(self, "mouth_limit", mouth_limit)
-        object.__setattr__(self, "pose", pose)
+        self.values = vals
+        self.talking = talking
+        self.utterance = utterance
+        self.mouth_limit = mouth_limit
+        self.pose = pose
 
-    def __setattr__(self, name: str, value: object) -> None:
-        raise AttributeError("Channels is immutable")
+    @classmethod
+    def built(
+        cls,
+        values: tuple[float, ...],
+        talking: bool,
+        utterance: str | None,
+        mouth_limit: float,
+        pose: Pose | None,
+    ) -> Channels:
+        """The engine's constructor: ``values`` already one per channel, nothing checked."""
+        face = cls.__new__(cls)
+        face.values = values
+        face.talking = talking
+        face.utterance = utterance
+        face.mouth_limit = mouth_limit
+        face.pose = pose
+        return face
 
     def __getitem__(self, name: str) -> float:
         """The value of channel ``name``.

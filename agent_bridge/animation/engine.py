@@ -466,7 +466,7 @@ class Engine:
 
 def _channels(face: FaceDraft, talking: bool, shown: str | None, limit: float) -> Channels:
     pose = None if face.head is None and face.eyes is None else Pose(face.head, face.eyes)
-    return Channels(face.values, talking=talking, utterance=shown, mouth_limit=limit, pose=pose)
+    return Channels.built(tuple(face.values), talking, shown, limit, pose)
 
 
 def _record(analysis: Analysis, start: float) -> Utterance:

@@ -58,6 +58,7 @@ _BLINK_R = CHANNEL_INDEX["eyeBlinkRight"]
 _UP, _DOWN = CHANNEL_INDEX["eyeLookUp"], CHANNEL_INDEX["eyeLookDown"]
 _LEFT, _RIGHT = CHANNEL_INDEX["eyeLookLeft"], CHANNEL_INDEX["eyeLookRight"]
 _SAD, _ANGRY = CHANNEL_INDEX["sad"], CHANNEL_INDEX["angry"]
+_PER_DEG = 1.0 / EYE_LOOK_FULL_DEG
 
 
 @dataclass(frozen=True)
@@ -189,10 +190,12 @@ class EyesLayer:
         self._speech_starts: list[float] = []
         self._end_blinks: list[tuple[float, float]] = []
         self._glances: list[tuple[float, float, float, float]] = []
+        self._blocks: dict[int, tuple[list[float], list[tuple[float, float, float, bool]]]] = {}
 
     # layout ---------------------------------------------------------------------------------
     def layout(self, timeline: Timeline) -> None:
         self._timeline = timeline
+        self._blocks.clear()
         speech: list[tuple[float, float, float]] = []
         glances: list[tuple[float, float, float, float]] = []
         for k, utt in enumerate(timeline.utts):
@@ -233,27 +236,44 @@ class EyesLayer:
         rate *= 1.0 - 0.6 * surprise
         return c.keep < rate / CANDIDATE_RATE
 
+    def _lid_events(self, block: int) -> tuple[list[float], list[tuple[float, float, float, bool]]]:
+        """The blinks that show in one block: (onset, end, scale, double), sorted, and their
+        onsets; derived from the last layout once and kept until the next."""
+        cached = self._blocks.get(block)
+        if cached is None:
+            seed = self._timeline.seed
+            events = [
+                (c.onset, c.onset + blink_duration(c.scale, c.double), c.scale, c.double)
+                for c in _candidates(seed, block)
+                if self._kept(c)
+            ]
+            lo, hi = block * BLOCK_S, (block + 1) * BLOCK_S
+            for onset, scale in self._end_blinks:
+                if lo <= onset < hi and self._end_blink_free(onset):
+                    events.append((onset, onset + blink_duration(scale, False), scale, False))
+            events.sort()
+            if len(self._blocks) >= 16:
+                self._blocks.clear()
+            cached = ([e[0] for e in events], events)
+            self._blocks[block] = cached
+        return cached
+
     def blink_at(self, t: float) -> float:
         """The blink's lid value at ``t`` (0 open, 1 closed), before the emotional lids."""
-        seed = self._timeline.seed
         block = math.floor(t / BLOCK_S)
+        onsets, events = self._lid_events(block)
+        i = bisect_right(onsets, t) - 1
+        near = events[max(0, i - 1) : i + 1] if i >= 0 else []
+        if i < 1:  # a blink of the block before may still be closing
+            near = self._lid_events(block - 1)[1][-1:] + near
         value = 0.0
-        # A blink lasts less than MIN_GAP_S, so only the latest candidate before t can show.
-        i = bisect_right(_onsets(seed, block), t) - 1
-        blocks = _candidates(seed, block) if i >= 0 else _candidates(seed, block - 1)
-        if blocks:
-            c = blocks[i] if i >= 0 else blocks[-1]
-            dt = t - c.onset
-            if 0.0 <= dt < blink_duration(c.scale, c.double) and self._kept(c):
-                value = _blink_shape(dt, c.scale)
-                if c.double:
-                    value = max(value, _blink_shape(dt - DOUBLE_AFTER_S * c.scale, c.scale))
-        j = bisect_right(self._end_blinks, (t, math.inf)) - 1
-        if j >= 0:
-            onset, scale = self._end_blinks[j]
-            dt = t - onset
-            if dt < blink_duration(scale, False) and self._end_blink_free(onset):
-                value = max(value, _blink_shape(dt, scale))
+        for onset, end, scale, double in near:
+            if t < end:
+                dt = t - onset
+                v = _blink_shape(dt, scale)
+                if double:
+                    v = max(v, _blink_shape(dt - DOUBLE_AFTER_S * scale, scale))
+                value = max(value, v)
         return value
 
     def _end_blink_free(self, onset: float) -> bool:
@@ -303,11 +323,13 @@ class EyesLayer:
         lid = base + (1.0 - base) * self.blink_at(t)
         values[_BLINK_L] = values[_BLINK_R] = lid
         yaw, up = self.gaze_at(t, shown, face.gate, values[_SAD])
-        full = EYE_LOOK_FULL_DEG
-        values[_LEFT] = min(1.0, max(0.0, yaw / full))
-        values[_RIGHT] = min(1.0, max(0.0, -yaw / full))
-        values[_UP] = min(1.0, max(0.0, up / full))
-        values[_DOWN] = min(1.0, max(0.0, -up / full))
+        # Gaze stays well inside EYE_LOOK_FULL_DEG (at most about 30 degrees), so one side is
+        # 0 and the other below 1; the clamps only guard scaled settings.
+        side, lift = yaw * _PER_DEG, up * _PER_DEG
+        values[_LEFT], values[_RIGHT] = (
+            (min(side, 1.0), 0.0) if side > 0 else (0.0, min(-side, 1.0))
+        )
+        values[_UP], values[_DOWN] = (min(lift, 1.0), 0.0) if lift > 0 else (0.0, min(-lift, 1.0))
         if self.settings.pose:
             face.eyes = quat_from_angles(yaw, -up)  # looking up is a negative pitch
 

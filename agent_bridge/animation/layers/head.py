@@ -12,7 +12,7 @@ syllables are found as its envelope arrives, so a bump never starts before the s
 
 Posture follows the emotion channels of this instant (so it eases with them): sadness lowers the
 head, anger lowers it as it pushes forward, surprise lifts it back, happiness tilts it. Drift is
-three slow sines per axis (periods of 5-17 s, phases from the agent's seed); breathing a small
+two slow sines per axis (periods of 5-17 s, phases from the agent's seed); breathing a small
 pitch swing at 0.24 Hz. The sum is bounded softly (``limit * tanh(x / limit)``, ``limit`` at most
 15 degrees), so no angle reaches the limit and the motion stays smooth.
 
@@ -40,8 +40,10 @@ STRESS_GAP_S = 0.25
 CONFIRM = 3
 #: Length of a nod or turn, seconds; and how long before the syllable's peak it starts.
 BUMP_S, LEAD_S = 0.45, 0.12
-#: Hard bound of every angle, degrees (the issue's ±15).
+#: Hard bound of every angle, degrees.
 MAX_DEG = 15.0
+#: Breathing, rad/s (0.24 Hz: about 14 breaths a minute, a resting adult's rate).
+_BREATH = 2 * math.pi * 0.24
 
 _SAD, _ANGRY = CHANNEL_INDEX["sad"], CHANNEL_INDEX["angry"]
 _HAPPY, _SURPRISED = CHANNEL_INDEX["happy"], CHANNEL_INDEX["surprised"]
@@ -156,14 +158,14 @@ class HeadLayer:
         self._beat_starts = [b[0] for b in beats]
         if not self._drift or self._drift_seed != timeline.seed:
             self._drift_seed = timeline.seed
-            u = uniforms(timeline.seed, "drift", 0, 18)
-            # Per axis (yaw, pitch, roll): three sines (amplitude degrees, period s, phase).
-            amps = ((1.2, 0.6, 0.3), (0.8, 0.4, 0.2), (0.5, 0.25, 0.15))
+            u = uniforms(timeline.seed, "drift", 0, 12)
+            # Per axis (yaw, pitch, roll): two sines (amplitude degrees, rad/s, phase).
+            amps = ((1.3, 0.6), (0.85, 0.4), (0.55, 0.25))
             drift = []
             for axis in range(3):
-                for j in range(3):
-                    period, phase = u[6 * axis + 2 * j], u[6 * axis + 2 * j + 1]
-                    drift.append((amps[axis][j], 5.0 + 12.0 * period, 2 * math.pi * phase))
+                for j in range(2):
+                    period, phase = 5.0 + 12.0 * u[4 * axis + 2 * j], u[4 * axis + 2 * j + 1]
+                    drift.append((amps[axis][j], 2 * math.pi / period, 2 * math.pi * phase))
             self._drift = tuple(drift)
 
     def _stress(self, utt: Utterance) -> _Stress:
@@ -208,12 +210,14 @@ class HeadLayer:
         roll += posture * 4.0 * v[_HAPPY]
         drift = cfg.drift_scale
         if drift:
-            axes = [0.0, 0.0, 0.0]
-            for n, (amp, period, phase) in enumerate(self._drift):
-                axes[n // 3] += amp * math.sin(2 * math.pi * t / period + phase)
-            yaw += drift * axes[0]
-            pitch += drift * (axes[1] + 0.3 * math.sin(2 * math.pi * 0.24 * t))
-            roll += drift * axes[2]
+            (a0, w0, p0), (a1, w1, p1), (a2, w2, p2), (a3, w3, p3), (a4, w4, p4), (a5, w5, p5) = (
+                self._drift
+            )
+            sin = math.sin
+            yaw += drift * (a0 * sin(w0 * t + p0) + a1 * sin(w1 * t + p1))
+            pitch += drift * (a2 * sin(w2 * t + p2) + a3 * sin(w3 * t + p3))
+            pitch += drift * 0.3 * sin(_BREATH * t)
+            roll += drift * (a4 * sin(w4 * t + p4) + a5 * sin(w5 * t + p5))
         limit = cfg.limit_deg
         return (
             limit * math.tanh(yaw / limit),

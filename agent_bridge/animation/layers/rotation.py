@@ -12,12 +12,16 @@ import math
 
 from schemas.channels import Quat
 
+_HALF_RAD = math.pi / 360.0  # degrees to half-angle radians
+
 
 def quat_from_angles(yaw_deg: float, pitch_deg: float, roll_deg: float = 0.0) -> Quat:
     """The unit quaternion (x, y, z, w) for yaw, pitch and roll in degrees."""
-    hy, hp, hr = (math.radians(a) / 2.0 for a in (yaw_deg, pitch_deg, roll_deg))
+    hy, hp, hr = yaw_deg * _HALF_RAD, pitch_deg * _HALF_RAD, roll_deg * _HALF_RAD
     cy, sy = math.cos(hy), math.sin(hy)
     cp, sp = math.cos(hp), math.sin(hp)
+    if hr == 0.0:  # the eyes: no roll
+        return (cy * sp, sy * cp, -sy * sp, cy * cp)
     cr, sr = math.cos(hr), math.sin(hr)
     # q_y(yaw) * q_x(pitch) * q_z(roll), each (x, y, z, w)
     x = cy * sp * cr + sy * cp * sr
