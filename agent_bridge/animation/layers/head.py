@@ -5,8 +5,9 @@ Stress. The voice envelope (RMS dB, 100 Hz) is smoothed over 50 ms; a local maxi
 :data:`STRESS_RANGE_DB` of the loudest sample so far, confirmed by the samples after it and at
 least :data:`STRESS_GAP_S` after the previous one, is a stressed syllable. Each gives a nod
 (the head tips down and back, up to ``nod_deg`` for the most prominent) and a smaller turn to a
-side drawn from the syllable's time; both are raised-cosine bumps :data:`BUMP_S` long that start
-:data:`LEAD_S` before the syllable's peak (a beat gesture leads the stress a little). A stream's
+side drawn from the syllable's time; both are *beats*: a quick stroke over :data:`RISE_S` centred
+on the syllable's peak and a slow return over :data:`FALL_S`, so the head moves fastest while the
+voice is loudest (beat gestures land on the stress). A stream's
 syllables are found as its envelope arrives, so a bump never starts before the syllable was known
 (it starts then instead): nothing fed at time ``at`` moves the head before ``at``.
 
@@ -33,13 +34,17 @@ from agent_bridge.animation.tuning import EngineConfig
 from schemas.channels import CHANNEL_INDEX
 
 #: Loudest-so-far minus this is the least level of a stressed syllable, dB.
-STRESS_RANGE_DB = 12.0
+STRESS_RANGE_DB = 15.0
 #: Least time between two stressed syllables, seconds.
-STRESS_GAP_S = 0.25
+STRESS_GAP_S = 0.2
 #: Envelope samples after a peak that confirm it (and its smoothing half-width).
 CONFIRM = 3
 #: Length of a nod or turn, seconds; and how long before the syllable's peak it starts.
-BUMP_S, LEAD_S = 0.45, 0.12
+#: A beat: the head goes down over RISE_S, centred on the syllable's peak, and recovers over
+#: FALL_S (a quick stroke on the stress, a slow return: the motion is fastest while loud).
+RISE_S, FALL_S = 0.2, 0.5
+LEAD_S = RISE_S / 2
+BUMP_S = RISE_S + FALL_S
 #: Hard bound of every angle, degrees.
 MAX_DEG = 15.0
 #: Breathing, rad/s (0.24 Hz: about 14 breaths a minute, a resting adult's rate).
@@ -120,11 +125,16 @@ def _grow(stress: _Stress, levels: tuple[float, ...], rate: float, known: float,
     stress.checked = max(stress.checked, len(sm) - width)
 
 
-def _bump(u: float) -> float:
-    """A raised-cosine bump over u in [0, 1], 0 outside, 1 in the middle."""
-    if u <= 0.0 or u >= 1.0:
+def _beat(dt: float) -> float:
+    """A beat's displacement ``dt`` seconds after it starts: 0 -> 1 over RISE_S, back over
+    FALL_S (smoothsteps, so it starts and ends at rest with zero speed)."""
+    if dt <= 0.0 or dt >= BUMP_S:
         return 0.0
-    return 0.5 - 0.5 * math.cos(2.0 * math.pi * u)
+    if dt < RISE_S:
+        u = dt / RISE_S
+        return u * u * (3.0 - 2.0 * u)
+    u = (dt - RISE_S) / FALL_S
+    return 1.0 - u * u * (3.0 - 2.0 * u)
 
 
 class HeadLayer:
@@ -200,7 +210,7 @@ class HeadLayer:
         j = i - 1
         while j >= 0 and t - self._beats[j][0] < BUMP_S:
             start, prominence, side = self._beats[j]
-            b = _bump((t - start) / BUMP_S) * prominence
+            b = _beat(t - start) * prominence
             pitch += cfg.nod_deg * b
             yaw += cfg.turn_deg * b * side
             j -= 1
