@@ -243,6 +243,19 @@ class StreamAssembler:
         samples = s16le_to_mono(bytes(view), channels)
         return samples, first / stream.start.sample_rate
 
+    def pcm_from(self, agent: str, utterance: str, first_frame: int) -> tuple[bytes, int]:
+        """A copy of an open stream's raw s16le bytes from sample frame ``first_frame`` to its
+        last whole frame, and the frame they start at (``first_frame`` clamped to the audio).
+        A copy, so it may be read on another thread while more chunks arrive.
+
+        Raises:
+            KeyError: the stream is not open.
+        """
+        stream = self._open[(agent, utterance)]
+        first = min(stream.frames, max(0, first_frame))
+        frame = 2 * stream.start.channels
+        return bytes(memoryview(stream.pcm)[first * frame : stream.frames * frame]), first
+
     def end(self, agent: str, utterance: str, end: UtteranceEnd) -> AssembledStream | None:
         """Close a stream and return its audio, or ``None`` for a stream already rejected.
 

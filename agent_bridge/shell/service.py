@@ -27,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import functools
 import importlib
 import logging
 import math
@@ -34,6 +35,7 @@ import random
 import time
 from collections import deque
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import aiomqtt
@@ -45,8 +47,23 @@ from agent_bridge.analysis.executor import AnalysisExecutor, Job
 from agent_bridge.config import BridgeConfig
 from agent_bridge.core.buffers import AudioCache, BoundedMap
 from agent_bridge.core.hub import EngineLike, Hub
+from agent_bridge.core.stream import (
+    AbandonFace,
+    Announce,
+    BeginFace,
+    CancelLook,
+    Closed,
+    ExtendFace,
+    Finish,
+    KeepAudio,
+    Reject,
+    RunEnvelope,
+    RunLook,
+    StreamAction,
+    StreamCore,
+    envelope_levels,
+)
 from agent_bridge.errors import InputRejected
-from agent_bridge.inputs.incremental import StreamProgress
 from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
     AnalyzeSamples,
@@ -57,7 +74,6 @@ from agent_bridge.inputs.mqtt import (
 )
 from agent_bridge.inputs.streams import StreamAssembler
 from agent_bridge.outputs.websocket import RigProvider, ViewerServer
-from predictor.envelope import envelope_db_between, settled_count, window_first_frame
 from schemas import Analysis, EmotionMLDocument, SentenceAnalysis, SentenceEmotion, Status, Topics
 
 log = logging.getLogger("emomorph.bridge")
@@ -133,7 +149,19 @@ class Bridge:
         self._outbox_event = asyncio.Event()
         self.outbox_dropped = 0
         self._jobs: dict[asyncio.Task[None], Job] = {}
-        self._streams: dict[tuple[str, str], _StreamDriver] = {}
+        self.streams = (
+            StreamCore(
+                self.assembler,
+                self.executor,
+                animates=self.animates,
+                start_delay_s=config.start_delay_s,
+            )
+            if self.executor is not None
+            else None
+        )
+        self._looks: dict[int, _Look] = {}
+        # Envelope steps of streams, off the event loop; one thread keeps them in order.
+        self._envelopes = ThreadPoolExecutor(1, thread_name_prefix="emomorph-envelope")
         self._tg: asyncio.TaskGroup | None = None
         self._own: BoundedMap[tuple[str, str, float], None] = BoundedMap(4096)
         self._playback: BoundedMap[tuple[str, str], float] = BoundedMap(4096)
@@ -203,6 +231,7 @@ class Bridge:
                 await mqtt_task
                 await self.server.close(1001, "bridge shutting down")
         finally:
+            self._envelopes.shutdown(wait=False, cancel_futures=True)
             if self.executor is not None:
                 self.executor.close()
             if self.server is not None:
@@ -418,11 +447,10 @@ class Bridge:
         task.add_done_callback(lambda t: self._jobs.pop(t, None))
 
     def _abandon_jobs(self) -> None:
-        # Streams still open are reported by the assembler (``abandon_all``); their drivers
-        # stop quietly. Ended streams are in ``_jobs`` and reported here.
-        for driver in list(self._streams.values()):
-            if driver.task not in self._jobs:
-                driver.task.cancel()
+        # Streams still open are reported by the assembler (``abandon_all``); ended streams by
+        # the stream core; whole WAVs in ``_jobs`` here.
+        if self.streams is not None:
+            self._perform(self.streams.shutdown())
         for task, job in list(self._jobs.items()):
             if task.cancel():
                 self._reject(
@@ -499,165 +527,115 @@ class Bridge:
 
     # streams --------------------------------------------------------------------------------
     def _stream_grew(self, agent: str, utterance: str) -> None:
-        if self.executor is None or self._tg is None:
-            return
-        key = (agent, utterance)
-        driver = self._streams.get(key)
-        if driver is None:
-            start = self.assembler.start_of(agent, utterance)
-            if start is None:
-                return
-            progress = StreamProgress(agent, utterance, start.sample_rate, start.sentences)
-            driver = _StreamDriver(progress)
-            driver.task = self._tg.create_task(
-                self._drive_stream(driver), name=f"stream {agent}/{utterance}"[:200]
-            )
-            self._streams[key] = driver
-            if self.animates:
-                # A stream plays from its first chunk's arrival (plus start_delay_s, as an
-                # analysis from the moment it is ready), unless a playback event says otherwise.
-                now = time.time()
-                driver.start = self.hub.begin(
-                    agent, utterance, now + self.config.start_delay_s, now
-                )
-        if driver.start is not None:
-            self._stream_envelope(driver)
-        driver.wake.set()
-
-    def _stream_envelope(self, driver: _StreamDriver) -> None:
-        """The envelope samples the new audio settled, to the face. Cheap numpy on the event
-        loop: only the new chunk and one window before it are read."""
-        agent, utterance = driver.progress.agent, driver.progress.utterance
-        rate = driver.progress.sample_rate
-        frames = round(self.assembler.heard_s(agent, utterance) * rate)
-        stop = settled_count(frames, rate)
-        if stop <= driver.envelope_done:
-            return
-        first_frame = window_first_frame(driver.envelope_done, rate)
-        samples, offset_s = self.assembler.samples_from(agent, utterance, first_frame / rate)
-        levels = envelope_db_between(
-            samples, round(offset_s * rate), rate, driver.envelope_done, stop
-        )
-        driver.envelope_done = stop
-        # Rounded as the analysis message rounds its envelope, so the final track matches.
-        self.hub.extend(
-            agent, utterance, time.time(), envelope_db=[round(float(v), 2) for v in levels]
-        )
+        if self.streams is not None and self._tg is not None:
+            self._perform(self.streams.grew(agent, utterance, time.time()))
 
     def _stream_ended(self, job: AnalyzeSamples) -> None:
-        if self.executor is None or self._tg is None:
-            return
-        key = (job.agent, job.utterance)
-        driver = self._streams.get(key)
-        try:
-            self.executor.admit(job)
-        except InputRejected as exc:
-            self._reject(exc)
-            if driver is not None:
-                driver.task.cancel()
-            return
-        self.audio.put(job.agent, job.utterance, job.wav)
-        if driver is None:  # no chunk woke a driver (cannot happen with audio; keep it safe)
-            progress = StreamProgress(job.agent, job.utterance, job.sample_rate, job.spans)
-            driver = _StreamDriver(progress)
-            driver.task = self._tg.create_task(
-                self._drive_stream(driver), name=f"stream {job.agent}/{job.utterance}"[:200]
-            )
-            self._streams[key] = driver
-        driver.ended = job
-        driver.end_event.set()
-        driver.admitted = True
-        self._jobs[driver.task] = job
-        driver.task.add_done_callback(lambda t: self._jobs.pop(t, None))
-        driver.wake.set()
+        if self.streams is not None and self._tg is not None:
+            self._perform(self.streams.ended(job))
 
     def _stream_failed(self, agent: str | None, utterance: str | None) -> None:
-        """A stream was rejected (its one error event is out): stop its looks quietly."""
-        if agent is None or utterance is None:
-            return
-        driver = self._streams.get((agent, utterance))
-        if (
-            driver is not None
-            and driver.ended is None
-            and self.assembler.state(agent, utterance) != "open"
-        ):
-            driver.task.cancel()
+        """A stream's input was rejected (its one error event is out)."""
+        if self.streams is not None and agent is not None and utterance is not None:
+            self._perform(self.streams.rejected(agent, utterance))
 
-    async def _drive_stream(self, driver: _StreamDriver) -> None:
-        """Look at a stream as it grows; at its end, finish and publish the utterance."""
-        ex = self.executor
-        progress = driver.progress
-        agent, utterance = progress.agent, progress.utterance
+    def _perform(self, actions: Sequence[StreamAction], analysis_ms: float = 0.0) -> None:
+        """Do what the stream core decided, in its order; ``analysis_ms`` is the cost of the
+        look that produced them."""
+        now = time.time()
+        for action in actions:
+            match action:
+                case BeginFace():
+                    start = self.hub.begin(action.agent, action.utterance, action.start, now)
+                    if self.streams is not None:
+                        self.streams.begun(action.stream, start)
+                case ExtendFace():
+                    self.hub.extend(
+                        action.agent,
+                        action.utterance,
+                        now,
+                        sentences=action.sentences,
+                        envelope_db=action.envelope_db,
+                    )
+                case AbandonFace():
+                    self.hub.abandon(action.agent, action.utterance, now)
+                case RunLook():
+                    self._run_look(action)
+                case CancelLook():
+                    running = self._looks.pop(action.look_id, None)
+                    if running is not None:
+                        running.task.cancel()
+                case RunEnvelope():
+                    done = asyncio.get_running_loop().run_in_executor(
+                        self._envelopes, envelope_levels, action.job
+                    )
+                    done.add_done_callback(functools.partial(self._enveloped, action))
+                case Announce():
+                    self._announce(action.agent, action.utterance, action.sentences, action.model)
+                case Reject():
+                    self._reject(action.error)
+                case KeepAudio():
+                    self.audio.put(action.agent, action.utterance, action.wav)
+                case Finish():
+                    self._analysed(
+                        action.job,
+                        action.analysis,
+                        analysis_ms,
+                        announced=action.announced,
+                        begun=action.begun,
+                    )
+                case Closed():
+                    pass  # the core forgot the stream; the shell holds nothing of it
+
+    def _run_look(self, action: RunLook) -> None:
+        if self._tg is None:
+            return
+        look = action.look
+        running = _Look(look.agent)
+        running.task = self._tg.create_task(
+            self._look(action, running), name=f"look {look.agent}/{look.utterance}"[:200]
+        )
+        self._looks[action.look_id] = running
+        running.task.add_done_callback(lambda _: self._look_gone(action.look_id, running))
+
+    async def _look(self, action: RunLook, running: _Look) -> None:
+        """Run one look at a stream and tell the core how it went."""
+        running.started = True
+        ex, core, look = self.executor, self.streams, action.look
+        if ex is None or core is None:
+            return
+        t0 = time.perf_counter()
         try:
-            if ex is None:
-                return
-            while (job := driver.ended) is None:
-                await driver.wake.wait()
-                driver.wake.clear()
-                if driver.has_ended():
-                    continue
-                heard = self.assembler.heard_s(agent, utterance)
-                if not progress.wants_look(heard) or not ex.try_admit(agent):
-                    continue  # a look later; with the queue full, the work waits for the end
-                samples, offset = self.assembler.samples_from(
-                    agent, utterance, progress.look_from_s()
-                )
-                look = asyncio.ensure_future(ex.look(progress.next_look(samples, offset, heard)))
-                ending = asyncio.ensure_future(driver.end_event.wait())
-                try:
-                    await asyncio.wait({look, ending}, return_when=asyncio.FIRST_COMPLETED)
-                finally:
-                    ending.cancel()
-                    if not look.done():
-                        # The end came first (or the stream failed): the end's look starts from
-                        # the same point at once, on another worker, rather than after this one
-                        # (whose result would be stale when the audio came in a burst).
-                        look.cancel()
-                if look.cancelled() or not look.done():
-                    await asyncio.gather(look, return_exceptions=True)
-                    progress.look_failed()
-                    continue
-                scan = look.result()
-                new = progress.took(scan, ex.predict_sentences(scan.extraction, agent, utterance))
-                self._announce(agent, utterance, new, ex.model_id)
-                driver.announced = len(progress.sentences)
-                if driver.start is not None and new:
-                    self.hub.extend(agent, utterance, time.time(), sentences=new)
-            t0 = time.perf_counter()
-            final = progress.final_look(job.samples)
-            driver.admitted = False  # the look releases the end's admission from here on
-            scan = await ex.look(final)
-            progress.took(scan, ex.predict_sentences(scan.extraction, agent, utterance))
-            result = progress.analysis(scan.extraction, ex.model_id)
-            self._analysed(
-                job,
-                result,
-                (time.perf_counter() - t0) * 1000.0,
-                announced=driver.announced,
-                begun=driver.start,
-            )
+            scan = await ex.look(look)
+            sentences = ex.predict_sentences(scan.extraction, look.agent, look.utterance)
         except InputRejected as exc:
-            self.assembler.drop(agent, utterance)  # its remaining chunks go quietly
-            self._reject(exc)
+            actions = core.look_failed(action.look_id, exc)
         except Exception as exc:  # a bug: keep running, tell the sender
-            log.exception("analysis of stream %s/%s failed", agent, utterance)
-            self.assembler.drop(agent, utterance)
-            self._reject(
-                InputRejected(
-                    "internal",
-                    agent,
-                    utterance,
-                    f"internal error ({type(exc).__name__}); see bridge log",
-                )
-            )
-        finally:
-            if driver.start is not None:
-                # A failed stream's face relaxes from what was known (no-op once finished).
-                self.hub.abandon(agent, utterance, time.time())
-            if driver.admitted and ex is not None:
-                ex.admission.release(agent)
-            if self._streams.get((agent, utterance)) is driver:
-                del self._streams[(agent, utterance)]
+            log.exception("analysis of stream %s/%s failed", look.agent, look.utterance)
+            actions = core.look_crashed(action.look_id, type(exc).__name__)
+        else:
+            actions = core.looked(action.look_id, scan, sentences, ex.model_id)
+        try:
+            self._perform(actions, (time.perf_counter() - t0) * 1000.0)
+        except Exception:
+            log.exception("publishing stream %s/%s failed", look.agent, look.utterance)
+
+    def _look_gone(self, look_id: int, running: _Look) -> None:
+        if self._looks.get(look_id) is running:
+            del self._looks[look_id]
+        if not running.started and self.executor is not None:
+            # Cancelled before it ran, so the executor never saw it: give its place back here.
+            self.executor.admission.release(running.agent)
+
+    def _enveloped(self, action: RunEnvelope, done: asyncio.Future[tuple[float, ...]]) -> None:
+        levels = None
+        if not done.cancelled():
+            if done.exception() is None:
+                levels = done.result()
+            else:
+                log.error("envelope of a stream failed", exc_info=done.exception())
+        if self.streams is not None:
+            self._perform(self.streams.enveloped(action.stream, action.job, levels))
 
     def _log_utterance(self, job: Job, analysis: Analysis, analysis_ms: float) -> None:
         parts = []
@@ -777,19 +755,11 @@ class Bridge:
         }
 
 
-class _StreamDriver:
-    """The task that analyses one stream, and what the shell tells it."""
+@dataclasses.dataclass(eq=False)
+class _Look:
+    """A look's task; ``started`` once it reached the executor (which then gives its queue
+    place back)."""
 
-    def __init__(self, progress: StreamProgress) -> None:
-        self.progress = progress
-        self.wake = asyncio.Event()  # set on each chunk and at the end
-        self.end_event = asyncio.Event()  # set at the end
-        self.ended: AnalyzeSamples | None = None
-        self.admitted = False  # the end's admission is held (released by the final look)
-        self.announced = 0  # sentences published before the end
-        self.start: float | None = None  # playback start of its face, once begun in the engine
-        self.envelope_done = 0  # envelope samples given to the engine
-        self.task: asyncio.Task[None]
-
-    def has_ended(self) -> bool:
-        return self.ended is not None
+    agent: str
+    started: bool = False
+    task: asyncio.Task[None] = dataclasses.field(init=False)

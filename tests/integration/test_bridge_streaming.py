@@ -175,7 +175,7 @@ async def test_a_gap_after_sentences_cancels_the_stream_with_one_error(
         await asyncio.sleep(1.0)  # a duplicate event or a late analysis would arrive by now
         assert [(e.code, e.utterance) for e in out.errors()] == [("stream_gap", "gappy")]
         assert out.of("analysis") == []
-        assert "gappy" not in {k[1] for k in bridge._streams}
+        assert (unique_id, "gappy") not in bridge.streams
         assert bridge.executor is not None
         assert bridge.executor.admission.total == 0
 
