@@ -23,26 +23,29 @@ Bounds and policies:
 from __future__ import annotations
 
 import asyncio
-import importlib
 import logging
 import multiprocessing
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from types import ModuleType
-from typing import Any
+from typing import TypeVar
 
 from agent_bridge.analysis import worker
+from agent_bridge.analysis.backend import Predictor, PredictorFactory, ShippedPredictor
+from agent_bridge.analysis.worker import Failed
 from agent_bridge.core.buffers import AdmissionCounter
 from agent_bridge.errors import InputRejected
 from agent_bridge.inputs.incremental import Look
 from agent_bridge.inputs.mqtt import AnalyzeSamples, AnalyzeWav
+from predictor import Extraction, PredictorError, SpeakerAdapter, StreamScan
 from schemas import ERROR_CODES, Analysis, SentenceAnalysis
 
 log = logging.getLogger("emomorph.executor")
 
 Job = AnalyzeWav | AnalyzeSamples
+T = TypeVar("T")
 #: Broken pools whose in-flight count is remembered (their jobs are still being told apart).
 BROKEN_POOLS_REMEMBERED = 16
 
@@ -69,7 +72,7 @@ class AnalysisExecutor:
         max_total: admitted utterances in all.
         timeout_s: longest analysis.
         adapt: keep a speaker adapter per agent.
-        backend: module name of the predictor (``predictor``).
+        predictor: builds the predictor, once in this process and once in each worker.
     """
 
     def __init__(
@@ -80,41 +83,44 @@ class AnalysisExecutor:
         max_total: int,
         timeout_s: float,
         adapt: bool = True,
-        backend: str = "predictor",
+        predictor: PredictorFactory = ShippedPredictor,
     ) -> None:
         self.workers = workers
         self.timeout_s = timeout_s
         self.adapt = adapt
-        self.backend = backend
+        self.predictor_factory = predictor
         self.admission = AdmissionCounter(per_agent=max_per_agent, total=max_total)
         self._pool: ProcessPoolExecutor | None = None
         self._generation = 0
         # Every submission in flight and the pool generation it runs in; when a pool breaks,
         # the submissions in flight in it are remembered, to tell a lone culprit from suspects.
-        self._inflight: dict[Future[Any], int] = {}
+        self._inflight: dict[object, int] = {}  # futures of any result type
         self._broken_with: dict[int, int] = {}
         self._suspects = asyncio.Lock()
-        self._predictor: ModuleType | None = None
-        self._model: Any = None
-        self._adapters: dict[str, Any] = {}
+        self._predictor: Predictor | None = None
+        self._adapters: dict[str, SpeakerAdapter] = {}
         self.crashes = 0
         self.closing = False
 
     @property
     def model_id(self) -> str:
-        return str(getattr(self._model, "id", "unknown"))
+        return "unknown" if self._predictor is None else self._predictor.model_id
 
     def _new_pool(self) -> ProcessPoolExecutor:
         ctx = multiprocessing.get_context("forkserver")
         return ProcessPoolExecutor(
-            self.workers, mp_context=ctx, initializer=worker.init_worker, initargs=(self.backend,)
+            self.workers,
+            mp_context=ctx,
+            initializer=worker.init_worker,
+            initargs=(self.predictor_factory,),
         )
 
     async def start(self) -> None:
         """Load the model and start (and warm) the workers."""
-        self._predictor = importlib.import_module(self.backend)
+        backend = self.predictor_factory()
         # Reading the model file is blocking I/O: keep it off the event loop.
-        self._model = await asyncio.to_thread(self._predictor.load_default_model)
+        await asyncio.to_thread(backend.load)
+        self._predictor = backend
         self._pool = self._new_pool()
         await self._warm(self._pool)
 
@@ -139,13 +145,13 @@ class AnalysisExecutor:
         if old is not None:
             old.shutdown(wait=False, cancel_futures=True)
 
-    def adapter_for(self, agent: str) -> Any:
+    def adapter_for(self, agent: str) -> SpeakerAdapter | None:
         """The agent's speaker adapter (created on first use), or ``None`` without adaptation."""
         if not self.adapt or self._predictor is None:
             return None
         adapter = self._adapters.get(agent)
         if adapter is None:
-            adapter = self._predictor.new_adapter(self._model)
+            adapter = self._predictor.new_adapter()
             self._adapters[agent] = adapter
         return adapter
 
@@ -196,7 +202,7 @@ class AnalysisExecutor:
         analysis = self._predict(extraction, job.agent, job.utterance)
         return Outcome(analysis, (time.perf_counter() - t0) * 1000.0)
 
-    async def look(self, look: Look) -> Any:
+    async def look(self, look: Look) -> StreamScan:
         """Run one look at a stream (:mod:`~agent_bridge.inputs.incremental`); the caller admitted
         it with :meth:`try_admit`, and its admission is released when done.
 
@@ -221,7 +227,7 @@ class AnalysisExecutor:
         return not self.closing and self.admission.try_admit(agent) is None
 
     def predict_sentences(
-        self, extraction: Any, agent: str, utterance: str
+        self, extraction: Extraction, agent: str, utterance: str
     ) -> tuple[SentenceAnalysis, ...]:
         """Magnitudes of an extraction's sentences (numbered from 0), updating the agent's
         speaker adapter with them.
@@ -231,20 +237,15 @@ class AnalysisExecutor:
         """
         return self._predict(extraction, agent, utterance).sentences
 
-    def _predict(self, extraction: Any, agent: str, utterance: str) -> Analysis:
+    def _predict(self, extraction: Extraction, agent: str, utterance: str) -> Analysis:
         if self._predictor is None:
             raise RuntimeError("AnalysisExecutor.start() was not called")  # a bug
-        errors = importlib.import_module(f"{self.backend}.errors")
         try:
             analysis = self._predictor.predict(
-                extraction,
-                agent=agent,
-                utterance=utterance,
-                model=self._model,
-                adapter=self.adapter_for(agent),
+                extraction, agent=agent, utterance=utterance, adapter=self.adapter_for(agent)
             )
-        except errors.PredictorError as exc:
-            code = getattr(exc, "code", "bad_audio")
+        except PredictorError as exc:
+            code = exc.code
             raise InputRejected(
                 code if code in ERROR_CODES else "bad_audio", agent, utterance, str(exc)
             ) from None
@@ -252,8 +253,10 @@ class AnalysisExecutor:
             raise TypeError(f"predict() returned {type(analysis).__name__}")  # a bug
         return analysis
 
-    async def _call(self, agent: str, utterance: str, fn: Any, *args: Any) -> Any:
-        """Run ``fn(*args)`` in the pool and return its ``("ok", value)`` value.
+    async def _call(
+        self, agent: str, utterance: str, fn: Callable[..., T | Failed], *args: object
+    ) -> T:
+        """Run ``fn(*args)`` in the pool and return its value.
 
         Raises:
             InputRejected: the worker reported bad input, crashed on it, or took too long.
@@ -275,14 +278,16 @@ class AnalysisExecutor:
                     "an analysis worker died while analysing this utterance",
                 )
             suspect = True  # in flight beside others: run once more to find out
-        if result[0] != "ok":
-            code = result[1] if result[1] in ERROR_CODES else "bad_audio"
-            raise InputRejected(code, agent, utterance, str(result[2]))
-        return result[1]
+        if isinstance(result, Failed):
+            code = result.code if result.code in ERROR_CODES else "bad_audio"
+            raise InputRejected(code, agent, utterance, result.message)
+        if result is None:
+            raise RuntimeError("a pool submission ended with no result")  # a bug
+        return result
 
     async def _submit(
-        self, agent: str, utterance: str, fn: Any, args: tuple[Any, ...]
-    ) -> tuple[int, Any]:
+        self, agent: str, utterance: str, fn: Callable[..., T | Failed], args: tuple[object, ...]
+    ) -> tuple[int, T | Failed | None]:
         """One submission: ``(0, result)``, or ``(n, None)`` when the pool broke with ``n``
         submissions in flight."""
         if self._pool is None:
@@ -292,7 +297,7 @@ class AnalysisExecutor:
                 )
             raise RuntimeError("AnalysisExecutor.start() was not called")  # a bug
         generation = self._generation
-        fut = self._pool.submit(fn, self.backend, *args)
+        fut: Future[T | Failed] = self._pool.submit(fn, *args)
         self._inflight[fut] = generation
         try:
             result = await asyncio.wait_for(asyncio.wrap_future(fut), self.timeout_s)

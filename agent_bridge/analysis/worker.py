@@ -1,34 +1,38 @@
-"""Code that runs inside the analysis processes (imported there by name, so keep it light).
+"""Code that runs inside the analysis processes (keep it light: it is imported there).
 
-Each function returns a plain result tuple rather than raising the predictor's errors: an
-exception object crosses the process boundary only if it can be rebuilt from its arguments, and a
-result tuple always can. ``("ok", extraction)`` or ``("error", code, message)``.
+The pool's initializer builds this process's :class:`~agent_bridge.analysis.backend.Predictor`
+from the factory it was given. Each function returns its value or a :class:`Failed` rather than
+raising the predictor's errors: an exception object crosses the process boundary only if it can
+be rebuilt from its arguments, and a small frozen dataclass always can.
 """
 
 from __future__ import annotations
 
 import contextlib
-import importlib
 import os
 import signal
-from types import ModuleType
-from typing import Any
+from dataclasses import dataclass
 
-import numpy as np
-import numpy.typing as npt
-
+from agent_bridge.analysis.backend import Predictor, PredictorFactory, Samples, Spans
 from agent_bridge.inputs.incremental import Look
+from predictor import Extraction, PredictorError, StreamScan
 
-_backend: ModuleType | None = None
+_predictor: Predictor | None = None
 #: Added to the workers' nice value (lower scheduling priority than the event loop).
 WORKER_NICENESS = 10
 
-WorkerResult = tuple[Any, ...]
+
+@dataclass(frozen=True)
+class Failed:
+    """The predictor refused the input: ``code`` (of :data:`schemas.ERROR_CODES`) and why."""
+
+    code: str
+    message: str
 
 
-def init_worker(backend: str) -> None:
-    """Pool initializer: import the predictor once, before the first utterance arrives."""
-    global _backend  # noqa: PLW0603 - one module per worker process, set once
+def init_worker(factory: PredictorFactory) -> None:
+    """Pool initializer: build the predictor once, before the first utterance arrives."""
+    global _predictor  # noqa: PLW0603 - one predictor per worker process, set once
     # Ctrl-C reaches the whole process group; the parent decides when workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # Frames are real-time and analyses are batch work: on a busy machine the scheduler should
@@ -37,29 +41,19 @@ def init_worker(backend: str) -> None:
         os.nice(WORKER_NICENESS)
     # One BLAS thread per worker: the pool already uses every core.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _backend = importlib.import_module(backend)
+    _predictor = factory()
     # Loading Praat on the first utterance would add about a second to its latency.
-    warm_up = getattr(_backend, "warm_up", None)
-    if callable(warm_up):
-        warm_up()
+    _predictor.warm_up()
 
 
-def _module(backend: str) -> ModuleType:
-    global _backend  # noqa: PLW0603
-    if _backend is None or _backend.__name__ != backend:
-        _backend = importlib.import_module(backend)
-    return _backend
+def _loaded() -> Predictor:
+    if _predictor is None:
+        raise RuntimeError("init_worker() did not run in this process")  # a bug
+    return _predictor
 
 
-def _predictor_error(backend: str) -> type[Exception]:
-    errors = importlib.import_module(f"{backend}.errors")
-    cls: type[Exception] = errors.PredictorError
-    return cls
-
-
-def _error_code(exc: Exception) -> str:
-    code = getattr(exc, "code", None)
-    return code if isinstance(code, str) else "bad_audio"
+def _failed(exc: PredictorError) -> Failed:
+    return Failed(exc.code, str(exc))
 
 
 def ping() -> int:
@@ -67,44 +61,35 @@ def ping() -> int:
     return os.getpid()
 
 
-def extract_wav(backend: str, data: bytes, name: str, limits: Any = None) -> WorkerResult:
-    """Decode and analyse a whole WAV (``predictor.extract_audio``)."""
-    mod = _module(backend)
+def extract_wav(data: bytes, name: str) -> Extraction | Failed:
+    """Decode and analyse a whole WAV."""
     try:
-        return ("ok", mod.extract_audio(data, name=name, limits=limits))
-    except _predictor_error(backend) as exc:
-        return ("error", _error_code(exc), str(exc))
+        return _loaded().extract_audio(data, name=name)
+    except PredictorError as exc:
+        return _failed(exc)
 
 
 def extract_samples(
-    backend: str,
-    samples: npt.NDArray[np.float32],
-    sample_rate: int,
-    spans: tuple[tuple[float, float], ...] | None,
-    name: str,
-) -> WorkerResult:
-    """Analyse assembled stream samples (``predictor.extract_samples``)."""
-    mod = _module(backend)
+    samples: Samples, sample_rate: int, spans: Spans | None, name: str
+) -> Extraction | Failed:
+    """Analyse assembled stream samples."""
     try:
-        return (
-            "ok",
-            mod.extract_samples(
-                samples, sample_rate, spans=list(spans) if spans else None, name=name
-            ),
+        return _loaded().extract_samples(
+            samples, sample_rate, spans=list(spans) if spans else None, name=name
         )
-    except _predictor_error(backend) as exc:
-        return ("error", _error_code(exc), str(exc))
+    except PredictorError as exc:
+        return _failed(exc)
 
 
-def look_at_stream(backend: str, look: Look) -> WorkerResult:
-    """One look at a stream: ``predictor.scan_stream`` on the open part, or at the end
-    ``predictor.finish_stream`` on the whole utterance."""
-    mod = _module(backend)
+def look_at_stream(look: Look) -> StreamScan | Failed:
+    """One look at a stream: ``scan_stream`` on the open part, or at the end ``finish_stream``
+    on the whole utterance."""
+    backend = _loaded()
     spans = list(look.spans) if look.spans is not None else None
     name = f"{look.agent}/{look.utterance}"
     try:
         if look.final:
-            scan = mod.finish_stream(
+            return backend.finish_stream(
                 look.samples,
                 look.sample_rate,
                 resume_s=look.after_s,
@@ -114,18 +99,16 @@ def look_at_stream(backend: str, look: Look) -> WorkerResult:
                 spans=spans,
                 name=name,
             )
-        else:
-            scan = mod.scan_stream(
-                look.samples,
-                look.sample_rate,
-                offset_s=look.offset_s,
-                after_s=look.after_s,
-                peak_db=look.peak_db,
-                peak_amplitude=look.peak_amplitude,
-                ahead=look.ahead,
-                spans=spans,
-                name=name,
-            )
-    except _predictor_error(backend) as exc:
-        return ("error", _error_code(exc), str(exc))
-    return ("ok", scan)
+        return backend.scan_stream(
+            look.samples,
+            look.sample_rate,
+            offset_s=look.offset_s,
+            after_s=look.after_s,
+            peak_db=look.peak_db,
+            peak_amplitude=look.peak_amplitude,
+            ahead=look.ahead,
+            spans=spans,
+            name=name,
+        )
+    except PredictorError as exc:
+        return _failed(exc)

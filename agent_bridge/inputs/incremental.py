@@ -26,12 +26,15 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from schemas import ENVELOPE_RATE_HZ, Analysis, SentenceAnalysis
+
+if TYPE_CHECKING:
+    from predictor import Ahead, Extraction, StreamScan
 
 #: New audio between two looks at one stream, seconds. A sentence closes at most this long after
 #: its closing pause was heard; each look costs a few milliseconds of a worker.
@@ -71,7 +74,7 @@ class Look:
     peak_amplitude: float
     spans: tuple[tuple[float, float], ...] | None
     final: bool = False
-    ahead: Any = None
+    ahead: Ahead | None = None
 
 
 @dataclass
@@ -99,7 +102,7 @@ class StreamProgress:
     peak_db: float = -math.inf
     peak_amplitude: float = 0.0
     looked_at_s: float = 0.0
-    ahead: Any = None
+    ahead: Ahead | None = None
 
     def look_from_s(self) -> float:
         """Where the samples of the next look start in the utterance, seconds."""
@@ -150,7 +153,9 @@ class StreamProgress:
             ahead=self.ahead,
         )
 
-    def took(self, scan: Any, sentences: tuple[SentenceAnalysis, ...]) -> list[SentenceAnalysis]:
+    def took(
+        self, scan: StreamScan, sentences: tuple[SentenceAnalysis, ...]
+    ) -> list[SentenceAnalysis]:
         """Record a finished look.
 
         Args:
@@ -174,7 +179,7 @@ class StreamProgress:
         """A look did not run (the queue was full); the next chunk may try again."""
         self.looking = False
 
-    def analysis(self, extraction: Any, model: str) -> Analysis:
+    def analysis(self, extraction: Extraction, model: str) -> Analysis:
         """The utterance's analysis once the final look was :meth:`took`.
 
         Args:

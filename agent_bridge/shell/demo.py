@@ -20,6 +20,7 @@ from pathlib import Path
 
 import aiomqtt
 
+from agent_bridge.analysis.backend import PredictorFactory, ShippedPredictor
 from agent_bridge.config import BridgeConfig
 from agent_bridge.shell.service import Bridge
 from schemas import Playback, Topics
@@ -170,7 +171,7 @@ async def run_demo(
     base: BridgeConfig,
     *,
     loop_clips: bool = True,
-    backend: str = "predictor",
+    predictor: PredictorFactory = ShippedPredictor,
 ) -> None:
     """Broker, bridge and sample publisher until SIGINT/SIGTERM."""
     from agent_bridge.shell.runner import serve_until_signal
@@ -179,7 +180,7 @@ async def run_demo(
     if port != 1883:
         log.warning("port 1883 is taken; the demo broker listens on 127.0.0.1:%d instead", port)
     config = demo_config(base, port)
-    bridge = Bridge(config, backend=backend)
+    bridge = Bridge(config, predictor=predictor)
     topics = bridge.topics
     clips = load_clips()
     stop = bridge.stopping

@@ -42,6 +42,7 @@ from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
 from agent_bridge import __version__
+from agent_bridge.analysis.backend import PredictorFactory, ShippedPredictor
 from agent_bridge.analysis.executor import AnalysisExecutor, Job
 from agent_bridge.animation import Engine, EngineConfig, agent_seed
 from agent_bridge.config import BridgeConfig
@@ -107,7 +108,7 @@ class Bridge:
 
     Args:
         config: all settings.
-        backend: module name of the predictor (``predictor``).
+        predictor: builds the predictor (:class:`~agent_bridge.analysis.backend.Predictor`).
         engine_factory: makes each agent's animation engine (the default engine and layers).
         outputs: the output builders (default: every registered one,
             :data:`agent_bridge.outputs.OUTPUTS`).
@@ -120,7 +121,7 @@ class Bridge:
         self,
         config: BridgeConfig,
         *,
-        backend: str = "predictor",
+        predictor: PredictorFactory = ShippedPredictor,
         engine_factory: Callable[[str], EngineLike] = default_engine,
         outputs: Sequence[OutputBuilder] = OUTPUTS,
     ) -> None:
@@ -141,7 +142,7 @@ class Bridge:
                 max_total=config.max_queue_total,
                 timeout_s=config.analysis_timeout_s,
                 adapt=config.adapt,
-                backend=backend,
+                predictor=predictor,
             )
             if self.analyzes
             else None

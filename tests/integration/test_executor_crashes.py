@@ -17,6 +17,7 @@ from agent_bridge.errors import InputRejected
 from agent_bridge.inputs.incremental import StreamProgress
 from agent_bridge.inputs.mqtt import AnalyzeWav
 from agent_bridge.shell.demo import load_clips
+from tests.integration.crashing_backend import CrashingPredictor
 
 pytestmark = pytest.mark.asyncio
 
@@ -30,7 +31,7 @@ def executor() -> AnalysisExecutor:
         max_total=8,
         timeout_s=60.0,
         adapt=False,
-        backend="tests.integration.crashing_backend",
+        predictor=CrashingPredictor,
     )
 
 

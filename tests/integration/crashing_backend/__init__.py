@@ -1,27 +1,15 @@
-"""The predictor, except that analysing an utterance named ``…/poison`` really crashes the worker
-process (SIGSEGV), as a Praat bug on one input would. For the crash-attribution tests only."""
+"""The shipped predictor, except that analysing an utterance named ``…/poison`` really crashes
+the worker process (SIGSEGV), as a Praat bug on one input would. For the crash tests only."""
 
 from __future__ import annotations
 
 import os
 import signal
-from typing import Any
 
-import predictor
-from predictor import finish_stream, load_default_model, new_adapter, predict, scan_stream, warm_up
+from agent_bridge.analysis.backend import Samples, ShippedPredictor, Spans
+from predictor import Extraction
 
 POISON = "/poison"
-
-__all__ = [
-    "extract_audio",
-    "extract_samples",
-    "finish_stream",
-    "load_default_model",
-    "new_adapter",
-    "predict",
-    "scan_stream",
-    "warm_up",
-]
 
 
 def _maybe_crash(name: str) -> None:
@@ -29,15 +17,15 @@ def _maybe_crash(name: str) -> None:
         os.kill(os.getpid(), signal.SIGSEGV)
 
 
-def extract_audio(data: bytes, *, name: str = "utterance", **kwargs: Any) -> Any:
-    """``predictor.extract_audio``, or a segfault for the poison utterance."""
-    _maybe_crash(name)
-    return predictor.extract_audio(data, name=name, **kwargs)
+class CrashingPredictor(ShippedPredictor):
+    """:class:`ShippedPredictor` that segfaults on the poison utterance."""
 
+    def extract_audio(self, data: bytes, *, name: str) -> Extraction:
+        _maybe_crash(name)
+        return super().extract_audio(data, name=name)
 
-def extract_samples(
-    samples: Any, sample_rate: int, *, name: str = "utterance", **kwargs: Any
-) -> Any:
-    """``predictor.extract_samples``, or a segfault for the poison utterance."""
-    _maybe_crash(name)
-    return predictor.extract_samples(samples, sample_rate, name=name, **kwargs)
+    def extract_samples(
+        self, samples: Samples, sample_rate: int, *, spans: Spans | None, name: str
+    ) -> Extraction:
+        _maybe_crash(name)
+        return super().extract_samples(samples, sample_rate, spans=spans, name=name)
