@@ -69,7 +69,13 @@ class BridgeConfig:
     protocol: Protocol = "5"
     """MQTT protocol: ``5`` (default) or ``3.1.1`` (brokers such as amqtt)."""
     session_expiry_s: int = 3600
-    """MQTT 5 session expiry: how long the broker keeps queued utterances while we are away."""
+    """MQTT 5 session expiry: how long the broker keeps queued utterances while we are away
+    (plain subscriptions; see ``shared_session_expiry_s`` for shared ones)."""
+    shared_session_expiry_s: int = 0
+    """MQTT 5 session expiry when audio comes through a shared subscription: a member that
+    crashes stops taking a share this soon after the broker notices (0: at once; a broker such
+    as Mosquitto keeps sending a disconnected member its share while its session lives, and
+    drops those messages when the session expires)."""
     keepalive_s: int = 30
     reconnect_min_s: float = 0.5
     reconnect_max_s: float = 30.0
@@ -77,8 +83,18 @@ class BridgeConfig:
     """Incoming messages held by the MQTT client before the bridge reads them."""
     role: Role = "all"
     """``all``, ``analyze`` (audio in, analysis out) or ``animate`` (analysis in, frames out)."""
-    shared_subscription: bool = True
-    """Take audio through ``$share/emomorph/...`` (MQTT 5 only) so N bridges split the work."""
+    shared_subscription: bool | None = None
+    """Take audio through ``$share/emomorph/...`` (MQTT 5 only) so N bridges split the work.
+    Unset: by role, shared for ``analyze`` and not for ``all`` (a single bridge does not pay the
+    price of scale-out; see docs/RELIABILITY.md)."""
+    shutdown_drain_s: float = 5.0
+    """With shared subscriptions, on SIGTERM: after unsubscribing, utterances already taken are
+    finished for up to this long before the session ends (the rest get ``shutdown`` events)."""
+    duplicate_window_s: float = 3600.0
+    """An analysed utterance id is remembered this long; its audio arriving again within it (a
+    QoS 1 redelivery after a reconnect or broker restart) is not analysed again."""
+    duplicate_ids: int = 10_000
+    """Utterance ids remembered at most for duplicate detection (the oldest is forgotten)."""
 
     # --- analysis ------------------------------------------------------------------------------
     workers: int = 0
@@ -188,6 +204,7 @@ class BridgeConfig:
             "audio_cache_bytes",
             "max_wav_bytes",
             "session_expiry_s",
+            "duplicate_ids",
             "keepalive_s",
             "mqtt_queue",
             "max_agents",
@@ -207,9 +224,14 @@ class BridgeConfig:
             "reconnect_min_s",
             "reconnect_max_s",
             "agent_idle_s",
+            "duplicate_window_s",
         ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be positive")
+        if self.shared_session_expiry_s < 0:
+            raise ConfigError("shared_session_expiry_s must be >= 0")
+        if not 0.0 <= self.shutdown_drain_s <= 600.0:
+            raise ConfigError("shutdown_drain_s must be in 0..600")
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ConfigError("reconnect_max_s must be >= reconnect_min_s")
         _ = self.render_dimensions  # validates render_size
@@ -254,7 +276,18 @@ class BridgeConfig:
 
     @property
     def use_shared_subscription(self) -> bool:
-        return self.shared_subscription and self.protocol == "5"
+        """Whether audio is subscribed through ``$share/`` (asked for, or by role; MQTT 5)."""
+        wanted = (
+            self.role == "analyze" if self.shared_subscription is None else self.shared_subscription
+        )
+        return wanted and self.protocol == "5"
+
+    @property
+    def effective_session_expiry_s(self) -> int:
+        """The session expiry sent on CONNECT: short when the audio is shared."""
+        if self.use_shared_subscription:
+            return self.shared_session_expiry_s
+        return self.session_expiry_s
 
     def allowed_origins(self, port: int | None = None) -> list[str | None] | None:
         """Origins accepted on the WebSocket handshake (``None`` in the list: no Origin header,

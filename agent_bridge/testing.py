@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import pwd
 import random
 import shutil
 import signal
@@ -75,6 +76,9 @@ class Mosquitto:
             "log_type warning",
             "max_queued_messages 10000",
             "max_inflight_messages 100",
+            # Run as root, Mosquitto drops to user "mosquitto", which cannot write this private
+            # directory: persistence and the log would silently not happen. Stay who we are.
+            f"user {pwd.getpwuid(os.geteuid()).pw_name}",
         ]
         if self.persistence:
             lines += ["persistence true", f"persistence_location {self._dir.name}/"]

@@ -20,6 +20,16 @@ bridge that animates an agent computes the same frame for the same ``seq``.
 
 Outbound MQTT messages go through a bounded outbox (:data:`OUTBOX_LIMIT` messages; when full the
 oldest is dropped and counted), so a broker outage never blocks analysis or frames.
+
+Delivery (docs/RELIABILITY.md): a whole-utterance WAV is acknowledged to the broker (QoS 1
+PUBACK) only once its outcome, analysis or error event, has been written to the connection,
+so an utterance held by a bridge that dies is delivered again (to its persistent session, or
+by brokers that do so to another member of a shared group); every other message is
+acknowledged as it is read. Repeats are recognised by utterance id
+(:class:`~agent_bridge.inputs.mqtt.RecentUtterances`). On SIGTERM a bridge with a persistent
+session hands back the WAVs it holds (unacknowledged, so the broker keeps them); a member of a
+shared group unsubscribes, finishes what it holds for up to ``shutdown_drain_s`` and ends its
+session (DISCONNECT with session expiry 0).
 """
 
 from __future__ import annotations
@@ -37,6 +47,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import aiomqtt
+from paho.mqtt import client as mqtt
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
@@ -51,9 +62,12 @@ from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
+    Duplicate,
     InputRouter,
     PlaybackAt,
+    RecentUtterances,
     StreamGrew,
+    UtteranceKey,
 )
 from agent_bridge.inputs.streams import StreamAssembler
 from agent_bridge.outputs.websocket import RigProvider, ViewerServer
@@ -69,6 +83,27 @@ OUTBOX_LIMIT = 10_000
 CATCH_UP_FRAMES = 5
 #: Frame intervals remembered for the health report (about 30 s at 30 fps).
 INTERVALS_KEPT = 1000
+#: Longest wait for the broker's UNSUBACK when a shared member leaves, seconds.
+UNSUBSCRIBE_TIMEOUT_S = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class _Outgoing:
+    """A message for the broker (QoS 1)."""
+
+    topic: str
+    payload: bytes
+    retain: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class _Ack:
+    """A PUBACK owed for message ``mid`` received on connection ``connection``; written in
+    order with the outbox, so it follows the outcome it confirms. Stale after a reconnect
+    (the broker sends the message again with a new id)."""
+
+    connection: int
+    mid: int
 
 
 class Bridge:
@@ -97,7 +132,12 @@ class Bridge:
             max_per_agent=config.max_streams_per_agent,
             max_total=config.max_streams_total,
         )
-        self.router = InputRouter(self.topics, self.assembler, max_wav_bytes=config.max_wav_bytes)
+        self.router = InputRouter(
+            self.topics,
+            self.assembler,
+            max_wav_bytes=config.max_wav_bytes,
+            recent=RecentUtterances(window_s=config.duplicate_window_s, limit=config.duplicate_ids),
+        )
         self.analyzes = config.role in ("all", "analyze")
         self.animates = config.role in ("all", "animate")
         self.executor = (
@@ -129,7 +169,9 @@ class Bridge:
         self.connected = False
         self.ready = asyncio.Event()
         self._stop = asyncio.Event()
-        self._outbox: deque[tuple[str, bytes, bool]] = deque()
+        self._outbox: deque[_Outgoing | _Ack] = deque()
+        self._connection = 0  # counts connections; an _Ack names the one it belongs to
+        self._held: dict[UtteranceKey, _Ack] = {}  # PUBACKs owed once the outcome is out
         self._outbox_event = asyncio.Event()
         self.outbox_dropped = 0
         self._jobs: dict[asyncio.Task[None], Job] = {}
@@ -139,7 +181,13 @@ class Bridge:
         self._playback: BoundedMap[tuple[str, str], float] = BoundedMap(4096)
         self.intervals_ms: deque[float] = deque(maxlen=INTERVALS_KEPT)
         self.frames_late = 0
-        self.counts = {"analysed": 0, "rejected": 0, "analyses_in": 0, "playbacks": 0}
+        self.counts = {
+            "analysed": 0,
+            "rejected": 0,
+            "duplicates": 0,
+            "analyses_in": 0,
+            "playbacks": 0,
+        }
         self.started = time.time()
 
     # wiring -------------------------------------------------------------------------------------
@@ -226,7 +274,7 @@ class Bridge:
         }
         if cfg.protocol == "5":
             props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
-            props.SessionExpiryInterval = cfg.session_expiry_s
+            props.SessionExpiryInterval = cfg.effective_session_expiry_s
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V5, clean_start=False, properties=props)
         else:
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V311, clean_session=False)
@@ -235,7 +283,10 @@ class Bridge:
                 ca_certs=cfg.ca_file, certfile=cfg.cert_file, keyfile=cfg.key_file
             )
             kwargs["tls_insecure"] = cfg.tls_insecure
-        return aiomqtt.Client(**kwargs)
+        client = aiomqtt.Client(**kwargs)
+        # aiomqtt 2.5 has no public switch for manual acknowledgement; its paho client does.
+        _paho(client).manual_ack_set(True)
+        return client
 
     def _filters(self) -> list[str]:
         filters = [self.topics.playback_filter()]
@@ -251,6 +302,7 @@ class Bridge:
         while not self._stop.is_set():
             try:
                 async with self._client() as client:
+                    self._connection += 1
                     delay = cfg.reconnect_min_s
                     await client.publish(
                         self.status_topic, Status("online").encode(), qos=1, retain=True
@@ -268,6 +320,8 @@ class Bridge:
                     self.ready.set()
                     await self._serve_connection(client)
                     await self._goodbye(client)
+                    if cfg.use_shared_subscription:
+                        await _end_session(client)
                     return
             except aiomqtt.MqttError as exc:
                 if self.connected:
@@ -297,6 +351,10 @@ class Bridge:
             done, _ = await asyncio.wait(
                 {reader, writer, stopper}, return_when=asyncio.FIRST_COMPLETED
             )
+            if done == {stopper} and self.config.use_shared_subscription:
+                reader.cancel()
+                await asyncio.gather(reader, return_exceptions=True)
+                await self._leave_group(client)  # the writer still runs
         finally:
             for task in (reader, writer, stopper):
                 task.cancel()
@@ -307,23 +365,48 @@ class Bridge:
 
     async def _read(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
-            payload = message.payload
-            data = (
-                payload
-                if isinstance(payload, bytes | bytearray)
-                else str(payload if payload is not None else "").encode()
-            )
-            try:
-                self._on_message(str(message.topic), bytes(data))
-            except Exception:
-                # A bug in handling one message must not take the bridge down.
-                log.exception("handling a message on %r failed", str(message.topic)[:200])
+            self._take(message)
+
+    def _take(self, message: aiomqtt.Message) -> None:
+        payload = message.payload
+        data = (
+            payload
+            if isinstance(payload, bytes | bytearray)
+            else str(payload if payload is not None else "").encode()
+        )
+        ack = _Ack(self._connection, message.mid) if message.qos > 0 else None
+        try:
+            self._on_message(str(message.topic), bytes(data), ack)
+        except Exception:
+            # A bug in handling one message must not take the bridge down.
+            log.exception("handling a message on %r failed", str(message.topic)[:200])
+
+    async def _leave_group(self, client: aiomqtt.Client) -> None:
+        """A shared member stops: no new share, then finish what it holds (bounded)."""
+        filters = self.topics.audio_filters(shared=True)
+        try:
+            await client.unsubscribe(filters, timeout=UNSUBSCRIBE_TIMEOUT_S)
+        except aiomqtt.MqttError as exc:
+            log.warning("could not unsubscribe on shutdown: %s", exc)
+        # Messages the broker sent before the UNSUBACK are ours to finish.
+        while len(client.messages):
+            self._take(await anext(aiter(client.messages)))
+        work = set(self._jobs) | {d.task for d in self._streams.values()}
+        if work:
+            log.info("finishing %d utterances before leaving the group", len(work))
+            await asyncio.wait(work, timeout=self.config.shutdown_drain_s)
+
+    async def _send(self, client: aiomqtt.Client, item: _Outgoing | _Ack) -> None:
+        if isinstance(item, _Ack):
+            if item.connection == self._connection:
+                _paho(client).ack(item.mid, 1)
+            return
+        await client.publish(item.topic, item.payload, qos=1, retain=item.retain)
 
     async def _write(self, client: aiomqtt.Client) -> None:
         while True:
             while self._outbox:
-                topic, payload, retain = self._outbox[0]
-                await client.publish(topic, payload, qos=1, retain=retain)
+                await self._send(client, self._outbox[0])
                 self._outbox.popleft()
             self._outbox_event.clear()
             await self._outbox_event.wait()
@@ -341,20 +424,37 @@ class Bridge:
         try:
             async with asyncio.timeout(3.0):
                 while self._outbox:
-                    topic, payload, retain = self._outbox[0]
-                    await client.publish(topic, payload, qos=1, retain=retain)
+                    await self._send(client, self._outbox[0])
                     self._outbox.popleft()
         except (TimeoutError, aiomqtt.MqttError) as exc:
             log.warning("could not flush %d messages on shutdown: %r", len(self._outbox), exc)
 
     def _publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
+        self._enqueue(_Outgoing(topic, payload, retain))
+
+    def _enqueue(self, item: _Outgoing | _Ack) -> None:
         if len(self._outbox) >= OUTBOX_LIMIT:
+            # A dropped _Ack only means the broker delivers that message again (a duplicate).
             self._outbox.popleft()
             self.outbox_dropped += 1
             if self.outbox_dropped % 100 == 1:
                 log.warning("outbox full: dropped %d oldest messages", self.outbox_dropped)
-        self._outbox.append((topic, payload, retain))
+        self._outbox.append(item)
         self._outbox_event.set()
+
+    def _settle(self, agent: str | None, utterance: str | None, *, analysed: bool) -> None:
+        """An utterance's outcome is in the outbox: owe its PUBACK after it, and remember the
+        id (analysed) or forget it (rejected: a retry is taken)."""
+        if agent is None or utterance is None:
+            return
+        key = (agent, utterance)
+        if analysed:
+            self.router.recent.done(key, asyncio.get_running_loop().time())
+        else:
+            self.router.recent.release(key)
+        ack = self._held.pop(key, None)
+        if ack is not None:
+            self._enqueue(ack)
 
     def _reject(self, exc: InputRejected) -> None:
         self.counts["rejected"] += 1
@@ -376,19 +476,40 @@ class Bridge:
             },
         )
         self._publish(topic, event.encode())
+        self._settle(exc.agent, exc.utterance, analysed=False)
 
     # inputs -------------------------------------------------------------------------------------
-    def _on_message(self, topic: str, payload: bytes) -> None:
+    def _on_message(self, topic: str, payload: bytes, ack: _Ack | None = None) -> None:
+        """Handle one message; ``ack`` is the PUBACK it is owed (QoS 1), sent once handled
+        (a WAV: once its outcome is out)."""
         loop_now = asyncio.get_running_loop().time()
         try:
             action = self.router.route(topic, payload, loop_now)
         except InputRejected as exc:
             self._reject(exc)
             self._stream_failed(exc.agent, exc.utterance)
-            return
+            action = None
+        if ack is not None:
+            if isinstance(action, AnalyzeWav):
+                self._held[(action.agent, action.utterance)] = ack
+            elif isinstance(action, Duplicate) and self.router.recent.in_flight(
+                (action.agent, action.utterance)
+            ):
+                # Sent again (a reconnect) while we still work on it: the PUBACK owed is now
+                # this delivery's; the old one belonged to a connection that is gone.
+                self._held[(action.agent, action.utterance)] = ack
+            else:
+                self._enqueue(ack)
         if action is None:
             return
-        if isinstance(action, StreamGrew):
+        if isinstance(action, Duplicate):
+            self.counts["duplicates"] += 1
+            log.info(
+                "utterance %s/%s arrived again; not analysed twice",
+                action.agent[:80],
+                action.utterance[:80],
+            )
+        elif isinstance(action, StreamGrew):
             self._stream_grew(action.agent, action.utterance)
         elif isinstance(action, AnalyzeSamples):
             self._stream_ended(action)
@@ -423,7 +544,15 @@ class Bridge:
         for driver in list(self._streams.values()):
             if driver.task not in self._jobs:
                 driver.task.cancel()
+        hand_back = not self.config.use_shared_subscription
         for task, job in list(self._jobs.items()):
+            key = (job.agent, job.utterance)
+            if hand_back and key in self._held and task.cancel():
+                # Unacknowledged in a persistent session: the broker delivers it again when
+                # this bridge returns, so it is analysed then, not reported lost now.
+                del self._held[key]
+                self.router.recent.release(key)
+                continue
             if task.cancel():
                 self._reject(
                     InputRejected(
@@ -485,6 +614,7 @@ class Bridge:
         document = EmotionMLDocument(analysis.agent, analysis.utterance, analysis.sentences)
         self._publish(self.topics.emotionml(job.agent), document.encode())
         self._publish(self.topics.analysis(job.agent), payload)
+        self._settle(job.agent, job.utterance, analysed=True)
         self._log_utterance(job, analysis, analysis_ms)
 
     def _announce(
@@ -775,6 +905,24 @@ class Bridge:
             "tasks": len(asyncio.all_tasks()),
             "uptime_s": round(time.time() - self.started, 1),
         }
+
+
+def _paho(client: aiomqtt.Client) -> mqtt.Client:
+    """The paho client inside an aiomqtt one: aiomqtt 2.5 exposes neither manual PUBACKs nor
+    DISCONNECT properties, which the delivery rules above need."""
+    return client._client
+
+
+async def _end_session(client: aiomqtt.Client) -> None:
+    """DISCONNECT with session expiry 0 (MQTT 5, section 3.14.2.2.2): the broker drops this
+    session now, so a shared group stops giving it a share."""
+    props = Properties(PacketTypes.DISCONNECT)  # type: ignore[no-untyped-call]
+    props.SessionExpiryInterval = 0
+    paho = _paho(client)
+    if paho.disconnect(properties=props) != mqtt.MQTT_ERR_SUCCESS:
+        return
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(asyncio.shield(client._disconnected), 2.0)
 
 
 class _StreamDriver:

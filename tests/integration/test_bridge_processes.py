@@ -74,17 +74,27 @@ async def _frames(
     return frames
 
 
+SHARED = {"EMOMORPH_SHARED_SUBSCRIPTION": "true"}
+
+
 @pytest.mark.asyncio
 async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: str) -> None:
     """Two bridges on one broker share the audio (each utterance analysed exactly once) and
     their viewers receive identical frames."""
     agent = unique_id
     with (
+        # Role all subscribes without $share unless asked: scale-out asks.
         BridgeProcess(
-            mosquitto_broker.url, client_id=f"{unique_id}-a", extra_args=("--workers", "1")
+            mosquitto_broker.url,
+            client_id=f"{unique_id}-a",
+            extra_args=("--workers", "1"),
+            env=SHARED,
         ) as a,
         BridgeProcess(
-            mosquitto_broker.url, client_id=f"{unique_id}-b", extra_args=("--workers", "1")
+            mosquitto_broker.url,
+            client_id=f"{unique_id}-b",
+            extra_args=("--workers", "1"),
+            env=SHARED,
         ) as b,
     ):
         n = 6

@@ -13,8 +13,10 @@ from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
+    Duplicate,
     InputRouter,
     PlaybackAt,
+    RecentUtterances,
 )
 from agent_bridge.inputs.streams import StreamAssembler, pcm_to_wav, s16le_to_mono
 from schemas import Analysis, Magnitudes, SentenceAnalysis, Topics, parse_wav_header
@@ -145,12 +147,13 @@ def test_end_count_mismatch_is_a_gap() -> None:
 
 
 def test_stream_protocol_errors() -> None:
-    """end or pcm without start, and a second start, are stream_protocol errors."""
+    """end or pcm without start, and a second, different start, are stream_protocol errors."""
     router = _router()
     assert _rejected(router, "eca/r/utterance/a/end", b'{"chunks": 1}').code == "stream_protocol"
     assert _rejected(router, "eca/r/utterance/b/pcm/0", b"\x00\x00").code == "stream_protocol"
     router.route("eca/r/utterance/c/start", _start(), 0.0)
-    assert _rejected(router, "eca/r/utterance/c/start", _start()).code == "stream_protocol"
+    other = json.dumps({"sample_rate": 8000, "channels": 1, "format": "s16le"}).encode()
+    assert _rejected(router, "eca/r/utterance/c/start", other).code == "stream_protocol"
 
 
 def test_bad_start_json_and_limits() -> None:
@@ -208,3 +211,69 @@ def test_pcm_to_wav_round_trip() -> None:
     wav = pcm_to_wav(pcm, 16000, 1)
     assert wav[44:] == pcm
     assert parse_wav_header(wav).sample_rate == 16000
+
+
+# --- duplicates (QoS 1 redelivery) ----------------------------------------------------------------
+def test_wav_arriving_twice_is_one_job() -> None:
+    """The same utterance's WAV again, in flight or after its analysis, is a Duplicate until the
+    window has passed; then it is a job again."""
+    router = InputRouter(
+        Topics("eca"),
+        StreamAssembler(max_bytes=1 << 20, max_per_agent=2, max_total=3),
+        max_wav_bytes=1 << 20,
+        recent=RecentUtterances(window_s=60.0, limit=100),
+    )
+    topic, wav = "eca/r/utterance/u1/wav", _wav(0.2)
+    assert isinstance(router.route(topic, wav, 0.0), AnalyzeWav)
+    assert router.route(topic, wav, 1.0) == Duplicate("r", "u1")  # still in analysis
+    router.recent.done(("r", "u1"), 2.0)
+    assert router.route(topic, wav, 61.9) == Duplicate("r", "u1")
+    assert isinstance(router.route(topic, wav, 62.1), AnalyzeWav)
+    assert isinstance(router.route("eca/r/utterance/u2/wav", wav, 62.2), AnalyzeWav)
+
+
+def test_rejected_utterance_may_be_sent_again() -> None:
+    """A rejection forgets the id, so the sender's retry is analysed, not taken for a repeat."""
+    router = _router()
+    router.route("eca/r/utterance/s/start", _start(), 0.0)
+    assert _rejected(router, "eca/r/utterance/s/pcm/1", b"\x00\x00").code == "stream_gap"
+    assert router.route("eca/r/utterance/s/start", _start(), 1.0) is None  # a fresh stream
+    router.route("eca/r/utterance/w/wav", _wav(0.2), 0.0)
+    router.recent.release(("r", "w"))  # the shell does this when analysis fails
+    assert isinstance(router.route("eca/r/utterance/w/wav", _wav(0.2), 0.0), AnalyzeWav)
+
+
+def test_stream_redelivered_after_its_end_is_dropped_quietly() -> None:
+    """A whole stream (start, chunks, end) delivered again after it was taken yields no job and
+    no error; a repeated start while it is open is ignored too."""
+    router = _router()
+    base = "eca/r/utterance/st"
+    pcm = b"\x01\x00" * 1600
+    messages = [
+        (f"{base}/start", _start()),
+        (f"{base}/pcm/0", pcm),
+        (f"{base}/end", b'{"chunks": 1}'),
+    ]
+    assert router.route(*messages[0], 0.0) is None
+    assert router.route(f"{base}/start", _start(), 0.0) == Duplicate("r", "st")
+    router.route(*messages[1], 0.0)
+    assert isinstance(router.route(*messages[2], 0.0), AnalyzeSamples)
+    again = [router.route(topic, payload, 1.0) for topic, payload in messages]
+    assert again == [Duplicate("r", "st")] * 3
+
+
+def test_recent_utterances_are_bounded() -> None:
+    """Past the limit the oldest id is forgotten (and counted); expired ids go first."""
+    recent = RecentUtterances(window_s=10.0, limit=3)
+    for i in range(3):
+        recent.claim(("a", f"u{i}"), 0.0)
+        recent.done(("a", f"u{i}"), float(i))
+    recent.claim(("a", "u3"), 3.0)
+    assert len(recent) == 3
+    assert recent.forgotten_early == 1
+    assert not recent.seen(("a", "u0"), 3.0)
+    assert recent.seen(("a", "u1"), 3.0)
+    assert recent.in_flight(("a", "u3"))
+    recent.claim(("a", "u4"), 11.5)  # u1 (until 11.0) expires first: nothing forgotten early
+    assert recent.forgotten_early == 1
+    assert not recent.seen(("a", "u1"), 11.5)

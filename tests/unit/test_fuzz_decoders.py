@@ -38,6 +38,7 @@ from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
+    Duplicate,
     InputRouter,
     PlaybackAt,
 )
@@ -187,7 +188,9 @@ def _check_rejection(router: InputRouter, exc: InputRejected) -> None:
 
 
 def _check_action(action: object) -> None:
-    assert isinstance(action, AnalyzeWav | AnalyzeSamples | PlaybackAt | AnalysisArrived)
+    assert isinstance(
+        action, AnalyzeWav | AnalyzeSamples | PlaybackAt | AnalysisArrived | Duplicate
+    )
     if isinstance(action, AnalysisArrived):
         validate_id(action.analysis.agent)
         return
