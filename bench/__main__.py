@@ -58,7 +58,14 @@ def main() -> int:
     parser.add_argument(
         "--join-only", action="store_true", help="rebuild docs/BENCHMARKS.md from the sections"
     )
+    parser.add_argument(
+        "--minutes",
+        type=float,
+        help="length of the timed runs (soak-like areas such as chaos), in minutes",
+    )
     args = parser.parse_args()
+    if args.minutes is not None:
+        os.environ["EMOMORPH_BENCH_MINUTES"] = str(args.minutes)
     available = sorted(
         info.name.removeprefix("bench_")
         for info in pkgutil.iter_modules(bench.__path__)

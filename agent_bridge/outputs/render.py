@@ -7,7 +7,9 @@ Any ``<img src=".../render/agent.mjpeg">`` shows it; no WebGL is needed in the c
 - Once per agent per frame: each watched agent has one :class:`_Channel` whose task samples the
   agent's engine at ``t = seq / render_fps`` (epoch seconds, the ticker's clock), renders one
   JPEG, and offers that same part to every client of the agent. While the weights do not change
-  (a face at rest) the last JPEG is sent again without rendering. At most one render per agent
+  (a face at rest) nothing is rendered and the last JPEG is sent again only once after the last
+  change (a browser shows a part when the next boundary arrives) and then every
+  :data:`IDLE_RESEND_S` (so proxies see a live stream), not every tick. At most one render per agent
   is in flight; a render slower than the frame period makes the channel skip to the current
   frame, never queue.
 - Latest frame wins per client: a frame is written to a client only while its unsent bytes are
@@ -39,6 +41,9 @@ from agent_bridge.config import BridgeConfig
 from agent_bridge.core.hub import Hub
 
 log = logging.getLogger("emomorph.render")
+
+#: A face at rest re-sends its last frame this often, seconds (instead of every tick).
+IDLE_RESEND_S = 1.0
 
 #: The stream's response head (no Content-Length: the body ends when the connection closes).
 _HEAD_FIELDS = (
@@ -109,6 +114,8 @@ class _Channel:
         self.last_part: bytes | None = None
         self.frames_rendered = 0
         self.frames_reused = 0
+        self.repeats = 0  # unchanged frames re-sent since the last change
+        self.sent_at = 0.0  # monotonic time the last part was offered
 
 
 class MjpegStreams:
@@ -291,8 +298,13 @@ class MjpegStreams:
                     part = self._part(jpeg)
                     channel.last_weights, channel.last_part = weights, part
                     channel.frames_rendered += 1
+                    channel.repeats = 0
+                elif channel.repeats and time.monotonic() - channel.sent_at < IDLE_RESEND_S:
+                    continue  # at rest: nothing new to send this tick
                 else:
                     channel.frames_reused += 1
+                    channel.repeats += 1
+                channel.sent_at = time.monotonic()
                 for client in list(channel.clients):
                     client.offer(part)
         finally:

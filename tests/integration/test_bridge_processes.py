@@ -149,8 +149,9 @@ async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: s
 
 @pytest.mark.asyncio
 async def test_sigterm_shuts_down_cleanly(mosquitto_broker: Mosquitto, unique_id: str) -> None:
-    """SIGTERM: exit 0 within seconds, viewers closed with 1001, status retained as offline,
-    and every utterance either analysed or reported with an error event."""
+    """SIGTERM: exit 0 within seconds, viewers closed with 1001, status retained as offline;
+    every utterance is analysed, before the stop or (handed back) after the restart, or
+    reported with a shutdown event, and none twice."""
     agent = unique_id
     bridge = BridgeProcess(
         mosquitto_broker.url, client_id=f"{unique_id}-t", extra_args=("--workers", "1")
@@ -190,10 +191,34 @@ async def test_sigterm_shuts_down_cleanly(mosquitto_broker: Mosquitto, unique_id
             if t.endswith("/error")
         }
         assert set(failed.values()) <= {"shutdown"}
-        assert done | set(failed) == {f"s{i}" for i in range(n)}
         status: list[tuple[str, bytes]] = []
         await _collect(mosquitto_broker, f"eca/_bridge/{unique_id}-t/status", bool, 5.0, status)
         assert status[0][1] == b"offline"
+        # WAVs still in analysis were handed back (never acknowledged): the persistent session
+        # delivers them again when the bridge returns, and they are analysed then, once.
+        handed_back = {f"s{i}" for i in range(n)} - done - set(failed)
+        if handed_back:
+            later: list[tuple[str, bytes]] = []
+
+            def analysed_later(sink: list[tuple[str, bytes]]) -> set[str]:
+                return {Analysis.decode(p).utterance for _, p in sink}
+
+            ready = asyncio.Event()
+            collector = asyncio.create_task(
+                _collect(
+                    mosquitto_broker,
+                    f"eca/{agent}/analysis",
+                    lambda sink: handed_back <= analysed_later(sink),
+                    60.0,
+                    later,
+                    ready,
+                )
+            )
+            await ready.wait()
+            await asyncio.to_thread(bridge.start)
+            await collector
+            assert handed_back <= analysed_later(later), (handed_back, done, failed)
+            assert not analysed_later(later) & done, "an utterance was analysed twice"
     finally:
         bridge.stop()
 

@@ -31,6 +31,7 @@ from PIL import Image
 from agent_bridge.config import BridgeConfig, load_config
 from agent_bridge.core.buffers import AudioCache
 from agent_bridge.core.hub import Hub
+from agent_bridge.outputs.render import IDLE_RESEND_S
 from agent_bridge.outputs.websocket import RigProvider, ViewerServer
 from agent_bridge.pytest_plugin import require
 from agent_bridge.shell.demo import load_clips
@@ -243,6 +244,25 @@ async def test_speech_animates_the_stream(
         picks = [img for _, img in images][:: max(1, len(images) // 8)][:8]
         strip = np.concatenate([neutral, *picks], axis=1).astype(np.uint8)
         Image.fromarray(strip).save(Path(FRAMES_DIR) / "mjpeg_speech_strip.png")
+
+
+@pytest.mark.broker
+async def test_face_at_rest_is_not_resent_every_tick(bridge: Bridge, unique_id: str) -> None:
+    """A face at rest: its frame is rendered once, sent again once (a browser shows a part when
+    the next boundary arrives), then only every IDLE_RESEND_S, not at render_fps."""
+    bridge.hub.agent(unique_id)
+    client = await MjpegReader.open(bridge.http_port, path_for(unique_id))
+    first, repeat = await client.part(), await client.part()
+    assert first is not None and first == repeat
+    t0 = time.monotonic()
+    parts = [await client.part() for _ in range(3)]
+    elapsed = time.monotonic() - t0
+    await client.close()
+    assert parts == [first] * 3
+    # Three parts take about 3 x IDLE_RESEND_S; at render_fps they would take 3 / FPS.
+    assert elapsed > 2.5 * IDLE_RESEND_S, elapsed
+    channel = bridge.server.mjpeg.channels.get(unique_id)  # type: ignore[union-attr]
+    assert channel is None or channel.frames_rendered == 1
 
 
 @pytest.mark.broker
