@@ -82,6 +82,9 @@ logging.getLogger("websockets.server").addFilter(_HandshakeFailureFilter())
 
 #: Longest a request for the face waits for it to be built (below the 10 s handshake timeout).
 FACE_WAIT_S = 7.0
+#: On shutdown, viewers get this long to answer the close frame (1001) before their connections
+#: are dropped, so a viewer that stopped reading cannot hold SIGTERM for its close timeout.
+CLOSE_GRACE_S = 0.3
 
 
 class RigProvider:
@@ -265,10 +268,20 @@ class ViewerServer:
             asyncio.ensure_future(await_close)  # noqa: RUF006 - awaited by wait_closed below
         self._server.close(close_connections=False)
         try:
-            async with asyncio.timeout(3.0):
+            async with asyncio.timeout(CLOSE_GRACE_S):
                 await self._server.wait_closed()
         except TimeoutError:
-            log.warning("some viewers did not close within 3 s")
+            # A viewer that stopped reading cannot take the close frame: waiting for its close
+            # timeout would hold the whole shutdown, so its connection is dropped instead.
+            stalled = list(self.connections)
+            for conn in stalled:
+                conn.transport.abort()
+            log.info(
+                "%d viewers had not closed within %.1f s: dropped", len(stalled), CLOSE_GRACE_S
+            )
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(CLOSE_GRACE_S):
+                    await self._server.wait_closed()
 
     # HTTP ---------------------------------------------------------------------------------------
     def _authorised(self, request: Request, query: dict[str, str]) -> bool:

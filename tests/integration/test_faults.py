@@ -546,3 +546,37 @@ async def test_stalled_viewer_costs_a_healthy_one_nothing(unique_id: str) -> Non
 async def test_stalled_viewer_for_a_minute(unique_id: str) -> None:
     """The same over 60 s."""
     await _stalled_beside_healthy(unique_id, 60.0)
+
+
+async def test_sigterm_with_a_stalled_viewer_is_not_held_by_it(unique_id: str) -> None:
+    """SIGTERM while a viewer has stopped reading: the bridge exits 0 without waiting for that
+    viewer's close timeout (2 s), and a healthy viewer still gets its 1001."""
+    agent = unique_id
+    with broker_with_persistence() as broker:
+        small = {"EMOMORPH_VIEWER_BUFFER_BYTES": "4096"}
+        bridge = BridgeProcess(
+            broker.url, client_id=f"{unique_id}-q", extra_args=("--workers", "1"), env=small
+        )
+        await asyncio.to_thread(bridge.start)
+        try:
+            stalled = await asyncio.to_thread(stalled_viewer, bridge.port, agent)
+            try:
+                async with FrameCounter(ws_url(bridge, agent)) as healthy:
+                    await wait_health(bridge, lambda b: b["frames_skipped"] > 0, 60)
+                    t0 = time.monotonic()
+                    code = await asyncio.to_thread(bridge.stop, 10.0)
+                    elapsed = time.monotonic() - t0
+                    async with asyncio.timeout(5):
+                        while healthy.closed_with is None:  # noqa: ASYNC110 - the reader sets it
+                            await asyncio.sleep(0.02)
+            finally:
+                stalled.close()
+        finally:
+            await asyncio.to_thread(bridge.stop)
+    assert code == 0, bridge.log_text()[-3000:]
+    assert healthy.closed_with == 1001
+    # Before, the stalled viewer's close timeout (2 s) held the exit; the process's own exit
+    # (workers reaped, interpreter shutdown) is the rest. Figure in docs/RELIABILITY.md.
+    assert elapsed < 2.0, elapsed
+    print(f"SIGTERM to exit with a stalled viewer: {elapsed:.2f} s")
+    assert_no_tracebacks(bridge)
