@@ -54,8 +54,11 @@ from agent_bridge.testing import BridgeProcess, Mosquitto
 from schemas import Analysis, ErrorEvent
 
 TITLE = "Chaos soak: broker restarts, killed workers and bridges, viewer churn"
-AGENTS = 4
-PERIOD_S = 3.0
+#: Agents and seconds between one agent's utterances (``EMOMORPH_CHAOS_AGENTS``,
+#: ``EMOMORPH_CHAOS_PERIOD_S``): the rate must stay below what two workers analyse on the machine,
+#: or the run measures a backlog (analysis timeouts) rather than faults.
+AGENTS = int(os.environ.get("EMOMORPH_CHAOS_AGENTS", "3"))
+PERIOD_S = float(os.environ.get("EMOMORPH_CHAOS_PERIOD_S", "6.0"))
 VIEWERS = 8
 RETRY_AFTER_S = 20.0
 MAX_ATTEMPTS = 5
