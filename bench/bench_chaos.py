@@ -491,6 +491,83 @@ async def _chaos(duration_s: float) -> dict[str, Any]:
     }
 
 
+async def _kill9_cost(burst: int = 20) -> dict[str, Any]:
+    """SIGKILL one of two analyze bridges while a burst of utterances is being analysed: how
+    many were lost with it, how long the broker took to notice (its last will), and how long
+    the survivor took to analyse the sender's retries of the lost ones."""
+    clips = load_clips()
+    with Mosquitto(persistence=True) as broker:
+        bridges = [
+            BridgeProcess(
+                broker.url,
+                client_id=f"kill9-{i}",
+                extra_args=("--workers", "1", "--role", "analyze"),
+                env=QUEUE_ENV,
+            )
+            for i in (1, 2)
+        ]
+        for bridge in bridges:
+            await asyncio.to_thread(bridge.start, 120.0)
+        survivor, victim = bridges
+        tally = Tally()
+        ready = asyncio.Event()
+        stop = asyncio.Event()
+        tasks = [asyncio.create_task(_counter(broker, tally, ready))]
+        try:
+            await asyncio.wait_for(ready.wait(), 10)
+            tasks.append(asyncio.create_task(_publisher(broker, tally, stop)))
+            for n in range(burst):
+                utt = Utterance("kill9", f"b{n:02d}", clips[n % len(clips)].wav)
+                tally.utterances[("kill9", utt.uid)] = utt
+                tally.send(utt)
+            # Kill once the victim has analysed one: it holds the rest of its share.
+            async with asyncio.timeout(120):
+                while (await asyncio.to_thread(_health, victim))["counts"]["analysed"] < 1:  # noqa: ASYNC110 - polls another process
+                    await asyncio.sleep(0.05)
+            assert victim.process is not None
+            victim.process.kill()
+            killed = time.monotonic()
+            await asyncio.to_thread(victim.process.wait)
+            victim.process = None
+            async with aiomqtt.Client("127.0.0.1", broker.port) as client:
+                await client.subscribe("eca/_bridge/kill9-2/status", qos=1)
+                async with asyncio.timeout(60):
+                    async for message in client.messages:
+                        if message.payload == b"offline":
+                            break
+            noticed_s = time.monotonic() - killed
+            # Everything the survivor will do, it does once its queue is empty.
+            async with asyncio.timeout(180):
+                while True:
+                    body = await asyncio.to_thread(_health, survivor)
+                    if body["queues"]["analysis_total"] == 0 and tally.outbox.empty():
+                        break
+                    await asyncio.sleep(0.2)
+            await asyncio.sleep(1.0)  # the last analysis message reaches the counter
+            lost = [u for u in tally.utterances.values() if not u.payloads]
+            retry_from = time.monotonic()
+            for utt in lost:
+                tally.send(utt)
+            async with asyncio.timeout(180):
+                while any(not u.payloads for u in lost):  # noqa: ASYNC110 - the counter task fills it
+                    await asyncio.sleep(0.1)
+            retried_s = time.monotonic() - retry_from
+        finally:
+            stop.set()
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            for bridge in bridges:
+                await asyncio.to_thread(bridge.stop)
+    return {
+        "burst": burst,
+        "lost": len(lost),
+        "noticed_s": noticed_s,
+        "retried_s": retried_s,
+        "doubled": sum(1 for u in tally.utterances.values() if len(u.payloads) > 1),
+    }
+
+
 def _fmt(value: float | None, digits: int = 1) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
@@ -540,8 +617,22 @@ def report(r: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def kill9_report(k: dict[str, Any]) -> str:
+    """The Markdown paragraph for the kill -9 measurement."""
+    return (
+        f"**kill -9 of one of two analyze bridges** ({k['burst']} utterances published at once, "
+        f"the victim killed once it had analysed its first): the broker noticed in "
+        f"{k['noticed_s']:.2f} s (its last will); {k['lost']} utterances went down with it "
+        f"(taken, not yet analysed; Mosquitto does not give a dead member's unacknowledged "
+        f"messages to the survivor); the sender's retries of those were all analysed by the "
+        f"survivor within {k['retried_s']:.1f} s; {k['doubled']} analysed twice.\n"
+    )
+
+
 def run(quick: bool) -> str:
     minutes = float(os.environ.get("EMOMORPH_BENCH_MINUTES", "2" if quick else "10"))
+    kill9 = asyncio.run(_kill9_cost())
+    print(json.dumps(kill9, indent=1), flush=True)
     result = asyncio.run(_chaos(minutes * 60.0))
     print(json.dumps(result, indent=1, default=str), flush=True)
-    return report(result)
+    return kill9_report(kill9) + "\n" + report(result)
