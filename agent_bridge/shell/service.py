@@ -240,7 +240,8 @@ class Bridge:
             for output in self.outputs:
                 await output.start()
                 started.append(output)
-            viewers = next(o for o in self.outputs if isinstance(o, ViewerFanout))
+            # Role analyze registers no viewer output (it serves no viewers).
+            viewers = next((o for o in self.outputs if isinstance(o, ViewerFanout)), None)
             mjpeg = next((o for o in self.outputs if isinstance(o, MjpegStreams)), None)
         except BaseException:
             await self._close_outputs(started)
@@ -250,7 +251,9 @@ class Bridge:
         self.server = ViewerServer(
             self.config,
             self.hub,
-            viewers if self.animates else ViewerFanout(fps=1.0, buffer_bytes=0, sentence_queue=1),
+            viewers
+            if viewers is not None
+            else ViewerFanout(fps=1.0, buffer_bytes=0, sentence_queue=1),
             self.rigs,
             self.audio,
             health=self.health,
