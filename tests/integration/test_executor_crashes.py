@@ -9,6 +9,7 @@ import os
 import signal
 
 import numpy as np
+import psutil
 import pytest
 import soundfile
 
@@ -67,18 +68,33 @@ async def test_a_worker_killed_from_outside_loses_no_utterance() -> None:
     rng = np.random.default_rng(1)
     buf = io.BytesIO()
     audio, rate = soundfile.read(io.BytesIO(CLIP.wav), dtype="float32")
-    long_audio = np.tile(audio, 6) + rng.normal(0, 1e-3, 6 * len(audio)).astype(np.float32)
+    # Four clips end to end: long enough that both are still running at the kill, short
+    # enough that the two re-runs (one at a time) stay well inside the test timeout under load
+    # (six clips took 81 s at load 15, against the 120 s limit: the failure once in four).
+    long_audio = np.tile(audio, 4) + rng.normal(0, 1e-3, 4 * len(audio)).astype(np.float32)
     soundfile.write(buf, long_audio, rate, format="WAV", subtype="PCM_16")
     wav = buf.getvalue()
     ex = executor()
     await ex.start()
     try:
+        workers = [psutil.Process(pid) for pid in ex.worker_pids()]
+        idle = [sum(w.cpu_times()[:2]) for w in workers]
         jobs = [job("long-1", wav), job("long-2", wav)]
         for j in jobs:
             ex.admit(j)
         tasks = [asyncio.create_task(ex.analyze(j)) for j in jobs]
-        await asyncio.sleep(0.3)  # both are running, one per worker
-        os.kill(ex.worker_pids()[0], signal.SIGKILL)
+
+        # Both are running, one per worker, once both burn CPU (not after a fixed wait: on a
+        # loaded machine the second may start late).
+        def both_busy() -> bool:
+            return all(
+                sum(w.cpu_times()[:2]) - c >= 0.05 for w, c in zip(workers, idle, strict=True)
+            )
+
+        async with asyncio.timeout(60):
+            while not both_busy():  # noqa: ASYNC110 - polls other processes
+                await asyncio.sleep(0.01)
+        os.kill(workers[0].pid, signal.SIGKILL)
         results = await asyncio.gather(*tasks, return_exceptions=True)
         assert [r.analysis.utterance for r in results if isinstance(r, Outcome)] == [
             "long-1",

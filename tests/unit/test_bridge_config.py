@@ -119,3 +119,24 @@ def test_render_settings_from_each_source(tmp_path: Path) -> None:
     cfg = load_config({"render_fps": 20.0}, environ=env)
     assert (cfg.render, cfg.render_dimensions, cfg.render_fps) == (True, (200, 200), 20.0)
     assert load_config(environ={}).render is False
+
+
+def test_shared_subscription_follows_the_role_unless_asked() -> None:
+    """Role all subscribes without $share and keeps a long session; role analyze shares with a
+    short one; asking explicitly wins; MQTT 3.1.1 never shares."""
+    single = BridgeConfig()
+    assert not single.use_shared_subscription
+    assert single.effective_session_expiry_s == single.session_expiry_s == 3600
+    member = BridgeConfig(role="analyze")
+    assert member.use_shared_subscription
+    assert member.effective_session_expiry_s == 0
+    assert BridgeConfig(shared_subscription=True).use_shared_subscription
+    assert not BridgeConfig(role="analyze", shared_subscription=False).use_shared_subscription
+    assert not BridgeConfig(role="analyze", protocol="3.1.1").use_shared_subscription
+    cfg = load_config(
+        environ={"EMOMORPH_SHARED_SUBSCRIPTION": "true", "EMOMORPH_DUPLICATE_IDS": "5"}
+    )
+    assert cfg.use_shared_subscription
+    assert cfg.duplicate_ids == 5
+    with pytest.raises(ConfigError, match="shared_session_expiry_s"):
+        BridgeConfig(shared_session_expiry_s=-1)
