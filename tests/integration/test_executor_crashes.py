@@ -62,16 +62,18 @@ async def test_only_the_culprit_gets_worker_crashed() -> None:
         ex.close()
 
 
+@pytest.mark.timeout(300)
 async def test_a_worker_killed_from_outside_loses_no_utterance() -> None:
     """SIGKILL one worker while two long utterances are analysed: both were only suspects, run
     again one at a time, and are analysed."""
     rng = np.random.default_rng(1)
     buf = io.BytesIO()
     audio, rate = soundfile.read(io.BytesIO(CLIP.wav), dtype="float32")
-    # Four clips end to end: long enough that both are still running at the kill, short
-    # enough that the two re-runs (one at a time) stay well inside the test timeout under load
-    # (six clips took 81 s at load 15, against the 120 s limit: the failure once in four).
-    long_audio = np.tile(audio, 4) + rng.normal(0, 1e-3, 4 * len(audio)).astype(np.float32)
+    # Three clips end to end: long enough that both are still running at the kill. The kill
+    # costs three analyses, two of them one after the other; on a loaded machine that is most of
+    # the default 120 s test limit (six clips: 81 s at load 15; four: 119 s at load 17, which
+    # is how this test failed once in four loaded runs), hence its own limit below.
+    long_audio = np.tile(audio, 3) + rng.normal(0, 1e-3, 3 * len(audio)).astype(np.float32)
     soundfile.write(buf, long_audio, rate, format="WAV", subtype="PCM_16")
     wav = buf.getvalue()
     ex = executor()
