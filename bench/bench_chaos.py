@@ -58,9 +58,11 @@ TITLE = "Chaos soak: broker restarts, killed workers and bridges, viewer churn"
 #: ``EMOMORPH_CHAOS_PERIOD_S``): the rate must stay below what two workers analyse on the machine,
 #: or the run measures a backlog (analysis timeouts) rather than faults.
 AGENTS = int(os.environ.get("EMOMORPH_CHAOS_AGENTS", "3"))
-PERIOD_S = float(os.environ.get("EMOMORPH_CHAOS_PERIOD_S", "6.0"))
+PERIOD_S = float(os.environ.get("EMOMORPH_CHAOS_PERIOD_S", "12.0"))
 VIEWERS = 8
-RETRY_AFTER_S = 20.0
+#: The sender's retry bound: longer than the bridges' ``analysis_timeout_s`` (30 s), so a bridge
+#: that holds the utterance answers (analysis, or a ``timeout`` event) before it is sent again.
+RETRY_AFTER_S = float(os.environ.get("EMOMORPH_CHAOS_RETRY_AFTER_S", "45"))
 MAX_ATTEMPTS = 5
 SAMPLE_EVERY_S = 5.0
 WARMUP_S = 20.0
@@ -468,6 +470,10 @@ async def _chaos(duration_s: float) -> dict[str, Any]:
         "doubled": sum(1 for u in utts if len(u.payloads) > 1),
         "copies": sum(max(0, u.copies - len(u.payloads)) for u in utts),
         "lost": sum(1 for u in utts if not u.payloads),
+        "lost_detail": [(u.agent, u.uid, u.attempts, u.errors) for u in utts if not u.payloads],
+        "doubled_detail": [
+            (u.agent, u.uid, u.attempts, u.errors) for u in utts if len(u.payloads) > 1
+        ][:20],
         "errors": errors,
         "restarts": len(tally.restarts),
         "reconnect_max_s": max(reconnect_all, default=None),
