@@ -292,7 +292,19 @@ class AnalysisExecutor:
                 )
             raise RuntimeError("AnalysisExecutor.start() was not called")  # a bug
         generation = self._generation
-        fut = self._pool.submit(fn, self.backend, *args)
+        try:
+            fut = self._pool.submit(fn, self.backend, *args)
+        except BrokenProcessPool:
+            # A worker died while it held nothing of ours (killed from outside while idle):
+            # the pool refuses new work until it is replaced; nothing was lost, so submit again.
+            if self.closing:
+                raise InputRejected(
+                    "shutdown", agent, utterance, "the bridge stopped before this was analysed"
+                ) from None
+            self._replace_pool(generation)
+            assert self._pool is not None  # just replaced
+            generation = self._generation
+            fut = self._pool.submit(fn, self.backend, *args)
         self._inflight[fut] = generation
         try:
             result = await asyncio.wait_for(asyncio.wrap_future(fut), self.timeout_s)

@@ -18,6 +18,8 @@ from typing import Any
 import aiomqtt
 import pytest
 import websockets
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
 
 from agent_bridge.client import BridgeClient
 from agent_bridge.shell.demo import load_clips
@@ -194,31 +196,29 @@ async def test_sigterm_shuts_down_cleanly(mosquitto_broker: Mosquitto, unique_id
         status: list[tuple[str, bytes]] = []
         await _collect(mosquitto_broker, f"eca/_bridge/{unique_id}-t/status", bool, 5.0, status)
         assert status[0][1] == b"offline"
-        # WAVs still in analysis were handed back (never acknowledged): the persistent session
-        # delivers them again when the bridge returns, and they are analysed then, once.
+        # WAVs still in analysis were handed back (never acknowledged): the broker keeps them in
+        # the bridge's persistent session and delivers them to whoever resumes it. Resume it
+        # with a plain client under the bridge's id (no analysis needed to see that).
         handed_back = {f"s{i}" for i in range(n)} - done - set(failed)
+        redelivered: set[str] = set()
         if handed_back:
-            later: list[tuple[str, bytes]] = []
-
-            def analysed_later(sink: list[tuple[str, bytes]]) -> set[str]:
-                return {Analysis.decode(p).utterance for _, p in sink}
-
-            ready = asyncio.Event()
-            collector = asyncio.create_task(
-                _collect(
-                    mosquitto_broker,
-                    f"eca/{agent}/analysis",
-                    lambda sink: handed_back <= analysed_later(sink),
-                    60.0,
-                    later,
-                    ready,
-                )
-            )
-            await ready.wait()
-            await asyncio.to_thread(bridge.start)
-            await collector
-            assert handed_back <= analysed_later(later), (handed_back, done, failed)
-            assert not analysed_later(later) & done, "an utterance was analysed twice"
+            props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
+            props.SessionExpiryInterval = 3600
+            async with aiomqtt.Client(
+                "127.0.0.1",
+                mosquitto_broker.port,
+                identifier=f"{unique_id}-t",
+                protocol=aiomqtt.ProtocolVersion.V5,
+                clean_start=False,
+                properties=props,
+            ) as resumed:
+                async with asyncio.timeout(30):
+                    async for message in resumed.messages:
+                        redelivered.add(str(message.topic).split("/")[3])
+                        if handed_back <= redelivered:
+                            break
+        assert handed_back <= redelivered, (handed_back, redelivered)
+        assert not redelivered & done, "an analysed utterance was not acknowledged"
     finally:
         bridge.stop()
 

@@ -132,3 +132,28 @@ async def test_a_stream_look_holds_a_place_in_the_agent_queue() -> None:
         assert ex.admission.total == 0
     finally:
         ex.close()
+
+
+async def test_a_worker_killed_while_idle_costs_nothing() -> None:
+    """SIGKILL a worker while nothing runs: the pool is broken, so the next utterance finds it
+    refusing work; it is replaced there and the utterance analysed, with nothing reported (the
+    chaos soak found every later utterance failing as ``internal`` before)."""
+    ex = executor()
+    await ex.start()
+    try:
+        pool = ex._pool
+        victim = psutil.Process(ex.worker_pids()[0])
+        victim.kill()
+        await asyncio.to_thread(victim.wait, 30)
+        # The pool's own thread marks it broken once it sees the dead process.
+        async with asyncio.timeout(30):
+            while not getattr(pool, "_broken", False):  # noqa: ASYNC110 - a thread sets it
+                await asyncio.sleep(0.01)
+        after = job("after-idle-kill")
+        ex.admit(after)
+        outcome = await ex.analyze(after)
+        assert outcome.analysis.utterance == "after-idle-kill"
+        assert ex.crashes == 1
+        assert len(ex.worker_pids()) >= 1
+    finally:
+        ex.close()
