@@ -30,8 +30,8 @@ Rules this file keeps:
   look takes a place in the agent's analysis queue, or is not taken; at the end a look in flight
   is cancelled and the final look starts at once, holding the end's place;
 - at most one envelope step per stream is in flight, and it covers all settled audio not given
-  to the face yet; so under load steps grow, they do not queue. The steps run off the event loop
-  (:func:`envelope_levels` is the work); their results reach the face in audio order;
+  to the face yet; so if steps are slow, they grow, they do not queue. The shell runs them at
+  once (:func:`envelope_levels` is the work); their results reach the face in audio order;
 - a new stream with the id of one still finishing is a new stream.
 """
 
@@ -79,7 +79,8 @@ class EnvelopeJob:
     """Envelope samples ``first .. stop - 1`` of a stream, from part of its audio.
 
     Attributes:
-        audio: interleaved s16le bytes (a copy), or mono float samples, from frame ``offset``.
+        audio: interleaved s16le bytes (a copy, so it may go to another thread), or mono float
+            samples, from frame ``offset``.
         channels: channels of ``audio`` when it is bytes.
         sample_rate: Hz.
         offset: the utterance frame ``audio`` starts at.
@@ -97,7 +98,7 @@ class EnvelopeJob:
 
 def envelope_levels(job: EnvelopeJob) -> tuple[float, ...]:
     """The envelope samples of ``job`` in dB, rounded as the analysis message rounds them (so
-    the streamed track matches the final one). Pure numpy: run it off the event loop."""
+    the streamed track matches the final one). Pure numpy."""
     audio = job.audio
     samples = s16le_to_mono(audio, job.channels) if isinstance(audio, bytes) else audio
     levels = envelope_db_between(samples, job.offset, job.sample_rate, job.first, job.stop)
@@ -152,8 +153,7 @@ class CancelLook:
 
 @dataclass(frozen=True)
 class RunEnvelope:
-    """Compute :func:`envelope_levels` of ``job`` off the event loop, then report
-    :meth:`StreamCore.enveloped`."""
+    """Compute :func:`envelope_levels` of ``job``, then report :meth:`StreamCore.enveloped`."""
 
     stream: StreamId
     job: EnvelopeJob

@@ -6,12 +6,13 @@ One :class:`asyncio.TaskGroup` owns the named tasks::
     ticker    one frame for every watched agent every 1/fps s, on the epoch clock
     janitor   once a second: idle streams time out, engines prune, idle agents are forgotten
     analyze … one task per admitted utterance, awaiting the process pool
-    stream …  one task per open stream: looks at its audio as it arrives, analyses each sentence
-              once it closes, publishes it at once, and at ``end`` finishes the utterance
+    look …    one task per look at a stream, as the stream core asks for it
 
 Pure parts it drives: :class:`~agent_bridge.inputs.mqtt.InputRouter` (topics and payloads to
-actions), :class:`~agent_bridge.core.hub.Hub` (engines and viewers), the predictor (in workers,
-through :class:`~agent_bridge.analysis.executor.AnalysisExecutor`) and the animation engine.
+actions), :class:`~agent_bridge.core.stream.StreamCore` (what a streamed utterance does when; the
+shell performs its actions), :class:`~agent_bridge.core.hub.Hub` (engines and viewers), the
+predictor (in workers, through :class:`~agent_bridge.analysis.executor.AnalysisExecutor`) and
+the animation engine.
 
 Time: frames are computed at ``t = seq / fps`` seconds since the epoch, and every analysis carries
 ``started_at`` (the playback event's time, else the moment the analysis was ready, or for a
@@ -27,14 +28,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import functools
 import logging
 import math
 import random
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import aiomqtt
@@ -178,8 +177,6 @@ class Bridge:
             else None
         )
         self._looks: dict[int, _Look] = {}
-        # Envelope steps of streams, off the event loop; one thread keeps them in order.
-        self._envelopes = ThreadPoolExecutor(1, thread_name_prefix="emomorph-envelope")
         self._tg: asyncio.TaskGroup | None = None
         self._own: BoundedMap[tuple[str, str, float], None] = BoundedMap(4096)
         self._playback: BoundedMap[tuple[str, str], float] = BoundedMap(4096)
@@ -251,7 +248,6 @@ class Bridge:
                 await mqtt_task
                 await self.server.close(1001, "bridge shutting down")
         finally:
-            self._envelopes.shutdown(wait=False, cancel_futures=True)
             if self.executor is not None:
                 self.executor.close()
             await self._close_outputs(started)
@@ -594,11 +590,11 @@ class Bridge:
                     running = self._looks.pop(action.look_id, None)
                     if running is not None:
                         running.task.cancel()
-                case RunEnvelope():
-                    done = asyncio.get_running_loop().run_in_executor(
-                        self._envelopes, envelope_levels, action.job
-                    )
-                    done.add_done_callback(functools.partial(self._enveloped, action))
+                case RunEnvelope() if self.streams is not None:
+                    # On the loop, at once: the mouth of a chunk plays start_delay_s after it
+                    # arrives, and a hop to a thread and back cost it that time under load.
+                    levels = envelope_levels(action.job)
+                    self._perform(self.streams.enveloped(action.stream, action.job, levels))
                 case Announce():
                     self._announce(action.agent, action.utterance, action.sentences, action.model)
                 case Reject():
@@ -655,16 +651,6 @@ class Bridge:
         if not running.started and self.executor is not None:
             # Cancelled before it ran, so the executor never saw it: give its place back here.
             self.executor.admission.release(running.agent)
-
-    def _enveloped(self, action: RunEnvelope, done: asyncio.Future[tuple[float, ...]]) -> None:
-        levels = None
-        if not done.cancelled():
-            if done.exception() is None:
-                levels = done.result()
-            else:
-                log.error("envelope of a stream failed", exc_info=done.exception())
-        if self.streams is not None:
-            self._perform(self.streams.enveloped(action.stream, action.job, levels))
 
     def _log_utterance(self, job: Job, analysis: Analysis, analysis_ms: float) -> None:
         parts = []
