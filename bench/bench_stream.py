@@ -1,15 +1,18 @@
-"""Streamed input: event-loop time per PCM chunk spent on the voice envelope, inline against the
-stream core's envelope thread.
+"""Streamed input: event-loop time per PCM chunk spent on the voice envelope, inline (what the
+shell does) against a helper thread (tried, and not used).
 
-Before the stream core, each chunk's envelope step (convert the new audio and one window before
-it to floats, RMS per 10 ms, round) ran on the event loop. Now the core copies the new bytes and
-a thread computes the levels. Both variants here run the same chunks through a real
+Each chunk's envelope step converts the new audio and one window before it to floats, takes the
+RMS per 10 ms and rounds. Inline, the step runs on the event loop as the chunk arrives (before
+and after the stream core: the same numpy work). With the thread, the loop only runs
+``StreamCore.grew`` (its decisions and a copy of the new bytes), submits the step and takes the
+result back. The thread is not used: a chunk's first samples play ``start_delay_s`` after it
+arrives, and on a loaded machine the extra loop iteration made the streamed mouth miss most of
+each chunk (docs/BRIDGE.md). Both variants run the same chunks through a real
 :class:`~agent_bridge.inputs.streams.StreamAssembler`; the face update (``Hub.extend``) costs the
-same in both and is left out. Looks are refused, so only the envelope is measured.
+same in both and is left out; looks are refused, so only the envelope is measured.
 
-"Loop" is wall time on the event-loop thread per chunk: inline, the whole step; with the thread,
-``StreamCore.grew`` (its decisions and the byte copy), the submission and the result callback.
-"Thread" is the step's own time in the helper thread. Run: ``python -m bench stream [--quick]``.
+"Loop" is wall time on the event-loop thread per chunk; "thread" the step's own time in the
+helper thread. Run: ``python -m bench stream [--quick]``.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from agent_bridge.inputs.streams import StreamAssembler
 from predictor.envelope import envelope_db_between, settled_count, window_first_frame
 from schemas import UtteranceStart
 
-TITLE = "Stream core: event-loop time per chunk for the voice envelope"
+TITLE = "Streamed input: event-loop time per chunk for the voice envelope"
 CASES = ((16_000, 1, 0.1), (16_000, 1, 0.02), (48_000, 2, 0.1), (48_000, 2, 0.02))
 
 
@@ -53,7 +56,7 @@ def _assembler(rate: int, channels: int) -> StreamAssembler:
 
 
 def _inline(rate: int, channels: int, chunks: list[bytes]) -> list[float]:
-    """The step as the shell ran it before, on the loop; seconds per chunk."""
+    """The step on the loop, as the shell runs it; seconds per chunk."""
     asm = _assembler(rate, channels)
     done, costs = 0, []
     for seq, pcm in enumerate(chunks):
