@@ -1,0 +1,120 @@
+"""How well a viseme track matches known phone timing (pure numpy; training and bench use it).
+
+- Frame accuracy in the seven mouth classes of :data:`predictor.visemes.MOUTH_CLASSES`, frames
+  within :data:`BOUNDARY_S` of a phone boundary not scored (the label there is a matter of
+  convention, not of hearing).
+- Balanced accuracy: the mean of the per-class recalls over the classes present.
+- Bilabial closures caught: a /p b m/ stretch counts when some frame from 20 ms before it to
+  20 ms after it has PP on top or a PP weight of at least 0.5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from predictor.visemes import FRAME_RATE_HZ, MOUTH_CLASS_OF, MOUTH_CLASSES, VISEMES
+
+BOUNDARY_S = 0.02
+CLOSURE_MARGIN_S = 0.02
+_PP = VISEMES.index("PP")
+
+
+@dataclass
+class Score:
+    """Counts that add up over files; :meth:`summary` turns them into figures."""
+
+    confusion: npt.NDArray[np.int64]  # (7, 7): true class x predicted class, scored frames
+    closures: int = 0
+    closures_caught: int = 0
+
+    @classmethod
+    def empty(cls) -> Score:
+        """No frames yet."""
+        n = len(MOUTH_CLASSES)
+        return cls(np.zeros((n, n), np.int64))
+
+    def add(self, other: Score) -> None:
+        """Add another file's counts."""
+        self.confusion += other.confusion
+        self.closures += other.closures
+        self.closures_caught += other.closures_caught
+
+    @property
+    def accuracy(self) -> float:
+        """Share of scored frames in the right mouth class."""
+        total = self.confusion.sum()
+        return float(np.trace(self.confusion) / total) if total else 0.0
+
+    @property
+    def balanced_accuracy(self) -> float:
+        """Mean recall over the classes with scored frames."""
+        rows = self.confusion.sum(axis=1)
+        present = rows > 0
+        if not present.any():
+            return 0.0
+        return float(np.mean(np.diag(self.confusion)[present] / rows[present]))
+
+    @property
+    def closure_rate(self) -> float:
+        """Share of /p b m/ stretches with the lips shown closed."""
+        return self.closures_caught / self.closures if self.closures else 0.0
+
+    def recalls(self) -> dict[str, float]:
+        """Recall of each mouth class (NaN where no frame has it)."""
+        rows = self.confusion.sum(axis=1)
+        return {
+            name: float(self.confusion[k, k] / rows[k]) if rows[k] else float("nan")
+            for k, name in enumerate(MOUTH_CLASSES)
+        }
+
+
+def score_classes(
+    predicted: npt.NDArray[np.int64],
+    labels: npt.NDArray[np.int64],
+    boundary_distance: npt.NDArray[np.float64],
+    closed: npt.NDArray[np.bool_] | None = None,
+) -> Score:
+    """Score predicted mouth classes (one per frame) against viseme ``labels``.
+
+    ``closed`` (per frame: the lips are shown closed) is what the closure count reads; without it,
+    frames predicted as the closed class.
+    """
+    n = min(len(predicted), len(labels))
+    pred, lab, dist = predicted[:n], labels[:n], boundary_distance[:n]
+    true_class = np.asarray(MOUTH_CLASS_OF)[lab]
+    keep = dist >= BOUNDARY_S
+    k = len(MOUTH_CLASSES)
+    conf = np.zeros((k, k), np.int64)
+    np.add.at(conf, (true_class[keep], pred[keep]), 1)
+    shut = (pred == MOUTH_CLASS_OF[_PP]) if closed is None else closed[:n]
+    score = Score(conf)
+    bilabial = lab == _PP
+    margin = round(CLOSURE_MARGIN_S * FRAME_RATE_HZ)
+    i = 0
+    while i < n:
+        if not bilabial[i]:
+            i += 1
+            continue
+        j = i
+        while j < n and bilabial[j]:
+            j += 1
+        score.closures += 1
+        if shut[max(0, i - margin) : min(n, j + margin)].any():
+            score.closures_caught += 1
+        i = j
+    return score
+
+
+def score_track(
+    weights: npt.NDArray[np.float64],
+    labels: npt.NDArray[np.int64],
+    boundary_distance: npt.NDArray[np.float64],
+) -> Score:
+    """Score a viseme weight track ``(n, 15)``."""
+    top = np.argmax(weights, axis=1)
+    pred = np.asarray(MOUTH_CLASS_OF, np.int64)[top]
+    closed = (top == _PP) | (weights[:, _PP] >= 0.5)
+    return score_classes(pred, labels, boundary_distance, closed)
