@@ -290,7 +290,8 @@ def load_viseme_model(base: str | Path) -> VisemeModel:
         meta = json.loads(js.read_text())
         if npz.stat().st_size > MAX_MODEL_BYTES:
             raise ModelFileError(name, f"over the {MAX_MODEL_BYTES} byte limit")
-        with np.load(npz, allow_pickle=False) as z:
+        data = npz.read_bytes()
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             arrays = {k: np.asarray(z[k], np.float64) for k in ARRAYS}
     except OSError as exc:
         raise ModelFileError(name, f"cannot read the model ({exc.strerror or exc})") from None

@@ -118,3 +118,55 @@ def score_track(
     pred = np.asarray(MOUTH_CLASS_OF, np.int64)[top]
     closed = (top == _PP) | (weights[:, _PP] >= 0.5)
     return score_classes(pred, labels, boundary_distance, closed)
+
+
+# ---------------------------------------------------------------- known sentences (RAVDESS)
+#: Mouth-class anchors each RAVDESS sentence must show in this order (vowels whose North
+#: American pronunciation varies between open and rounded, "talking" and "dogs", are left out).
+SENTENCE_ANCHORS: dict[str, tuple[str, ...]] = {
+    # kids (spread) are (open) talking-ing (spread) by (closed, open) the door (rounded)
+    "Kids are talking by the door": ("spread", "open", "spread", "closed", "open", "rounded"),
+    # are (open) sitting (spread) by (closed, open) the door (rounded)
+    "Dogs are sitting by the door": ("open", "spread", "closed", "open", "rounded"),
+}
+#: Shortest run of one mouth class that counts as shown, frames (30 ms).
+MIN_RUN_FRAMES = 3
+
+
+def class_runs(weights: npt.NDArray[np.float64]) -> list[tuple[int, int, int]]:
+    """Runs ``(first, stop, class)`` of the shown mouth class, closed shown as in
+    :func:`score_track` (PP on top or PP >= 0.5); runs shorter than :data:`MIN_RUN_FRAMES` are
+    left out, except closures (a lip closure of 10-20 ms is seen)."""
+    top = np.argmax(weights, axis=1)
+    cls = np.asarray(MOUTH_CLASS_OF, np.int64)[top]
+    closed_class = MOUTH_CLASS_OF[_PP]
+    cls = np.where(weights[:, _PP] >= 0.5, closed_class, cls)
+    out = []
+    start = 0
+    for i in range(1, len(cls) + 1):
+        if i == len(cls) or cls[i] != cls[start]:
+            c = int(cls[start])
+            if i - start >= MIN_RUN_FRAMES or c == closed_class:
+                out.append((start, i, c))
+            start = i
+    return out
+
+
+def anchors_in_order(weights: npt.NDArray[np.float64], anchors: tuple[str, ...]) -> bool:
+    """Whether the track shows the anchor mouth classes in order (other runs may come between)."""
+    want = [MOUTH_CLASSES.index(a) for a in anchors]
+    k = 0
+    for _, _, c in class_runs(weights):
+        if k < len(want) and c == want[k]:
+            k += 1
+    return k == len(want)
+
+
+def closures(weights: npt.NDArray[np.float64]) -> list[tuple[float, float]]:
+    """Stretches ``(start_s, end_s)`` where the lips are shown closed."""
+    closed_class = MOUTH_CLASS_OF[_PP]
+    return [
+        (a / FRAME_RATE_HZ, b / FRAME_RATE_HZ)
+        for a, b, c in class_runs(weights)
+        if c == closed_class
+    ]

@@ -136,7 +136,7 @@ class Corpus:
         return np.concatenate([np.arange(self.offsets[k], self.offsets[k + 1]) for k in utterances])
 
 
-def _rotation(voices: Sequence[Voice]) -> list[Voice]:
+def voice_rotation(voices: Sequence[Voice]) -> list[Voice]:
     out = []
     for v in voices:
         out += [v] * (1 if v.engine == "espeak" else HUMAN_VOICE_TURNS)
@@ -192,7 +192,7 @@ def build_corpus(
         items.clear()
 
     t0 = time.process_time()
-    for n, utt in enumerate(synthesize(_rotation(voices), texts, seeds[1])):
+    for n, utt in enumerate(synthesize(voice_rotation(voices), texts, seeds[1])):
         if len(utt.samples) < WINDOW:
             continue
         k = text_of[utt.text]

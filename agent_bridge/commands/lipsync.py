@@ -85,6 +85,7 @@ def plot_track(samples: Any, weights: Any, out: Path, title: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
 
     from predictor.audio import ANALYSIS_RATE
     from predictor.visemes import FRAME_RATE_HZ, VISEMES
@@ -93,7 +94,22 @@ def plot_track(samples: Any, weights: Any, out: Path, title: str) -> None:
     fig, (ax_s, ax_v) = plt.subplots(
         2, 1, figsize=(max(8.0, duration * 3.0), 6.5), sharex=True, height_ratios=(1.0, 1.2)
     )
-    ax_s.specgram(samples, NFFT=400, Fs=ANALYSIS_RATE, noverlap=240, cmap="magma")
+    # Power spectrogram, 25 ms Hann windows every 10 ms, shown over the 80 dB under its peak.
+    x = np.asarray(samples, np.float64)
+    hop, win = ANALYSIS_RATE // FRAME_RATE_HZ, ANALYSIS_RATE // 40
+    x = np.pad(x, (0, max(0, win - len(x))))
+    starts = np.arange(0, max(len(x) - win, 0) + 1, hop)
+    frames = np.stack([x[s : s + win] for s in starts]) * np.hanning(win)
+    db = 10.0 * np.log10(np.abs(np.fft.rfft(frames, axis=1)) ** 2 + 1e-12)
+    ax_s.imshow(
+        db.T,
+        aspect="auto",
+        origin="lower",
+        cmap="magma",
+        vmin=db.max() - 80.0,
+        vmax=db.max(),
+        extent=(0.0, len(x) / ANALYSIS_RATE, 0.0, ANALYSIS_RATE / 2),
+    )
     ax_s.set_ylabel("Hz")
     ax_s.set_title(title)
     ax_v.imshow(
