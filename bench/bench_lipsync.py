@@ -53,6 +53,7 @@ from predictor.visemes_metrics import (
     SENTENCE_ANCHORS,
     Score,
     anchors_in_order,
+    closes_in_by,
     closures,
     score_classes,
     score_track,
@@ -119,7 +120,7 @@ def _ravdess(model: Any, limit: int | None) -> dict[str, Any] | None:
     if limit:
         rows = rows[:: max(1, len(rows) // limit)][:limit]
     right = {s: [0, 0] for s in SENTENCE_ANCHORS}
-    closed_files, one_closure, secs, cpu = 0, 0, 0.0, 0.0
+    closed_files, one_closure, in_by, secs, cpu = 0, 0, 0, 0.0, 0.0
     for row in rows:
         x = read_audio(DATA / row["path"]).samples
         c, w = _cpu(lambda x=x: viseme_track(x, model))
@@ -131,11 +132,13 @@ def _ravdess(model: Any, limit: int | None) -> dict[str, Any] | None:
         shut = closures(w)
         closed_files += bool(shut)
         one_closure += len(shut) == 1
+        in_by += closes_in_by(w, voice_envelope_db(x, ANALYSIS_RATE))
     return {
         "files": len(rows),
         "right": right,
         "closed": closed_files,
         "one": one_closure,
+        "in_by": in_by,
         "rtf": cpu / secs,
     }
 
@@ -171,7 +174,7 @@ def run(quick: bool) -> str:
         for a in (False, True):
             total.add(scores["ours", a])
         majority = int(np.argmax(total.confusion.sum(axis=1)))
-        for x, labels, dist, _voice, is_aug in data:
+        for _x, labels, dist, _voice, is_aug in data:
             scores["majority class", is_aug].add(
                 score_classes(np.full(len(labels), majority), labels, dist)
             )
@@ -246,8 +249,10 @@ def run(quick: bool) -> str:
             "no training data): the mouth-class anchors of the sentence shown in order "
             "(spread, open, spread, closed, open, rounded for the first; open, spread, closed, "
             f"open, rounded for the second): {'; '.join(parts)}. Lips closed somewhere (the "
-            f"only bilabial is the b of 'by'): {ravdess['closed']}/{ravdess['files']} files, "
-            f"exactly one closure: {ravdess['one']}/{ravdess['files']}. CPU per audio second "
+            f"only bilabial is the b of 'by'): {ravdess['closed']}/{ravdess['files']} files; "
+            f"closed where 'by' is (a closure's middle at 45-80 % of the sounding span): "
+            f"{ravdess['in_by']}/{ravdess['files']}; exactly one closure in the file (no false "
+            f"closure on another stop): {ravdess['one']}/{ravdess['files']}. CPU per audio second "
             f"{ravdess['rtf']:.4f}.",
         ]
     return "\n".join(lines)

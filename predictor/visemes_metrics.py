@@ -129,6 +129,9 @@ SENTENCE_ANCHORS: dict[str, tuple[str, ...]] = {
     # are (open) sitting (spread) by (closed, open) the door (rounded)
     "Dogs are sitting by the door": ("open", "spread", "closed", "open", "rounded"),
 }
+#: Where "by" lies in both RAVDESS sentences, as shares of the sounding span (after "Kids are
+#: talking" / "Dogs are sitting", before "the door").
+BY_SPAN = (0.45, 0.80)
 #: Shortest run of one mouth class that counts as shown, frames (30 ms).
 MIN_RUN_FRAMES = 3
 
@@ -170,3 +173,18 @@ def closures(weights: npt.NDArray[np.float64]) -> list[tuple[float, float]]:
         for a, b, c in class_runs(weights)
         if c == closed_class
     ]
+
+
+def sounding_span(envelope_db: npt.NDArray[np.float64]) -> tuple[float, float]:
+    """First and last envelope frame within 35 dB of the loudest, seconds."""
+    idx = np.flatnonzero(envelope_db > envelope_db.max() - 35.0)
+    if not len(idx):
+        return 0.0, 0.0
+    return idx[0] / FRAME_RATE_HZ, idx[-1] / FRAME_RATE_HZ
+
+
+def closes_in_by(weights: npt.NDArray[np.float64], envelope_db: npt.NDArray[np.float64]) -> bool:
+    """Whether a lip closure's middle lies where "by" is (:data:`BY_SPAN` of the sounding span)."""
+    start, end = sounding_span(envelope_db)
+    lo, hi = start + BY_SPAN[0] * (end - start), start + BY_SPAN[1] * (end - start)
+    return any(lo <= (a + b) / 2 <= hi for a, b in closures(weights))

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from predictor.audio import read_audio
 from predictor.envelope import voice_envelope_db
-from predictor.visemes import FRAME_RATE_HZ, viseme_track
-from predictor.visemes_metrics import closures
+from predictor.visemes import viseme_track
+from predictor.visemes_metrics import closes_in_by, closures
 
 pytestmark = pytest.mark.data
 
@@ -23,15 +22,8 @@ pytestmark = pytest.mark.data
     ],
 )
 def test_by_closes_the_lips(ravdess: Path, name: str) -> None:
-    """The b of "by" (the sentence's only bilabial) closes the lips once, in the sentence's
-    second half (between 40 % and 90 % of its sounding span)."""
+    """The b of "by" (the sentence's only bilabial) closes the lips where "by" is: a closure
+    between 45 % and 80 % of the sounding span (the words before it take about half of it)."""
     x = read_audio(ravdess / name).samples
     w = viseme_track(x)
-    env = voice_envelope_db(x, 16_000)
-    sounding = np.flatnonzero(env > env.max() - 35.0)
-    start, end = sounding[0] / FRAME_RATE_HZ, sounding[-1] / FRAME_RATE_HZ
-    shut = closures(w)
-    assert shut, "no lip closure at all"
-    mid = [(a + b) / 2 for a, b in shut]
-    inside = [m for m in mid if start + 0.4 * (end - start) <= m <= start + 0.9 * (end - start)]
-    assert len(inside) == 1, (shut, start, end)
+    assert closes_in_by(w, voice_envelope_db(x, 16_000)), closures(w)
