@@ -46,7 +46,7 @@ def _speechlike(seconds: float, seed: int) -> np.ndarray:
 
 
 def test_diphthongs_split_and_h_takes_the_next_shape() -> None:
-    """"ay" is two visemes (open, then I); "hh" takes the next phone's viseme; pauses are sil."""
+    """ "ay" is two visemes (open, then I); "hh" takes the next phone's viseme; pauses are sil."""
     segs = to_visemes([(0.0, 0.1, "pau"), (0.1, 0.15, "hh"), (0.15, 0.35, "ay"), (0.35, 0.4, "m")])
     assert [s.viseme for s in segs] == ["sil", "aa", "aa", "I", "PP"]
     assert segs[2].end == pytest.approx(0.25)
