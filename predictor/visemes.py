@@ -16,8 +16,9 @@ Pure numpy, no I/O except :func:`load_viseme_model` / :meth:`VisemeModel.save`. 
    last (only at the end of the audio) repeat the last.
 4. A small multi-layer perceptron (ReLU, softmax) gives viseme posteriors; a causal hidden-Markov
    forward filter over the 15 visemes (transition matrix learnt from the training labels; emission
-   = posterior / class prior ** ``prior_power``) smooths them. The filtered posteriors are the
-   weights: each in [0, 1], summing to 1 per frame.
+   = posterior / class prior ** ``prior_power``) smooths them. The weights are
+   ``smoother_mix`` x posterior + (1 - ``smoother_mix``) x filtered posterior: each in [0, 1],
+   summing to 1 per frame (the mix keeps short closures the filter would smooth away).
 
 Rules this file keeps:
 
@@ -32,7 +33,8 @@ Rules this file keeps:
 
 Model file (format ``emomorph-visemes``), no pickle: ``NAME.npz`` (float64 arrays of
 :data:`ARRAYS`, loaded with ``allow_pickle=False``) and ``NAME.json`` (``format``,
-``format_version``, ``visemes``, ``context``, ``hidden``, ``prior_power``, ``arrays_sha256``,
+``format_version``, ``visemes``, ``context``, ``hidden``, ``prior_power``, ``smoother_mix``,
+``arrays_sha256``,
 ``training``, ``metrics``, ``license``, ``attribution``).
 """
 
@@ -213,6 +215,11 @@ class VisemeModel:
         """Exponent of the class prior divided out of the posteriors before smoothing."""
         return float(self.meta["prior_power"])
 
+    @property
+    def smoother_mix(self) -> float:
+        """Share of the unsmoothed posterior in the weights (the rest is the filtered one)."""
+        return float(self.meta["smoother_mix"])
+
     def posteriors(self, stacked: FloatArray) -> FloatArray:
         """MLP posteriors of stacked context rows ``(n, len(CONTEXT) * ROW)`` -> ``(n, 15)``."""
         a = self.arrays
@@ -308,8 +315,11 @@ def load_viseme_model(base: str | Path) -> VisemeModel:
     try:
         shapes = _expected_shapes(meta)
         float(meta["prior_power"])
+        mix = float(meta["smoother_mix"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelFileError(name, f"metadata incomplete ({exc})") from None
+    if not 0.0 <= mix <= 1.0:
+        raise ModelFileError(name, f"smoother_mix {mix} is outside 0..1")
     for key, shape in shapes.items():
         if arrays[key].shape != shape:
             raise ModelFileError(name, f"array {key} has shape {arrays[key].shape}, not {shape}")
@@ -462,7 +472,8 @@ class VisemeStream:
 
     def _smooth(self, post: FloatArray) -> FloatArray:
         out, self._alpha = forward_filter(post, self._transition, self._emission_scale, self._alpha)
-        return out
+        mix = self._model.smoother_mix
+        return mix * post + (1.0 - mix) * out
 
 
 def forward_filter(

@@ -350,9 +350,30 @@ def score_corpus(corpus: Corpus, utts: Sequence[int], model: Any, smooth: bool =
         rows = corpus.rows[lo:hi].astype(np.float64)
         idx = context_index(0, hi - lo, hi - lo - 1)
         post = model.posteriors(rows[idx].reshape(hi - lo, -1))
-        w = forward_filter(post, trans, scale)[0] if smooth else post
+        if smooth:
+            mix = model.smoother_mix
+            w = mix * post + (1.0 - mix) * forward_filter(post, trans, scale)[0]
+        else:
+            w = post
         total.add(score_track(w, corpus.labels[lo:hi], corpus.distance[lo:hi]))
     return total
+
+
+def pick_smoother(
+    arrays: dict[str, Any], meta: dict[str, Any], train: Corpus, val_utts: list[int], log: Any
+) -> dict[str, float]:
+    """Prior power and mix with the best validation 7-class accuracy (clean and augmented
+    utterances alike)."""
+    best: tuple[float, dict[str, float]] = (-1.0, {})
+    for power in (0.0, 0.25, 0.5, 0.75, 1.0):
+        for mix in (0.0, 0.25, 0.5, 0.75, 1.0):
+            params = {"prior_power": power, "smoother_mix": mix}
+            model = build_model(arrays, dict(meta, **params))
+            acc = score_corpus(train, val_utts, model).accuracy
+            log(f"  prior power {power}, mix {mix}: validation accuracy (7 classes) {acc:.4f}")
+            if acc > best[0]:
+                best = (acc, params)
+    return best[1]
 
 
 def figures(score: Score) -> dict[str, float]:
@@ -373,6 +394,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--train-texts", type=int, default=TRAIN_TEXTS)
     parser.add_argument("--test-texts", type=int, default=TEST_TEXTS)
     parser.add_argument("--epochs", type=int, default=EPOCHS)
+    parser.add_argument(
+        "--from-model",
+        metavar="BASE",
+        help="take the network of this model (same corpora) and redo only the smoother's "
+        "choice and the evaluation",
+    )
     args = parser.parse_args(argv)
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
@@ -421,10 +448,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     mean = np.tile(row_mean, len(CONTEXT)).astype(np.float32)
     scale = np.tile(row_sd, len(CONTEXT)).astype(np.float32)
     t0 = time.process_time()
-    net = train_mlp(
-        train, args.epochs, train_utts=fit_utts, val_utts=val_utts, mean=mean, scale=scale, log=log
-    )
-    train_cpu = time.process_time() - t0
+    if args.from_model:
+        from predictor.visemes import load_viseme_model
+
+        done = load_viseme_model(args.from_model)
+        d = done.arrays
+        net = Mlp(
+            [d[k].astype(np.float32) for k in ("w1", "w2", "w3")],
+            [d[k].astype(np.float32) for k in ("b1", "b2", "b3")],
+        )
+        mean, scale = d["input_mean"].astype(np.float32), d["input_scale"].astype(np.float32)
+        train_cpu = float(done.meta["training"]["train_cpu_s"])
+    else:
+        net = train_mlp(
+            train,
+            args.epochs,
+            train_utts=fit_utts,
+            val_utts=val_utts,
+            mean=mean,
+            scale=scale,
+            log=log,
+        )
+        train_cpu = time.process_time() - t0
     log_t, log_p = transitions(train, fit_utts)
     arrays = {
         "cmn_prior": prior,
@@ -439,15 +484,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "log_transition": log_t,
         "log_prior": log_p,
     }
-    meta: dict[str, Any] = {"hidden": list(HIDDEN), "prior_power": 0.0}
-    best_power, best_acc = 0.0, -1.0
-    for power in (0.0, 0.25, 0.5, 0.75, 1.0):
-        model = build_model(arrays, dict(meta, prior_power=power))
-        acc = score_corpus(train, val_utts, model).accuracy
-        log(f"  prior power {power}: validation accuracy (7 classes) {acc:.4f}")
-        if acc > best_acc:
-            best_power, best_acc = power, acc
-    meta["prior_power"] = best_power
+    meta: dict[str, Any] = {"hidden": list(HIDDEN)}
+    meta.update(pick_smoother(arrays, meta, train, val_utts, log))
     model = build_model(arrays, meta)
     test_utts = list(range(len(test.offsets) - 1))
     clean = [k for k in test_utts if not test.augmented[k]]
