@@ -144,7 +144,7 @@ def _ravdess(model: Any, limit: int | None) -> dict[str, Any] | None:
 
 
 def run(quick: bool) -> str:
-    n_texts = 8 if quick else 60
+    n_texts = 6 if quick else 30
     model = load_default_viseme_model()
     with threadpool_limits(1):
         data = _held_out(n_texts)
@@ -197,7 +197,7 @@ def run(quick: bool) -> str:
                     latencies.append(dt)
                     first_audio = pos / ANALYSIS_RATE
                     break
-        ravdess = _ravdess(model, 60 if quick else None)
+        ravdess = _ravdess(model, 24 if quick else 240)
 
     def row(name: str, s: Score) -> str:
         return (
@@ -245,7 +245,8 @@ def run(quick: bool) -> str:
         ]
         lines += [
             "",
-            f"RAVDESS (human speech, {ravdess['files']} files, all 24 actors and emotions; "
+            f"RAVDESS (human speech, {ravdess['files']} files: every {1440 // ravdess['files']}th "
+            "of the 1440, so all 24 actors and emotions; "
             "no training data): the mouth-class anchors of the sentence shown in order "
             "(spread, open, spread, closed, open, rounded for the first; open, spread, closed, "
             f"open, rounded for the second): {'; '.join(parts)}. Lips closed somewhere (the "
