@@ -11,7 +11,9 @@ system runs on the same samples:
 - envelope-only mouth: what the engine's ``envelope`` mouth shows, silence where the opening
   (:func:`agent_bridge.animation.mouth.envelope_opening`, the engine's default floor and range)
   is under 0.15, open above;
-- pylipsync 0.2.1 (PyPI, MIT; the ``bench`` extra): ``PhonemeAnalyzer`` defaults at 100 fps,
+- pylipsync 0.2.1 (PyPI, MIT; ``pip install -c constraints.txt -e ".[bench]"`` brings librosa,
+  then ``pip install --no-deps pylipsync==0.2.1``: it declares numpy<2.4, emomorph pins 2.4):
+  ``PhonemeAnalyzer`` defaults at 100 fps,
   its top phoneme mapped aa -> open, ee/ih -> spread, oh/ou -> rounded, silence (or all
   targets 0) -> silence; it has no closed shape.
 
@@ -235,7 +237,9 @@ def run(quick: bool) -> str:
         f"first frame once {first_audio * 1e3:.1f} ms of audio have arrived (lookahead "
         f"{LOOKAHEAD_S * 1e3:.1f} ms after the frame's centre, plus the chunk's own 10 ms), "
         f"computed in {statistics.median(latencies) * 1e3:.2f} ms (median of 20); streamed "
-        f"in 10 ms chunks against whole: largest weight difference {diff:.1e}.",
+        f"in 10 ms chunks against whole: largest weight difference {diff:.1e}. Load average "
+        f"at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (CPU times inflate "
+        "under load).",
     ]
     if ravdess is None:
         lines += ["", "RAVDESS not measured: the data is not in ../shared/data/ravdess."]
