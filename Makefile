@@ -3,7 +3,7 @@ SHELL := /bin/bash
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-APT_PACKAGES := mosquitto mosquitto-clients chromium libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg docker-compose espeak-ng
+APT_PACKAGES := mosquitto mosquitto-clients chromium libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg docker-compose espeak-ng wamerican
 
 .PHONY: setup test lint typecheck pytest demo bench schemas lock clean
 

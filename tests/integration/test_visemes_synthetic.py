@@ -12,6 +12,7 @@ from agent_bridge.pytest_plugin import require
 from predictor.visemes import HOP, viseme_track
 from predictor.visemes_corpus import (
     ESPEAK_TEST,
+    WORDS,
     frame_labels,
     make_texts,
     synthesize,
@@ -26,6 +27,8 @@ def held_out_score() -> Score:
     """Scores of 12 held-out texts spoken by the held-out espeak-ng voices."""
     if ctypes.util.find_library("espeak-ng") is None:
         require("libespeak-ng is not installed (Debian package espeak-ng)")
+    if not WORDS.exists():
+        require(f"{WORDS} is missing (Debian package wamerican)")
     total = Score.empty()
     texts = make_texts(12, SEED_TEXTS_TEST + 100, True)
     for utt in synthesize(ESPEAK_TEST, texts, SEED_SYNTH_TEST + 100):
