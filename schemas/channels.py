@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
 
 from schemas.errors import SchemaError
-from schemas.messages import EMOTIONS
+from schemas.messages import EMOTIONS, VISEMES
 
 ChannelGroup = Literal["emotion", "mouth", "eyes", "head"]
 #: The groups in precedence order (see ``agent_bridge.animation.engine``).
@@ -61,6 +61,24 @@ _EMOTION_DOCS = {
     "surprised": "surprise: brows up, eyes wide, jaw dropped",
 }
 
+_VISEME_DOCS = {
+    "sil": "viseme sil: the mouth at rest between words",
+    "PP": "viseme PP (p b m): lips closed and pressed",
+    "FF": "viseme FF (f v): lower lip under the upper teeth",
+    "TH": "viseme TH (th): tongue tip between the teeth",
+    "DD": "viseme DD (t d): tongue behind the upper teeth, lips apart",
+    "kk": "viseme kk (k g): back of the tongue raised, lips apart",
+    "CH": "viseme CH (ch j sh): lips pushed forward, teeth together",
+    "SS": "viseme SS (s z): teeth together, lips slightly spread",
+    "nn": "viseme nn (n l): tongue up, jaw slightly open",
+    "RR": "viseme RR (r): lips slightly rounded",
+    "aa": "viseme aa (as in car): jaw and lips open",
+    "E": "viseme E (as in bed): lips spread, jaw half open",
+    "I": "viseme I (as in tip): lips spread, jaw nearly closed",
+    "O": "viseme O (as in toe): lips rounded, open",
+    "U": "viseme U (as in boot): lips rounded and pushed forward",
+}
+
 #: Every channel, in index order. Add a channel here (one line) and map it in rig profiles.
 CHANNELS: tuple[Channel, ...] = (
     *(Channel(e, "emotion", _EMOTION_DOCS[e]) for e in EMOTIONS),
@@ -73,6 +91,9 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("eyeLookDown", "eyes", "both eyes look down: 0 ahead, 1 fully down"),
     Channel("eyeLookLeft", "eyes", "both eyes look to the face's left: 0 ahead, 1 fully"),
     Channel("eyeLookRight", "eyes", "both eyes look to the face's right: 0 ahead, 1 fully"),
+    # The 15 Oculus / Ready Player Me visemes (schemas.messages.VISEMES order): how much the
+    # lips show that shape, coarticulated; the jaw's opening stays mouthOpen's.
+    *(Channel(f"viseme_{v}", "mouth", _VISEME_DOCS[v]) for v in VISEMES),
 )
 
 #: The gaze angle (degrees) an eyeLook channel at 1 stands for (ARKit's eyeLook* shapes at 1

@@ -10,6 +10,8 @@ Units: times in seconds (``float``), rates in Hz, sizes in bytes, magnitudes in 
 
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 import math
 import re
@@ -23,6 +25,11 @@ from schemas.errors import SchemaError
 
 #: The five emotions, in the order used everywhere (features, model outputs, rigs, frames).
 EMOTIONS: tuple[str, ...] = ("happy", "sad", "angry", "afraid", "surprised")
+
+#: The 15 Oculus / Ready Player Me visemes, in the order of every viseme track and channel.
+VISEMES: tuple[str, ...] = (
+    "sil", "PP", "FF", "TH", "DD", "kk", "CH", "SS", "nn", "RR", "aa", "E", "I", "O", "U"
+)  # fmt: skip
 
 #: Largest JSON control message accepted (a security limit: parsed into memory at once).
 MAX_JSON_BYTES = 1 << 20
@@ -564,6 +571,105 @@ class SentenceAnalysis:
 
 #: Longest voice envelope accepted (10 minutes at 100 Hz).
 MAX_ENVELOPE_POINTS = 60_000
+#: Longest viseme track accepted, frames (a security limit: 5 minutes at 100 Hz, 450 kB of
+#: frames, 600 kB of base64, so a whole analysis stays under :data:`MAX_JSON_BYTES`).
+MAX_VISEME_FRAMES = 30_000
+#: Viseme frame rate the predictor produces, Hz.
+VISEME_RATE_HZ = 100.0
+
+
+@dataclass(frozen=True)
+class VisemeTrack:
+    """An utterance's viseme weights, compact: one byte per viseme per frame.
+
+    Frame ``i`` is at ``i / rate`` seconds from the utterance start; its 15 bytes are the
+    weights of :data:`VISEMES` in that order, each ``round(255 * w)`` (so 1/510 is the largest
+    rounding error). On the wire: ``{"rate": 100, "data": base64 of the frames, frame-major}``.
+
+    Attributes:
+        rate: frames per second, Hz.
+        data: ``frames x 15`` bytes.
+    """
+
+    rate: float
+    data: bytes
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.data, bytes):
+            raise SchemaError("visemes.data: must be bytes", field="visemes.data")
+        if len(self.data) % len(VISEMES):
+            raise SchemaError(
+                f"visemes.data: {len(self.data)} bytes is not a whole number of "
+                f"{len(VISEMES)}-viseme frames",
+                field="visemes.data",
+            )
+        if len(self.data) > MAX_VISEME_FRAMES * len(VISEMES):
+            raise SchemaError(
+                f"visemes.data: over the {MAX_VISEME_FRAMES} frame limit", field="visemes.data"
+            )
+        rate = self.rate
+        if isinstance(rate, bool) or not isinstance(rate, int | float) or not 1.0 <= rate <= 1000:
+            raise SchemaError("visemes.rate: must be a number in 1..1000", field="visemes.rate")
+
+    @classmethod
+    def from_weights(cls, frames: Sequence[Sequence[float]], rate: float) -> VisemeTrack:
+        """Quantise weight frames (each 15 numbers, clipped to 0..1; NaN is 0)."""
+        out = bytearray()
+        for frame in frames:
+            if len(frame) != len(VISEMES):
+                raise SchemaError(f"a viseme frame has {len(VISEMES)} weights, got {len(frame)}")
+            for w in frame:
+                v = float(w)
+                out.append(round(255.0 * (v if 0.0 < v < 1.0 else (1.0 if v >= 1.0 else 0.0))))
+        return cls(float(rate), bytes(out))
+
+    @property
+    def frames(self) -> int:
+        """Number of frames."""
+        return len(self.data) // len(VISEMES)
+
+    def weights(self) -> list[tuple[float, ...]]:
+        """The frames as weights in 0..1, one tuple of 15 per frame."""
+        n = len(VISEMES)
+        d = self.data
+        return [tuple(b / 255.0 for b in d[i : i + n]) for i in range(0, len(d), n)]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"rate": self.rate, "data": base64.b64encode(self.data).decode("ascii")}
+
+    @classmethod
+    def from_json(cls, obj: Mapping[str, Any]) -> VisemeTrack:
+        """From the decoded ``visemes`` object (already shape-checked by its field table).
+
+        Raises:
+            SchemaError: ``data`` is not base64 of whole frames, or too long.
+        """
+        text = obj["data"]
+        try:
+            data = base64.b64decode(text, validate=True)
+        except (binascii.Error, ValueError):
+            raise SchemaError("visemes.data: not base64", field="visemes.data") from None
+        return cls(float(obj["rate"]), data)
+
+
+VISEMES_FIELD = Field(
+    "visemes",
+    "object",
+    "the utterance's viseme track: 'rate' frames per second, frame i at i/rate s; 'data' the "
+    "frames as base64, frame-major, 15 bytes per frame (sil PP FF TH DD kk CH SS nn RR aa E I "
+    "O U), each round(255 * weight). Absent when not computed (older bridges, no audio).",
+    required=False,
+    sub=(
+        Field("rate", "number", "frames per second, Hz", minimum=1.0, maximum=1000.0),
+        Field(
+            "data",
+            "string",
+            "base64 (RFC 4648, with padding) of frames x 15 bytes",
+            # 4 base64 characters per 3 bytes, rounded up: the frame limit as a length limit.
+            max_length=-(-MAX_VISEME_FRAMES * len(VISEMES) // 3) * 4,
+        ),
+    ),
+)
 
 
 @dataclass(frozen=True)
@@ -612,6 +718,7 @@ class Analysis(JsonMessage):
             maximum=1e11,
             required=False,
         ),
+        VISEMES_FIELD,
     )
 
     agent: str
@@ -623,6 +730,7 @@ class Analysis(JsonMessage):
     model: str
     no_speech: bool = False
     started_at: float | None = None
+    visemes: VisemeTrack | None = None
 
     def _to_json(self) -> dict[str, Any]:
         return {
@@ -635,10 +743,13 @@ class Analysis(JsonMessage):
             "model": self.model,
             "no_speech": self.no_speech,
             "started_at": self.started_at,
+            "visemes": None if self.visemes is None else self.visemes.to_json(),
         }
 
     @classmethod
     def _from_fields(cls, values: dict[str, Any]) -> Analysis:
+        if values.get("visemes") is not None:
+            values["visemes"] = VisemeTrack.from_json(values["visemes"])
         values["sentences"] = tuple(
             SentenceAnalysis(s["index"], s["start"], s["end"], Magnitudes(**s["magnitudes"]))
             for s in values["sentences"]
