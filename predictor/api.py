@@ -16,7 +16,8 @@ import numpy.typing as npt
 from predictor.adapt import SpeakerAdapter
 from predictor.extract import Extraction
 from predictor.model import Model, load_model
-from schemas import ENVELOPE_RATE_HZ, Analysis, Magnitudes, SentenceAnalysis
+from schemas import ENVELOPE_RATE_HZ, Analysis, Magnitudes, SentenceAnalysis, VisemeTrack
+from schemas.messages import MAX_VISEME_FRAMES, VISEME_RATE_HZ
 
 #: The shipped model's file stem inside the package.
 DEFAULT_MODEL_STEM = "default_model"
@@ -127,4 +128,13 @@ def predict(
         envelope_db=tuple(float(v) for v in extraction.envelope_db),
         model=m.id,
         no_speech=not sentences,
+        visemes=None if extraction.visemes is None else quantised_visemes(extraction.visemes),
     )
+
+
+def quantised_visemes(weights: npt.NDArray[np.float64]) -> VisemeTrack:
+    """The 100 Hz viseme weights ``(frames, 15)`` as the analysis message carries them (one
+    byte per weight); a track longer than the message allows keeps its first frames."""
+    frames = np.nan_to_num(np.asarray(weights, np.float64)[:MAX_VISEME_FRAMES])
+    data = np.rint(np.clip(frames, 0.0, 1.0) * 255.0).astype(np.uint8).tobytes()
+    return VisemeTrack(VISEME_RATE_HZ, data)

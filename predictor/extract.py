@@ -56,6 +56,8 @@ class Extraction:
         feature_set: the name of the feature order (see :data:`predictor.features.FEATURE_SETS`).
         envelope_db: voice RMS level at 100 Hz (:func:`predictor.envelope.voice_envelope_db`).
         no_speech: true when no sentence with speech was found (then ``spans`` is empty).
+        visemes: the viseme weights ``(frames, 15)`` at 100 Hz (:func:`predictor.visemes.
+            viseme_track`) when the caller computed them, else ``None``.
     """
 
     duration: float
@@ -64,6 +66,7 @@ class Extraction:
     feature_set: str
     envelope_db: npt.NDArray[np.float64]
     no_speech: bool
+    visemes: npt.NDArray[np.float64] | None = None
 
     @property
     def feature_names(self) -> tuple[str, ...]:

@@ -20,6 +20,7 @@ Rules this file keeps:
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Protocol
 
 import numpy as np
@@ -27,6 +28,9 @@ import numpy.typing as npt
 
 import predictor
 from predictor import Ahead, Extraction, Model, SpeakerAdapter, StreamScan
+from predictor.audio import DEFAULT_LIMITS, decode_audio, prepare_samples
+from predictor.extract import extract
+from predictor.visemes import viseme_track
 from schemas import Analysis
 
 Spans = Sequence[tuple[float, float]]
@@ -96,7 +100,12 @@ PredictorFactory = Callable[[], Predictor]
 
 
 class ShippedPredictor:
-    """The :mod:`predictor` package with its shipped model (``predictor.load_default_model``)."""
+    """The :mod:`predictor` package with its shipped model (``predictor.load_default_model``).
+
+    Each whole extraction (a file, or a stream's finish) also carries the utterance's viseme
+    track (:func:`predictor.visemes.viseme_track`, about 0.01 of real time on one core beside
+    the Praat analysis), so the analysis message animates lips on every bridge alike.
+    """
 
     def __init__(self) -> None:
         self._model: Model | None = None
@@ -105,12 +114,14 @@ class ShippedPredictor:
         predictor.warm_up()
 
     def extract_audio(self, data: bytes, *, name: str) -> Extraction:
-        return predictor.extract_audio(data, name=name)
+        audio = decode_audio(data, name=name, limits=DEFAULT_LIMITS)
+        return replace(extract(audio), visemes=viseme_track(audio.samples))
 
     def extract_samples(
         self, samples: Samples, sample_rate: int, *, spans: Spans | None, name: str
     ) -> Extraction:
-        return predictor.extract_samples(samples, sample_rate, spans=spans, name=name)
+        audio = prepare_samples(samples, sample_rate, name=name, limits=DEFAULT_LIMITS)
+        return replace(extract(audio, spans=spans), visemes=viseme_track(audio.samples))
 
     def scan_stream(
         self,
@@ -149,7 +160,7 @@ class ShippedPredictor:
         spans: Spans | None,
         name: str,
     ) -> StreamScan:
-        return predictor.finish_stream(
+        scan = predictor.finish_stream(
             samples,
             sample_rate,
             resume_s=resume_s,
@@ -159,6 +170,10 @@ class ShippedPredictor:
             spans=spans,
             name=name,
         )
+        # The whole utterance, checked and resampled by finish_stream already (so no error here).
+        audio = prepare_samples(samples, sample_rate, name=name, limits=DEFAULT_LIMITS)
+        whole = replace(scan.extraction, visemes=viseme_track(audio.samples))
+        return replace(scan, extraction=whole)
 
     def load(self) -> None:
         self._model = predictor.load_default_model()

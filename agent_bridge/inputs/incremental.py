@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from schemas import ENVELOPE_RATE_HZ, Analysis, SentenceAnalysis
+from predictor.api import quantised_visemes
 
 if TYPE_CHECKING:
     from predictor import Ahead, Extraction, StreamScan
@@ -196,4 +197,5 @@ class StreamProgress:
             envelope_db=tuple(float(v) for v in extraction.envelope_db),
             model=model,
             no_speech=not self.sentences,
+            visemes=None if extraction.visemes is None else quantised_visemes(extraction.visemes),
         )
