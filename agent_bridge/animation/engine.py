@@ -473,6 +473,7 @@ def _record(analysis: Analysis, start: float) -> Utterance:
     ordered = sorted(analysis.sentences, key=lambda s: (s.start, s.end, s.index))
     spans = tuple((float(s.start), float(max(s.end, s.start))) for s in ordered)
     end = max([float(analysis.duration)] + [e for _, e in spans])
+    track = analysis.visemes
     return Utterance(
         analysis.utterance,
         start,
@@ -481,6 +482,8 @@ def _record(analysis: Analysis, start: float) -> Utterance:
         end,
         tuple(float(v) for v in analysis.envelope_db),
         float(analysis.envelope_rate),
+        visemes=() if track is None else tuple(track.weights()),
+        viseme_rate=100.0 if track is None else float(track.rate),
     )
 
 

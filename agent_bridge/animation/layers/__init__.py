@@ -10,12 +10,14 @@ from agent_bridge.animation.layers.emotion import EmotionLayer
 from agent_bridge.animation.layers.eyes import EyesLayer, EyesSettings
 from agent_bridge.animation.layers.head import HeadLayer, HeadSettings
 from agent_bridge.animation.layers.mouth import MouthLayer
+from agent_bridge.animation.layers.visemes import VisemeLayer
 
 #: The layers of what is said: the paper's face (emotion as morph weights, a talking mouth).
 SPEECH_LAYERS = (EmotionLayer, MouthLayer)
-#: The layers every engine has unless given others, in precedence order: what is said, then
-#: the living face (eyes read the emotion channels; the head reads them too).
-DEFAULT_LAYERS = (*SPEECH_LAYERS, EyesLayer, HeadLayer)
+#: The layers every engine has unless given others, in precedence order: what is said (the
+#: lips' shapes after the jaw's loudness), then the living face (eyes read the emotion
+#: channels; the head reads them too).
+DEFAULT_LAYERS = (*SPEECH_LAYERS, VisemeLayer, EyesLayer, HeadLayer)
 
 __all__ = [
     "DEFAULT_LAYERS",
@@ -30,4 +32,5 @@ __all__ = [
     "MouthLayer",
     "Timeline",
     "Utterance",
+    "VisemeLayer",
 ]

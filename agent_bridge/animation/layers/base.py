@@ -81,6 +81,9 @@ class Utterance:
         streamed: for a stream, what arrived piece by piece (kept through its finish).
         carry: what it took over from dropped predecessors.
         cache: per layer name, what that layer derived from this record.
+        visemes: the analysis's viseme track, one tuple of 15 weights per frame
+            (:data:`schemas.VISEMES` order; empty when the analysis carries none).
+        viseme_rate: viseme frames per second.
     """
 
     utterance: str
@@ -96,6 +99,8 @@ class Utterance:
     streamed: Streamed | None = None
     carry: Carry | None = None
     cache: dict[str, object] = field(default_factory=dict)
+    visemes: tuple[tuple[float, ...], ...] = ()
+    viseme_rate: float = 100.0
 
     def carried(self, layer: str) -> object | None:
         """What this utterance took over for ``layer``, or ``None``."""
