@@ -26,7 +26,7 @@ MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
 MAX_TARGETS = 1024
 #: Longest morph-target name.
 MAX_TARGET_NAME = 256
-PROFILES: tuple[str, ...] = ("emotion", "arkit", "vrm")
+PROFILES: tuple[str, ...] = ("emotion", "arkit", "vrm", "oculus")
 
 _TARGET_NAMES = Field(
     "targets",

@@ -38,7 +38,7 @@ from agent_bridge.animation.rig import Rig
 PROFILE_FORMAT = "emomorph.rig-profile"
 PROFILE_VERSION = 1
 #: The profiles shipped as package data.
-BUILTIN_PROFILES: tuple[str, ...] = ("emotion", "arkit", "vrm")
+BUILTIN_PROFILES: tuple[str, ...] = ("emotion", "arkit", "vrm", "oculus")
 #: Largest profile file read (a profile is a few kB; this guards against reading a wrong file).
 MAX_PROFILE_BYTES = 1 << 20
 #: Most targets a profile or a mesh may name.

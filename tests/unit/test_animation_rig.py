@@ -170,8 +170,11 @@ def test_mouth_region_limit_caps_emotion_not_speech(ch: Channels) -> None:
     w = dict(zip(rig.targets, rig.weights(ch), strict=True))
     assert w["mouthSmileLeft"] <= ch.mouth_limit + 1e-12
     surprise_jaw = 0.45 * ch.surprised + 0.25 * ch.afraid
+    # The lips' visemes move the jaw a little too (PP closes it, O opens it), unlimited.
+    jaw_gains = rig.gains[rig.targets.index("jawOpen")]
+    visemes = sum(g * ch[c] for c, g in zip(CHANNELS, jaw_gains, strict=True) if "viseme" in c)
     assert w["jawOpen"] == pytest.approx(
-        min(1.0, min(surprise_jaw, ch.mouth_limit) + 0.7 * ch.mouthOpen)
+        max(0.0, min(1.0, min(surprise_jaw, ch.mouth_limit) + 0.7 * ch.mouthOpen + visemes))
     )
     assert w["browInnerUp"] == pytest.approx(
         min(1.0, 0.8 * ch.sad + 0.8 * ch.afraid + 0.9 * ch.surprised)
@@ -249,7 +252,7 @@ def test_retarget_keeps_mesh_order_and_reports_both_sides() -> None:
     assert fit.unmatched == ("tail", "ears")
     assert "cheekSquintLeft" in fit.missing
     assert "jawOpen" not in fit.missing
-    assert "tongueOut" not in fit.missing  # not driven by any channel, so not missed
+    assert "cheekPuff" not in fit.missing  # not driven by any channel, so not missed
     assert fit.rig.mouth_region == (True, True, True, False)
     w = fit.rig.weights(Channels(happy=1.0, mouthOpen=0.5))
     assert w.tolist() == pytest.approx([0.35, 1.0, 1.0, 0.0])
@@ -277,8 +280,11 @@ def test_retarget_vrm0_names_through_aliases() -> None:
         "Surprised": "surprised",
     }
     assert fit.unmatched == ()
-    # ee drives afraid; the right lid and the lookAt shapes are the eye layer's.
-    assert fit.missing == ("ee", "blinkRight", "lookUp", "lookDown", "lookLeft", "lookRight")
+    # ee drives afraid; ih ou ee oh are the visemes'; the right lid and the lookAt shapes
+    # are the eye layer's.
+    assert fit.missing == (
+        "ih", "ou", "ee", "oh", "blinkRight", "lookUp", "lookDown", "lookLeft", "lookRight"
+    )  # fmt: skip
 
 
 def test_name_key_examples() -> None:
