@@ -628,6 +628,22 @@ components:
           minimum: 0.0
           maximum: 100000000000.0
           description: "when playback of the utterance starts, seconds since the epoch (the playback event's time, else when the analysis was ready plus a start delay); every bridge animates from this, so their frames agree"
+        visemes:
+          type: object
+          properties:
+            rate:
+              type: number
+              minimum: 1.0
+              maximum: 1000.0
+              description: "frames per second, Hz"
+            data:
+              type: string
+              maxLength: 600000
+              description: "base64 (RFC 4648, with padding) of frames x 15 bytes"
+          required:
+            - rate
+            - data
+          description: "the utterance's viseme track: 'rate' frames per second, frame i at i/rate s; 'data' the frames as base64, frame-major, 15 bytes per frame (sil PP FF TH DD kk CH SS nn RR aa E I O U), each round(255 * weight). Absent when not computed (older bridges, no audio)."
       required:
         - type
         - agent
