@@ -31,8 +31,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from schemas import ENVELOPE_RATE_HZ, Analysis, SentenceAnalysis
 from predictor.api import quantised_visemes
+from schemas import ENVELOPE_RATE_HZ, Analysis, SentenceAnalysis
 
 if TYPE_CHECKING:
     from predictor import Ahead, Extraction, StreamScan

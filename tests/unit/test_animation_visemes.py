@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 
@@ -88,7 +89,7 @@ def test_no_flicker_bounded_change_finite_in_unit_range() -> None:
             assert max(abs(a - b) for a, b in zip(values, previous, strict=True)) <= 0.34
         previous = values
     # The raw track itself does jump: the bound is the layer's doing.
-    raw_jump = max(abs(a[j] - b[j]) for a, b in zip(frames, frames[1:]) for j in range(15))
+    raw_jump = max(abs(a[j] - b[j]) for a, b in itertools.pairwise(frames) for j in range(15))
     assert raw_jump > 0.6
 
 
@@ -100,7 +101,7 @@ def test_coarticulation_blends_neighbours_and_anticipates() -> None:
     assert 0.0 < track[28][o] < track[35][o]  # anticipated
     assert 0.0 < track[41][o] < track[35][o]  # carried over
     assert track[35][o] == pytest.approx(0.9, abs=0.01)
-    assert all(abs(a[o] - b[o]) <= 0.2 + 1e-9 for a, b in zip(track, track[1:]))
+    assert all(abs(a[o] - b[o]) <= 0.2 + 1e-9 for a, b in itertools.pairwise(track))
 
 
 def test_without_visemes_the_mouth_is_the_envelope_only() -> None:
