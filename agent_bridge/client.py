@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import time
 import uuid
 from collections.abc import AsyncIterator, Iterator
@@ -33,9 +32,11 @@ import websockets
 from agent_bridge.config import parse_broker_url
 from agent_bridge.errors import BridgeError
 from schemas import (
+    DEFAULT_PREFIX,
     Analysis,
     ErrorEvent,
     FrameMessage,
+    HelloMessage,
     Magnitudes,
     Playback,
     RigMessage,
@@ -99,7 +100,7 @@ class BridgeClient:
         broker_url: str,
         agent: str,
         *,
-        prefix: str = "eca",
+        prefix: str = DEFAULT_PREFIX,
         protocol: str = "5",
         timeout_s: float = 30.0,
     ) -> None:
@@ -149,14 +150,15 @@ class BridgeClient:
         async for message in client.messages:
             payload = message.payload
             data = bytes(payload) if isinstance(payload, bytes | bytearray) else b""
-            topic = str(message.topic)
+            match = self.topics.parse_output(str(message.topic))
+            kind = match.kind if match is not None else None
             try:
-                if topic.endswith("/analysis"):
+                if kind == "analysis":
                     analysis = Analysis.decode(data)
                     fut = self._waiting.get(analysis.utterance)
                     if fut is not None and not fut.done():
                         fut.set_result(analysis)
-                elif topic.endswith("/error"):
+                elif kind == "error":
                     event = ErrorEvent.decode(data)
                     fut = self._waiting.get(event.utterance or "")
                     if fut is not None and not fut.done():
@@ -226,7 +228,7 @@ class BridgeClient:
         ws_url = f"{scheme}://{parts.netloc}/ws/{quote(self.agent, safe='')}?{query}"
         async with websockets.connect(ws_url, compression=None) as ws:
             if targets is not None:
-                await ws.send(json.dumps({"type": "hello", "version": 1, "targets": targets}))
+                await ws.send(HelloMessage(tuple(targets)).encode().decode())
             async for text in ws:
                 if isinstance(text, bytes):
                     continue

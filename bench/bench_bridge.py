@@ -27,8 +27,11 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
+from schemas import Topics, UtteranceEnd, UtteranceStart
+
 TITLE = "Bridge: latency, fan-out, frame timing, memory"
 ROOT = Path(__file__).resolve().parents[1]
+TOPICS = Topics()
 
 
 # --------------------------------------------------------------------------------------------
@@ -253,7 +256,7 @@ async def _latency(broker_port: int, http_port: int, count: int, clips: list[Any
         for i in range(count):
             clip = clips[i % len(clips)]
             uid = f"l{i}"
-            await client.publish(f"eca/{agent}/utterance/{uid}/wav", clip.wav, qos=1)
+            await client.publish(TOPICS.wav(agent, uid), clip.wav, qos=1)
             sent = time.perf_counter()  # PUBACK received: the broker has the last byte
             while True:
                 msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
@@ -289,7 +292,7 @@ async def _load(broker_port: int, agents: int, seconds: float, clips: list[Any])
         while time.monotonic() < t_end:
             for a in range(agents):
                 await client.publish(
-                    f"eca/agent{a}/utterance/x{i}/wav", clips[(i + a) % len(clips)].wav, qos=1
+                    TOPICS.wav(f"agent{a}", f"x{i}"), clips[(i + a) % len(clips)].wav, qos=1
                 )
                 sent += 1
             i += 1
@@ -362,11 +365,12 @@ async def _stream_latency(
 
     async def analyses() -> None:
         async with aiomqtt.Client("127.0.0.1", broker_port) as client:
-            await client.subscribe("eca/+/analysis", qos=1)
-            await client.subscribe("eca/+/error", qos=1)
+            await client.subscribe(TOPICS.output_filter("analysis"), qos=1)
+            await client.subscribe(TOPICS.output_filter("error"), qos=1)
             async for message in client.messages:
                 body = json.loads(bytes(message.payload))  # type: ignore[arg-type]
-                if str(message.topic).endswith("/error"):
+                match = TOPICS.parse_output(str(message.topic))
+                if match is not None and match.kind == "error":
                     errors.append(body)
                     counts[(body["agent"], body["utterance"])] = 0
                 else:
@@ -377,19 +381,18 @@ async def _stream_latency(
             for k in range(per_agent):
                 pcm = utterances[(offset + k) % len(utterances)]
                 uid = f"s{k}"
-                base = f"eca/{agent}/utterance/{uid}"
                 step = int(STREAM_CHUNK_S * STREAM_RATE) * 2
                 pieces = [pcm[i : i + step] for i in range(0, len(pcm), step)]
-                start = {"sample_rate": STREAM_RATE, "channels": 1}
-                await client.publish(f"{base}/start", json.dumps(start).encode(), qos=1)
+                start = UtteranceStart(STREAM_RATE, 1).encode()
+                await client.publish(TOPICS.start(agent, uid), start, qos=1)
                 t0 = time.perf_counter()
                 for i, piece in enumerate(pieces):
-                    await client.publish(f"{base}/pcm/{i}", piece, qos=1)
+                    await client.publish(TOPICS.pcm(agent, uid, i), piece, qos=1)
                     await asyncio.sleep(
                         max(0.0, t0 + (i + 1) * STREAM_CHUNK_S - time.perf_counter())
                     )
-                end = json.dumps({"chunks": len(pieces)}).encode()
-                await client.publish(f"{base}/end", end, qos=1)
+                end = UtteranceEnd(len(pieces)).encode()
+                await client.publish(TOPICS.end(agent, uid), end, qos=1)
                 ended[(agent, uid)] = time.perf_counter()  # PUBACK: the broker has the end
                 durations.append(len(pcm) / 2 / STREAM_RATE)
                 try:

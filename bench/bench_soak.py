@@ -33,7 +33,9 @@ import websockets
 
 from agent_bridge.shell.demo import load_clips
 from agent_bridge.testing import BridgeProcess, Mosquitto
-from schemas import Analysis, ErrorEvent, Playback
+from schemas import Analysis, ErrorEvent, Playback, Topics
+
+TOPICS = Topics()
 
 TITLE = "Soak: 10 agents speaking continuously, 50 viewers"
 AGENTS = 10
@@ -97,15 +99,17 @@ async def _subscriber(broker: Mosquitto, results: Results, ready: asyncio.Event)
     async with aiomqtt.Client(
         "127.0.0.1", broker.port, protocol=aiomqtt.ProtocolVersion.V5
     ) as client:
-        await client.subscribe("eca/+/analysis", qos=1)
-        await client.subscribe("eca/+/error", qos=1)
+        await client.subscribe(TOPICS.output_filter("analysis"), qos=1)
+        await client.subscribe(TOPICS.output_filter("error"), qos=1)
         ready.set()
         async for message in client.messages:
             payload = message.payload
             data = bytes(payload) if isinstance(payload, bytes | bytearray) else b""
-            topic = str(message.topic)
-            agent = topic.split("/")[1]
-            if topic.endswith("/analysis"):
+            match = TOPICS.parse_output(str(message.topic))
+            if match is None:
+                continue
+            agent = match.agent
+            if match.kind == "analysis":
                 results.arrived(agent, Analysis.decode(data).utterance, "analysed")
             else:
                 event = ErrorEvent.decode(data)
@@ -124,9 +128,9 @@ async def _agent(
             n += 1
             fut = results.expect(agent, utterance)
             t0 = time.monotonic()
-            await client.publish(f"eca/{agent}/utterance/{utterance}/wav", clip.wav, qos=1)
+            await client.publish(TOPICS.wav(agent, utterance), clip.wav, qos=1)
             await client.publish(
-                f"eca/{agent}/utterance/{utterance}/playback",
+                TOPICS.playback(agent, utterance),
                 Playback(time.time()).encode(),
                 qos=1,
             )

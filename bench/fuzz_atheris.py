@@ -59,8 +59,17 @@ _ROUTER = InputRouter(
 
 def router(data: bytes) -> None:
     fdp = atheris.FuzzedDataProvider(data)
-    kind = fdp.PickValueInList(["wav", "start", "end", "playback", "pcm/0", "pcm/1"])
-    topic = f"eca/a/utterance/u/{kind}"
+    t = _ROUTER.topics
+    topic = fdp.PickValueInList(
+        [
+            t.wav("a", "u"),
+            t.start("a", "u"),
+            t.end("a", "u"),
+            t.playback("a", "u"),
+            t.pcm("a", "u", 0),
+            t.pcm("a", "u", 1),
+        ]
+    )
     with contextlib.suppress(InputRejected):
         _ROUTER.route(topic, fdp.ConsumeBytes(fdp.remaining_bytes()), 0.0)
 

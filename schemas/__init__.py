@@ -4,6 +4,7 @@ Standard library only; every other package of emomorph imports from here, never 
 Anything invalid from the network raises :class:`SchemaError`.
 """
 
+from schemas import rounding
 from schemas.emotionml import BIG6_NAMES, EmotionMLDocument, paper_tags
 from schemas.errors import SchemaError
 from schemas.messages import (
@@ -30,7 +31,15 @@ from schemas.messages import (
     parse_json,
     parse_wav_header,
 )
-from schemas.topics import MAX_ID_BYTES, SHARE_GROUP, TopicMatch, Topics, validate_id
+from schemas.topics import (
+    DEFAULT_PREFIX,
+    MAX_ID_BYTES,
+    SHARE_GROUP,
+    OutputMatch,
+    TopicMatch,
+    Topics,
+    validate_id,
+)
 from schemas.ws import (
     MAX_CLIENT_MESSAGE_BYTES,
     PROFILES,
@@ -43,6 +52,7 @@ from schemas.ws import (
 
 __all__ = [
     "BIG6_NAMES",
+    "DEFAULT_PREFIX",
     "EMOTIONS",
     "ENVELOPE_RATE_HZ",
     "ERROR_CODES",
@@ -61,6 +71,7 @@ __all__ = [
     "HelloMessage",
     "JsonMessage",
     "Magnitudes",
+    "OutputMatch",
     "PcmChunk",
     "Playback",
     "RigMessage",
@@ -79,5 +90,6 @@ __all__ = [
     "paper_tags",
     "parse_json",
     "parse_wav_header",
+    "rounding",
     "validate_id",
 ]

@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from schemas import rounding
 from schemas.errors import SchemaError
 from schemas.messages import EMOTIONS, Magnitudes, SentenceAnalysis
 
@@ -65,7 +66,7 @@ class EmotionMLDocument:
                 ET.SubElement(
                     em,
                     f"{{{EMOTIONML_NS}}}category",
-                    {"name": BIG6_NAMES[name], "value": f"{value:.4f}"},
+                    {"name": BIG6_NAMES[name], "value": f"{value:.{rounding.MAGNITUDE_DECIMALS}f}"},
                 )
         xml: bytes = ET.tostring(root, encoding="utf-8", xml_declaration=True)
         return xml

@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar, Literal, Self
 
+from schemas import rounding
 from schemas._fields import Field, decode_fields, object_schema
 from schemas.errors import SchemaError
 
@@ -225,8 +226,14 @@ class Magnitudes:
     def as_tuple(self) -> tuple[float, float, float, float, float]:
         return (self.happy, self.sad, self.angry, self.afraid, self.surprised)
 
-    def to_json(self, digits: int = 4) -> dict[str, float]:
+    def to_json(self, digits: int = rounding.MAGNITUDE_DECIMALS) -> dict[str, float]:
+        """By emotion name, rounded to ``digits`` (the published precision unless a log line
+        asks for fewer)."""
         return {e: round(v, digits) for e, v in zip(EMOTIONS, self.as_tuple(), strict=True)}
+
+    def published(self) -> Magnitudes:
+        """These magnitudes with the precision messages carry."""
+        return Magnitudes(*(rounding.magnitude(v) for v in self.as_tuple()))
 
 
 NEUTRAL = Magnitudes()
@@ -509,8 +516,8 @@ class SentenceMagnitudes(JsonMessage):
             "agent": self.agent,
             "utterance": self.utterance,
             "sentence": self.sentence,
-            "start": round(self.start, 4),
-            "end": round(self.end, 4),
+            "start": rounding.seconds(self.start),
+            "end": rounding.seconds(self.end),
             "magnitudes": self.magnitudes.to_json(),
         }
 
@@ -556,10 +563,19 @@ class SentenceAnalysis:
     def to_json(self) -> dict[str, Any]:
         return {
             "index": self.index,
-            "start": round(self.start, 4),
-            "end": round(self.end, 4),
+            "start": rounding.seconds(self.start),
+            "end": rounding.seconds(self.end),
             "magnitudes": self.magnitudes.to_json(),
         }
+
+    def published(self) -> SentenceAnalysis:
+        """This sentence with the numbers an analysis message carries (what a decoder gets)."""
+        return SentenceAnalysis(
+            self.index,
+            rounding.seconds(self.start),
+            rounding.seconds(self.end),
+            self.magnitudes.published(),
+        )
 
 
 #: Longest voice envelope accepted (10 minutes at 100 Hz).
@@ -628,10 +644,10 @@ class Analysis(JsonMessage):
         return {
             "agent": self.agent,
             "utterance": self.utterance,
-            "duration": round(self.duration, 4),
+            "duration": rounding.seconds(self.duration),
             "sentences": [s.to_json() for s in self.sentences],
             "envelope_rate": self.envelope_rate,
-            "envelope_db": [round(v, 2) for v in self.envelope_db],
+            "envelope_db": [rounding.level_db(v) for v in self.envelope_db],
             "model": self.model,
             "no_speech": self.no_speech,
             "started_at": self.started_at,

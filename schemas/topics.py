@@ -20,8 +20,14 @@ ID_PATTERN = r"^[^/+#\u0000-\u001f\u007f]+$"
 SHARE_GROUP = "emomorph"
 #: Largest chunk sequence number accepted on ``.../pcm/{seq}``.
 MAX_SEQ = 1_000_000
+#: Topic prefix when none is configured.
+DEFAULT_PREFIX = "eca"
+#: The level under the prefix that holds a bridge's own topics (``{prefix}/_bridge/{id}/...``).
+BRIDGE_LEVEL = "_bridge"
 
 InputKind = Literal["wav", "start", "pcm", "end", "playback"]
+OutputKind = Literal["emotion", "emotionml", "analysis", "error"]
+OUTPUT_KINDS: tuple[OutputKind, ...] = ("emotion", "emotionml", "analysis", "error")
 
 
 def validate_id(value: str) -> str:
@@ -62,8 +68,22 @@ class TopicMatch:
     hermes: bool = False
 
 
+@dataclass(frozen=True)
+class OutputMatch:
+    """A parsed output topic, ``{prefix}/{agent}/{kind}``.
+
+    Attributes:
+        kind: ``emotion``, ``emotionml``, ``analysis`` or ``error``.
+        agent: the agent id as it stands in the topic (not validated: outputs are ours).
+    """
+
+    kind: OutputKind
+    agent: str
+
+
 class Topics:
-    """Topic builder for one prefix (default ``eca``).
+    """Topic builder and parser for one prefix (default ``eca``): the only place that knows how
+    emomorph's topics are spelt.
 
     Example:
         >>> t = Topics("eca")
@@ -71,7 +91,7 @@ class Topics:
         'eca/robot/utterance/u1/wav'
     """
 
-    def __init__(self, prefix: str = "eca") -> None:
+    def __init__(self, prefix: str = DEFAULT_PREFIX) -> None:
         for level in prefix.split("/"):
             validate_id(level)
         self.prefix = prefix
@@ -115,7 +135,21 @@ class Topics:
         return f"{self.prefix}/{validate_id(agent)}/error"
 
     def status(self, bridge_id: str) -> str:
-        return f"{self.prefix}/_bridge/{validate_id(bridge_id)}/status"
+        return f"{self.prefix}/{BRIDGE_LEVEL}/{validate_id(bridge_id)}/status"
+
+    def bridge_error(self, bridge_id: str) -> str:
+        """The bridge's own error topic, for rejections whose agent id cannot be a topic level."""
+        return f"{self.prefix}/{BRIDGE_LEVEL}/{validate_id(bridge_id)}/error"
+
+    def error_for(self, agent: str | None, bridge_id: str) -> str:
+        """Where a rejection about ``agent`` goes: ``{prefix}/{agent}/error``, or
+        :meth:`bridge_error` when the agent is unknown or its id cannot be a topic level."""
+        if agent is not None:
+            try:
+                return self.error(agent)
+            except SchemaError:
+                pass
+        return self.bridge_error(bridge_id)
 
     # subscription filters ---------------------------------------------------------------------
     def audio_filters(self, shared: bool = False) -> list[str]:
@@ -137,7 +171,47 @@ class Topics:
     def analysis_filter(self) -> str:
         return f"{self.prefix}/+/analysis"
 
+    def output_filter(self, kind: OutputKind, agent: str | None = None) -> str:
+        """``{prefix}/{agent}/{kind}``, every agent (``+``) when ``agent`` is ``None``."""
+        return f"{self.prefix}/{'+' if agent is None else validate_id(agent)}/{kind}"
+
     # parsing ----------------------------------------------------------------------------------
+    def parse_output(self, topic: str) -> OutputMatch | None:
+        """``{prefix}/{agent}/{emotion|emotionml|analysis|error}`` to its kind and agent, else
+        ``None`` (input topics, the bridge's own topics, other prefixes)."""
+        head = f"{self.prefix}/"
+        if not topic.startswith(head):
+            return None
+        agent, sep, kind = topic[len(head) :].partition("/")
+        if not sep or not agent or kind not in OUTPUT_KINDS:
+            return None
+        return OutputMatch(kind, agent)
+
+    def is_analysis(self, topic: str) -> bool:
+        """Whether ``topic`` is ``{prefix}/{agent}/analysis`` (another bridge's analysis)."""
+        match = self.parse_output(topic)
+        return match is not None and match.kind == "analysis"
+
+    def raw_ids(self, topic: str) -> tuple[str | None, str | None]:
+        """The agent and utterance levels of an input topic as given (not validated), for naming
+        them in the error about a topic that :meth:`parse` rejected."""
+        levels = topic.split("/")
+        if self._is_hermes(levels):
+            return levels[2], levels[4]
+        rest = levels[len(self.prefix.split("/")) :]
+        agent = rest[0] if rest else None
+        utterance = rest[2] if len(rest) > 2 else None
+        return agent, utterance
+
+    @staticmethod
+    def _is_hermes(levels: list[str]) -> bool:
+        return (
+            len(levels) == 5
+            and levels[0] == "hermes"
+            and levels[1] == "audioServer"
+            and levels[3] == "playBytes"
+        )
+
     def parse(self, topic: str) -> TopicMatch | None:
         """Parse an input topic.
 
@@ -149,12 +223,7 @@ class Topics:
             SchemaError: the topic is ours but an id or the sequence number is invalid.
         """
         levels = topic.split("/")
-        if (
-            len(levels) == 5
-            and levels[0] == "hermes"
-            and levels[1] == "audioServer"
-            and levels[3] == "playBytes"
-        ):
+        if self._is_hermes(levels):
             return TopicMatch("wav", validate_id(levels[2]), validate_id(levels[4]), hermes=True)
         plen = len(self.prefix.split("/"))
         if "/".join(levels[:plen]) != self.prefix:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from schemas import rounding
 from schemas._fields import Field
 from schemas.errors import SchemaError
 from schemas.messages import (
@@ -107,9 +108,9 @@ class FrameMessage(JsonMessage):
     def _to_json(self) -> dict[str, Any]:
         return {
             "seq": self.seq,
-            "t": round(self.t, 4),
+            "t": rounding.seconds(self.t),
             "utterance": self.utterance,
-            "weights": [round(w, 4) for w in self.weights],
+            "weights": [rounding.weight(w) for w in self.weights],
         }
 
 

@@ -55,22 +55,25 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def file_result(path: str, analysis: Any) -> dict[str, Any]:
     """The JSON line of one file: sentences and the duration-weighted mean magnitudes."""
-    from schemas import EMOTIONS
+    from schemas import EMOTIONS, rounding
 
     sentences = [
-        {"start": round(s.start, 3), "end": round(s.end, 3), "magnitudes": s.magnitudes.to_json()}
+        {
+            "start": rounding.seconds(s.start),
+            "end": rounding.seconds(s.end),
+            "magnitudes": s.magnitudes.to_json(),
+        }
         for s in analysis.sentences
     ]
     weights = [s.end - s.start for s in analysis.sentences]
     total = sum(weights)
     overall = {
-        e: round(
+        e: rounding.magnitude(
             sum(
                 w * getattr(s.magnitudes, e)
                 for w, s in zip(weights, analysis.sentences, strict=True)
             )
-            / total,
-            4,
+            / total
         )
         if total > 0
         else 0.0
@@ -78,7 +81,7 @@ def file_result(path: str, analysis: Any) -> dict[str, Any]:
     }
     return {
         "file": path,
-        "duration": round(analysis.duration, 3),
+        "duration": rounding.seconds(analysis.duration),
         "no_speech": analysis.no_speech,
         "sentences": sentences,
         "magnitudes": overall,

@@ -25,7 +25,6 @@ from agent_bridge.core.buffers import BoundedMap
 from schemas import (
     Analysis,
     FrameMessage,
-    Magnitudes,
     RigMessage,
     SentenceAnalysis,
     SentenceMessage,
@@ -221,7 +220,7 @@ class Hub:
         state = self.agents.get(agent)
         if state is None:
             return False
-        published = [_as_published(s) for s in sentences]
+        published = [s.published() for s in sentences]
         return bool(
             state.engine.extend(utterance, now, sentences=published, envelope_db=envelope_db)
         )
@@ -361,9 +360,3 @@ class Hub:
             if utterance is not None:
                 state.last_utterance = utterance
         return written
-
-
-def _as_published(s: SentenceAnalysis) -> SentenceAnalysis:
-    """A sentence with the numbers the analysis message carries (4 decimals)."""
-    magnitudes = Magnitudes(*(round(v, 4) for v in s.magnitudes.as_tuple()))
-    return SentenceAnalysis(s.index, round(s.start, 4), round(s.end, 4), magnitudes)

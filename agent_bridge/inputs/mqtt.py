@@ -24,7 +24,6 @@ from schemas import (
     UtteranceEnd,
     UtteranceStart,
     WavUtterance,
-    validate_id,
 )
 
 
@@ -82,18 +81,6 @@ class AnalysisArrived:
 Action = AnalyzeWav | AnalyzeSamples | StreamGrew | PlaybackAt | AnalysisArrived
 
 
-def _raw_ids(topics: Topics, topic: str) -> tuple[str | None, str | None]:
-    """Agent and utterance levels of a topic as given, for naming them in an error."""
-    levels = topic.split("/")
-    if levels[:2] == ["hermes", "audioServer"] and len(levels) == 5:
-        return levels[2], levels[4]
-    plen = len(topics.prefix.split("/"))
-    rest = levels[plen:]
-    agent = rest[0] if rest else None
-    utterance = rest[2] if len(rest) > 2 else None
-    return agent, utterance
-
-
 class InputRouter:
     """Validates input messages and keeps the open streams.
 
@@ -107,14 +94,6 @@ class InputRouter:
         self.topics = topics
         self.assembler = assembler
         self.max_wav_bytes = max_wav_bytes
-        self._analysis_prefix = f"{topics.prefix}/"
-
-    def is_analysis_topic(self, topic: str) -> bool:
-        """Whether ``topic`` is ``{prefix}/{agent}/analysis``."""
-        if not topic.startswith(self._analysis_prefix) or not topic.endswith("/analysis"):
-            return False
-        middle = topic[len(self._analysis_prefix) : -len("/analysis")]
-        return bool(middle) and "/" not in middle
 
     def route(self, topic: str, payload: bytes, now: float) -> Action | None:
         """Decide what ``payload`` on ``topic`` means.
@@ -131,17 +110,17 @@ class InputRouter:
         Raises:
             InputRejected: the input is invalid; publish its event.
         """
-        if self.is_analysis_topic(topic):
+        if self.topics.is_analysis(topic):
             try:
                 analysis = Analysis.decode(payload)
             except SchemaError as exc:
-                agent, _ = _raw_ids(self.topics, topic)
+                agent, _ = self.topics.raw_ids(topic)
                 raise InputRejected("bad_payload", agent, None, f"analysis: {exc}") from None
             return AnalysisArrived(analysis)
         try:
             match = self.topics.parse(topic)
         except SchemaError as exc:
-            agent, utterance = _raw_ids(self.topics, topic)
+            agent, utterance = self.topics.raw_ids(topic)
             raise InputRejected("bad_topic", agent, utterance, f"topic {exc}") from None
         if match is None:
             return None
@@ -210,13 +189,3 @@ class InputRouter:
             stream.spans,
             pcm_to_wav(stream.pcm, stream.sample_rate, stream.channels),
         )
-
-    def error_topic(self, agent: str | None, bridge_id: str) -> str:
-        """Where a rejection about ``agent`` goes: ``{prefix}/{agent}/error``, or the bridge's
-        own ``{prefix}/_bridge/{id}/error`` when the agent id cannot be a topic level."""
-        if agent is not None:
-            try:
-                return self.topics.error(validate_id(agent))
-            except SchemaError:
-                pass
-        return f"{self.topics.prefix}/_bridge/{bridge_id}/error"

@@ -195,7 +195,7 @@ async def run_demo(
             f"  publish a WAV:   mosquitto_pub -p {port} -t '{topics.wav('AGENT', 'ID')}' "
             "-f speech.wav",
             f'  playback start:  {topics.playback("AGENT", "ID")}  {{"started_at": <epoch s>}}',
-            f"  emotion out:     {topics.prefix}/+/emotion, emotionml, analysis, error",
+            f"  emotion out:     {topics.output_filter('emotion')}, emotionml, analysis, error",
             f"  viewer socket:   ws://{config.http_host}:{b.http_port}/ws/{DEMO_AGENT}"
             "?profile=emotion|arkit|vrm",
             f"  sample agent '{DEMO_AGENT}' speaks {len(clips)} RAVDESS clips in a loop; "

@@ -58,7 +58,15 @@ from agent_bridge.inputs.mqtt import (
 from agent_bridge.inputs.streams import StreamAssembler
 from agent_bridge.outputs.websocket import RigProvider, ViewerServer
 from predictor.envelope import envelope_db_between, settled_count, window_first_frame
-from schemas import Analysis, EmotionMLDocument, SentenceAnalysis, SentenceEmotion, Status, Topics
+from schemas import (
+    Analysis,
+    EmotionMLDocument,
+    SentenceAnalysis,
+    SentenceEmotion,
+    Status,
+    Topics,
+    rounding,
+)
 
 log = logging.getLogger("emomorph.bridge")
 
@@ -359,7 +367,7 @@ class Bridge:
     def _reject(self, exc: InputRejected) -> None:
         self.counts["rejected"] += 1
         event = exc.event()
-        topic = self.router.error_topic(exc.agent, self.config.client_id)
+        topic = self.topics.error_for(exc.agent, self.config.client_id)
         log.warning(
             "rejected %s/%s: %s %s",
             (exc.agent or "?")[:80],
@@ -541,7 +549,7 @@ class Bridge:
         driver.envelope_done = stop
         # Rounded as the analysis message rounds its envelope, so the final track matches.
         self.hub.extend(
-            agent, utterance, time.time(), envelope_db=[round(float(v), 2) for v in levels]
+            agent, utterance, time.time(), envelope_db=[rounding.level_db(v) for v in levels]
         )
 
     def _stream_ended(self, job: AnalyzeSamples) -> None:

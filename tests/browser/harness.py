@@ -21,6 +21,7 @@ import numpy as np
 import soundfile
 
 from agent_bridge.testing import Mosquitto
+from schemas import Topics
 
 CHROMIUM = Path(os.environ.get("EMOMORPH_CHROMIUM", "/usr/bin/chromium"))
 #: Flags that let headless Chromium run WebGL 2 on SwiftShader in a container.
@@ -156,7 +157,7 @@ class Bridge:
                 "-q",
                 "1",
                 "-t",
-                f"eca/{agent}/utterance/{utterance}/wav",
+                Topics().wav(agent, utterance),
                 "-s",
             ],
             input=wav,

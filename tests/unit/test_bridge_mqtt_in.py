@@ -81,8 +81,8 @@ def test_bad_ids_in_topics() -> None:
 def test_error_topic_falls_back_for_an_invalid_agent() -> None:
     """Errors about an agent id that cannot be a topic level go to the bridge's own topic."""
     router = _router()
-    assert router.error_topic("robot", "b1") == "eca/robot/error"
-    assert router.error_topic("x" * 300, "b1") == "eca/_bridge/b1/error"
+    assert router.topics.error_for("robot", "b1") == "eca/robot/error"
+    assert router.topics.error_for("x" * 300, "b1") == "eca/_bridge/b1/error"
 
 
 def test_unknown_topics_are_ignored() -> None:

@@ -179,7 +179,7 @@ def _check_rejection(router: InputRouter, exc: InputRejected) -> None:
     assert exc.code in ERROR_CODES
     event = ErrorEvent.decode(exc.event().encode())
     assert event.code == exc.code
-    topic = router.error_topic(exc.agent, "bridge-1")
+    topic = router.topics.error_for(exc.agent, "bridge-1")
     levels = topic.split("/")
     assert "+" not in topic and "#" not in topic and "\x00" not in topic, topic
     assert all(levels), topic
