@@ -25,6 +25,6 @@ ENV XDG_CACHE_HOME=/app/cache
 RUN mkdir -p /app/cache && chown emomorph /app/cache
 USER emomorph
 RUN python -c "import morph_gpu; morph_gpu.default_face_glb()"
-ENV EMOMORPH_VIEWER_DIR=/app/viewer
+ENV EMOMORPH_HTTP_VIEWER_ROOT=/app/viewer
 EXPOSE 8765
 CMD ["emomorph", "serve", "--broker", "mqtt://mosquitto:1883", "--http", "0.0.0.0:8765"]

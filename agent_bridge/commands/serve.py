@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
-from typing import Any
 
 NAME = "serve"
 HELP = "run the bridge: MQTT utterances in, emotion out, weight frames to WebSocket viewers"
@@ -13,9 +12,16 @@ ORDER = 20
 
 
 def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags shared by ``serve`` and ``demo``; every flag also has a TOML key and an
-    ``EMOMORPH_*`` variable (flags win)."""
+    """Flags shared by ``serve`` and ``demo``. Every setting also has a TOML key and an
+    ``EMOMORPH_*`` variable, and ``--set SECTION.KEY=VALUE`` reaches any of them (flags win)."""
     parser.add_argument("--config", metavar="FILE.toml", help="settings file (TOML)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        dest="settings",
+        metavar="SECTION.KEY=VALUE",
+        help="any setting, e.g. --set outputs.render.quality=70 (repeatable; docs/BRIDGE.md)",
+    )
     parser.add_argument(
         "--http", metavar="HOST:PORT", help="HTTP + WebSocket address (default 127.0.0.1:8765)"
     )
@@ -63,40 +69,62 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prefix", help="topic prefix (default eca)")
     parser.add_argument("--protocol", choices=("5", "3.1.1"), help="MQTT protocol (default 5)")
     parser.add_argument("--username", help="broker user name")
-    parser.add_argument("--password", help="broker password (prefer EMOMORPH_PASSWORD)")
+    parser.add_argument("--password", help="broker password (prefer EMOMORPH_MQTT_PASSWORD)")
     parser.add_argument("--ca-file", help="CA bundle for mqtts://")
     parser.add_argument("--cert-file", help="client certificate for mqtts://")
     parser.add_argument("--key-file", help="client key for mqtts://")
     add_bridge_arguments(parser)
 
 
-def flags_from(args: argparse.Namespace) -> dict[str, Any]:
-    """The settings given on the command line (``None`` = not given)."""
-    names = (
-        "role",
-        "client_id",
-        "prefix",
-        "protocol",
-        "username",
-        "password",
-        "ca_file",
-        "cert_file",
-        "key_file",
-        "http",
-        "fps",
-        "profile",
-        "workers",
-        "token",
-        "render",
-        "render_size",
-        "render_fps",
-        "log_json",
-        "log_level",
-    )
-    flags = {n: getattr(args, n, None) for n in names}
-    flags["broker_url"] = getattr(args, "broker", None)
+#: Flags (argparse ``dest``) and the setting each sets.
+FLAG_KEYS: dict[str, str] = {
+    "broker": "mqtt.broker_url",
+    "role": "bridge.role",
+    "client_id": "mqtt.client_id",
+    "prefix": "mqtt.prefix",
+    "protocol": "mqtt.protocol",
+    "username": "mqtt.username",
+    "password": "mqtt.password",
+    "ca_file": "mqtt.ca_file",
+    "cert_file": "mqtt.cert_file",
+    "key_file": "mqtt.key_file",
+    "fps": "animation.fps",
+    "profile": "animation.profile",
+    "workers": "analysis.workers",
+    "token": "http.token",
+    "render": "outputs.render.enabled",
+    "render_size": "outputs.render.size",
+    "render_fps": "outputs.render.fps",
+    "log_json": "log.json",
+    "log_level": "log.level",
+}
+
+
+def flags_from(args: argparse.Namespace) -> dict[str, object]:
+    """The settings given on the command line, by dotted key (``None`` = not given).
+
+    Raises:
+        ConfigError: ``--http`` is not HOST:PORT, or a ``--set`` is not KEY=VALUE.
+    """
+    from agent_bridge.config import parse_host_port
+    from agent_bridge.errors import ConfigError
+
+    flags: dict[str, object] = {}
+    for item in getattr(args, "settings", None) or ():
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        flags[key.strip()] = value
+    # A flag of its own wins over --set of the same key.
+    for dest, key in FLAG_KEYS.items():
+        if getattr(args, dest, None) is not None:
+            flags[key] = getattr(args, dest)
+    http = getattr(args, "http", None)
+    if http is not None:
+        flags["http.host"], flags["http.port"] = parse_host_port(http)
     origins = getattr(args, "origins", None)
-    flags["origins"] = tuple(origins) if origins else None
+    if origins:
+        flags["http.origins"] = tuple(origins)
     return flags
 
 

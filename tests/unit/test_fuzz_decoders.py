@@ -22,6 +22,7 @@ import math
 import os
 import struct
 import tempfile
+import warnings
 import zipfile
 from datetime import timedelta
 from pathlib import Path
@@ -32,7 +33,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent_bridge.config import BridgeConfig, load_config
+from agent_bridge.config import (
+    BridgeConfig,
+    ConfigDeprecationWarning,
+    Key,
+    load_config,
+    setting_keys,
+)
 from agent_bridge.errors import ConfigError, InputRejected
 from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
@@ -310,30 +317,9 @@ def test_client_messages_and_retargeting(message: str, profile: str) -> None:
 
 
 # --- config files and environment -----------------------------------------------------------------
-CONFIG_KEYS = [
-    "broker_url",
-    "fps",
-    "workers",
-    "http",
-    "http_port",
-    "token",
-    "origins",
-    "role",
-    "protocol",
-    "prefix",
-    "client_id",
-    "max_viewers",
-    "viewer_buffer_bytes",
-    "session_expiry_s",
-    "reconnect_min_s",
-    "reconnect_max_s",
-    "log_json",
-    "start_delay_s",
-    "profile",
-    "shared_subscription",
-    "max_wav_bytes",
-    "unknown_setting",
-]
+#: Every setting by section, plus some old flat names (still loaded, with a warning) and a typo.
+SETTING_KEYS = setting_keys()
+LEGACY_NAMES = ["broker_url", "fps", "http", "http_port", "render_size", "viewer_buffer_bytes"]
 toml_scalars = st.one_of(
     st.booleans(),
     st.integers(-(2**63), 2**63 - 1),
@@ -360,15 +346,29 @@ def _toml_value(value: Any) -> str:
     return json.dumps(value)  # a TOML basic string is JSON-compatible for these texts
 
 
+def _toml_sections(values: dict[Key, Any]) -> str:
+    by_section: dict[str, list[str]] = {}
+    for key, value in values.items():
+        by_section.setdefault(key.section, []).append(f"{key.name} = {_toml_value(value)}")
+    return "\n".join(f"[{s}]\n" + "\n".join(lines) for s, lines in by_section.items())
+
+
 toml_documents = st.one_of(
-    st.dictionaries(st.sampled_from(CONFIG_KEYS), toml_values, max_size=8).map(
-        lambda d: "\n".join(f"{k} = {_toml_value(v)}" for k, v in d.items())
-    ),
-    st.dictionaries(st.sampled_from(CONFIG_KEYS), toml_values, max_size=5).map(
-        lambda d: "[bridge]\n" + "\n".join(f"{k} = {_toml_value(v)}" for k, v in d.items())
+    st.dictionaries(st.sampled_from(SETTING_KEYS), toml_values, max_size=8).map(_toml_sections),
+    st.dictionaries(
+        st.sampled_from([*LEGACY_NAMES, "unknown_setting"]), toml_values, max_size=5
+    ).map(lambda d: "\n".join(f"{k} = {_toml_value(v)}" for k, v in d.items())),
+    st.dictionaries(st.sampled_from(["mqt", "outputs", "outputs.vmc", "bridge"]), toml_scalars).map(
+        lambda d: "\n".join(f"[{k}]\nx = {_toml_value(v)}" for k, v in d.items())
     ),
     st.text(max_size=400),
 )
+
+
+def _load_quietly(**kwargs: Any) -> BridgeConfig:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConfigDeprecationWarning)
+        return load_config({}, **kwargs)
 
 
 @FUZZ
@@ -382,18 +382,22 @@ def test_config_files(document: str, raw: bytes | None) -> None:
         else:
             path.write_bytes(raw)
         try:
-            config = load_config({}, config_file=path, environ={})
+            config = _load_quietly(config_file=path, environ={})
         except ConfigError as exc:
             assert str(exc)
             return
     assert isinstance(config, BridgeConfig)
-    assert 1.0 <= config.fps <= 120.0
+    assert 1.0 <= config.animation.fps <= 120.0
 
 
 @FUZZ
 @given(
     env=st.dictionaries(
-        st.sampled_from([f"EMOMORPH_{k.upper()}" for k in CONFIG_KEYS] + ["EMOMORPH_BROKER"]),
+        st.sampled_from(
+            [k.env for k in SETTING_KEYS]
+            + [f"EMOMORPH_{k.upper()}" for k in LEGACY_NAMES]
+            + ["EMOMORPH_BROKER", "EMOMORPH_MQTT_UNKNOWN", "EMOMORPH_DATA"]
+        ),
         st.text(max_size=30),
         max_size=6,
     )
@@ -401,7 +405,7 @@ def test_config_files(document: str, raw: bytes | None) -> None:
 def test_config_environment(env: dict[str, str]) -> None:
     """Any ``EMOMORPH_*`` values: a valid BridgeConfig or one ConfigError naming a setting."""
     try:
-        config = load_config({}, environ=env)
+        config = _load_quietly(environ=env)
     except ConfigError as exc:
         assert str(exc)
         return
