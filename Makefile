@@ -44,15 +44,37 @@ test: lint typecheck pytest
 demo: setup
 	$(BIN)/emomorph demo
 
-bench: setup
+# The bench extra (openSMILE, a benchmark peer) on top of setup; pinned in constraints.txt's
+# last section.
+$(VENV)/.stamp-bench: $(VENV)/.stamp-py
+	$(BIN)/python -m pip install -q -c constraints.txt -e ".[dev,bench]"
+	@touch $@
+
+bench: setup $(VENV)/.stamp-bench
 	$(BIN)/python -m bench
 
 # Regenerate docs/asyncapi.yaml and docs/schemas/*.json from the schemas package.
 schemas: setup
 	$(BIN)/python -m schemas.export docs
 
-lock: setup
-	$(BIN)/python -m pip freeze --exclude-editable | sed '1i # Exact versions for a reproducible install: pip install -c constraints.txt -e ".[dev]"\n# Regenerate after changing pyproject.toml ranges: make lock' > constraints.txt
+# Re-resolve every pin from the pyproject.toml ranges in a scratch venv: first what the product
+# and its tests need, then what the bench extra adds on top (its own section).
+LOCK := .lock-venv
+lock:
+	rm -rf $(LOCK) && $(PY) -m venv $(LOCK)
+	$(LOCK)/bin/python -m pip install -q --upgrade pip
+	$(LOCK)/bin/python -m pip install -q -e ".[dev]"
+	$(LOCK)/bin/python -m pip freeze --exclude-editable | LC_ALL=C sort -f > $(LOCK)/dev.txt
+	$(LOCK)/bin/python -m pip install -q -e ".[dev,bench]"
+	$(LOCK)/bin/python -m pip freeze --exclude-editable | LC_ALL=C sort -f > $(LOCK)/all.txt
+	{ echo '# Exact versions for a reproducible install: pip install -c constraints.txt -e ".[dev]"'; \
+	  echo '# Regenerate after changing pyproject.toml ranges: make lock (it rewrites both sections).'; \
+	  echo '# --- the product and its tests: `make setup` installs these (".[dev]") ---'; \
+	  cat $(LOCK)/dev.txt; \
+	  echo '# --- bench extra only: `make bench` adds these (".[bench]": openSMILE, a benchmark peer ---'; \
+	  echo '# --- never imported by emomorph, and what it pulls in) ---'; \
+	  grep -vxFf $(LOCK)/dev.txt $(LOCK)/all.txt; } > constraints.txt
+	rm -rf $(LOCK)
 
 clean:
-	rm -rf $(VENV) .stamp-apt viewer/node_modules .mypy_cache .ruff_cache
+	rm -rf $(VENV) .stamp-apt viewer/node_modules .mypy_cache .ruff_cache $(LOCK)

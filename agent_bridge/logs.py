@@ -52,5 +52,5 @@ def setup_logging(*, json_lines: bool = False, level: str = "INFO") -> None:
     root.addHandler(handler)
     root.setLevel(level.upper())
     # Connection-level chatter of the libraries is noise at INFO.
-    for noisy in ("websockets", "aiomqtt", "mqtt", "amqtt", "transitions"):
+    for noisy in ("websockets", "aiomqtt", "mqtt"):
         logging.getLogger(noisy).setLevel(max(logging.WARNING, root.level))

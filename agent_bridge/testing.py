@@ -1,4 +1,4 @@
-"""Real components for tests: a Mosquitto broker on a free loopback port.
+"""Real components for tests: a Mosquitto broker on a free loopback port, a bridge process.
 
 Used by emomorph's own tests and offered to users through the pytest plugin
 (:mod:`agent_bridge.pytest_plugin`). No mocks: the broker is the real ``mosquitto`` binary.
@@ -10,9 +10,7 @@ import asyncio
 import contextlib
 import os
 import random
-import shutil
 import signal
-import socket
 import subprocess
 import tempfile
 import time
@@ -22,131 +20,24 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING
 
+from agent_bridge.shell.mosquitto import ComponentMissingError, Mosquitto
+
 if TYPE_CHECKING:
     from agent_bridge.config import BridgeConfig
     from agent_bridge.shell.service import Bridge
 
-
-class ComponentMissingError(RuntimeError):
-    """A real component a test needs (mosquitto, chromium, EGL) is not installed."""
+__all__ = [
+    "BridgeProcess",
+    "ComponentMissingError",
+    "Mosquitto",
+    "bridge_in_process",
+    "in_ci",
+]
 
 
 def in_ci() -> bool:
     """True under CI, where a missing component must fail a test rather than skip it."""
     return os.environ.get("CI", "").lower() in ("1", "true", "yes")
-
-
-class Mosquitto:
-    """A ``mosquitto`` process with its own config, on a free port of 127.0.0.1.
-
-    The port is chosen at random and the broker itself binds it; when it is taken, the broker
-    exits and another port is tried (never bind-close-reuse, which races with other processes).
-
-    Example:
-        >>> with Mosquitto() as broker:   # doctest: +SKIP
-        ...     print(broker.url)         # mqtt://127.0.0.1:49152
-    """
-
-    def __init__(self, *, persistence: bool = False, extra_config: str = "") -> None:
-        exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
-        if not Path(exe).exists():
-            raise ComponentMissingError("mosquitto is not installed (apt-get install mosquitto)")
-        self._exe = exe
-        self._dir = tempfile.TemporaryDirectory(prefix="emomorph-mosquitto-")
-        self.persistence = persistence
-        self.extra_config = extra_config
-        self.port = 0
-        self.process: subprocess.Popen[bytes] | None = None
-
-    @property
-    def url(self) -> str:
-        return f"mqtt://127.0.0.1:{self.port}"
-
-    @property
-    def log_path(self) -> Path:
-        return Path(self._dir.name) / "mosquitto.log"
-
-    def _config(self, port: int) -> str:
-        lines = [
-            f"listener {port} 127.0.0.1",
-            "allow_anonymous true",
-            f"log_dest file {self.log_path}",
-            "log_type error",
-            "log_type warning",
-            "max_queued_messages 10000",
-            "max_inflight_messages 100",
-        ]
-        if self.persistence:
-            lines += ["persistence true", f"persistence_location {self._dir.name}/"]
-        return "\n".join(lines) + "\n" + self.extra_config
-
-    def start(self, port: int | None = None) -> Mosquitto:
-        """Start the broker (on ``port``, or the previous port on a restart, or a random one).
-
-        Raises:
-            RuntimeError: no broker came up after several tries.
-        """
-        wanted = port or self.port
-        for _ in range(20):
-            candidate = wanted or random.randint(20000, 60000)  # noqa: S311 - not crypto
-            conf = Path(self._dir.name) / "mosquitto.conf"
-            conf.write_text(self._config(candidate))
-            proc = subprocess.Popen(  # noqa: S603 - fixed binary, our own config
-                [self._exe, "-c", str(conf)],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-            )
-            if self._wait_listening(candidate, proc):
-                self.port, self.process = candidate, proc
-                return self
-            proc.kill()
-            proc.wait()
-            if wanted:  # a restart on a fixed port: the old socket may linger briefly
-                time.sleep(0.2)
-        raise RuntimeError(f"mosquitto did not start; log: {self.log_path}")
-
-    @staticmethod
-    def _wait_listening(port: int, proc: subprocess.Popen[bytes], timeout: float = 5.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if proc.poll() is not None:
-                return False
-            try:
-                with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                    return True
-            except OSError:
-                time.sleep(0.02)
-        return False
-
-    def stop(self) -> None:
-        """Stop the broker by its pid (SIGTERM, then SIGKILL after 5 s)."""
-        if self.process is None:
-            return
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(5)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        self.process = None
-
-    def restart(self) -> None:
-        """Stop and start again on the same port (persistent sessions survive with persistence)."""
-        self.stop()
-        self.start(self.port)
-
-    def close(self) -> None:
-        self.stop()
-        self._dir.cleanup()
-
-    def __enter__(self) -> Mosquitto:
-        return self.start()
-
-    def __exit__(
-        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
 
 
 class BridgeProcess:

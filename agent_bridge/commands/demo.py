@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Callable
 
 from agent_bridge.commands.serve import (
     add_bridge_arguments,
@@ -23,8 +25,6 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
-
     from agent_bridge.config import load_config
     from agent_bridge.errors import ConfigError
     from agent_bridge.logs import setup_logging
@@ -36,10 +36,29 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         sys.stderr.write(f"emomorph demo: {exc}\n")
         return 2
-    setup_logging(json_lines=config.log_json, level=config.log_level)
-    return reporting_render_unavailable(
-        lambda: run_reporting_os_errors(
-            run_demo(config, loop_clips=not args.no_samples), "emomorph demo"
-        ),
-        "emomorph demo",
+    setup_logging(json_lines=config.log.json, level=config.log.level)
+    return reporting_broker_missing(
+        lambda: reporting_render_unavailable(
+            lambda: run_reporting_os_errors(
+                run_demo(config, loop_clips=not args.no_samples), "emomorph demo"
+            ),
+            "emomorph demo",
+        )
     )
+
+
+def reporting_broker_missing(main: Callable[[], int]) -> int:
+    """``main()``; when ``mosquitto`` is not installed, one line on stderr saying how to get it
+    (or how to go without it) and status 1, not a traceback."""
+    from agent_bridge.shell.mosquitto import ComponentMissingError
+
+    failure = None
+    try:
+        return main()
+    except* ComponentMissingError as group:
+        failure = group.exceptions[0]
+    sys.stderr.write(
+        f"emomorph demo: the demo starts its own Mosquitto broker, but {failure}. "
+        "Or run a broker yourself and use: emomorph serve --broker mqtt://HOST:PORT\n"
+    )
+    return 1

@@ -1,8 +1,10 @@
-"""The embedded demo: an in-process MQTT broker (amqtt), the bridge, and sample utterances.
+"""The embedded demo: a private Mosquitto broker, the bridge, and sample utterances.
 
-amqtt 0.12.1 speaks MQTT 3.1.1 only (no MQTT 5 properties, no shared subscriptions), so the demo
-runs the bridge with ``protocol = "3.1.1"`` and without ``$share``; everything else (QoS 1,
-persistent session, retained status, last will) is the same as against Mosquitto. The sample
+The broker is the system's ``mosquitto`` binary, started as our own process on 127.0.0.1 with its
+own config (:mod:`agent_bridge.shell.mosquitto`, the same broker the tests use), so the demo runs
+exactly what ``emomorph serve`` runs against a real broker: MQTT 5, shared subscriptions,
+persistent sessions, retained status and last will. Without ``mosquitto`` installed the demo
+says how to install it and exits (docs/BRIDGE.md says why it is not a Python broker). The sample
 clips in ``agent_bridge/demo_clips/`` are RAVDESS recordings (CC BY-NC-SA 4.0, see the README
 there), one per emotion at strong intensity.
 """
@@ -21,6 +23,7 @@ from pathlib import Path
 import aiomqtt
 
 from agent_bridge.config import BridgeConfig
+from agent_bridge.shell.mosquitto import Mosquitto
 from agent_bridge.shell.service import Bridge
 from schemas import Playback, Topics
 
@@ -74,45 +77,23 @@ def load_clips(folder: Path = CLIPS_DIR) -> list[Clip]:
     return clips
 
 
-async def start_broker(
-    host: str = "127.0.0.1", ports: Sequence[int] = (1883,)
-) -> tuple[object, int]:
-    """Start an amqtt broker on the first free port of ``ports`` (then 1884, 1885, …).
+#: Where the demo broker listens: the MQTT port, else the next free one of these.
+BROKER_PORTS = (1883, *range(1884, 1904))
 
-    Returns:
-        the broker (call ``await broker.shutdown()``) and its port.
+
+async def start_broker(ports: Sequence[int] = BROKER_PORTS) -> Mosquitto:
+    """Start a private Mosquitto on the first free port of ``ports`` (127.0.0.1).
+
+    Raises:
+        ComponentMissingError: ``mosquitto`` is not installed (the message says how to get it).
+        OSError: no port of ``ports`` was free.
     """
-    candidates = [*ports, *range(1884, 1904)]
-    # amqtt logs a traceback for a port that is taken; that is expected here, not an error.
-    amqtt_log = logging.getLogger("amqtt")
-    level = amqtt_log.level
-    amqtt_log.setLevel(logging.CRITICAL)
+    broker = Mosquitto()
     try:
-        return await _first_free(host, candidates)
-    finally:
-        amqtt_log.setLevel(level)
-
-
-async def _first_free(host: str, candidates: list[int]) -> tuple[object, int]:
-    from amqtt.broker import Broker  # only the demo needs amqtt
-
-    last: Exception | None = None
-    for port in candidates:
-        broker = Broker(
-            {
-                "listeners": {"default": {"type": "tcp", "bind": f"{host}:{port}"}},
-                "plugins": {
-                    "amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}
-                },
-            }
-        )
-        try:
-            await broker.start()
-        except Exception as exc:  # amqtt wraps the bind error in BrokerError
-            last = exc
-            continue
-        return broker, port
-    raise OSError(f"no free port for the demo broker on {host} ({last})")
+        return await asyncio.to_thread(broker.start_first_free, ports)
+    except BaseException:
+        broker.close()
+        raise
 
 
 async def publish_loop(
@@ -153,16 +134,13 @@ async def publish_loop(
 
 def demo_config(base: BridgeConfig, port: int) -> BridgeConfig:
     """The bridge settings for the demo broker."""
-    import dataclasses
-
-    return dataclasses.replace(
-        base,
-        broker_url=f"mqtt://127.0.0.1:{port}",
-        protocol="3.1.1",
-        shared_subscription=False,
-        role="all",
-        client_id="emomorph-demo-bridge",
-        prebuild_face=True,
+    return base.updated(
+        {
+            "mqtt.broker_url": f"mqtt://127.0.0.1:{port}",
+            "bridge.role": "all",
+            "mqtt.client_id": "emomorph-demo-bridge",
+            "http.prebuild_face": True,
+        }
     )
 
 
@@ -176,9 +154,14 @@ async def run_demo(
     """Broker, bridge and sample publisher until SIGINT/SIGTERM."""
     from agent_bridge.shell.runner import serve_until_signal
 
-    broker, port = await start_broker()
-    if port != 1883:
-        log.warning("port 1883 is taken; the demo broker listens on 127.0.0.1:%d instead", port)
+    broker = await start_broker()
+    port = broker.port
+    if port != BROKER_PORTS[0]:
+        log.warning(
+            "port %d is taken; the demo broker listens on 127.0.0.1:%d instead",
+            BROKER_PORTS[0],
+            port,
+        )
     config = demo_config(base, port)
     bridge = Bridge(config, backend=backend, animation=animation)
     topics = bridge.topics
@@ -187,16 +170,16 @@ async def run_demo(
 
     async def on_ready(b: Bridge) -> None:
         await b.ready.wait()
-        url = f"http://{config.http_host}:{b.http_port}/"
+        url = f"http://{config.http.host}:{b.http_port}/"
         lines = [
             "",
             f"  emomorph demo: open {url}",
-            f"  MQTT broker (amqtt, MQTT 3.1.1): mqtt://127.0.0.1:{port}",
+            f"  MQTT broker (Mosquitto, MQTT 5): mqtt://127.0.0.1:{port}",
             f"  publish a WAV:   mosquitto_pub -p {port} -t '{topics.wav('AGENT', 'ID')}' "
             "-f speech.wav",
             f'  playback start:  {topics.playback("AGENT", "ID")}  {{"started_at": <epoch s>}}',
             f"  emotion out:     {topics.output_filter('emotion')}, emotionml, analysis, error",
-            f"  viewer socket:   ws://{config.http_host}:{b.http_port}/ws/{DEMO_AGENT}"
+            f"  viewer socket:   ws://{config.http.host}:{b.http_port}/ws/{DEMO_AGENT}"
             "?profile=emotion|arkit|vrm",
             f"  sample agent '{DEMO_AGENT}' speaks {len(clips)} RAVDESS clips in a loop; "
             "Ctrl-C stops.",
@@ -209,4 +192,4 @@ async def run_demo(
     try:
         await serve_until_signal(bridge, on_ready)
     finally:
-        await broker.shutdown()  # type: ignore[attr-defined]
+        await asyncio.to_thread(broker.close)
