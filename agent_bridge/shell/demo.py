@@ -149,7 +149,6 @@ async def run_demo(
     *,
     loop_clips: bool = True,
     backend: str = "predictor",
-    animation: str = "agent_bridge.animation",
 ) -> None:
     """Broker, bridge and sample publisher until SIGINT/SIGTERM."""
     from agent_bridge.shell.runner import serve_until_signal
@@ -163,7 +162,7 @@ async def run_demo(
             port,
         )
     config = demo_config(base, port)
-    bridge = Bridge(config, backend=backend, animation=animation)
+    bridge = Bridge(config, backend=backend)
     topics = bridge.topics
     clips = load_clips()
     stop = bridge.stopping

@@ -12,6 +12,7 @@ import contextlib
 import io
 import itertools
 import json
+import math
 import os
 import socket
 import subprocess
@@ -30,11 +31,16 @@ from PIL import Image
 
 from agent_bridge.config import BridgeConfig, load_config
 from agent_bridge.core.buffers import AudioCache
+from agent_bridge.core.frames import FrameFanout
 from agent_bridge.core.hub import Hub
-from agent_bridge.outputs.websocket import RigProvider, ViewerServer
+from agent_bridge.core.rigs import RigProvider
+from agent_bridge.outputs import OUTPUTS, OutputContext
+from agent_bridge.outputs.render import KEEPALIVE_S, MjpegStreams
+from agent_bridge.outputs.viewers import ViewerFanout
+from agent_bridge.outputs.websocket import ViewerServer
 from agent_bridge.pytest_plugin import require
 from agent_bridge.shell.demo import load_clips
-from agent_bridge.shell.service import Bridge
+from agent_bridge.shell.service import Bridge, default_engine
 from agent_bridge.testing import Mosquitto, bridge_in_process
 from morph_gpu.errors import RenderUnavailable
 from morph_gpu.mjpeg import BOUNDARY, MJPEG_CONTENT_TYPE
@@ -170,7 +176,7 @@ async def test_rejections_follow_the_ws_rules(bridge: Bridge, unique_id: str) ->
     port = bridge.http_port
     r = await MjpegReader.open(port, path_for(unique_id))
     assert (r.status, r.body) == (404, b"no such agent (not seen since this bridge started)\n")
-    bridge.hub.agent(unique_id)  # now known (as after an analysis or a /ws viewer)
+    bridge.hub.agent(unique_id, time.time())  # now known (as after an analysis or a /ws viewer)
     assert (await MjpegReader.open(port, path_for(unique_id, None))).status == 401
     assert (await MjpegReader.open(port, path_for(unique_id, "wrong"))).status == 401
     foreign = {"Origin": "http://evil.example"}
@@ -193,7 +199,7 @@ async def test_speech_animates_the_stream(
     """Real speech makes the face move on the stream (the mouth region changes frame to frame
     while talking) and come back to rest; three clients share one render per frame."""
     port = bridge.http_port
-    bridge.hub.agent(unique_id)
+    bridge.hub.agent(unique_id, time.time())
     clients = [await MjpegReader.open(port, path_for(unique_id)) for _ in range(3)]
     assert [c.status for c in clients] == [200, 200, 200]
     rest = await clients[0].part()
@@ -245,17 +251,29 @@ async def test_speech_animates_the_stream(
         Image.fromarray(strip).save(Path(FRAMES_DIR) / "mjpeg_speech_strip.png")
 
 
+async def _keep_talking(broker: Mosquitto, agent: str) -> None:
+    """Publish clip after clip for ``agent`` (a new utterance each), until cancelled."""
+    clip = CLIPS[0]
+    async with aiomqtt.Client("127.0.0.1", broker.port) as client:
+        for n in itertools.count():
+            await client.publish(f"eca/{agent}/utterance/talk{n}/wav", clip.wav, qos=1)
+            await asyncio.sleep(max(0.5, clip.duration - 0.5))
+
+
 @pytest.mark.broker
-async def test_stalled_client_costs_others_nothing(bridge: Bridge, unique_id: str) -> None:
+async def test_stalled_client_costs_others_nothing(
+    bridge: Bridge, broker: Mosquitto, unique_id: str
+) -> None:
     """A client that never reads skips frames (bounded memory); a reading client of the same
-    agent keeps getting frames at the stream's rate meanwhile."""
+    agent keeps getting frames at the stream's rate meanwhile (while the face moves)."""
     port = bridge.http_port
-    bridge.hub.agent(unique_id)
+    bridge.hub.agent(unique_id, time.time())
     stalled = socket.create_connection(("127.0.0.1", port))
     stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     stalled.sendall(f"GET {path_for(unique_id)} HTTP/1.1\r\nHost: x\r\n\r\n".encode())
     reader = await MjpegReader.open(port, path_for(unique_id))
     streams = bridge.server.mjpeg  # type: ignore[union-attr]
+    talking = asyncio.create_task(_keep_talking(broker, unique_id))
     try:
         async with asyncio.timeout(60):
             while True:
@@ -273,7 +291,26 @@ async def test_stalled_client_costs_others_nothing(bridge: Bridge, unique_id: st
         assert transport.get_write_buffer_size() <= bridge.config.viewer_buffer_bytes + 64_000
         assert stuck[0].frames_skipped > 0
     finally:
+        talking.cancel()
         stalled.close()
+        await reader.close()
+
+
+@pytest.mark.broker
+async def test_a_face_at_rest_is_not_sent_again_each_frame(bridge: Bridge, unique_id: str) -> None:
+    """While nothing changes the stream carries one keepalive part a second, not one a frame."""
+    bridge.hub.agent(unique_id, time.time())
+    reader = await MjpegReader.open(bridge.http_port, path_for(unique_id))
+    try:
+        first = await reader.part()
+        began, parts = time.monotonic(), []
+        while time.monotonic() - began < 3.0:
+            part = await reader.part()
+            assert part is not None
+            parts.append(part)
+        assert len(parts) <= 3.0 / KEEPALIVE_S + 1  # FPS would give 30
+        assert set(parts) == {first}  # the same rendered face, sent again
+    finally:
         await reader.close()
 
 
@@ -281,7 +318,7 @@ async def test_stalled_client_costs_others_nothing(bridge: Bridge, unique_id: st
 async def test_client_cap(bridge: Bridge, unique_id: str) -> None:
     """Past render_max_clients (4 here) the next client gets 503; a slot frees on disconnect."""
     port = bridge.http_port
-    bridge.hub.agent(unique_id)
+    bridge.hub.agent(unique_id, time.time())
     streams = bridge.server.mjpeg  # type: ignore[union-attr]
     await until(lambda: streams.client_count == 0, 10)  # other tests' clients are gone
     clients = [await MjpegReader.open(port, path_for(unique_id)) for _ in range(4)]
@@ -307,27 +344,61 @@ async def test_client_cap(bridge: Bridge, unique_id: str) -> None:
             await c.close()
 
 
-def _server(render: bool) -> ViewerServer:
-    import agent_bridge.animation as animation
+class _Served:
+    """The viewer server with the registered outputs and a ticker, as the bridge runs them,
+    without MQTT: one agent, ``robot``, at rest."""
 
-    config = BridgeConfig(
-        http_port=0, render=render, render_size="64", render_fps=20.0, prebuild_face=False
-    )
-    hub = Hub(
-        lambda: animation.Engine(animation.EngineConfig()),
-        fps=config.fps,
-        buffer_bytes=config.viewer_buffer_bytes,
-        sentence_queue=config.sentence_queue,
-    )
-    hub.agent("robot")
-    return ViewerServer(
-        config,
-        hub,
-        RigProvider(animation),
-        AudioCache(per_agent=1, max_bytes=1),
-        health=dict,
-        face=bytes,
-    )
+    def __init__(self, render: bool) -> None:
+        self.config = BridgeConfig(
+            http_port=0, render=render, render_size="64", render_fps=20.0, prebuild_face=False
+        )
+        self.hub = Hub(default_engine)
+        self.hub.agent("robot")
+        rigs = RigProvider()
+        built = (make(OutputContext(self.config, rigs)) for make in OUTPUTS)
+        self.outputs = [o for o in built if o is not None]
+        self.frames = FrameFanout(self.hub, self.outputs)
+        self.mjpeg = next((o for o in self.outputs if isinstance(o, MjpegStreams)), None)
+        viewers = next(o for o in self.outputs if isinstance(o, ViewerFanout))
+        self.server = ViewerServer(
+            self.config,
+            self.hub,
+            viewers,
+            rigs,
+            AudioCache(per_agent=1, max_bytes=1),
+            health=dict,
+            face=bytes,
+            mjpeg=self.mjpeg,
+        )
+        self._ticker: asyncio.Task[None] | None = None
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    async def start(self) -> None:
+        for output in self.outputs:
+            await output.start()
+        await self.server.start()
+        self._ticker = asyncio.create_task(self._tick())
+
+    async def _tick(self) -> None:
+        fps = self.config.fps
+        while True:
+            seq = math.floor(time.time() * fps) + 1
+            await asyncio.sleep(max(0.0, seq / fps - time.time()))
+            self.frames.tick(seq, seq / fps)
+
+    async def close(self) -> None:
+        if self._ticker is not None:
+            self._ticker.cancel()
+        await self.server.close()
+        for output in self.outputs:
+            await output.close()
+
+
+def _server(render: bool) -> _Served:
+    return _Served(render)
 
 
 async def test_render_off_is_404() -> None:
