@@ -26,6 +26,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
 
+from schemas import rounding
 from schemas.errors import SchemaError
 from schemas.messages import EMOTIONS
 
@@ -153,13 +154,13 @@ class Pose(NamedTuple):
         """Whether no part is driven."""
         return self.head is None and self.eyes is None
 
-    def to_json(self, digits: int = 4) -> dict[str, list[float]]:
+    def to_json(self) -> dict[str, list[float]]:
         """``{"head": [x, y, z, w], "eyes": [...]}`` with the driven parts, rounded."""
         out: dict[str, list[float]] = {}
         for part in POSE_PARTS:
             value = getattr(self, part)
             if value is not None:
-                out[part] = [round(v, digits) for v in value]
+                out[part] = [rounding.quaternion_component(v) for v in value]
         return out
 
     @classmethod

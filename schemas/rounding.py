@@ -22,6 +22,8 @@ MAGNITUDE_DECIMALS = 4
 WEIGHT_DECIMALS = 4
 #: Voice levels in dB re full scale (0.01 dB).
 LEVEL_DB_DECIMALS = 2
+#: Unit-quaternion components of a pose (1e-4 is about 0.01 degrees of rotation).
+QUATERNION_DECIMALS = 4
 
 
 def seconds(value: float) -> float:
@@ -42,3 +44,8 @@ def weight(value: float) -> float:
 def level_db(value: float) -> float:
     """A voice level (dB) as published."""
     return round(float(value), LEVEL_DB_DECIMALS)
+
+
+def quaternion_component(value: float) -> float:
+    """One component of a pose quaternion as published."""
+    return round(float(value), QUATERNION_DECIMALS)
