@@ -178,7 +178,10 @@ async def _soak(duration_s: float) -> dict[str, Any]:
         bridge = BridgeProcess(
             broker.url,
             client_id="soak-bridge",
-            env={"EMOMORPH_MAX_QUEUE_PER_AGENT": "8", "EMOMORPH_MAX_QUEUE_TOTAL": "64"},
+            env={
+                "EMOMORPH_ANALYSIS_MAX_QUEUE_PER_AGENT": "8",
+                "EMOMORPH_ANALYSIS_MAX_QUEUE_TOTAL": "64",
+            },
         )
         await asyncio.to_thread(bridge.start, 120.0)
         try:

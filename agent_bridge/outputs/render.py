@@ -131,7 +131,7 @@ class MjpegStreams:
         config: settings (``render_*``, ``viewer_buffer_bytes``, ``profile``).
         rig_for: ``rig_for(profile, target_names)`` returns the rig for the face's targets
             (``RigProvider.retarget(...).rig``: it drives the names it matched, in its own
-            ``targets`` order); the profile is ``config.profile``.
+            ``targets`` order); the profile is ``config.animation.profile``.
         worker_factory: makes the (unstarted) render worker; by default
             ``morph_gpu.mjpeg.RenderWorker`` for the default face.
 
@@ -150,8 +150,8 @@ class MjpegStreams:
     ) -> None:
         self.config = config
         self.rig_for = rig_for
-        self.size = config.render_dimensions
-        self.fps = config.render_fps
+        self.size = config.outputs.render.dimensions
+        self.fps = config.outputs.render.fps
         self._worker_factory = worker_factory or self._default_worker
         self.worker: Any = None
         self.channels: dict[str, _Channel] = {}
@@ -170,10 +170,10 @@ class MjpegStreams:
         from morph_gpu.mjpeg import RenderWorker
 
         return RenderWorker(
-            quality=self.config.render_quality,
-            antialias=self.config.render_antialias,
-            samples=self.config.render_samples,
-            max_pending=self.config.render_max_clients,
+            quality=self.config.outputs.render.quality,
+            antialias=self.config.outputs.render.antialias,
+            samples=self.config.outputs.render.samples,
+            max_pending=self.config.outputs.render.max_clients,
             isolation="process",
         )
 
@@ -193,7 +193,7 @@ class MjpegStreams:
         await asyncio.to_thread(worker.start)
         try:
             names = tuple(worker.target_names)
-            self._rig = self.rig_for(self.config.profile, names)
+            self._rig = self.rig_for(self.config.animation.profile, names)
             self._slots = np.array([names.index(t) for t in self._rig.targets], np.int64)
         except BaseException:
             await asyncio.to_thread(worker.close)
@@ -231,7 +231,7 @@ class MjpegStreams:
     # clients --------------------------------------------------------------------------------
     def full(self) -> bool:
         """Whether one more client would pass ``render_max_clients``."""
-        return self.client_count >= self.config.render_max_clients
+        return self.client_count >= self.config.outputs.render.max_clients
 
     def open(self, transport: asyncio.Transport, agent: str) -> MjpegClient:
         """Start the stream for ``agent`` on ``transport`` (the request is already checked):
@@ -241,12 +241,12 @@ class MjpegStreams:
             # As for /ws viewers: a fixed send buffer, so a stalled client reaches the skip soon.
             with contextlib.suppress(OSError):
                 sock.setsockopt(
-                    socket.SOL_SOCKET, socket.SO_SNDBUF, self.config.viewer_buffer_bytes
+                    socket.SOL_SOCKET, socket.SO_SNDBUF, self.config.outputs.render.buffer_bytes
                 )
         head = "HTTP/1.1 200 OK\r\n" + f"Content-Type: {self._content_type}\r\n"
         head += "".join(f"{name}: {value}\r\n" for name, value in _HEAD_FIELDS) + "\r\n"
         transport.write(head.encode("ascii"))
-        client = MjpegClient(self, agent, self.config.viewer_buffer_bytes)
+        client = MjpegClient(self, agent, self.config.outputs.render.buffer_bytes)
         channel = self.channels.get(agent)
         if channel is None:
             channel = _Channel(agent)
@@ -381,7 +381,7 @@ class MjpegStreams:
 
 def build(context: OutputContext) -> MjpegStreams | None:
     """The MJPEG output, when ``render`` is on."""
-    if not context.config.render:
+    if not context.config.outputs.render.enabled:
         return None
     rigs = context.rigs
     return MjpegStreams(context.config, lambda profile, names: rigs.retarget(profile, names).rig)

@@ -195,5 +195,7 @@ def build(context: OutputContext) -> ViewerFanout:
     """The WebSocket output (always on where the bridge serves viewers)."""
     cfg = context.config
     return ViewerFanout(
-        fps=cfg.fps, buffer_bytes=cfg.viewer_buffer_bytes, sentence_queue=cfg.sentence_queue
+        fps=cfg.animation.fps,
+        buffer_bytes=cfg.outputs.websocket.buffer_bytes,
+        sentence_queue=cfg.outputs.websocket.sentence_queue,
     )

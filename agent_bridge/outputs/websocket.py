@@ -160,7 +160,7 @@ class ViewerServer:
         self.health = health
         self.face = face
         self.serve_viewers = serve_viewers
-        self.root = Path(config.viewer_root)
+        self.root = Path(config.http.viewer_root)
         self._face_future: asyncio.Future[bytes] | None = None
         self._face_gzip: bytes | None = None
         self._server: Server | None = None
@@ -199,17 +199,17 @@ class ViewerServer:
             return ServerConnection(
                 protocol,
                 server,
-                ping_interval=cfg.ping_interval_s,
-                ping_timeout=cfg.ping_timeout_s,
+                ping_interval=cfg.outputs.websocket.ping_interval_s,
+                ping_timeout=cfg.outputs.websocket.ping_timeout_s,
                 close_timeout=2.0,
                 max_queue=4,
             )
 
         openers = {b"GET " + RENDER_PREFIX.encode(): self._open_render} if self.mjpeg else {}
         front = Front(websocket_connection, openers, head_timeout_s=10.0)
-        server.wrap(await front.listen(cfg.http_host, cfg.http_port))
+        server.wrap(await front.listen(cfg.http.host, cfg.http.port))
         self._server = server
-        if self.config.prebuild_face:
+        if self.config.http.prebuild_face:
             self.warm_face()
 
     async def close(self, code: int = 1001, reason: str = "server shutting down") -> None:
@@ -228,7 +228,7 @@ class ViewerServer:
 
     # HTTP ---------------------------------------------------------------------------------------
     def _authorised(self, request: Request, query: dict[str, str]) -> bool:
-        token = self.config.token
+        token = self.config.http.token
         if token is None:
             return True
         given = query.get("token")
@@ -351,20 +351,20 @@ class ViewerServer:
             _validate_id(agent)
         except SchemaError as exc:
             return text_reply(400, f"agent id: {exc}")
-        profile = query.get("profile", self.config.profile)
+        profile = query.get("profile", self.config.animation.profile)
         if profile not in PROFILES:
             return text_reply(400, f"profile must be one of {', '.join(PROFILES)}")
         if not self._authorised(request, query):
             self.rejected += 1
             return text_reply(401, "token required")
-        allowed = self.config.allowed_origins(self.port)
+        allowed = self.config.http.allowed_origins(self.port)
         if allowed is not None and request.headers.get("Origin") not in allowed:
             self.rejected += 1
             return text_reply(403, "origin not allowed")
-        if self.viewers.count() >= self.config.max_viewers:
+        if self.viewers.count() >= self.config.outputs.websocket.max_viewers:
             self.rejected += 1
             return text_reply(503, "too many viewers")
-        if self.viewers.watchers(agent) >= self.config.max_viewers_per_agent:
+        if self.viewers.watchers(agent) >= self.config.outputs.websocket.max_viewers_per_agent:
             self.rejected += 1
             return text_reply(503, "too many viewers of this agent")
         return None
@@ -373,7 +373,7 @@ class ViewerServer:
         # The rules of /ws (token, Origin), then the render-specific ones.
         if not self._authorised(request, query):
             return text_reply(401, "token required")
-        allowed = self.config.allowed_origins(self.port)
+        allowed = self.config.http.allowed_origins(self.port)
         if allowed is not None and request.headers.get("Origin") not in allowed:
             return text_reply(403, "origin not allowed")
         try:
@@ -433,14 +433,14 @@ class ViewerServer:
         if sock is not None:
             with contextlib.suppress(OSError):
                 sock.setsockopt(
-                    socket.SOL_SOCKET, socket.SO_SNDBUF, self.config.viewer_buffer_bytes
+                    socket.SOL_SOCKET, socket.SO_SNDBUF, self.config.outputs.websocket.buffer_bytes
                 )
 
     async def _handle(self, conn: ServerConnection) -> None:
         path, query = split_target(conn.request.path if conn.request else "/")
         match = route(path)
         agent = match.agent or ""
-        profile = query.get("profile", self.config.profile)
+        profile = query.get("profile", self.config.animation.profile)
         self.connections.add(conn)
         self._bound_send_buffer(conn)
         viewer: Viewer | None = None

@@ -37,7 +37,7 @@ async def serve_until_signal(
 
 def run_bridge(config: BridgeConfig) -> int:
     """Run the bridge in this process until SIGTERM/SIGINT; returns the exit status."""
-    setup_logging(json_lines=config.log_json, level=config.log_level)
+    setup_logging(json_lines=config.log.json, level=config.log.level)
     bridge = Bridge(config)
     return run_reporting_os_errors(serve_until_signal(bridge), "emomorph serve")
 

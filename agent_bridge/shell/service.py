@@ -117,22 +117,24 @@ class Bridge:
         outputs: Sequence[OutputBuilder] = OUTPUTS,
     ) -> None:
         self.config = config
-        self.topics = Topics(config.prefix)
+        self.topics = Topics(config.mqtt.prefix)
         self.assembler = StreamAssembler(
-            max_bytes=config.max_wav_bytes,
-            max_per_agent=config.max_streams_per_agent,
-            max_total=config.max_streams_total,
+            max_bytes=config.inputs.max_wav_bytes,
+            max_per_agent=config.inputs.max_streams_per_agent,
+            max_total=config.inputs.max_streams_total,
         )
-        self.router = InputRouter(self.topics, self.assembler, max_wav_bytes=config.max_wav_bytes)
-        self.analyzes = config.role in ("all", "analyze")
-        self.animates = config.role in ("all", "animate")
+        self.router = InputRouter(
+            self.topics, self.assembler, max_wav_bytes=config.inputs.max_wav_bytes
+        )
+        self.analyzes = config.bridge.role in ("all", "analyze")
+        self.animates = config.bridge.role in ("all", "animate")
         self.executor = (
             AnalysisExecutor(
-                workers=config.worker_count,
-                max_per_agent=config.max_queue_per_agent,
-                max_total=config.max_queue_total,
-                timeout_s=config.analysis_timeout_s,
-                adapt=config.adapt,
+                workers=config.analysis.worker_count,
+                max_per_agent=config.analysis.max_queue_per_agent,
+                max_total=config.analysis.max_queue_total,
+                timeout_s=config.analysis.timeout_s,
+                adapt=config.analysis.adapt,
                 backend=backend,
             )
             if self.analyzes
@@ -142,15 +144,15 @@ class Bridge:
         context = OutputContext(config, self.rigs)
         built = (make(context) for make in outputs) if self.animates else ()
         self.outputs: list[Output] = [o for o in built if o is not None]
-        self.hub = Hub(engine_factory, max_agents=config.max_agents)
+        self.hub = Hub(engine_factory, max_agents=config.animation.max_agents)
         self.frames = FrameFanout(self.hub, self.outputs)
         self.hub.watched = self.frames.watched
         self.hub.on_sentences = self.frames.sentences
         self.audio = AudioCache(
-            per_agent=config.audio_cache_utterances, max_bytes=config.audio_cache_bytes
+            per_agent=config.http.audio_cache_utterances, max_bytes=config.http.audio_cache_bytes
         )
         self.server: ViewerServer | None = None
-        self.status_topic = self.topics.status(config.client_id)
+        self.status_topic = self.topics.status(config.mqtt.client_id)
         self.connected = False
         self.ready = asyncio.Event()
         self._stop = asyncio.Event()
@@ -248,46 +250,46 @@ class Bridge:
     # MQTT ---------------------------------------------------------------------------------------
     def _client(self) -> aiomqtt.Client:
         cfg = self.config
-        addr = cfg.broker
+        addr = cfg.mqtt.broker
         kwargs: dict[str, Any] = {
             "hostname": addr.host,
             "port": addr.port,
-            "username": cfg.username or addr.username,
-            "password": cfg.password or addr.password,
-            "identifier": cfg.client_id,
+            "username": cfg.mqtt.username or addr.username,
+            "password": cfg.mqtt.password or addr.password,
+            "identifier": cfg.mqtt.client_id,
             "will": aiomqtt.Will(self.status_topic, Status("offline").encode(), 1, True),
-            "keepalive": cfg.keepalive_s,
-            "max_queued_incoming_messages": cfg.mqtt_queue,
+            "keepalive": cfg.mqtt.keepalive_s,
+            "max_queued_incoming_messages": cfg.mqtt.queue,
             "timeout": 10,
         }
-        if cfg.protocol == "5":
+        if cfg.mqtt.protocol == "5":
             props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
-            props.SessionExpiryInterval = cfg.session_expiry_s
+            props.SessionExpiryInterval = cfg.mqtt.session_expiry_s
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V5, clean_start=False, properties=props)
         else:
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V311, clean_session=False)
         if addr.tls:
             kwargs["tls_params"] = aiomqtt.TLSParameters(
-                ca_certs=cfg.ca_file, certfile=cfg.cert_file, keyfile=cfg.key_file
+                ca_certs=cfg.mqtt.ca_file, certfile=cfg.mqtt.cert_file, keyfile=cfg.mqtt.key_file
             )
-            kwargs["tls_insecure"] = cfg.tls_insecure
+            kwargs["tls_insecure"] = cfg.mqtt.tls_insecure
         return aiomqtt.Client(**kwargs)
 
     def _filters(self) -> list[str]:
         filters = [self.topics.playback_filter()]
         if self.analyzes:
-            filters += self.topics.audio_filters(shared=self.config.use_shared_subscription)
+            filters += self.topics.audio_filters(shared=self.config.mqtt.use_shared_subscription)
         if self.animates:
             filters.append(self.topics.analysis_filter())
         return filters
 
     async def _mqtt_loop(self) -> None:
         cfg = self.config
-        delay = cfg.reconnect_min_s
+        delay = cfg.mqtt.reconnect_min_s
         while not self._stop.is_set():
             try:
                 async with self._client() as client:
-                    delay = cfg.reconnect_min_s
+                    delay = cfg.mqtt.reconnect_min_s
                     await client.publish(
                         self.status_topic, Status("online").encode(), qos=1, retain=True
                     )
@@ -296,10 +298,10 @@ class Bridge:
                     self.connected = True
                     log.info(
                         "connected to %s as %s (MQTT %s, role %s)",
-                        cfg.broker_url,
-                        cfg.client_id,
-                        cfg.protocol,
-                        cfg.role,
+                        cfg.mqtt.broker_url,
+                        cfg.mqtt.client_id,
+                        cfg.mqtt.protocol,
+                        cfg.bridge.role,
                     )
                     self.ready.set()
                     await self._serve_connection(client)
@@ -309,7 +311,7 @@ class Bridge:
                 if self.connected:
                     log.warning("broker connection lost: %s", exc)
                 else:
-                    log.warning("cannot reach broker %s: %s", cfg.broker_url, exc)
+                    log.warning("cannot reach broker %s: %s", cfg.mqtt.broker_url, exc)
             finally:
                 self.connected = False
             if self._stop.is_set():
@@ -318,7 +320,7 @@ class Bridge:
             wait = delay / 2 + random.uniform(0, delay / 2)  # noqa: S311 - not crypto
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), wait)
-            delay = min(delay * 2, cfg.reconnect_max_s)
+            delay = min(delay * 2, cfg.mqtt.reconnect_max_s)
         self._abandon_jobs()
         if self._outbox:
             log.warning(
@@ -395,7 +397,7 @@ class Bridge:
     def _reject(self, exc: InputRejected) -> None:
         self.counts["rejected"] += 1
         event = exc.event()
-        topic = self.topics.error_for(exc.agent, self.config.client_id)
+        topic = self.topics.error_for(exc.agent, self.config.mqtt.client_id)
         log.warning(
             "rejected %s/%s: %s %s",
             (exc.agent or "?")[:80],
@@ -507,7 +509,7 @@ class Bridge:
         now = time.time()
         start = self._playback.pop((job.agent, job.utterance))
         if start is None:
-            start = begun if begun is not None else now + self.config.start_delay_s
+            start = begun if begun is not None else now + self.config.animation.start_delay_s
         # Animate exactly what is published (its numbers rounded by the codec), so this bridge
         # and every bridge animating from the analysis message compute identical frames.
         payload = dataclasses.replace(result, started_at=start).encode()
@@ -554,7 +556,7 @@ class Bridge:
                 # analysis from the moment it is ready), unless a playback event says otherwise.
                 now = time.time()
                 driver.start = self.hub.begin(
-                    agent, utterance, now + self.config.start_delay_s, now
+                    agent, utterance, now + self.config.animation.start_delay_s, now
                 )
         if driver.start is not None:
             self._stream_envelope(driver)
@@ -733,7 +735,7 @@ class Bridge:
 
     # frames -------------------------------------------------------------------------------------
     async def _ticker(self) -> None:
-        fps = self.config.fps
+        fps = self.config.animation.fps
         seq = math.floor(time.time() * fps)
         last = time.perf_counter()
         while not self._stop.is_set():
@@ -764,7 +766,7 @@ class Bridge:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), 1.0)
             loop_now = asyncio.get_running_loop().time()
-            for exc in self.assembler.expire(loop_now, cfg.stream_idle_s):
+            for exc in self.assembler.expire(loop_now, cfg.inputs.stream_idle_s):
                 self._reject(exc)
                 self._stream_failed(exc.agent, exc.utterance)
             now = time.time()
@@ -772,30 +774,30 @@ class Bridge:
                 self.hub.prune(now)
             except Exception:
                 log.exception("engine prune failed")
-            self.hub.forget_idle(now, cfg.agent_idle_s)
+            self.hub.forget_idle(now, cfg.animation.agent_idle_s)
 
     # health -------------------------------------------------------------------------------------
     def health(self) -> dict[str, Any]:
         """The ``/healthz`` body."""
         ex = self.executor
-        period_ms = 1000.0 / self.config.fps
+        period_ms = 1000.0 / self.config.animation.fps
         errors = sorted(abs(i - period_ms) for i in self.intervals_ms)
         p99 = errors[int(0.99 * (len(errors) - 1))] if errors else None
         return {
             "status": "ok" if self.connected else "degraded",
             "version": __version__,
-            "role": self.config.role,
-            "client_id": self.config.client_id,
+            "role": self.config.bridge.role,
+            "client_id": self.config.mqtt.client_id,
             "broker_connected": self.connected,
-            "protocol": self.config.protocol,
-            "fps": self.config.fps,
+            "protocol": self.config.mqtt.protocol,
+            "fps": self.config.animation.fps,
             "agents": sorted(self.hub.agents),
             "viewers": sum(o.watchers(a) for o in self.outputs for a in self.hub.agents),
             "queues": {
                 "analysis_total": ex.admission.total if ex else 0,
                 "analysis_per_agent": ex.admission.depths() if ex else {},
-                "analysis_limit_total": self.config.max_queue_total,
-                "analysis_limit_per_agent": self.config.max_queue_per_agent,
+                "analysis_limit_total": self.config.analysis.max_queue_total,
+                "analysis_limit_per_agent": self.config.analysis.max_queue_per_agent,
                 "streams_open": len(self.assembler),
                 "outbox": len(self._outbox),
                 "outbox_dropped": self.outbox_dropped,

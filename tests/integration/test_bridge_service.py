@@ -52,13 +52,14 @@ async def bridge(broker: Mosquitto) -> AsyncIterator[Bridge]:
     """A bridge (role all, one worker) on a free HTTP port."""
     config = load_config(
         {
-            "broker_url": broker.url,
-            "http": "127.0.0.1:0",
-            "workers": 1,
-            "client_id": "itest-bridge",
-            "max_wav_bytes": 2_000_000,
-            "stream_idle_s": 2.0,
-            "max_queue_per_agent": 3,
+            "mqtt.broker_url": broker.url,
+            "http.host": "127.0.0.1",
+            "http.port": 0,
+            "analysis.workers": 1,
+            "mqtt.client_id": "itest-bridge",
+            "inputs.max_wav_bytes": 2_000_000,
+            "inputs.stream_idle_s": 2.0,
+            "analysis.max_queue_per_agent": 3,
         },
         environ={},
     )
@@ -195,7 +196,7 @@ async def test_whole_wav_end_to_end(bridge: Bridge, broker: Mosquitto, unique_id
                 elif msg["type"] == "frame" and talking:
                     break
         assert [s["sentence"] for s in sentences] == [s.index for s in analysis.sentences]
-        assert len(talking) >= clip.duration * bridge.config.fps * 0.9
+        assert len(talking) >= clip.duration * bridge.config.animation.fps * 0.9
         weights = np.array([f["weights"] for f in talking])
         assert weights.shape[1] == 6
         assert weights[:, 5].max() > 0.2  # the mouth talks
@@ -445,7 +446,7 @@ async def test_misbehaving_viewers_are_closed_alone(bridge: Bridge, unique_id: s
                 msg = json.loads(await healthy.recv())
                 if msg["type"] == "frame":
                     seqs.append(msg["seq"])
-        fps = bridge.config.fps
+        fps = bridge.config.animation.fps
         assert len(seqs) >= 0.8 * fps
         assert seqs[-1] - seqs[0] == len(seqs) - 1  # no frame missed
 
@@ -487,7 +488,7 @@ async def test_http_routes(bridge: Bridge, unique_id: str) -> None:
 
 async def test_viewer_files(bridge: Bridge) -> None:
     """The viewer's index and three.js are served with their MIME types."""
-    root = Path(bridge.config.viewer_root)
+    root = Path(bridge.config.http.viewer_root)
     if not (root / "index.html").exists():
         require("viewer/index.html is not in this checkout")
     status, headers, _ = await aget(bridge, "/")

@@ -43,12 +43,13 @@ async def bridge(broker: Mosquitto) -> AsyncIterator[Bridge]:
     """A bridge without speaker adaptation, so a WAV and a stream of the same audio must agree."""
     config = load_config(
         {
-            "broker_url": broker.url,
-            "http": "127.0.0.1:0",
-            "workers": 1,
-            "client_id": "itest-streaming",
-            "adapt": False,
-            "stream_idle_s": 2.0,
+            "mqtt.broker_url": broker.url,
+            "http.host": "127.0.0.1",
+            "http.port": 0,
+            "analysis.workers": 1,
+            "mqtt.client_id": "itest-streaming",
+            "analysis.adapt": False,
+            "inputs.stream_idle_s": 2.0,
         },
         environ={},
     )
@@ -257,7 +258,7 @@ async def test_the_face_talks_and_emotes_while_the_stream_arrives(
     )
     # The ramp bound holds across the whole utterance, the finish included (frames may skip).
     rate = bridge.hub.agent(unique_id).engine.config.max_emotion_rate
-    fps = bridge.config.fps
+    fps = bridge.config.animation.fps
     for (_, a), (_, b) in itertools.pairwise(frames):
         steps = int(b["seq"]) - int(a["seq"])
         for i, name in enumerate(targets):

@@ -15,7 +15,7 @@ import websockets
 from websockets.exceptions import InvalidStatus
 
 import agent_bridge.animation as animation
-from agent_bridge.config import BridgeConfig
+from agent_bridge.config import load_config
 from agent_bridge.core.buffers import AudioCache
 from agent_bridge.core.hub import Hub
 from agent_bridge.core.rigs import RigProvider
@@ -28,19 +28,22 @@ TOKEN = "s3cret-token"
 @pytest_asyncio.fixture
 async def server() -> AsyncIterator[ViewerServer]:
     """A viewer server with a token and a limit of two viewers per agent."""
-    config = BridgeConfig(
-        http_port=0,
-        token=TOKEN,
-        max_viewers=3,
-        max_viewers_per_agent=2,
-        ping_interval_s=0.5,
-        ping_timeout_s=0.5,
+    config = load_config(
+        {
+            "http.port": 0,
+            "http.token": TOKEN,
+            "outputs.websocket.max_viewers": 3,
+            "outputs.websocket.max_viewers_per_agent": 2,
+            "outputs.websocket.ping_interval_s": 0.5,
+            "outputs.websocket.ping_timeout_s": 0.5,
+        },
+        environ={},
     )
-    hub = Hub(lambda agent: animation.Engine(animation.EngineConfig(fps=config.fps)))
+    hub = Hub(lambda agent: animation.Engine(animation.EngineConfig(fps=config.animation.fps)))
     viewers = ViewerFanout(
-        fps=config.fps,
-        buffer_bytes=config.viewer_buffer_bytes,
-        sentence_queue=config.sentence_queue,
+        fps=config.animation.fps,
+        buffer_bytes=config.outputs.websocket.buffer_bytes,
+        sentence_queue=config.outputs.websocket.sentence_queue,
     )
     hub.watched = viewers.wants
     audio = AudioCache(per_agent=2, max_bytes=1 << 20)

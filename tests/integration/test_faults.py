@@ -37,7 +37,10 @@ pytestmark = [pytest.mark.broker]
 CLIPS: list[Clip] = load_clips()
 #: Queue limits raised for these tests: a backlog of queued utterances arrives at once after a
 #: restart, and the admission limit (tested elsewhere) must not be what these tests measure.
-QUEUE_ENV = {"EMOMORPH_MAX_QUEUE_PER_AGENT": "64", "EMOMORPH_MAX_QUEUE_TOTAL": "128"}
+QUEUE_ENV = {
+    "EMOMORPH_ANALYSIS_MAX_QUEUE_PER_AGENT": "64",
+    "EMOMORPH_ANALYSIS_MAX_QUEUE_TOTAL": "128",
+}
 
 
 # --- helpers --------------------------------------------------------------------------------------
@@ -498,7 +501,7 @@ async def _stalled_beside_healthy(unique_id: str, seconds: float) -> None:
     with broker_with_persistence() as broker:
         # A 4 KiB viewer buffer (default 64 KiB) so the stalled viewer reaches the skip point
         # within a second or two of idle-rate frames.
-        small = {"EMOMORPH_VIEWER_BUFFER_BYTES": "4096"}
+        small = {"EMOMORPH_OUTPUTS_WEBSOCKET_BUFFER_BYTES": "4096"}
         async with running_bridge(broker, f"{unique_id}-h", env=small) as bridge:
             stalled = await asyncio.to_thread(stalled_viewer, bridge.port, agent)
             try:

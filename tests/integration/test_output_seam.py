@@ -69,7 +69,12 @@ async def test_a_registered_output_gets_frames_and_sentences(module_mosquitto: M
         return made[-1]
 
     config = load_config(
-        {"broker_url": module_mosquitto.url, "http": "127.0.0.1:0", "workers": 1},
+        {
+            "mqtt.broker_url": module_mosquitto.url,
+            "http.host": "127.0.0.1",
+            "http.port": 0,
+            "analysis.workers": 1,
+        },
         environ={},
     )
     clip = load_clips()[0]

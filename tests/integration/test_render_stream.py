@@ -29,7 +29,7 @@ import pytest
 import pytest_asyncio
 from PIL import Image
 
-from agent_bridge.config import BridgeConfig, load_config
+from agent_bridge.config import load_config
 from agent_bridge.core.buffers import AudioCache
 from agent_bridge.core.frames import FrameFanout
 from agent_bridge.core.hub import Hub
@@ -136,15 +136,16 @@ async def bridge(broker: Mosquitto) -> AsyncIterator[Bridge]:
     """A bridge (one worker) with server-side rendering on."""
     config = load_config(
         {
-            "broker_url": broker.url,
-            "http": "127.0.0.1:0",
-            "workers": 1,
-            "client_id": "render-itest",
-            "token": TOKEN,
-            "render": True,
-            "render_size": f"{SIZE[0]}x{SIZE[1]}",
-            "render_fps": FPS,
-            "render_max_clients": 4,
+            "mqtt.broker_url": broker.url,
+            "http.host": "127.0.0.1",
+            "http.port": 0,
+            "analysis.workers": 1,
+            "mqtt.client_id": "render-itest",
+            "http.token": TOKEN,
+            "outputs.render.enabled": True,
+            "outputs.render.size": f"{SIZE[0]}x{SIZE[1]}",
+            "outputs.render.fps": FPS,
+            "outputs.render.max_clients": 4,
         },
         environ={},
     )
@@ -288,7 +289,10 @@ async def test_stalled_client_costs_others_nothing(
         assert count >= 0.6 * 2.0 * FPS
         transport = stuck[0].transport
         assert transport is not None
-        assert transport.get_write_buffer_size() <= bridge.config.viewer_buffer_bytes + 64_000
+        assert (
+            transport.get_write_buffer_size()
+            <= bridge.config.outputs.render.buffer_bytes + 64_000
+        )
         assert stuck[0].frames_skipped > 0
     finally:
         talking.cancel()
@@ -349,8 +353,15 @@ class _Served:
     without MQTT: one agent, ``robot``, at rest."""
 
     def __init__(self, render: bool) -> None:
-        self.config = BridgeConfig(
-            http_port=0, render=render, render_size="64", render_fps=20.0, prebuild_face=False
+        self.config = load_config(
+            {
+                "http.port": 0,
+                "outputs.render.enabled": render,
+                "outputs.render.size": "64",
+                "outputs.render.fps": 20.0,
+                "http.prebuild_face": False,
+            },
+            environ={},
         )
         self.hub = Hub(default_engine)
         self.hub.agent("robot")
@@ -383,7 +394,7 @@ class _Served:
         self._ticker = asyncio.create_task(self._tick())
 
     async def _tick(self) -> None:
-        fps = self.config.fps
+        fps = self.config.animation.fps
         while True:
             seq = math.floor(time.time() * fps) + 1
             await asyncio.sleep(max(0.0, seq / fps - time.time()))

@@ -71,9 +71,9 @@ async def bridge(broker: Mosquitto, viewer_root: Path) -> AsyncIterator[BridgePr
         client_id=f"sec-{uuid.uuid4().hex[:8]}",
         extra_args=("--workers", "1", "--token", TOKEN, "--origin", ORIGIN),
         env={
-            "EMOMORPH_VIEWER_ROOT": str(viewer_root),
-            "EMOMORPH_MAX_WAV_BYTES": str(MAX_WAV),
-            "EMOMORPH_MAX_VIEWERS_PER_AGENT": "3",
+            "EMOMORPH_HTTP_VIEWER_ROOT": str(viewer_root),
+            "EMOMORPH_INPUTS_MAX_WAV_BYTES": str(MAX_WAV),
+            "EMOMORPH_OUTPUTS_WEBSOCKET_MAX_VIEWERS_PER_AGENT": "3",
         },
     )
     await asyncio.to_thread(process.start)
