@@ -3,7 +3,7 @@ SHELL := /bin/bash
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-APT_PACKAGES := mosquitto mosquitto-clients chromium libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg docker-compose
+APT_PACKAGES := mosquitto mosquitto-clients chromium libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg docker-compose espeak-ng wamerican
 
 .PHONY: setup test lint typecheck pytest demo bench schemas lock clean
 
@@ -48,6 +48,8 @@ demo: setup
 # last section.
 $(VENV)/.stamp-bench: $(VENV)/.stamp-py
 	$(BIN)/python -m pip install -q -c constraints.txt -e ".[dev,bench]"
+	# pylipsync declares numpy<2.4 against our pin; it runs on ours (bench/bench_lipsync.py).
+	$(BIN)/python -m pip install -q --no-deps -c constraints.txt pylipsync
 	@touch $@
 
 bench: setup $(VENV)/.stamp-bench
@@ -66,13 +68,14 @@ lock:
 	$(LOCK)/bin/python -m pip install -q -e ".[dev]"
 	$(LOCK)/bin/python -m pip freeze --exclude-editable | LC_ALL=C sort -f > $(LOCK)/dev.txt
 	$(LOCK)/bin/python -m pip install -q -e ".[dev,bench]"
+	$(LOCK)/bin/python -m pip install -q --no-deps pylipsync
 	$(LOCK)/bin/python -m pip freeze --exclude-editable | LC_ALL=C sort -f > $(LOCK)/all.txt
 	{ echo '# Exact versions for a reproducible install: pip install -c constraints.txt -e ".[dev]"'; \
 	  echo '# Regenerate after changing pyproject.toml ranges: make lock (it rewrites both sections).'; \
 	  echo '# --- the product and its tests: `make setup` installs these (".[dev]") ---'; \
 	  cat $(LOCK)/dev.txt; \
-	  echo '# --- bench extra only: `make bench` adds these (".[bench]": openSMILE, a benchmark peer ---'; \
-	  echo '# --- never imported by emomorph, and what it pulls in) ---'; \
+	  echo '# --- bench extra only: `make bench` adds these (".[bench]": openSMILE, librosa and pylipsync, ---'; \
+	  echo '# --- benchmark peers never imported by emomorph, and what they pull in) ---'; \
 	  grep -vxFf $(LOCK)/dev.txt $(LOCK)/all.txt; } > constraints.txt
 	rm -rf $(LOCK)
 

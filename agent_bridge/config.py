@@ -125,14 +125,22 @@ class MqttSettings:
     protocol: Protocol = "5"
     """MQTT protocol: ``5`` (default) or ``3.1.1``."""
     session_expiry_s: int = 3600
-    """MQTT 5 session expiry: how long the broker keeps queued utterances while we are away."""
+    """MQTT 5 session expiry: how long the broker keeps queued utterances while we are away
+    (plain subscriptions; see ``shared_session_expiry_s`` for shared ones)."""
+    shared_session_expiry_s: int = 0
+    """MQTT 5 session expiry when audio comes through a shared subscription: a member that
+    crashes stops taking a share this soon after the broker notices (0: at once)."""
+    shutdown_drain_s: float = 5.0
+    """With shared subscriptions, on SIGTERM: after unsubscribing, utterances already taken are
+    finished for up to this long before the session ends (the rest get ``shutdown`` events)."""
     keepalive_s: int = 30
     reconnect_min_s: float = 0.5
     reconnect_max_s: float = 30.0
     queue: int = 10_000
     """Incoming messages held by the MQTT client before the bridge reads them."""
-    shared_subscription: bool = True
-    """Take audio through ``$share/emomorph/...`` (MQTT 5 only) so N bridges split the work."""
+    shared_subscription: bool | None = None
+    """Take audio through ``$share/emomorph/...`` (MQTT 5 only) so N bridges split the work.
+    Unset: by role, shared for ``analyze`` and not for ``all`` (docs/RELIABILITY.md)."""
 
     def __post_init__(self) -> None:
         parse_broker_url(self.broker_url)
@@ -148,6 +156,10 @@ class MqttSettings:
         except SchemaError as exc:
             raise ConfigError(f"mqtt.prefix: {exc}") from None
         _positive(self, "session_expiry_s", "keepalive_s", "queue")
+        if self.shared_session_expiry_s < 0:
+            raise ConfigError("mqtt.shared_session_expiry_s must be >= 0")
+        if not 0.0 <= self.shutdown_drain_s <= 600.0:
+            raise ConfigError("mqtt.shutdown_drain_s must be in 0..600")
         _positive(self, "reconnect_min_s", "reconnect_max_s")
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ConfigError("mqtt.reconnect_max_s must be >= mqtt.reconnect_min_s")
@@ -155,10 +167,6 @@ class MqttSettings:
     @property
     def broker(self) -> BrokerAddress:
         return parse_broker_url(self.broker_url)
-
-    @property
-    def use_shared_subscription(self) -> bool:
-        return self.shared_subscription and self.protocol == "5"
 
 
 @dataclass(frozen=True)
@@ -171,10 +179,15 @@ class InputSettings:
     max_streams_total: int = 64
     stream_idle_s: float = 30.0
     """A stream with no chunk for this long is dropped with a ``timeout`` error."""
+    duplicate_window_s: float = 3600.0
+    """An analysed utterance id is remembered this long; its audio arriving again within it (a
+    QoS 1 redelivery after a reconnect or broker restart) is not analysed again."""
+    duplicate_ids: int = 10_000
+    """Utterance ids remembered at most for duplicate detection (the oldest is forgotten)."""
 
     def __post_init__(self) -> None:
         _positive(self, "max_wav_bytes", "max_streams_per_agent", "max_streams_total")
-        _positive(self, "stream_idle_s")
+        _positive(self, "stream_idle_s", "duplicate_window_s", "duplicate_ids")
 
 
 @dataclass(frozen=True)
@@ -453,6 +466,20 @@ class BridgeConfig:
     log: LogSettings = field(default_factory=LogSettings)
     outputs: OutputsConfig = field(default_factory=OutputsConfig)
 
+    @property
+    def use_shared_subscription(self) -> bool:
+        """Whether audio is subscribed through ``$share/`` (asked for, or by role; MQTT 5)."""
+        shared = self.mqtt.shared_subscription
+        wanted = self.bridge.role == "analyze" if shared is None else shared
+        return wanted and self.mqtt.protocol == "5"
+
+    @property
+    def effective_session_expiry_s(self) -> int:
+        """The session expiry sent on CONNECT: short when the audio is shared."""
+        if self.use_shared_subscription:
+            return self.mqtt.shared_session_expiry_s
+        return self.mqtt.session_expiry_s
+
     def updated(self, changes: Mapping[str, object]) -> BridgeConfig:
         """A copy with ``changes`` (dotted keys, e.g. ``{"mqtt.protocol": "3.1.1"}``) applied and
         validated like any other source.
@@ -620,13 +647,22 @@ LEGACY_KEYS: dict[str, tuple[str, ...]] = {
             "reconnect_min_s",
             "reconnect_max_s",
             "shared_subscription",
+            "shared_session_expiry_s",
+            "shutdown_drain_s",
         )
     },
     "broker": ("mqtt.broker_url",),
     "mqtt_queue": ("mqtt.queue",),
     **{
         old: (f"inputs.{old}",)
-        for old in ("max_wav_bytes", "max_streams_per_agent", "max_streams_total", "stream_idle_s")
+        for old in (
+            "max_wav_bytes",
+            "max_streams_per_agent",
+            "max_streams_total",
+            "stream_idle_s",
+            "duplicate_window_s",
+            "duplicate_ids",
+        )
     },
     **{old: (f"analysis.{old}",) for old in ("workers", "max_queue_per_agent", "max_queue_total")},
     "analysis_timeout_s": ("analysis.timeout_s",),

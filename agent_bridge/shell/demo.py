@@ -22,6 +22,7 @@ from pathlib import Path
 
 import aiomqtt
 
+from agent_bridge.analysis.backend import PredictorFactory, ShippedPredictor
 from agent_bridge.config import BridgeConfig
 from agent_bridge.shell.mosquitto import Mosquitto
 from agent_bridge.shell.service import Bridge
@@ -148,7 +149,7 @@ async def run_demo(
     base: BridgeConfig,
     *,
     loop_clips: bool = True,
-    backend: str = "predictor",
+    predictor: PredictorFactory = ShippedPredictor,
 ) -> None:
     """Broker, bridge and sample publisher until SIGINT/SIGTERM."""
     from agent_bridge.shell.runner import serve_until_signal
@@ -162,7 +163,7 @@ async def run_demo(
             port,
         )
     config = demo_config(base, port)
-    bridge = Bridge(config, backend=backend)
+    bridge = Bridge(config, predictor=predictor)
     topics = bridge.topics
     clips = load_clips()
     stop = bridge.stopping

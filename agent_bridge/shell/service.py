@@ -6,12 +6,13 @@ One :class:`asyncio.TaskGroup` owns the named tasks::
     ticker    one frame for every watched agent every 1/fps s, on the epoch clock
     janitor   once a second: idle streams time out, engines prune, idle agents are forgotten
     analyze … one task per admitted utterance, awaiting the process pool
-    stream …  one task per open stream: looks at its audio as it arrives, analyses each sentence
-              once it closes, publishes it at once, and at ``end`` finishes the utterance
+    look …    one task per look at a stream, as the stream core asks for it
 
 Pure parts it drives: :class:`~agent_bridge.inputs.mqtt.InputRouter` (topics and payloads to
-actions), :class:`~agent_bridge.core.hub.Hub` (engines and viewers), the predictor (in workers,
-through :class:`~agent_bridge.analysis.executor.AnalysisExecutor`) and the animation engine.
+actions), :class:`~agent_bridge.core.stream.StreamCore` (what a streamed utterance does when; the
+shell performs its actions), :class:`~agent_bridge.core.hub.Hub` (engines and viewers), the
+predictor (in workers, through :class:`~agent_bridge.analysis.executor.AnalysisExecutor`) and
+the animation engine.
 
 Time: frames are computed at ``t = seq / fps`` seconds since the epoch, and every analysis carries
 ``started_at`` (the playback event's time, else the moment the analysis was ready, or for a
@@ -20,6 +21,16 @@ bridge that animates an agent computes the same frame for the same ``seq``.
 
 Outbound MQTT messages go through a bounded outbox (:data:`OUTBOX_LIMIT` messages; when full the
 oldest is dropped and counted), so a broker outage never blocks analysis or frames.
+
+Delivery (docs/RELIABILITY.md): a whole-utterance WAV is acknowledged to the broker (QoS 1
+PUBACK) only once its outcome, analysis or error event, has been written to the connection,
+so an utterance held by a bridge that dies is delivered again (to its persistent session, or
+by brokers that do so to another member of a shared group); every other message is
+acknowledged as it is read. Repeats are recognised by utterance id
+(:class:`~agent_bridge.inputs.mqtt.RecentUtterances`). On SIGTERM a bridge with a persistent
+session hands back the WAVs it holds (unacknowledged, so the broker keeps them); a member of a
+shared group unsubscribes, finishes what it holds for up to ``shutdown_drain_s`` and ends its
+session (DISCONNECT with session expiry 0).
 """
 
 from __future__ import annotations
@@ -36,10 +47,12 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import aiomqtt
+from paho.mqtt import client as mqtt
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
 from agent_bridge import __version__
+from agent_bridge.analysis.backend import PredictorFactory, ShippedPredictor
 from agent_bridge.analysis.executor import AnalysisExecutor, Job
 from agent_bridge.animation import Engine, EngineConfig, agent_seed
 from agent_bridge.config import BridgeConfig
@@ -47,15 +60,33 @@ from agent_bridge.core.buffers import AudioCache, BoundedMap
 from agent_bridge.core.frames import FrameFanout
 from agent_bridge.core.hub import EngineLike, Hub
 from agent_bridge.core.rigs import RigProvider
+from agent_bridge.core.stream import (
+    AbandonFace,
+    Announce,
+    BeginFace,
+    CancelLook,
+    Closed,
+    ExtendFace,
+    Finish,
+    KeepAudio,
+    Reject,
+    RunEnvelope,
+    RunLook,
+    StreamAction,
+    StreamCore,
+    envelope_levels,
+)
 from agent_bridge.errors import InputRejected
-from agent_bridge.inputs.incremental import StreamProgress
 from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
+    Duplicate,
     InputRouter,
     PlaybackAt,
+    RecentUtterances,
     StreamGrew,
+    UtteranceKey,
 )
 from agent_bridge.inputs.streams import StreamAssembler
 from agent_bridge.outputs import OUTPUTS, OutputBuilder, OutputContext
@@ -63,7 +94,6 @@ from agent_bridge.outputs.base import Output
 from agent_bridge.outputs.render import MjpegStreams
 from agent_bridge.outputs.viewers import VIEWER_COUNTERS, ViewerFanout
 from agent_bridge.outputs.websocket import ViewerServer
-from predictor.envelope import envelope_db_between, settled_count, window_first_frame
 from schemas import (
     Analysis,
     EmotionMLDocument,
@@ -71,7 +101,6 @@ from schemas import (
     SentenceEmotion,
     Status,
     Topics,
-    rounding,
 )
 
 log = logging.getLogger("emomorph.bridge")
@@ -83,6 +112,27 @@ OUTBOX_LIMIT = 10_000
 CATCH_UP_FRAMES = 5
 #: Frame intervals remembered for the health report (about 30 s at 30 fps).
 INTERVALS_KEPT = 1000
+#: Longest wait for the broker's UNSUBACK when a shared member leaves, seconds.
+UNSUBSCRIBE_TIMEOUT_S = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class _Outgoing:
+    """A message for the broker (QoS 1)."""
+
+    topic: str
+    payload: bytes
+    retain: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class _Ack:
+    """A PUBACK owed for message ``mid`` received on connection ``connection``; written in
+    order with the outbox, so it follows the outcome it confirms. Stale after a reconnect
+    (the broker sends the message again with a new id)."""
+
+    connection: int
+    mid: int
 
 
 def default_engine(agent: str) -> EngineLike:
@@ -99,7 +149,7 @@ class Bridge:
 
     Args:
         config: all settings.
-        backend: module name of the predictor (``predictor``).
+        predictor: builds the predictor (:class:`~agent_bridge.analysis.backend.Predictor`).
         engine_factory: makes each agent's animation engine (the default engine and layers).
         outputs: the output builders (default: every registered one,
             :data:`agent_bridge.outputs.OUTPUTS`).
@@ -112,7 +162,7 @@ class Bridge:
         self,
         config: BridgeConfig,
         *,
-        backend: str = "predictor",
+        predictor: PredictorFactory = ShippedPredictor,
         engine_factory: Callable[[str], EngineLike] = default_engine,
         outputs: Sequence[OutputBuilder] = OUTPUTS,
     ) -> None:
@@ -124,7 +174,12 @@ class Bridge:
             max_total=config.inputs.max_streams_total,
         )
         self.router = InputRouter(
-            self.topics, self.assembler, max_wav_bytes=config.inputs.max_wav_bytes
+            self.topics,
+            self.assembler,
+            max_wav_bytes=config.inputs.max_wav_bytes,
+            recent=RecentUtterances(
+                window_s=config.inputs.duplicate_window_s, limit=config.inputs.duplicate_ids
+            ),
         )
         self.analyzes = config.bridge.role in ("all", "analyze")
         self.animates = config.bridge.role in ("all", "animate")
@@ -135,7 +190,7 @@ class Bridge:
                 max_total=config.analysis.max_queue_total,
                 timeout_s=config.analysis.timeout_s,
                 adapt=config.analysis.adapt,
-                backend=backend,
+                predictor=predictor,
             )
             if self.analyzes
             else None
@@ -156,17 +211,35 @@ class Bridge:
         self.connected = False
         self.ready = asyncio.Event()
         self._stop = asyncio.Event()
-        self._outbox: deque[tuple[str, bytes, bool]] = deque()
+        self._outbox: deque[_Outgoing | _Ack] = deque()
+        self._connection = 0  # counts connections; an _Ack names the one it belongs to
+        self._held: dict[UtteranceKey, _Ack] = {}  # PUBACKs owed once the outcome is out
         self._outbox_event = asyncio.Event()
         self.outbox_dropped = 0
         self._jobs: dict[asyncio.Task[None], Job] = {}
-        self._streams: dict[tuple[str, str], _StreamDriver] = {}
+        self.streams = (
+            StreamCore(
+                self.assembler,
+                self.executor,
+                animates=self.animates,
+                start_delay_s=config.animation.start_delay_s,
+            )
+            if self.executor is not None
+            else None
+        )
+        self._looks: dict[int, _Look] = {}
         self._tg: asyncio.TaskGroup | None = None
         self._own: BoundedMap[tuple[str, str, float], None] = BoundedMap(4096)
         self._playback: BoundedMap[tuple[str, str], float] = BoundedMap(4096)
         self.intervals_ms: deque[float] = deque(maxlen=INTERVALS_KEPT)
         self.frames_late = 0
-        self.counts = {"analysed": 0, "rejected": 0, "analyses_in": 0, "playbacks": 0}
+        self.counts = {
+            "analysed": 0,
+            "rejected": 0,
+            "duplicates": 0,
+            "analyses_in": 0,
+            "playbacks": 0,
+        }
         self.started = time.time()
 
     # wiring -------------------------------------------------------------------------------------
@@ -202,7 +275,8 @@ class Bridge:
             for output in self.outputs:
                 await output.start()
                 started.append(output)
-            viewers = next(o for o in self.outputs if isinstance(o, ViewerFanout))
+            # Role analyze registers no viewer output (it serves no viewers).
+            viewers = next((o for o in self.outputs if isinstance(o, ViewerFanout)), None)
             mjpeg = next((o for o in self.outputs if isinstance(o, MjpegStreams)), None)
         except BaseException:
             await self._close_outputs(started)
@@ -212,7 +286,9 @@ class Bridge:
         self.server = ViewerServer(
             self.config,
             self.hub,
-            viewers if self.animates else ViewerFanout(fps=1.0, buffer_bytes=0, sentence_queue=1),
+            viewers
+            if viewers is not None
+            else ViewerFanout(fps=1.0, buffer_bytes=0, sentence_queue=1),
             self.rigs,
             self.audio,
             health=self.health,
@@ -264,7 +340,7 @@ class Bridge:
         }
         if cfg.mqtt.protocol == "5":
             props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
-            props.SessionExpiryInterval = cfg.mqtt.session_expiry_s
+            props.SessionExpiryInterval = cfg.effective_session_expiry_s
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V5, clean_start=False, properties=props)
         else:
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V311, clean_session=False)
@@ -273,12 +349,15 @@ class Bridge:
                 ca_certs=cfg.mqtt.ca_file, certfile=cfg.mqtt.cert_file, keyfile=cfg.mqtt.key_file
             )
             kwargs["tls_insecure"] = cfg.mqtt.tls_insecure
-        return aiomqtt.Client(**kwargs)
+        client = aiomqtt.Client(**kwargs)
+        # aiomqtt 2.5 has no public switch for manual acknowledgement; its paho client does.
+        _paho(client).manual_ack_set(True)
+        return client
 
     def _filters(self) -> list[str]:
         filters = [self.topics.playback_filter()]
         if self.analyzes:
-            filters += self.topics.audio_filters(shared=self.config.mqtt.use_shared_subscription)
+            filters += self.topics.audio_filters(shared=self.config.use_shared_subscription)
         if self.animates:
             filters.append(self.topics.analysis_filter())
         return filters
@@ -289,6 +368,7 @@ class Bridge:
         while not self._stop.is_set():
             try:
                 async with self._client() as client:
+                    self._connection += 1
                     delay = cfg.mqtt.reconnect_min_s
                     await client.publish(
                         self.status_topic, Status("online").encode(), qos=1, retain=True
@@ -306,6 +386,8 @@ class Bridge:
                     self.ready.set()
                     await self._serve_connection(client)
                     await self._goodbye(client)
+                    if cfg.use_shared_subscription:
+                        await _end_session(client)
                     return
             except aiomqtt.MqttError as exc:
                 if self.connected:
@@ -335,6 +417,10 @@ class Bridge:
             done, _ = await asyncio.wait(
                 {reader, writer, stopper}, return_when=asyncio.FIRST_COMPLETED
             )
+            if done == {stopper} and self.config.use_shared_subscription:
+                reader.cancel()
+                await asyncio.gather(reader, return_exceptions=True)
+                await self._leave_group(client)  # the writer still runs
         finally:
             for task in (reader, writer, stopper):
                 task.cancel()
@@ -345,23 +431,48 @@ class Bridge:
 
     async def _read(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
-            payload = message.payload
-            data = (
-                payload
-                if isinstance(payload, bytes | bytearray)
-                else str(payload if payload is not None else "").encode()
-            )
-            try:
-                self._on_message(str(message.topic), bytes(data))
-            except Exception:
-                # A bug in handling one message must not take the bridge down.
-                log.exception("handling a message on %r failed", str(message.topic)[:200])
+            self._take(message)
+
+    def _take(self, message: aiomqtt.Message) -> None:
+        payload = message.payload
+        data = (
+            payload
+            if isinstance(payload, bytes | bytearray)
+            else str(payload if payload is not None else "").encode()
+        )
+        ack = _Ack(self._connection, message.mid) if message.qos > 0 else None
+        try:
+            self._on_message(str(message.topic), bytes(data), ack)
+        except Exception:
+            # A bug in handling one message must not take the bridge down.
+            log.exception("handling a message on %r failed", str(message.topic)[:200])
+
+    async def _leave_group(self, client: aiomqtt.Client) -> None:
+        """A shared member stops: no new share, then finish what it holds (bounded)."""
+        filters = self.topics.audio_filters(shared=True)
+        try:
+            await client.unsubscribe(filters, timeout=UNSUBSCRIBE_TIMEOUT_S)
+        except aiomqtt.MqttError as exc:
+            log.warning("could not unsubscribe on shutdown: %s", exc)
+        # Messages the broker sent before the UNSUBACK are ours to finish.
+        while len(client.messages):
+            self._take(await anext(aiter(client.messages)))
+        work = set(self._jobs) | {look.task for look in self._looks.values()}
+        if work:
+            log.info("finishing %d utterances before leaving the group", len(work))
+            await asyncio.wait(work, timeout=self.config.mqtt.shutdown_drain_s)
+
+    async def _send(self, client: aiomqtt.Client, item: _Outgoing | _Ack) -> None:
+        if isinstance(item, _Ack):
+            if item.connection == self._connection:
+                _paho(client).ack(item.mid, 1)
+            return
+        await client.publish(item.topic, item.payload, qos=1, retain=item.retain)
 
     async def _write(self, client: aiomqtt.Client) -> None:
         while True:
             while self._outbox:
-                topic, payload, retain = self._outbox[0]
-                await client.publish(topic, payload, qos=1, retain=retain)
+                await self._send(client, self._outbox[0])
                 self._outbox.popleft()
             self._outbox_event.clear()
             await self._outbox_event.wait()
@@ -379,20 +490,37 @@ class Bridge:
         try:
             async with asyncio.timeout(3.0):
                 while self._outbox:
-                    topic, payload, retain = self._outbox[0]
-                    await client.publish(topic, payload, qos=1, retain=retain)
+                    await self._send(client, self._outbox[0])
                     self._outbox.popleft()
         except (TimeoutError, aiomqtt.MqttError) as exc:
             log.warning("could not flush %d messages on shutdown: %r", len(self._outbox), exc)
 
     def _publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
+        self._enqueue(_Outgoing(topic, payload, retain))
+
+    def _enqueue(self, item: _Outgoing | _Ack) -> None:
         if len(self._outbox) >= OUTBOX_LIMIT:
+            # A dropped _Ack only means the broker delivers that message again (a duplicate).
             self._outbox.popleft()
             self.outbox_dropped += 1
             if self.outbox_dropped % 100 == 1:
                 log.warning("outbox full: dropped %d oldest messages", self.outbox_dropped)
-        self._outbox.append((topic, payload, retain))
+        self._outbox.append(item)
         self._outbox_event.set()
+
+    def _settle(self, agent: str | None, utterance: str | None, *, analysed: bool) -> None:
+        """An utterance's outcome is in the outbox: owe its PUBACK after it, and remember the
+        id (analysed) or forget it (rejected: a retry is taken)."""
+        if agent is None or utterance is None:
+            return
+        key = (agent, utterance)
+        if analysed:
+            self.router.recent.done(key, asyncio.get_running_loop().time())
+        else:
+            self.router.recent.release(key)
+        ack = self._held.pop(key, None)
+        if ack is not None:
+            self._enqueue(ack)
 
     def _reject(self, exc: InputRejected) -> None:
         self.counts["rejected"] += 1
@@ -414,19 +542,40 @@ class Bridge:
             },
         )
         self._publish(topic, event.encode())
+        self._settle(exc.agent, exc.utterance, analysed=False)
 
     # inputs -------------------------------------------------------------------------------------
-    def _on_message(self, topic: str, payload: bytes) -> None:
+    def _on_message(self, topic: str, payload: bytes, ack: _Ack | None = None) -> None:
+        """Handle one message; ``ack`` is the PUBACK it is owed (QoS 1), sent once handled
+        (a WAV: once its outcome is out)."""
         loop_now = asyncio.get_running_loop().time()
         try:
             action = self.router.route(topic, payload, loop_now)
         except InputRejected as exc:
             self._reject(exc)
             self._stream_failed(exc.agent, exc.utterance)
-            return
+            action = None
+        if ack is not None:
+            if isinstance(action, AnalyzeWav):
+                self._held[(action.agent, action.utterance)] = ack
+            elif isinstance(action, Duplicate) and self.router.recent.in_flight(
+                (action.agent, action.utterance)
+            ):
+                # Sent again (a reconnect) while we still work on it: the PUBACK owed is now
+                # this delivery's; the old one belonged to a connection that is gone.
+                self._held[(action.agent, action.utterance)] = ack
+            else:
+                self._enqueue(ack)
         if action is None:
             return
-        if isinstance(action, StreamGrew):
+        if isinstance(action, Duplicate):
+            self.counts["duplicates"] += 1
+            log.info(
+                "utterance %s/%s arrived again; not analysed twice",
+                action.agent[:80],
+                action.utterance[:80],
+            )
+        elif isinstance(action, StreamGrew):
             self._stream_grew(action.agent, action.utterance)
         elif isinstance(action, AnalyzeSamples):
             self._stream_ended(action)
@@ -456,12 +605,19 @@ class Bridge:
         task.add_done_callback(lambda t: self._jobs.pop(t, None))
 
     def _abandon_jobs(self) -> None:
-        # Streams still open are reported by the assembler (``abandon_all``); their drivers
-        # stop quietly. Ended streams are in ``_jobs`` and reported here.
-        for driver in list(self._streams.values()):
-            if driver.task not in self._jobs:
-                driver.task.cancel()
+        # Streams still open are reported by the assembler (``abandon_all``); ended streams by
+        # the stream core; whole WAVs in ``_jobs`` here.
+        if self.streams is not None:
+            self._perform(self.streams.shutdown())
+        hand_back = not self.config.use_shared_subscription
         for task, job in list(self._jobs.items()):
+            key = (job.agent, job.utterance)
+            if hand_back and key in self._held and task.cancel():
+                # Unacknowledged in a persistent session: the broker delivers it again when
+                # this bridge returns, so it is analysed then, not reported lost now.
+                del self._held[key]
+                self.router.recent.release(key)
+                continue
             if task.cancel():
                 self._reject(
                     InputRejected(
@@ -523,6 +679,7 @@ class Bridge:
         document = EmotionMLDocument(analysis.agent, analysis.utterance, analysis.sentences)
         self._publish(self.topics.emotionml(job.agent), document.encode())
         self._publish(self.topics.analysis(job.agent), payload)
+        self._settle(job.agent, job.utterance, analysed=True)
         self._log_utterance(job, analysis, analysis_ms)
 
     def _announce(
@@ -537,165 +694,105 @@ class Bridge:
 
     # streams --------------------------------------------------------------------------------
     def _stream_grew(self, agent: str, utterance: str) -> None:
-        if self.executor is None or self._tg is None:
-            return
-        key = (agent, utterance)
-        driver = self._streams.get(key)
-        if driver is None:
-            start = self.assembler.start_of(agent, utterance)
-            if start is None:
-                return
-            progress = StreamProgress(agent, utterance, start.sample_rate, start.sentences)
-            driver = _StreamDriver(progress)
-            driver.task = self._tg.create_task(
-                self._drive_stream(driver), name=f"stream {agent}/{utterance}"[:200]
-            )
-            self._streams[key] = driver
-            if self.animates:
-                # A stream plays from its first chunk's arrival (plus start_delay_s, as an
-                # analysis from the moment it is ready), unless a playback event says otherwise.
-                now = time.time()
-                driver.start = self.hub.begin(
-                    agent, utterance, now + self.config.animation.start_delay_s, now
-                )
-        if driver.start is not None:
-            self._stream_envelope(driver)
-        driver.wake.set()
-
-    def _stream_envelope(self, driver: _StreamDriver) -> None:
-        """The envelope samples the new audio settled, to the face. Cheap numpy on the event
-        loop: only the new chunk and one window before it are read."""
-        agent, utterance = driver.progress.agent, driver.progress.utterance
-        rate = driver.progress.sample_rate
-        frames = round(self.assembler.heard_s(agent, utterance) * rate)
-        stop = settled_count(frames, rate)
-        if stop <= driver.envelope_done:
-            return
-        first_frame = window_first_frame(driver.envelope_done, rate)
-        samples, offset_s = self.assembler.samples_from(agent, utterance, first_frame / rate)
-        levels = envelope_db_between(
-            samples, round(offset_s * rate), rate, driver.envelope_done, stop
-        )
-        driver.envelope_done = stop
-        # Rounded as the analysis message rounds its envelope, so the final track matches.
-        self.hub.extend(
-            agent, utterance, time.time(), envelope_db=[rounding.level_db(v) for v in levels]
-        )
+        if self.streams is not None and self._tg is not None:
+            self._perform(self.streams.grew(agent, utterance, time.time()))
 
     def _stream_ended(self, job: AnalyzeSamples) -> None:
-        if self.executor is None or self._tg is None:
-            return
-        key = (job.agent, job.utterance)
-        driver = self._streams.get(key)
-        try:
-            self.executor.admit(job)
-        except InputRejected as exc:
-            self._reject(exc)
-            if driver is not None:
-                driver.task.cancel()
-            return
-        self.audio.put(job.agent, job.utterance, job.wav)
-        if driver is None:  # no chunk woke a driver (cannot happen with audio; keep it safe)
-            progress = StreamProgress(job.agent, job.utterance, job.sample_rate, job.spans)
-            driver = _StreamDriver(progress)
-            driver.task = self._tg.create_task(
-                self._drive_stream(driver), name=f"stream {job.agent}/{job.utterance}"[:200]
-            )
-            self._streams[key] = driver
-        driver.ended = job
-        driver.end_event.set()
-        driver.admitted = True
-        self._jobs[driver.task] = job
-        driver.task.add_done_callback(lambda t: self._jobs.pop(t, None))
-        driver.wake.set()
+        if self.streams is not None and self._tg is not None:
+            self._perform(self.streams.ended(job))
 
     def _stream_failed(self, agent: str | None, utterance: str | None) -> None:
-        """A stream was rejected (its one error event is out): stop its looks quietly."""
-        if agent is None or utterance is None:
-            return
-        driver = self._streams.get((agent, utterance))
-        if (
-            driver is not None
-            and driver.ended is None
-            and self.assembler.state(agent, utterance) != "open"
-        ):
-            driver.task.cancel()
+        """A stream's input was rejected (its one error event is out)."""
+        if self.streams is not None and agent is not None and utterance is not None:
+            self._perform(self.streams.rejected(agent, utterance))
 
-    async def _drive_stream(self, driver: _StreamDriver) -> None:
-        """Look at a stream as it grows; at its end, finish and publish the utterance."""
-        ex = self.executor
-        progress = driver.progress
-        agent, utterance = progress.agent, progress.utterance
+    def _perform(self, actions: Sequence[StreamAction], analysis_ms: float = 0.0) -> None:
+        """Do what the stream core decided, in its order; ``analysis_ms`` is the cost of the
+        look that produced them."""
+        now = time.time()
+        for action in actions:
+            match action:
+                case BeginFace():
+                    start = self.hub.begin(action.agent, action.utterance, action.start, now)
+                    if self.streams is not None:
+                        self.streams.begun(action.stream, start)
+                case ExtendFace():
+                    self.hub.extend(
+                        action.agent,
+                        action.utterance,
+                        now,
+                        sentences=action.sentences,
+                        envelope_db=action.envelope_db,
+                    )
+                case AbandonFace():
+                    self.hub.abandon(action.agent, action.utterance, now)
+                case RunLook():
+                    self._run_look(action)
+                case CancelLook():
+                    running = self._looks.pop(action.look_id, None)
+                    if running is not None:
+                        running.task.cancel()
+                case RunEnvelope() if self.streams is not None:
+                    # On the loop, at once: the mouth of a chunk plays start_delay_s after it
+                    # arrives, and a hop to a thread and back cost it that time under load.
+                    levels = envelope_levels(action.job)
+                    self._perform(self.streams.enveloped(action.stream, action.job, levels))
+                case Announce():
+                    self._announce(action.agent, action.utterance, action.sentences, action.model)
+                case Reject():
+                    self._reject(action.error)
+                case KeepAudio():
+                    self.audio.put(action.agent, action.utterance, action.wav)
+                case Finish():
+                    self._analysed(
+                        action.job,
+                        action.analysis,
+                        analysis_ms,
+                        announced=action.announced,
+                        begun=action.begun,
+                    )
+                case Closed():
+                    pass  # the core forgot the stream; the shell holds nothing of it
+
+    def _run_look(self, action: RunLook) -> None:
+        if self._tg is None:
+            return
+        look = action.look
+        running = _Look(look.agent)
+        running.task = self._tg.create_task(
+            self._look(action, running), name=f"look {look.agent}/{look.utterance}"[:200]
+        )
+        self._looks[action.look_id] = running
+        running.task.add_done_callback(lambda _: self._look_gone(action.look_id, running))
+
+    async def _look(self, action: RunLook, running: _Look) -> None:
+        """Run one look at a stream and tell the core how it went."""
+        running.started = True
+        ex, core, look = self.executor, self.streams, action.look
+        if ex is None or core is None:
+            return
+        t0 = time.perf_counter()
         try:
-            if ex is None:
-                return
-            while (job := driver.ended) is None:
-                await driver.wake.wait()
-                driver.wake.clear()
-                if driver.has_ended():
-                    continue
-                heard = self.assembler.heard_s(agent, utterance)
-                if not progress.wants_look(heard) or not ex.try_admit(agent):
-                    continue  # a look later; with the queue full, the work waits for the end
-                samples, offset = self.assembler.samples_from(
-                    agent, utterance, progress.look_from_s()
-                )
-                look = asyncio.ensure_future(ex.look(progress.next_look(samples, offset, heard)))
-                ending = asyncio.ensure_future(driver.end_event.wait())
-                try:
-                    await asyncio.wait({look, ending}, return_when=asyncio.FIRST_COMPLETED)
-                finally:
-                    ending.cancel()
-                    if not look.done():
-                        # The end came first (or the stream failed): the end's look starts from
-                        # the same point at once, on another worker, rather than after this one
-                        # (whose result would be stale when the audio came in a burst).
-                        look.cancel()
-                if look.cancelled() or not look.done():
-                    await asyncio.gather(look, return_exceptions=True)
-                    progress.look_failed()
-                    continue
-                scan = look.result()
-                new = progress.took(scan, ex.predict_sentences(scan.extraction, agent, utterance))
-                self._announce(agent, utterance, new, ex.model_id)
-                driver.announced = len(progress.sentences)
-                if driver.start is not None and new:
-                    self.hub.extend(agent, utterance, time.time(), sentences=new)
-            t0 = time.perf_counter()
-            final = progress.final_look(job.samples)
-            driver.admitted = False  # the look releases the end's admission from here on
-            scan = await ex.look(final)
-            progress.took(scan, ex.predict_sentences(scan.extraction, agent, utterance))
-            result = progress.analysis(scan.extraction, ex.model_id)
-            self._analysed(
-                job,
-                result,
-                (time.perf_counter() - t0) * 1000.0,
-                announced=driver.announced,
-                begun=driver.start,
-            )
+            scan = await ex.look(look)
+            sentences = ex.predict_sentences(scan.extraction, look.agent, look.utterance)
         except InputRejected as exc:
-            self.assembler.drop(agent, utterance)  # its remaining chunks go quietly
-            self._reject(exc)
+            actions = core.look_failed(action.look_id, exc)
         except Exception as exc:  # a bug: keep running, tell the sender
-            log.exception("analysis of stream %s/%s failed", agent, utterance)
-            self.assembler.drop(agent, utterance)
-            self._reject(
-                InputRejected(
-                    "internal",
-                    agent,
-                    utterance,
-                    f"internal error ({type(exc).__name__}); see bridge log",
-                )
-            )
-        finally:
-            if driver.start is not None:
-                # A failed stream's face relaxes from what was known (no-op once finished).
-                self.hub.abandon(agent, utterance, time.time())
-            if driver.admitted and ex is not None:
-                ex.admission.release(agent)
-            if self._streams.get((agent, utterance)) is driver:
-                del self._streams[(agent, utterance)]
+            log.exception("analysis of stream %s/%s failed", look.agent, look.utterance)
+            actions = core.look_crashed(action.look_id, type(exc).__name__)
+        else:
+            actions = core.looked(action.look_id, scan, sentences, ex.model_id)
+        try:
+            self._perform(actions, (time.perf_counter() - t0) * 1000.0)
+        except Exception:
+            log.exception("publishing stream %s/%s failed", look.agent, look.utterance)
+
+    def _look_gone(self, look_id: int, running: _Look) -> None:
+        if self._looks.get(look_id) is running:
+            del self._looks[look_id]
+        if not running.started and self.executor is not None:
+            # Cancelled before it ran, so the executor never saw it: give its place back here.
+            self.executor.admission.release(running.agent)
 
     def _log_utterance(self, job: Job, analysis: Analysis, analysis_ms: float) -> None:
         parts = []
@@ -824,19 +921,29 @@ class Bridge:
         return dict.fromkeys(VIEWER_COUNTERS, 0)
 
 
-class _StreamDriver:
-    """The task that analyses one stream, and what the shell tells it."""
+def _paho(client: aiomqtt.Client) -> mqtt.Client:
+    """The paho client inside an aiomqtt one: aiomqtt 2.5 exposes neither manual PUBACKs nor
+    DISCONNECT properties, which the delivery rules above need."""
+    return client._client
 
-    def __init__(self, progress: StreamProgress) -> None:
-        self.progress = progress
-        self.wake = asyncio.Event()  # set on each chunk and at the end
-        self.end_event = asyncio.Event()  # set at the end
-        self.ended: AnalyzeSamples | None = None
-        self.admitted = False  # the end's admission is held (released by the final look)
-        self.announced = 0  # sentences published before the end
-        self.start: float | None = None  # playback start of its face, once begun in the engine
-        self.envelope_done = 0  # envelope samples given to the engine
-        self.task: asyncio.Task[None]
 
-    def has_ended(self) -> bool:
-        return self.ended is not None
+async def _end_session(client: aiomqtt.Client) -> None:
+    """DISCONNECT with session expiry 0 (MQTT 5, section 3.14.2.2.2): the broker drops this
+    session now, so a shared group stops giving it a share."""
+    props = Properties(PacketTypes.DISCONNECT)  # type: ignore[no-untyped-call]
+    props.SessionExpiryInterval = 0
+    paho = _paho(client)
+    if paho.disconnect(properties=props) != mqtt.MQTT_ERR_SUCCESS:
+        return
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(asyncio.shield(client._disconnected), 2.0)
+
+
+@dataclasses.dataclass(eq=False)
+class _Look:
+    """A look's task; ``started`` once it reached the executor (which then gives its queue
+    place back)."""
+
+    agent: str
+    started: bool = False
+    task: asyncio.Task[None] = dataclasses.field(init=False)

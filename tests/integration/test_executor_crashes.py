@@ -9,6 +9,7 @@ import os
 import signal
 
 import numpy as np
+import psutil
 import pytest
 import soundfile
 
@@ -17,6 +18,7 @@ from agent_bridge.errors import InputRejected
 from agent_bridge.inputs.incremental import StreamProgress
 from agent_bridge.inputs.mqtt import AnalyzeWav
 from agent_bridge.shell.demo import load_clips
+from tests.integration.crashing_backend import CrashingPredictor
 
 pytestmark = pytest.mark.asyncio
 
@@ -30,7 +32,7 @@ def executor() -> AnalysisExecutor:
         max_total=8,
         timeout_s=60.0,
         adapt=False,
-        backend="tests.integration.crashing_backend",
+        predictor=CrashingPredictor,
     )
 
 
@@ -61,24 +63,41 @@ async def test_only_the_culprit_gets_worker_crashed() -> None:
         ex.close()
 
 
+@pytest.mark.timeout(300)
 async def test_a_worker_killed_from_outside_loses_no_utterance() -> None:
     """SIGKILL one worker while two long utterances are analysed: both were only suspects, run
     again one at a time, and are analysed."""
     rng = np.random.default_rng(1)
     buf = io.BytesIO()
     audio, rate = soundfile.read(io.BytesIO(CLIP.wav), dtype="float32")
-    long_audio = np.tile(audio, 6) + rng.normal(0, 1e-3, 6 * len(audio)).astype(np.float32)
+    # Three clips end to end: long enough that both are still running at the kill. The kill
+    # costs three analyses, two of them one after the other; on a loaded machine that is most of
+    # the default 120 s test limit (six clips: 81 s at load 15; four: 119 s at load 17, which
+    # is how this test failed once in four loaded runs), hence its own limit below.
+    long_audio = np.tile(audio, 3) + rng.normal(0, 1e-3, 3 * len(audio)).astype(np.float32)
     soundfile.write(buf, long_audio, rate, format="WAV", subtype="PCM_16")
     wav = buf.getvalue()
     ex = executor()
     await ex.start()
     try:
+        workers = [psutil.Process(pid) for pid in ex.worker_pids()]
+        idle = [sum(w.cpu_times()[:2]) for w in workers]
         jobs = [job("long-1", wav), job("long-2", wav)]
         for j in jobs:
             ex.admit(j)
         tasks = [asyncio.create_task(ex.analyze(j)) for j in jobs]
-        await asyncio.sleep(0.3)  # both are running, one per worker
-        os.kill(ex.worker_pids()[0], signal.SIGKILL)
+
+        # Both are running, one per worker, once both burn CPU (not after a fixed wait: on a
+        # loaded machine the second may start late).
+        def both_busy() -> bool:
+            return all(
+                sum(w.cpu_times()[:2]) - c >= 0.05 for w, c in zip(workers, idle, strict=True)
+            )
+
+        async with asyncio.timeout(60):
+            while not both_busy():  # noqa: ASYNC110 - polls other processes
+                await asyncio.sleep(0.01)
+        os.kill(workers[0].pid, signal.SIGKILL)
         results = await asyncio.gather(*tasks, return_exceptions=True)
         assert [r.analysis.utterance for r in results if isinstance(r, Outcome)] == [
             "long-1",
@@ -112,5 +131,30 @@ async def test_a_stream_look_holds_a_place_in_the_agent_queue() -> None:
         assert len(sentences) == len(scan.extraction.spans)
         assert (await ex.analyze(waiting)).analysis.utterance == "waiting"
         assert ex.admission.total == 0
+    finally:
+        ex.close()
+
+
+async def test_a_worker_killed_while_idle_costs_nothing() -> None:
+    """SIGKILL a worker while nothing runs: the pool is broken, so the next utterance finds it
+    refusing work; it is replaced there and the utterance analysed, with nothing reported (the
+    chaos soak found every later utterance failing as ``internal`` before)."""
+    ex = executor()
+    await ex.start()
+    try:
+        pool = ex._pool
+        victim = psutil.Process(ex.worker_pids()[0])
+        victim.kill()
+        await asyncio.to_thread(victim.wait, 30)
+        # The pool's own thread marks it broken once it sees the dead process.
+        async with asyncio.timeout(30):
+            while not getattr(pool, "_broken", False):  # noqa: ASYNC110 - a thread sets it
+                await asyncio.sleep(0.01)
+        after = job("after-idle-kill")
+        ex.admit(after)
+        outcome = await ex.analyze(after)
+        assert outcome.analysis.utterance == "after-idle-kill"
+        assert ex.crashes == 1
+        assert len(ex.worker_pids()) >= 1
     finally:
         ex.close()

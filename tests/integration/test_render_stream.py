@@ -290,8 +290,7 @@ async def test_stalled_client_costs_others_nothing(
         transport = stuck[0].transport
         assert transport is not None
         assert (
-            transport.get_write_buffer_size()
-            <= bridge.config.outputs.render.buffer_bytes + 64_000
+            transport.get_write_buffer_size() <= bridge.config.outputs.render.buffer_bytes + 64_000
         )
         assert stuck[0].frames_skipped > 0
     finally:

@@ -104,7 +104,7 @@ def test_config_file_from_the_environment(tmp_path: Path) -> None:
     toml = _toml(tmp_path, '[bridge]\nrole = "animate"\n[mqtt]\nprotocol = "3.1.1"\n')
     cfg = load_config(environ={"EMOMORPH_CONFIG": str(toml)})
     assert (cfg.mqtt.protocol, cfg.bridge.role) == ("3.1.1", "animate")
-    assert not cfg.mqtt.use_shared_subscription
+    assert not cfg.use_shared_subscription
 
 
 def test_old_flat_toml_keys_load_with_a_warning_naming_the_new_key(tmp_path: Path) -> None:
