@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas import __name__ as _pkg
+from schemas.frames import MqttFrame, MqttRig
 from schemas.messages import (
     Analysis,
     ErrorEvent,
@@ -37,6 +38,8 @@ MESSAGES: tuple[type[JsonMessage], ...] = (
     FrameMessage,
     SentenceMessage,
     HelloMessage,
+    MqttRig,
+    MqttFrame,
 )
 VERSION = "1.0.0"
 
@@ -134,6 +137,20 @@ def asyncapi() -> dict[str, Any]:
             },
             "messages": {"status": {"$ref": "#/components/messages/Status"}},
         },
+        "frameRig": {
+            "address": "{prefix}/{agent}/rig",
+            "description": "With --mqtt-frames: the rig of the agent's frames, retained, QoS 1 "
+            "(target names in weight order and the rig id frames refer to).",
+            "parameters": {"prefix": {"default": "eca"}, "agent": agent},
+            "messages": {"rig": _ref(MqttRig)},
+        },
+        "frames": {
+            "address": "{prefix}/{agent}/frames",
+            "description": "With --mqtt-frames: one weight frame per tick, QoS 0, not retained; "
+            "a broker's websockets listener serves them to viewers (?mqtt=ws://HOST:PORT).",
+            "parameters": {"prefix": {"default": "eca"}, "agent": agent},
+            "messages": {"frame": _ref(MqttFrame)},
+        },
         "viewer": {
             "address": "/ws/{agent}",
             "description": "WebSocket for viewers: rig first, then frames and sentences. "
@@ -168,6 +185,8 @@ def asyncapi() -> dict[str, Any]:
         "sendAnalysis": op("send", "analysis", "Analysis for animation.", "analysis"),
         "sendError": op("send", "error", "Rejected inputs.", "error"),
         "sendStatus": op("send", "status", "Bridge availability.", "status"),
+        "sendFrameRig": op("send", "frameRig", "Rig of the MQTT frames.", "rig"),
+        "sendFrames": op("send", "frames", "Weight frames over MQTT.", "frame"),
         "sendViewer": op("send", "viewer", "Rig, frames, sentences.", "rig", "frame", "sentence"),
         "receiveHello": op("receive", "viewer", "Retarget to the viewer's mesh.", "hello"),
     }

@@ -114,6 +114,14 @@ class Topics:
     def error(self, agent: str) -> str:
         return f"{self.prefix}/{validate_id(agent)}/error"
 
+    def rig(self, agent: str) -> str:
+        """Retained rig of the agent's MQTT frames (:class:`schemas.frames.MqttRig`)."""
+        return f"{self.prefix}/{validate_id(agent)}/rig"
+
+    def frames(self, agent: str) -> str:
+        """The agent's weight frames, one message per tick (:class:`schemas.frames.MqttFrame`)."""
+        return f"{self.prefix}/{validate_id(agent)}/frames"
+
     def status(self, bridge_id: str) -> str:
         return f"{self.prefix}/_bridge/{validate_id(bridge_id)}/status"
 

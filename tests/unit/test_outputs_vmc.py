@@ -1,0 +1,124 @@
+"""The VMC bundle encoder: python-osc's own bytes, values clipped, bones in Unity's frame."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pytest
+from pythonosc import osc_bundle_builder
+from pythonosc.osc_bundle import OscBundle
+from pythonosc.osc_message import OscMessage
+from pythonosc.osc_message_builder import OscMessageBuilder
+
+from agent_bridge.animation import load_profile
+from agent_bridge.outputs.pose import Quat, from_axis_angle, gltf_to_unity, power, rotate
+from agent_bridge.outputs.vmc import (
+    BONE_OFFSETS,
+    BONES,
+    NECK_SHARE,
+    VmcEncoder,
+    VmcSettings,
+    driven_indices,
+)
+
+
+@dataclass(frozen=True)
+class _Pose:
+    head: Quat | None
+    eyes: Quat | None
+
+
+def _messages(packet: bytes) -> list[OscMessage]:
+    bundle = OscBundle(packet)
+    return [bundle.content(i) for i in range(bundle.num_contents)]
+
+
+def _python_osc_bundle(names: list[str], values: list[float], t: float) -> bytes:
+    builder = osc_bundle_builder.OscBundleBuilder(osc_bundle_builder.IMMEDIATELY)
+
+    def add(address: str, *args: tuple[object, str]) -> None:
+        m = OscMessageBuilder(address)
+        for value, kind in args:
+            m.add_arg(value, kind)
+        builder.add_content(m.build())
+
+    add("/VMC/Ext/OK", (1, "i"))
+    add("/VMC/Ext/T", (t, "f"))
+    for name, value in zip(names, values, strict=True):
+        add("/VMC/Ext/Blend/Val", (name, "s"), (value, "f"))
+    add("/VMC/Ext/Blend/Apply")
+    return bytes(builder.build().dgram)
+
+
+def test_bundle_bytes_equal_python_osc_builder() -> None:
+    """The template encoder writes exactly the bundle python-osc builds for the same content."""
+    names = ["happy", "aa", "surprised"]
+    values = [0.25, 0.5, 1.0]
+    ours = VmcEncoder(names).encode(values, 1234.5)
+    assert ours == _python_osc_bundle(names, values, 1234.5)
+
+
+def test_blend_values_then_apply_in_order_and_clipped() -> None:
+    """Each shape once with its value in 0..1, Apply after the last value."""
+    enc = VmcEncoder(["happy", "sad", "aa"])
+    msgs = _messages(enc.encode([1.7, -0.3, 0.42], 10.0))
+    addresses = [m.address for m in msgs]
+    assert addresses == [
+        "/VMC/Ext/OK",
+        "/VMC/Ext/T",
+        "/VMC/Ext/Blend/Val",
+        "/VMC/Ext/Blend/Val",
+        "/VMC/Ext/Blend/Val",
+        "/VMC/Ext/Blend/Apply",
+    ]
+    vals = {m.params[0]: m.params[1] for m in msgs if m.address == "/VMC/Ext/Blend/Val"}
+    assert vals == {"happy": 1.0, "sad": 0.0, "aa": pytest.approx(0.42, abs=1e-6)}
+
+
+def test_no_bones_without_pose_and_four_with_it() -> None:
+    """Bone messages only with a pose: Neck, Head, LeftEye, RightEye after Apply."""
+    enc = VmcEncoder(["aa"])
+    assert not [m for m in _messages(enc.encode([0.1], 0.0)) if m.address == "/VMC/Ext/Bone/Pos"]
+    posed = _messages(enc.encode([0.1], 0.0, _Pose(from_axis_angle((0, 1, 0), 20), None)))
+    bones = [m for m in posed if m.address == "/VMC/Ext/Bone/Pos"]
+    assert [m.params[0] for m in bones] == list(BONES)
+    assert posed.index(bones[0]) > [m.address for m in posed].index("/VMC/Ext/Blend/Apply")
+    for m in bones:
+        assert tuple(m.params[1:4]) == pytest.approx(BONE_OFFSETS[m.params[0]], abs=1e-6)
+        assert math.fsum(v * v for v in m.params[4:8]) == pytest.approx(1.0, abs=1e-5)
+
+
+def test_neck_and_head_compose_to_the_pose_in_unity_frame() -> None:
+    """Neck * Head (local rotations) rotate the face as the glTF pose does, mirrored."""
+    head = from_axis_angle((0.3, 1.0, 0.1), 35.0)
+    eyes = from_axis_angle((1.0, 0.0, 0.0), -10.0)
+    bones = {
+        m.params[0]: tuple(m.params[4:8])
+        for m in _messages(VmcEncoder([]).encode([], 0.0, _Pose(head, eyes)))
+        if m.address == "/VMC/Ext/Bone/Pos"
+    }
+    forward = (0.0, 0.0, 1.0)
+    composed = rotate(bones["Neck"], rotate(bones["Head"], forward))
+    expected = rotate(gltf_to_unity(head), forward)
+    assert composed == pytest.approx(expected, abs=1e-5)
+    assert bones["Neck"] == pytest.approx(gltf_to_unity(power(head, NECK_SHARE)), abs=1e-6)
+    assert bones["LeftEye"] == pytest.approx(gltf_to_unity(eyes), abs=1e-6)
+    assert bones["RightEye"] == bones["LeftEye"]
+
+
+def test_vrm_profile_sends_only_driven_shapes() -> None:
+    """With the vrm profile, presets no channel drives (relaxed, neutral...) are left out."""
+    rig = load_profile("vrm").rig()
+    names = [rig.targets[j] for j in driven_indices(rig.gains.tolist())]
+    assert {"happy", "sad", "angry", "surprised", "aa", "ee"} <= set(names)
+    assert "relaxed" not in names
+    assert "neutral" not in names
+
+
+def test_settings_default_port() -> None:
+    """Targets without a port use VMC's 39539."""
+    s = VmcSettings(targets=("127.0.0.1", "example.org:40000", "[::1]:39540"))
+    assert s.addresses() == [("127.0.0.1", 39539), ("example.org", 40000), ("::1", 39540)]
+    with pytest.raises(ValueError, match="port"):
+        VmcSettings(targets=("host:0",)).addresses()
