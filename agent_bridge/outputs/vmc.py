@@ -145,7 +145,9 @@ class VmcEncoder:
         for offset, value in zip(self._value_offsets, values, strict=True):
             _F32.pack_into(buf, offset, 0.0 if value < 0.0 else 1.0 if value > 1.0 else value)
         if pose is not None:
-            for offset, bone, q in zip(self._bone_offsets, BONES, bone_rotations(pose), strict=True):
+            for offset, bone, q in zip(
+                self._bone_offsets, BONES, bone_rotations(pose), strict=True
+            ):
                 _BONE.pack_into(buf, offset, *BONE_OFFSETS[bone], *q)
         return bytes(buf)
 
@@ -185,8 +187,7 @@ class VmcOutput:
         self.encoder = VmcEncoder([rig.targets[j] for j in self._shapes])
         self._agents = select(settings.agents)
         self.targets = [
-            UdpTarget(host, port, label=f"vmc {host}:{port}")
-            for host, port in settings.addresses()
+            UdpTarget(host, port, label=f"vmc {host}:{port}") for host, port in settings.addresses()
         ]
         self.bundles = 0
 

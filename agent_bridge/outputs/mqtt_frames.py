@@ -1,0 +1,249 @@
+"""Frames over MQTT (``emomorph serve --mqtt-frames``; docs/outputs/MQTT_FRAMES.md): each tick,
+one :class:`schemas.frames.MqttFrame` per agent on ``{prefix}/{agent}/frames`` (QoS 0), after
+the agent's retained :class:`schemas.frames.MqttRig` on ``{prefix}/{agent}/rig`` (QoS 1). The
+broker does the fan-out, so the bridge's cost does not grow with viewers: a broker's
+MQTT-over-WebSocket listener serves the viewer (``/?mqtt=ws://HOST:PORT``) directly.
+
+Rules this file keeps:
+- the output has its own MQTT connection (client id ``{client_id}-frames``, clean session, no
+  will), so a broker slow to take frames never delays the bridge's own messages, and the other
+  way round;
+- :meth:`MqttFramesOutput.consume` only encodes and parks the frame: latest frame wins, one per
+  agent. A frame replaced before it was sent, or produced while disconnected, is dropped and
+  counted (``frames_dropped``); nothing queues behind a slow broker except what paho holds, and
+  paho holds at most :data:`PAHO_QUEUE` messages;
+- rigs are published when an agent first appears and again after every (re)connect, because a
+  broker without persistence forgets retained messages when it restarts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import random
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import aiomqtt
+import paho.mqtt.client as mqtt
+
+from agent_bridge.config import BridgeConfig
+from agent_bridge.outputs.frame_protocol import FrameLike, RigLike, select
+from schemas import Topics
+from schemas.frames import MqttFrame, MqttRig
+
+log = logging.getLogger("emomorph.outputs.mqtt_frames")
+
+#: Messages paho may hold unsent for this connection; past it a publish fails and is counted.
+PAHO_QUEUE = 1000
+#: Agents whose rig message is kept (the hub bounds agents too; this bounds this output alone).
+MAX_AGENTS = 4096
+#: Longest wait for a rig's PUBACK, seconds.
+RIG_TIMEOUT_S = 5.0
+#: Shortest interval between two log lines about the connection, seconds.
+LOG_EVERY_S = 60.0
+
+
+@dataclass(frozen=True)
+class MqttFramesSettings:
+    """``[outputs.mqtt]``.
+
+    Attributes:
+        enabled: publish frames (``--mqtt-frames``).
+        agents: agents published; empty: every agent.
+        profile: rig profile of the published weights.
+        reconnect_min_s / reconnect_max_s: jittered exponential backoff bounds.
+    """
+
+    enabled: bool = False
+    agents: tuple[str, ...] = ()
+    profile: str = "emotion"
+    reconnect_min_s: float = 0.5
+    reconnect_max_s: float = 30.0
+
+
+class MqttFramesOutput:
+    """Publishes each wanted agent's frames on its own MQTT connection.
+
+    Args:
+        settings: agents, profile, backoff.
+        rig: the rig of ``settings.profile`` (shared with other outputs).
+        fps: frame rate, for the rig message.
+        topics: topic builder (the bridge's prefix).
+        connect: returns a new, not yet entered, ``aiomqtt.Client`` for this output.
+    """
+
+    name = "mqtt"
+
+    def __init__(
+        self,
+        settings: MqttFramesSettings,
+        rig: RigLike,
+        fps: float,
+        topics: Topics,
+        connect: Callable[[], aiomqtt.Client],
+    ) -> None:
+        self.settings = settings
+        self.rig = rig
+        self.fps = fps
+        self.topics = topics
+        self._connect = connect
+        self._agents = select(settings.agents)
+        self._targets = tuple(rig.targets)
+        self._rig_messages: dict[str, MqttRig] = {}
+        self._rig_due: set[str] = set()
+        self._pending: dict[str, bytes] = {}
+        self._wake = asyncio.Event()
+        self._stop = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+        self.connected = False
+        self.frames = 0
+        self.frames_sent = 0
+        self.frames_dropped = 0
+        self.rigs_sent = 0
+        self.publish_failures = 0
+        self.connects = 0
+        self._last_log: float | None = None
+
+    def wants(self, agent: str) -> bool:
+        return self._agents is None or agent in self._agents
+
+    def consume(self, frames: Sequence[FrameLike]) -> None:
+        """Encode this tick's frames and park them for the sender; never blocks."""
+        for frame in frames:
+            agent = frame.agent
+            if not self.wants(agent):
+                continue
+            rig = self._rig_messages.get(agent)
+            if rig is None:
+                rig = self._new_rig(agent)
+            weights = tuple(frame.weights(self.rig))
+            payload = MqttFrame(
+                rig.rig, frame.seq, frame.t, frame.channels.utterance, weights
+            ).encode()
+            self.frames += 1
+            if not self.connected:
+                self.frames_dropped += 1
+                continue
+            if agent in self._pending:
+                self.frames_dropped += 1  # the sender is behind: latest frame wins
+            self._pending[agent] = payload
+        if self._pending or self._rig_due:
+            self._wake.set()
+
+    def _new_rig(self, agent: str) -> MqttRig:
+        if len(self._rig_messages) >= MAX_AGENTS:  # forget the oldest agent's rig
+            oldest = next(iter(self._rig_messages))
+            del self._rig_messages[oldest]
+            self._rig_due.discard(oldest)
+        rig = MqttRig.build(agent, self.settings.profile, self.fps, self._targets)
+        self._rig_messages[agent] = rig
+        self._rig_due.add(agent)
+        return rig
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "frames": self.frames,
+            "frames_sent": self.frames_sent,
+            "frames_dropped": self.frames_dropped,
+            "rigs_sent": self.rigs_sent,
+            "publish_failures": self.publish_failures,
+            "connects": self.connects,
+            "connected": int(self.connected),
+        }
+
+    async def start(self) -> None:
+        self._task = asyncio.create_task(self._run(), name="mqtt-frames")
+
+    async def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+
+    # the sender -------------------------------------------------------------------------------
+    async def _run(self) -> None:
+        delay = self.settings.reconnect_min_s
+        while not self._stop.is_set():
+            try:
+                async with self._connect() as client:
+                    self.connects += 1
+                    delay = self.settings.reconnect_min_s
+                    self._pending.clear()
+                    self._rig_due.update(self._rig_messages)
+                    self.connected = True
+                    log.info("mqtt frames: connected")
+                    await self._send(client)
+            except aiomqtt.MqttError as exc:
+                self._say(f"broker unreachable: {exc}")
+            finally:
+                self.connected = False
+            if self._stop.is_set():
+                return
+            await asyncio.sleep(delay * (0.75 + 0.5 * random.random()))  # noqa: S311 - jitter
+            delay = min(delay * 2.0, self.settings.reconnect_max_s)
+
+    async def _send(self, client: aiomqtt.Client) -> None:
+        while not self._stop.is_set():
+            await self._wake.wait()
+            self._wake.clear()
+            for agent in list(self._rig_due):
+                self._rig_due.discard(agent)
+                rig = self._rig_messages.get(agent)
+                if rig is None:
+                    continue
+                await client.publish(
+                    self.topics.rig(agent), rig.encode(), qos=1, retain=True, timeout=RIG_TIMEOUT_S
+                )
+                self.rigs_sent += 1
+            batch, self._pending = self._pending, {}
+            for agent, payload in batch.items():
+                try:
+                    await client.publish(self.topics.frames(agent), payload, qos=0)
+                except aiomqtt.MqttCodeError as exc:
+                    if exc.rc != mqtt.MQTT_ERR_QUEUE_SIZE:
+                        raise
+                    self.publish_failures += 1  # paho's queue is full: drop this frame
+                    self._say(f"frame not queued: {exc}")
+                    continue
+                self.frames_sent += 1
+
+    def _say(self, message: str) -> None:
+        # Connection trouble is said at most once a minute.
+        now = time.monotonic()
+        if self._last_log is None or now - self._last_log >= LOG_EVERY_S:
+            log.info("mqtt frames: %s", message)
+            self._last_log = now
+
+
+def frames_client(config: BridgeConfig) -> aiomqtt.Client:
+    """A client for this output on the bridge's broker: same address, credentials and TLS,
+    client id ``{client_id}-frames``, a clean session (frames are never worth keeping) and no
+    will (the bridge's own connection carries its status)."""
+    addr = config.broker
+    kwargs: dict[str, object] = {}
+    if addr.tls:
+        kwargs["tls_params"] = aiomqtt.TLSParameters(
+            ca_certs=config.ca_file, certfile=config.cert_file, keyfile=config.key_file
+        )
+        kwargs["tls_insecure"] = config.tls_insecure
+    protocol = (
+        aiomqtt.ProtocolVersion.V5 if config.protocol == "5" else aiomqtt.ProtocolVersion.V311
+    )
+    return aiomqtt.Client(
+        addr.host,
+        addr.port,
+        username=config.username or addr.username,
+        password=config.password or addr.password,
+        identifier=f"{config.client_id}-frames"[:64],
+        protocol=protocol,
+        keepalive=config.keepalive_s,
+        max_queued_outgoing_messages=PAHO_QUEUE,
+        timeout=10,
+        **kwargs,  # type: ignore[arg-type]
+    )
