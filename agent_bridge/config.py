@@ -151,6 +151,28 @@ class BridgeConfig:
     render_max_clients: int = 16
     """MJPEG clients at once (all agents together); one more is answered 503."""
 
+    # --- outputs for avatar engines (``[outputs.vmc]``, ``[outputs.livelink]``, ``[outputs.mqtt]``)
+    vmc: tuple[str, ...] = ()
+    """VMC receivers, ``HOST[:PORT]`` each (port 39539); ``--vmc``, ``[outputs.vmc] targets``."""
+    vmc_agents: tuple[str, ...] = ()
+    """Agents sent over VMC; empty: every agent (``[outputs.vmc] agents``)."""
+    vmc_profile: str = "vrm"
+    """Rig profile whose shape names VMC sends (``[outputs.vmc] profile``)."""
+    vmc_pose: bool = True
+    """Send Neck, Head and eye bones when the face has a pose (``[outputs.vmc] pose``)."""
+    livelink: tuple[str, ...] = ()
+    """Live Link Face receivers, ``HOST[:PORT]`` each (port 11111); ``--livelink``,
+    ``[outputs.livelink] targets``."""
+    livelink_agents: tuple[str, ...] = ()
+    """Agents sent over Live Link, each its own subject; empty: every agent."""
+    mqtt_frames: bool = False
+    """Publish frames on ``{prefix}/{agent}/frames`` with a retained ``{prefix}/{agent}/rig``
+    (``--mqtt-frames``, ``[outputs.mqtt] enabled``)."""
+    mqtt_frames_agents: tuple[str, ...] = ()
+    """Agents published over MQTT; empty: every agent (``[outputs.mqtt] agents``)."""
+    mqtt_frames_profile: str = "emotion"
+    """Rig profile of the MQTT frames (``[outputs.mqtt] profile``)."""
+
     # --- logging -------------------------------------------------------------------------------
     log_json: bool = False
     log_level: str = "INFO"
@@ -227,6 +249,15 @@ class BridgeConfig:
             )
         if self.render_max_clients <= 0:
             raise ConfigError("render_max_clients must be positive")
+        for name, port in (("vmc", VMC_PORT), ("livelink", LIVELINK_PORT)):
+            for target in getattr(self, name):
+                parse_target(target, port, setting=name)
+        for name in ("vmc_agents", "livelink_agents", "mqtt_frames_agents"):
+            for agent in getattr(self, name):
+                try:
+                    validate_id(agent)
+                except SchemaError as exc:
+                    raise ConfigError(f"{name}: {agent!r}: {exc}") from None
 
     @property
     def worker_count(self) -> int:
@@ -320,6 +351,62 @@ def parse_host_port(value: str) -> tuple[str, int]:
     return host.strip("[]") or "127.0.0.1", int(port)
 
 
+#: Default UDP ports of the VMC protocol (a Marionette's) and of Unreal's Live Link Face source.
+VMC_PORT = 39539
+LIVELINK_PORT = 11111
+
+
+def parse_target(value: str, default_port: int, *, setting: str = "target") -> tuple[str, int]:
+    """A UDP receiver: ``HOST``, ``HOST:PORT`` or ``[V6]:PORT`` as ``(host, port)``.
+
+    Raises:
+        ConfigError: the host is empty or the port is not 1..65535.
+    """
+    text = value.strip()
+    host, port_text = text, ""
+    if text.startswith("["):
+        host, _, rest = text[1:].partition("]")
+        port_text = rest[1:] if rest.startswith(":") else ""
+    elif text.count(":") == 1:
+        host, _, port_text = text.partition(":")
+    if not host:
+        raise ConfigError(f"{setting}: no host in {value!r}")
+    if not port_text:
+        return host, default_port
+    if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        raise ConfigError(f"{setting}: port must be 1..65535 in {value!r}")
+    return host, int(port_text)
+
+
+#: ``[outputs.NAME]`` keys of a TOML file (and ``EMOMORPH_OUTPUTS_NAME_KEY`` variables) to the
+#: settings above.
+OUTPUT_SECTIONS: dict[str, dict[str, str]] = {
+    "vmc": {"targets": "vmc", "agents": "vmc_agents", "profile": "vmc_profile", "pose": "vmc_pose"},
+    "livelink": {"targets": "livelink", "agents": "livelink_agents"},
+    "mqtt": {
+        "enabled": "mqtt_frames",
+        "agents": "mqtt_frames_agents",
+        "profile": "mqtt_frames_profile",
+    },
+}
+
+
+def _output_sections(tables: Any, source: str) -> dict[str, Any]:
+    if not isinstance(tables, dict):
+        raise ConfigError(f"{source}: [outputs] must hold tables ([outputs.vmc] ...)")
+    out: dict[str, Any] = {}
+    for section, table in tables.items():
+        keys = OUTPUT_SECTIONS.get(section)
+        if keys is None or not isinstance(table, dict):
+            raise ConfigError(f"{source}: unknown output section [outputs.{section}]")
+        for key, value in table.items():
+            name = keys.get(key.replace("-", "_"))
+            if name is None:
+                raise ConfigError(f"{source}: unknown setting {key!r} in [outputs.{section}]")
+            out[name] = _coerce(name, value, source)
+    return out
+
+
 _FIELDS = {f.name: f for f in dataclasses.fields(BridgeConfig)}
 
 
@@ -389,6 +476,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     if isinstance(data.get("bridge"), dict):
         data = {**{k: v for k, v in data.items() if k != "bridge"}, **data["bridge"]}
     out: dict[str, Any] = {}
+    if "outputs" in data:
+        out.update(_output_sections(data.pop("outputs"), f"file {path}"))
     for key, value in data.items():
         name = key.replace("-", "_")
         if name == "http":
@@ -408,7 +497,11 @@ def read_env(environ: Mapping[str, str]) -> dict[str, Any]:
         if not key.startswith(ENV_PREFIX):
             continue
         name = key[len(ENV_PREFIX) :].lower()
-        if name == "http":
+        section, _, rest = name.removeprefix("outputs_").partition("_")
+        if name.startswith("outputs_") and rest in OUTPUT_SECTIONS.get(section, {}):
+            field_name = OUTPUT_SECTIONS[section][rest]
+            out[field_name] = _coerce(field_name, value, f"environment {key}")
+        elif name == "http":
             out["http"] = value
         elif name == "broker":
             out["broker_url"] = value

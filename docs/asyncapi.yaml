@@ -150,6 +150,28 @@ channels:
     messages:
       status:
         "$ref": "#/components/messages/Status"
+  frameRig:
+    address: "{prefix}/{agent}/rig"
+    description: "With --mqtt-frames: the rig of the agent's frames, retained, QoS 1 (target names in weight order and the rig id frames refer to)."
+    parameters:
+      prefix:
+        default: eca
+      agent:
+        description: "agent id (1-128 bytes, no / + # or control characters)"
+    messages:
+      rig:
+        "$ref": "#/components/messages/MqttRig"
+  frames:
+    address: "{prefix}/{agent}/frames"
+    description: "With --mqtt-frames: one weight frame per tick, QoS 0, not retained; a broker's websockets listener serves them to viewers (?mqtt=ws://HOST:PORT)."
+    parameters:
+      prefix:
+        default: eca
+      agent:
+        description: "agent id (1-128 bytes, no / + # or control characters)"
+    messages:
+      frame:
+        "$ref": "#/components/messages/MqttFrame"
   viewer:
     address: "/ws/{agent}"
     description: "WebSocket for viewers: rig first, then frames and sentences. Query: profile=emotion|arkit|vrm, token=."
@@ -243,6 +265,20 @@ operations:
     summary: "Bridge availability."
     messages:
       - "$ref": "#/channels/status/messages/status"
+  sendFrameRig:
+    action: send
+    channel:
+      "$ref": "#/channels/frameRig"
+    summary: "Rig of the MQTT frames."
+    messages:
+      - "$ref": "#/channels/frameRig/messages/rig"
+  sendFrames:
+    action: send
+    channel:
+      "$ref": "#/channels/frames"
+    summary: "Weight frames over MQTT."
+    messages:
+      - "$ref": "#/channels/frames/messages/frame"
   sendViewer:
     action: send
     channel:
@@ -311,6 +347,16 @@ components:
       contentType: "application/json"
       payload:
         "$ref": "#/components/schemas/HelloMessage"
+    MqttRig:
+      name: mqtt_rig
+      contentType: "application/json"
+      payload:
+        "$ref": "#/components/schemas/MqttRig"
+    MqttFrame:
+      name: mqtt_frame
+      contentType: "application/json"
+      payload:
+        "$ref": "#/components/schemas/MqttFrame"
     WavUtterance:
       name: wav
       contentType: "audio/wav"
@@ -914,3 +960,96 @@ components:
         - targets
       title: HelloMessage
       description: "Client to server: the morph-target names of the viewer's mesh."
+    MqttRig:
+      type: object
+      properties:
+        type:
+          const: mqtt_rig
+          description: "message type tag"
+        version:
+          type: integer
+          minimum: 1
+          maximum: 1
+          description: "message schema version"
+        agent:
+          type: string
+          pattern: "^[^/+#\\u0000-\\u001f\\u007f]+$"
+          minLength: 1
+          maxLength: 128
+          description: "agent id"
+        profile:
+          type: string
+          maxLength: 100
+          description: "rig profile name"
+        fps:
+          type: number
+          minimum: 1.0
+          maximum: 240.0
+          description: "frame rate, frames per second"
+        rig:
+          type: string
+          maxLength: 64
+          description: "rig id (12 hex digits): the rig message this frame's weights follow"
+        targets:
+          type: array
+          maxItems: 1024
+          items:
+            type: string
+            maxLength: 256
+          description: "morph-target names, in weight order"
+      required:
+        - type
+        - agent
+        - profile
+        - fps
+        - rig
+        - targets
+      title: MqttRig
+      description: "The rig of an agent's MQTT frames: target names in weight order (retained)."
+    MqttFrame:
+      type: object
+      properties:
+        type:
+          const: mqtt_frame
+          description: "message type tag"
+        version:
+          type: integer
+          minimum: 1
+          maximum: 1
+          description: "message schema version"
+        rig:
+          type: string
+          maxLength: 64
+          description: "rig id (12 hex digits): the rig message this frame's weights follow"
+        seq:
+          type: integer
+          minimum: 0
+          description: "frame counter, increasing by 1 per frame"
+        t:
+          type: number
+          description: "frame time, seconds since the epoch on the bridge's clock"
+        utterance:
+          anyOf:
+            - type: string
+              pattern: "^[^/+#\\u0000-\\u001f\\u007f]+$"
+              minLength: 1
+              maxLength: 128
+            - type: "null"
+          description: "utterance being shown, or null when idle"
+        weights:
+          type: array
+          maxItems: 1024
+          items:
+            type: number
+            minimum: 0.0
+            maximum: 1.0
+          description: "weights in rig order, each 0..1"
+      required:
+        - type
+        - rig
+        - seq
+        - t
+        - utterance
+        - weights
+      title: MqttFrame
+      description: "One frame of weights for an agent, in the order of its rig message (QoS 0)."

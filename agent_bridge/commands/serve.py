@@ -43,6 +43,24 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--render-size", metavar="N|WxH", help="MJPEG frame size (default 320)")
     parser.add_argument("--render-fps", type=float, help="MJPEG frame rate, 1..60 (default 15)")
     parser.add_argument(
+        "--vmc",
+        action="append",
+        metavar="HOST[:PORT]",
+        help="send VMC (OSC) bundles to a receiver, port 39539 by default (repeatable)",
+    )
+    parser.add_argument(
+        "--livelink",
+        action="append",
+        metavar="HOST[:PORT]",
+        help="send Live Link Face packets to Unreal, port 11111 by default (repeatable)",
+    )
+    parser.add_argument(
+        "--mqtt-frames",
+        action="store_true",
+        default=None,
+        help="publish frames on {prefix}/{agent}/frames with a retained {prefix}/{agent}/rig",
+    )
+    parser.add_argument(
         "--log-json", action="store_true", default=None, help="one JSON object per log line"
     )
     parser.add_argument("--log-level", help="DEBUG, INFO (default), WARNING")
@@ -90,6 +108,7 @@ def flags_from(args: argparse.Namespace) -> dict[str, Any]:
         "render",
         "render_size",
         "render_fps",
+        "mqtt_frames",
         "log_json",
         "log_level",
     )
@@ -97,6 +116,9 @@ def flags_from(args: argparse.Namespace) -> dict[str, Any]:
     flags["broker_url"] = getattr(args, "broker", None)
     origins = getattr(args, "origins", None)
     flags["origins"] = tuple(origins) if origins else None
+    for name in ("vmc", "livelink"):
+        targets = getattr(args, name, None)
+        flags[name] = tuple(targets) if targets else None
     return flags
 
 

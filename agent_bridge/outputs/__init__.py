@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from agent_bridge.config import BridgeConfig
 from agent_bridge.core.rigs import RigProvider
-from agent_bridge.outputs import render, viewers
+from agent_bridge.outputs import livelink, mqtt_frames, render, viewers, vmc
 from agent_bridge.outputs.base import Frame, Output, RigLike
 
 
@@ -36,7 +36,13 @@ class OutputContext:
 OutputBuilder = Callable[[OutputContext], Output | None]
 
 #: Every output the bridge can run, in the order they get each tick.
-OUTPUTS: tuple[OutputBuilder, ...] = (viewers.build, render.build)
+OUTPUTS: tuple[OutputBuilder, ...] = (
+    viewers.build,
+    render.build,
+    vmc.build,
+    livelink.build,
+    mqtt_frames.build,
+)
 
 
 def build_outputs(context: OutputContext) -> list[Output]:

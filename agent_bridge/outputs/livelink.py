@@ -34,13 +34,18 @@ import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
-from agent_bridge.outputs.frame_protocol import FrameLike, PoseLike, RigLike, select
+from agent_bridge.config import LIVELINK_PORT, BridgeConfig, parse_target
+from agent_bridge.outputs.base import Frame, RigLike
 from agent_bridge.outputs.pose import unreal_yaw_pitch_roll
-from agent_bridge.outputs.udp import UdpTarget, parse_target
+from agent_bridge.outputs.udp import UdpTarget
+from schemas import SentenceAnalysis
+from schemas.channels import Pose
 
-#: The port Unreal's Live Link Face source listens on by default.
-LIVELINK_PORT = 11111
+if TYPE_CHECKING:
+    from agent_bridge.outputs import OutputContext
+
 #: Packet version of the Live Link Face app this encoder writes (FQualifiedFrameTime timing).
 PACKET_VERSION = 6
 #: Curve names in the order the packet carries them (Unreal's ``EARFaceBlendShape``).
@@ -109,9 +114,9 @@ class LiveLinkSettings:
         """``targets`` as (host, port) pairs.
 
         Raises:
-            ValueError: a target is malformed.
+            ConfigError: a target is malformed.
         """
-        return [parse_target(t, LIVELINK_PORT) for t in self.targets]
+        return [parse_target(t, LIVELINK_PORT, setting="livelink") for t in self.targets]
 
 
 class LiveLinkEncoder:
@@ -138,7 +143,7 @@ class LiveLinkEncoder:
         )
         self._frames_per_day = round(_SECONDS_PER_DAY * self.rate[0] / self.rate[1])
 
-    def encode(self, seq: int, t: float, weights: Sequence[float], pose: PoseLike | None) -> bytes:
+    def encode(self, seq: int, t: float, weights: Sequence[float], pose: Pose | None) -> bytes:
         """The packet of the frame ``seq`` (time ``t``, seconds since the epoch)."""
         curves = [0.0] * len(CURVES)
         for src, dst in self._map:
@@ -176,7 +181,7 @@ class LiveLinkOutput:
         self.settings = settings
         self.rig = rig
         self.fps = fps
-        self._agents = select(settings.agents)
+        self._agents = frozenset(settings.agents) or None
         self._encoders: dict[str, LiveLinkEncoder] = {}
         self.targets = [
             UdpTarget(host, port, label=f"livelink {host}:{port}")
@@ -186,6 +191,12 @@ class LiveLinkOutput:
 
     def wants(self, agent: str) -> bool:
         return self._agents is None or agent in self._agents
+
+    def watchers(self, agent: str) -> int:
+        return 0  # fixed receivers: they keep no idle agent alive
+
+    def sentences(self, agent: str, utterance: str, sentences: Sequence[SentenceAnalysis]) -> None:
+        """Not sent over Live Link."""
 
     def _encoder(self, agent: str) -> LiveLinkEncoder:
         encoder = self._encoders.get(agent)
@@ -198,13 +209,13 @@ class LiveLinkOutput:
         """Drop the agent's cached header (the hub forgot the agent)."""
         self._encoders.pop(agent, None)
 
-    def consume(self, frames: Sequence[FrameLike]) -> None:
+    def consume(self, frames: Sequence[Frame]) -> None:
         """Encode and send this tick's frames; never blocks, never raises for the network."""
         for frame in frames:
             if not self.wants(frame.agent):
                 continue
             packet = self._encoder(frame.agent).encode(
-                frame.seq, frame.t, frame.weights(self.rig), frame.channels.pose
+                frame.seq, frame.t, frame.weights(self.rig), frame.pose
             )
             self.packets += 1
             for target in self.targets:
@@ -224,3 +235,16 @@ class LiveLinkOutput:
     async def close(self) -> None:
         for target in self.targets:
             target.close()
+
+
+def settings_from(config: BridgeConfig) -> LiveLinkSettings:
+    """The Live Link settings of the bridge's configuration."""
+    return LiveLinkSettings(config.livelink, config.livelink_agents)
+
+
+def build(context: OutputContext) -> LiveLinkOutput | None:
+    """The Live Link output, when some target is set (``--livelink``, ``[outputs.livelink]``)."""
+    settings = settings_from(context.config)
+    if not settings.targets:
+        return None
+    return LiveLinkOutput(settings, context.rigs.rig("arkit"), context.config.fps)

@@ -25,14 +25,18 @@ import random
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import aiomqtt
 import paho.mqtt.client as mqtt
 
 from agent_bridge.config import BridgeConfig
-from agent_bridge.outputs.frame_protocol import FrameLike, RigLike, select
-from schemas import Topics
+from agent_bridge.outputs.base import Frame, RigLike
+from schemas import SentenceAnalysis, Topics
 from schemas.frames import MqttFrame, MqttRig
+
+if TYPE_CHECKING:
+    from agent_bridge.outputs import OutputContext
 
 log = logging.getLogger("emomorph.outputs.mqtt_frames")
 
@@ -90,7 +94,7 @@ class MqttFramesOutput:
         self.fps = fps
         self.topics = topics
         self._connect = connect
-        self._agents = select(settings.agents)
+        self._agents = frozenset(settings.agents) or None
         self._targets = tuple(rig.targets)
         self._rig_messages: dict[str, MqttRig] = {}
         self._rig_due: set[str] = set()
@@ -110,7 +114,13 @@ class MqttFramesOutput:
     def wants(self, agent: str) -> bool:
         return self._agents is None or agent in self._agents
 
-    def consume(self, frames: Sequence[FrameLike]) -> None:
+    def watchers(self, agent: str) -> int:
+        return 0  # the broker's subscribers are not known here
+
+    def sentences(self, agent: str, utterance: str, sentences: Sequence[SentenceAnalysis]) -> None:
+        """Not published by this output (the bridge publishes ``emotion`` itself)."""
+
+    def consume(self, frames: Sequence[Frame]) -> None:
         """Encode this tick's frames and park them for the sender; never blocks."""
         for frame in frames:
             agent = frame.agent
@@ -120,9 +130,7 @@ class MqttFramesOutput:
             if rig is None:
                 rig = self._new_rig(agent)
             weights = tuple(frame.weights(self.rig))
-            payload = MqttFrame(
-                rig.rig, frame.seq, frame.t, frame.channels.utterance, weights
-            ).encode()
+            payload = MqttFrame(rig.rig, frame.seq, frame.t, frame.utterance, weights).encode()
             self.frames += 1
             if not self.connected:
                 self.frames_dropped += 1
@@ -246,4 +254,27 @@ def frames_client(config: BridgeConfig) -> aiomqtt.Client:
         max_queued_outgoing_messages=PAHO_QUEUE,
         timeout=10,
         **kwargs,  # type: ignore[arg-type]
+    )
+
+
+def settings_from(config: BridgeConfig) -> MqttFramesSettings:
+    """The MQTT-frames settings of the bridge's configuration."""
+    return MqttFramesSettings(
+        config.mqtt_frames,
+        config.mqtt_frames_agents,
+        config.mqtt_frames_profile,
+        config.reconnect_min_s,
+        config.reconnect_max_s,
+    )
+
+
+def build(context: OutputContext) -> MqttFramesOutput | None:
+    """The MQTT-frames output, when on (``--mqtt-frames``, ``[outputs.mqtt] enabled``)."""
+    config = context.config
+    settings = settings_from(config)
+    if not settings.enabled:
+        return None
+    rig = context.rigs.rig(settings.profile)
+    return MqttFramesOutput(
+        settings, rig, config.fps, Topics(config.prefix), lambda: frames_client(config)
     )

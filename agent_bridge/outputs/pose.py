@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import math
 
-#: A unit quaternion ``(x, y, z, w)``.
-Quat = tuple[float, float, float, float]
+from schemas.channels import Quat
+
 Vec3 = tuple[float, float, float]
 
 IDENTITY: Quat = (0.0, 0.0, 0.0, 1.0)

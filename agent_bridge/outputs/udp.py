@@ -27,29 +27,6 @@ LOG_EVERY_S = 60.0
 SEND_BUFFER_BYTES = 1 << 20
 
 
-def parse_target(value: str, default_port: int) -> tuple[str, int]:
-    """``HOST``, ``HOST:PORT`` or ``[V6]:PORT`` as ``(host, port)``.
-
-    Raises:
-        ValueError: the port is not a number in 1..65535, or the host is empty.
-    """
-    text = value.strip()
-    host, port_text = text, ""
-    if text.startswith("["):
-        host, _, rest = text[1:].partition("]")
-        port_text = rest[1:] if rest.startswith(":") else ""
-    elif text.count(":") == 1:
-        host, _, port_text = text.partition(":")
-    if not host:
-        raise ValueError(f"no host in {value!r}")
-    port = default_port
-    if port_text:
-        if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
-            raise ValueError(f"port must be 1..65535 in {value!r}")
-        port = int(port_text)
-    return host, port
-
-
 class UdpTarget:
     """A connected, non-blocking UDP socket to ``host:port``.
 

@@ -29,24 +29,28 @@ import logging
 import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from agent_bridge.outputs.frame_protocol import FrameLike, PoseLike, RigLike, select
+from agent_bridge.config import VMC_PORT, BridgeConfig, parse_target
+from agent_bridge.outputs.base import Frame, RigLike
 from agent_bridge.outputs.pose import (
     IDENTITY,
-    Quat,
     Vec3,
     gltf_to_unity,
     normalised,
     power,
 )
-from agent_bridge.outputs.udp import UdpTarget, parse_target
+from agent_bridge.outputs.udp import UdpTarget
+from schemas import SentenceAnalysis
+from schemas.channels import Pose, Quat
+
+if TYPE_CHECKING:
+    from agent_bridge.outputs import OutputContext
 
 log = logging.getLogger("emomorph.outputs.vmc")
 
-#: The port VMC receivers (Marionettes) listen on by default (VMC protocol specification).
-VMC_PORT = 39539
 #: Fraction of the head's rotation given to the Neck bone; the Head bone takes the rest.
 NECK_SHARE = 0.4
 #: Local bone positions sent with each rotation, metres in Unity's frame (character's right +X,
@@ -97,9 +101,9 @@ class VmcSettings:
         """``targets`` as (host, port) pairs.
 
         Raises:
-            ValueError: a target is malformed.
+            ConfigError: a target is malformed.
         """
-        return [parse_target(t, VMC_PORT) for t in self.targets]
+        return [parse_target(t, VMC_PORT, setting="vmc") for t in self.targets]
 
 
 class VmcEncoder:
@@ -131,7 +135,7 @@ class VmcEncoder:
             ends.append(len(out))
         return bytes(out), ends
 
-    def encode(self, values: Sequence[float], t: float, pose: PoseLike | None = None) -> bytes:
+    def encode(self, values: Sequence[float], t: float, pose: Pose | None = None) -> bytes:
         """One bundle: ``values`` (one per name, clipped to 0..1), sender time ``t`` (seconds)
         and, when ``pose`` is given, the four bones.
 
@@ -152,7 +156,7 @@ class VmcEncoder:
         return bytes(buf)
 
 
-def bone_rotations(pose: PoseLike) -> tuple[Quat, Quat, Quat, Quat]:
+def bone_rotations(pose: Pose) -> tuple[Quat, Quat, Quat, Quat]:
     """Local rotations of Neck, Head, LeftEye and RightEye in Unity's frame for ``pose``."""
     head = normalised(pose.head) if pose.head is not None else IDENTITY
     eyes = gltf_to_unity(normalised(pose.eyes)) if pose.eyes is not None else IDENTITY
@@ -185,7 +189,7 @@ class VmcOutput:
         self.rig = rig
         self._shapes = tuple(range(len(rig.targets))) if shapes is None else tuple(shapes)
         self.encoder = VmcEncoder([rig.targets[j] for j in self._shapes])
-        self._agents = select(settings.agents)
+        self._agents = frozenset(settings.agents) or None
         self.targets = [
             UdpTarget(host, port, label=f"vmc {host}:{port}") for host, port in settings.addresses()
         ]
@@ -194,7 +198,13 @@ class VmcOutput:
     def wants(self, agent: str) -> bool:
         return self._agents is None or agent in self._agents
 
-    def consume(self, frames: Sequence[FrameLike]) -> None:
+    def watchers(self, agent: str) -> int:
+        return 0  # fixed receivers: they keep no idle agent alive
+
+    def sentences(self, agent: str, utterance: str, sentences: Sequence[SentenceAnalysis]) -> None:
+        """Not sent over VMC."""
+
+    def consume(self, frames: Sequence[Frame]) -> None:
         """Encode and send this tick's frames; never blocks, never raises for the network."""
         shapes = self._shapes
         use_pose = self.settings.pose
@@ -202,7 +212,7 @@ class VmcOutput:
             if not self.wants(frame.agent):
                 continue
             weights = frame.weights(self.rig)
-            pose = frame.channels.pose if use_pose else None
+            pose = frame.pose if use_pose else None
             packet = self.encoder.encode([weights[j] for j in shapes], frame.t, pose)
             self.bundles += 1
             for target in self.targets:
@@ -222,3 +232,17 @@ class VmcOutput:
     async def close(self) -> None:
         for target in self.targets:
             target.close()
+
+
+def settings_from(config: BridgeConfig) -> VmcSettings:
+    """The VMC settings of the bridge's configuration."""
+    return VmcSettings(config.vmc, config.vmc_agents, config.vmc_profile, config.vmc_pose)
+
+
+def build(context: OutputContext) -> VmcOutput | None:
+    """The VMC output, when some target is set (``--vmc``, ``[outputs.vmc] targets``)."""
+    settings = settings_from(context.config)
+    if not settings.targets:
+        return None
+    rig = context.rigs.rig(settings.profile)
+    return VmcOutput(settings, rig, driven_indices(rig.gains.tolist()))

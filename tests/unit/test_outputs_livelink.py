@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
 from typing import Any
 
 import pytest
@@ -15,13 +14,8 @@ from agent_bridge.outputs.livelink import (
     device_id,
     frame_rate,
 )
-from agent_bridge.outputs.pose import Quat, from_axis_angle
-
-
-@dataclass(frozen=True)
-class _Pose:
-    head: Quat | None
-    eyes: Quat | None
+from agent_bridge.outputs.pose import from_axis_angle
+from schemas.channels import Pose
 
 
 def decode_packet(data: bytes) -> dict[str, Any]:
@@ -86,7 +80,7 @@ def test_arkit_profile_order_is_live_link_order() -> None:
 def test_head_and_eye_angles_are_degrees_over_180() -> None:
     """A head turned 18 degrees to its own right sends HeadYaw 0.1; eyes fill both eyes."""
     enc = LiveLinkEncoder("a", 30.0, [])
-    pose = _Pose(from_axis_angle((0, 1, 0), -18.0), from_axis_angle((1, 0, 0), -9.0))
+    pose = Pose(from_axis_angle((0, 1, 0), -18.0), from_axis_angle((1, 0, 0), -9.0))
     values = decode_packet(enc.encode(0, 0.0, [], pose))["values"]
     head_yaw, head_pitch, head_roll = values[52:55]
     assert head_yaw == pytest.approx(0.1, abs=1e-6)

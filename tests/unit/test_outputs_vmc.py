@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 from pythonosc import osc_bundle_builder
@@ -12,7 +12,9 @@ from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from agent_bridge.animation import load_profile
-from agent_bridge.outputs.pose import Quat, from_axis_angle, gltf_to_unity, power, rotate
+from agent_bridge.config import load_config
+from agent_bridge.errors import ConfigError
+from agent_bridge.outputs.pose import from_axis_angle, gltf_to_unity, power, rotate
 from agent_bridge.outputs.vmc import (
     BONE_OFFSETS,
     BONES,
@@ -21,12 +23,7 @@ from agent_bridge.outputs.vmc import (
     VmcSettings,
     driven_indices,
 )
-
-
-@dataclass(frozen=True)
-class _Pose:
-    head: Quat | None
-    eyes: Quat | None
+from schemas.channels import Pose
 
 
 def _messages(packet: bytes) -> list[OscMessage]:
@@ -80,7 +77,7 @@ def test_no_bones_without_pose_and_four_with_it() -> None:
     """Bone messages only with a pose: Neck, Head, LeftEye, RightEye after Apply."""
     enc = VmcEncoder(["aa"])
     assert not [m for m in _messages(enc.encode([0.1], 0.0)) if m.address == "/VMC/Ext/Bone/Pos"]
-    posed = _messages(enc.encode([0.1], 0.0, _Pose(from_axis_angle((0, 1, 0), 20), None)))
+    posed = _messages(enc.encode([0.1], 0.0, Pose(from_axis_angle((0, 1, 0), 20), None)))
     bones = [m for m in posed if m.address == "/VMC/Ext/Bone/Pos"]
     assert [m.params[0] for m in bones] == list(BONES)
     assert posed.index(bones[0]) > [m.address for m in posed].index("/VMC/Ext/Blend/Apply")
@@ -95,7 +92,7 @@ def test_neck_and_head_compose_to_the_pose_in_unity_frame() -> None:
     eyes = from_axis_angle((1.0, 0.0, 0.0), -10.0)
     bones = {
         m.params[0]: tuple(m.params[4:8])
-        for m in _messages(VmcEncoder([]).encode([], 0.0, _Pose(head, eyes)))
+        for m in _messages(VmcEncoder([]).encode([], 0.0, Pose(head, eyes)))
         if m.address == "/VMC/Ext/Bone/Pos"
     }
     forward = (0.0, 0.0, 1.0)
@@ -120,5 +117,30 @@ def test_settings_default_port() -> None:
     """Targets without a port use VMC's 39539."""
     s = VmcSettings(targets=("127.0.0.1", "example.org:40000", "[::1]:39540"))
     assert s.addresses() == [("127.0.0.1", 39539), ("example.org", 40000), ("::1", 39540)]
-    with pytest.raises(ValueError, match="port"):
+    with pytest.raises(ConfigError, match="port"):
         VmcSettings(targets=("host:0",)).addresses()
+
+
+def test_output_sections_in_toml_env_and_flags(tmp_path: Path) -> None:
+    """[outputs.vmc] / [outputs.livelink] / [outputs.mqtt] tables, EMOMORPH_OUTPUTS_* and flags
+    all reach the same settings; an unknown key in a section is refused."""
+    conf = tmp_path / "bridge.toml"
+    conf.write_text(
+        '[outputs.vmc]\ntargets = ["10.0.0.5", "10.0.0.6:39540"]\nagents = ["robot"]\n'
+        'pose = false\n[outputs.livelink]\ntargets = ["ue:11112"]\n[outputs.mqtt]\nenabled = true\n'
+    )
+    cfg = load_config({}, config_file=conf, environ={})
+    assert cfg.vmc == ("10.0.0.5", "10.0.0.6:39540")
+    assert cfg.vmc_agents == ("robot",)
+    assert cfg.vmc_pose is False
+    assert cfg.livelink == ("ue:11112",)
+    assert cfg.mqtt_frames is True
+    env = load_config({}, environ={"EMOMORPH_OUTPUTS_VMC_TARGETS": "a:1,b"})
+    assert env.vmc == ("a:1", "b")
+    flags = load_config({"vmc": ("c",)}, config_file=conf, environ={})
+    assert flags.vmc == ("c",)
+    conf.write_text("[outputs.vmc]\nport = 1\n")
+    with pytest.raises(ConfigError, match="port"):
+        load_config({}, config_file=conf, environ={})
+    with pytest.raises(ConfigError, match="vmc_agents"):
+        load_config({"vmc_agents": ("a/b",)}, environ={})
