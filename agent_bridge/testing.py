@@ -48,7 +48,9 @@ class Mosquitto:
         ...     print(broker.url)         # mqtt://127.0.0.1:49152
     """
 
-    def __init__(self, *, persistence: bool = False, extra_config: str = "") -> None:
+    def __init__(
+        self, *, persistence: bool = False, extra_config: str = "", websockets: bool = False
+    ) -> None:
         exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
         if not Path(exe).exists():
             raise ComponentMissingError("mosquitto is not installed (apt-get install mosquitto)")
@@ -56,7 +58,10 @@ class Mosquitto:
         self._dir = tempfile.TemporaryDirectory(prefix="emomorph-mosquitto-")
         self.persistence = persistence
         self.extra_config = extra_config
+        #: Also listen for MQTT over WebSocket (what browsers speak) on :attr:`ws_port`.
+        self.websockets = websockets
         self.port = 0
+        self.ws_port = 0
         self.process: subprocess.Popen[bytes] | None = None
 
     @property
@@ -64,12 +69,19 @@ class Mosquitto:
         return f"mqtt://127.0.0.1:{self.port}"
 
     @property
+    def ws_url(self) -> str:
+        """``ws://127.0.0.1:PORT`` of the websockets listener (``websockets=True``)."""
+        return f"ws://127.0.0.1:{self.ws_port}"
+
+    @property
     def log_path(self) -> Path:
         return Path(self._dir.name) / "mosquitto.log"
 
-    def _config(self, port: int) -> str:
-        lines = [
-            f"listener {port} 127.0.0.1",
+    def _config(self, port: int, ws_port: int = 0) -> str:
+        lines = [f"listener {port} 127.0.0.1"]
+        if ws_port:
+            lines += [f"listener {ws_port} 127.0.0.1", "protocol websockets"]
+        lines += [
             "allow_anonymous true",
             f"log_dest file {self.log_path}",
             "log_type error",
@@ -90,15 +102,20 @@ class Mosquitto:
         wanted = port or self.port
         for _ in range(20):
             candidate = wanted or random.randint(20000, 60000)  # noqa: S311 - not crypto
+            ws_candidate = 0
+            if self.websockets:
+                ws_candidate = self.ws_port or random.randint(20000, 60000)  # noqa: S311
             conf = Path(self._dir.name) / "mosquitto.conf"
-            conf.write_text(self._config(candidate))
+            conf.write_text(self._config(candidate, ws_candidate))
             proc = subprocess.Popen(  # noqa: S603 - fixed binary, our own config
                 [self._exe, "-c", str(conf)],
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
             )
-            if self._wait_listening(candidate, proc):
-                self.port, self.process = candidate, proc
+            if self._wait_listening(candidate, proc) and (
+                not ws_candidate or self._wait_listening(ws_candidate, proc)
+            ):
+                self.port, self.ws_port, self.process = candidate, ws_candidate, proc
                 return self
             proc.kill()
             proc.wait()

@@ -6,6 +6,7 @@ dependency). Routes::
     GET /                           viewer/index.html
     GET /<file>                     a file under viewer/ (not node_modules, not dot-files)
     GET /node_modules/three/<file>  three.js from viewer/node_modules (the viewer's import map)
+    GET /node_modules/mqtt/dist/<file>  mqtt.js's browser build (the viewer's ``?mqtt=`` mode)
     GET /models/face.glb            the default face (morph_gpu.default_face_glb())
     GET /healthz                    JSON status
     GET /agents                     JSON list of active agents
@@ -161,7 +162,7 @@ def bytes_reply(data: bytes, ctype: str, *, if_none_match: str | None, cache: st
 class Route:
     """What a request path asks for."""
 
-    kind: str  # static, three, face, healthz, agents, audio, ws, render, not_found
+    kind: str  # static, three, mqtt, face, healthz, agents, audio, ws, render, not_found
     agent: str | None = None
     utterance: str | None = None
     rest: str = ""
@@ -193,5 +194,7 @@ def route(path: str) -> Route:
         rest = path[len("/node_modules/") :]
         if rest.startswith("three/"):
             return Route("three", rest=rest[len("three/") :])
+        if rest.startswith("mqtt/dist/"):
+            return Route("mqtt", rest=rest[len("mqtt/dist/") :])
         return Route("not_found")
     return Route("static", rest=path)

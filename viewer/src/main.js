@@ -11,6 +11,8 @@
  * - `hud=0`: hide the overlay (for embedding).
  * - `pose=name:weight,…`: show a still expression (morph targets by name, weights 0..1) and do
  *   not connect; for documentation images, thumbnails and checking a model's targets.
+ * - `mqtt=ws://HOST:PORT`: take frames from a broker's MQTT-over-WebSocket listener (a bridge
+ *   running `--mqtt-frames`) instead of the bridge's `/ws`; `prefix` sets the topic prefix.
  *
  * Test hook: `window.emomorph` (see the object built at the end of this file).
  */
@@ -20,6 +22,7 @@ import { FrameStream } from './FrameStream.js';
 import { FrameTimeline } from './FrameTimeline.js';
 import { Hud } from './Hud.js';
 import { MorphDriver } from './MorphDriver.js';
+import { MqttFrameStream } from './MqttFrameStream.js';
 
 const DEFAULT_MODEL = '/models/face.glb';
 const DEFAULT_AGENT = 'default';
@@ -141,7 +144,9 @@ function watch( agentId ) {
 	url.searchParams.set( 'agent', agentId );
 	history.replaceState( null, '', url );
 	timeline.reset( 0, 30 );
-	stream = new FrameStream( { url: streamUrl( agentId ), targets: driver ? driver.targetNames : [] } );
+	stream = params.get( 'mqtt' )
+		? new MqttFrameStream( { url: params.get( 'mqtt' ), agent: agentId, prefix: params.get( 'prefix' ) || 'eca' } )
+		: new FrameStream( { url: streamUrl( agentId ), targets: driver ? driver.targetNames : [] } );
 	stream.addEventListener( 'state', ( event ) => {
 
 		const { state, retryIn, closeReason } = event.detail;
