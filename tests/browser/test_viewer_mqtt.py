@@ -46,7 +46,9 @@ def ws_broker() -> Iterator[Mosquitto]:
 
 
 @pytest.fixture(scope="module")
-def frames_bridge(ws_broker: Mosquitto, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bridge]:
+def frames_bridge(
+    ws_broker: Mosquitto, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Bridge]:
     """``emomorph serve --mqtt-frames`` against that broker."""
     bridge = Bridge(
         ws_broker,
