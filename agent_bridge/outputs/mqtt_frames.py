@@ -8,10 +8,12 @@ Rules this file keeps:
 - the output has its own MQTT connection (client id ``{client_id}-frames``, clean session, no
   will), so a broker slow to take frames never delays the bridge's own messages, and the other
   way round;
-- :meth:`MqttFramesOutput.consume` only encodes and parks the frame: latest frame wins, one per
-  agent. A frame replaced before it was sent, or produced while disconnected, is dropped and
-  counted (``frames_dropped``); nothing queues behind a slow broker except what paho holds, and
-  paho holds at most :data:`PAHO_QUEUE` messages;
+- :meth:`MqttFramesOutput.consume` only encodes and parks the frame, at most
+  :data:`PENDING_PER_AGENT` per agent. A frame pushed out by newer ones (``frames_replaced``),
+  produced while disconnected (``frames_offline``) or past the batches in flight
+  (``frames_unconfirmed``) is dropped and counted; a tick's frames go to paho together and are confirmed in their
+  own task, at most :data:`MAX_BATCHES_IN_FLIGHT` ticks at once; paho holds at most
+  :data:`PAHO_QUEUE` messages, so nothing grows behind a slow broker;
 - rigs are published when an agent first appears and again after every (re)connect, because a
   broker without persistence forgets retained messages when it restarts.
 """
@@ -44,6 +46,12 @@ log = logging.getLogger("emomorph.outputs.mqtt_frames")
 PAHO_QUEUE = 1000
 #: Agents whose rig message is kept (the hub bounds agents too; this bounds this output alone).
 MAX_AGENTS = 4096
+QUEUE_FULL = mqtt.MQTT_ERR_QUEUE_SIZE
+#: Ticks whose frames may be written but not yet confirmed by paho at once.
+MAX_BATCHES_IN_FLIGHT = 32
+#: Frames of one agent waiting for the sender (a ticker catching up makes several at once; each
+#: carries its own time, so a viewer's playout buffer can use them all). Past it the oldest goes.
+PENDING_PER_AGENT = 8
 #: Longest wait for a rig's PUBACK, seconds.
 RIG_TIMEOUT_S = 5.0
 #: Shortest interval between two log lines about the connection, seconds.
@@ -98,18 +106,21 @@ class MqttFramesOutput:
         self._targets = tuple(rig.targets)
         self._rig_messages: dict[str, MqttRig] = {}
         self._rig_due: set[str] = set()
-        self._pending: dict[str, bytes] = {}
+        self._pending: dict[str, list[bytes]] = {}
         self._wake = asyncio.Event()
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self.connected = False
         self.frames = 0
         self.frames_sent = 0
-        self.frames_dropped = 0
+        self.frames_replaced = 0
+        self.frames_offline = 0
+        self.frames_unconfirmed = 0
         self.rigs_sent = 0
         self.publish_failures = 0
         self.connects = 0
         self._last_log: float | None = None
+        self._lost: aiomqtt.MqttError | None = None
 
     def wants(self, agent: str) -> bool:
         return self._agents is None or agent in self._agents
@@ -133,11 +144,16 @@ class MqttFramesOutput:
             payload = MqttFrame(rig.rig, frame.seq, frame.t, frame.utterance, weights).encode()
             self.frames += 1
             if not self.connected:
-                self.frames_dropped += 1
+                self.frames_offline += 1
                 continue
-            if agent in self._pending:
-                self.frames_dropped += 1  # the sender is behind: latest frame wins
-            self._pending[agent] = payload
+            queue = self._pending.get(agent)
+            if queue is None:
+                self._pending[agent] = [payload]
+            else:
+                if len(queue) >= PENDING_PER_AGENT:
+                    del queue[0]  # the sender is far behind: the oldest frame goes
+                    self.frames_replaced += 1
+                queue.append(payload)
         if self._pending or self._rig_due:
             self._wake.set()
 
@@ -155,7 +171,9 @@ class MqttFramesOutput:
         return {
             "frames": self.frames,
             "frames_sent": self.frames_sent,
-            "frames_dropped": self.frames_dropped,
+            "frames_replaced": self.frames_replaced,
+            "frames_offline": self.frames_offline,
+            "frames_unconfirmed": self.frames_unconfirmed,
             "rigs_sent": self.rigs_sent,
             "publish_failures": self.publish_failures,
             "connects": self.connects,
@@ -197,29 +215,65 @@ class MqttFramesOutput:
             delay = min(delay * 2.0, self.settings.reconnect_max_s)
 
     async def _send(self, client: aiomqtt.Client) -> None:
-        while not self._stop.is_set():
-            await self._wake.wait()
-            self._wake.clear()
-            for agent in list(self._rig_due):
-                self._rig_due.discard(agent)
-                rig = self._rig_messages.get(agent)
-                if rig is None:
+        # Each tick's batch is handed to paho at once and its confirmations awaited in a task of
+        # its own, so a tick never waits for the previous one's writes; at most
+        # MAX_BATCHES_IN_FLIGHT are outstanding, past that a batch is dropped (counted).
+        inflight: set[asyncio.Task[None]] = set()
+        self._lost = None
+        try:
+            while not self._stop.is_set():
+                await self._wake.wait()
+                self._wake.clear()
+                if self._lost is not None:
+                    raise self._lost
+                for agent in list(self._rig_due):
+                    self._rig_due.discard(agent)
+                    rig = self._rig_messages.get(agent)
+                    if rig is not None:
+                        await client.publish(
+                            self.topics.rig(agent),
+                            rig.encode(),
+                            qos=1,
+                            retain=True,
+                            timeout=RIG_TIMEOUT_S,
+                        )
+                        self.rigs_sent += 1
+                batch, self._pending = self._pending, {}
+                if not batch:
                     continue
-                await client.publish(
-                    self.topics.rig(agent), rig.encode(), qos=1, retain=True, timeout=RIG_TIMEOUT_S
-                )
-                self.rigs_sent += 1
-            batch, self._pending = self._pending, {}
-            for agent, payload in batch.items():
-                try:
-                    await client.publish(self.topics.frames(agent), payload, qos=0)
-                except aiomqtt.MqttCodeError as exc:
-                    if exc.rc != mqtt.MQTT_ERR_QUEUE_SIZE:
-                        raise
-                    self.publish_failures += 1  # paho's queue is full: drop this frame
-                    self._say(f"frame not queued: {exc}")
+                if len(inflight) >= MAX_BATCHES_IN_FLIGHT:
+                    self.frames_unconfirmed += sum(len(p) for p in batch.values())
                     continue
+                task = asyncio.create_task(self._publish(client, batch), name="mqtt-frames-batch")
+                inflight.add(task)
+                task.add_done_callback(inflight.discard)
+        finally:
+            for task in inflight:
+                task.cancel()
+
+    async def _publish(self, client: aiomqtt.Client, batch: dict[str, list[bytes]]) -> None:
+        results = await asyncio.gather(
+            *(
+                client.publish(self.topics.frames(a), p, qos=0)
+                for a, payloads in batch.items()
+                for p in payloads
+            ),
+            return_exceptions=True,
+        )
+        for result in results:
+            if result is None:
                 self.frames_sent += 1
+            elif (
+                isinstance(result, aiomqtt.MqttCodeError) and result.rc == mqtt.MQTT_ERR_QUEUE_SIZE
+            ):
+                self.publish_failures += 1  # paho's queue is full: this frame is dropped
+                self._say(f"frame not queued: {result}")
+            elif isinstance(result, aiomqtt.MqttError):
+                self.publish_failures += 1
+                self._lost = result  # the connection is gone: the sender reconnects
+                self._wake.set()
+            elif isinstance(result, BaseException):
+                raise result
 
     def _say(self, message: str) -> None:
         # Connection trouble is said at most once a minute.
