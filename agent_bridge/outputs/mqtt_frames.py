@@ -11,9 +11,9 @@ Rules this file keeps:
 - :meth:`MqttFramesOutput.consume` only encodes and parks the frame, at most
   :data:`PENDING_PER_AGENT` per agent. A frame pushed out by newer ones (``frames_replaced``),
   produced while disconnected (``frames_offline``) or past the batches in flight
-  (``frames_unconfirmed``) is dropped and counted; a tick's frames go to paho together and are confirmed in their
-  own task, at most :data:`MAX_BATCHES_IN_FLIGHT` ticks at once; paho holds at most
-  :data:`PAHO_QUEUE` messages, so nothing grows behind a slow broker;
+  (``frames_unconfirmed``) is dropped and counted; a tick's frames go to paho together and are
+  confirmed in their own task, at most :data:`MAX_BATCHES_IN_FLIGHT` ticks at once; paho holds
+  at most :data:`PAHO_QUEUE` messages, so nothing grows behind a slow broker;
 - rigs are published when an agent first appears and again after every (re)connect, because a
   broker without persistence forgets retained messages when it restarts.
 """
