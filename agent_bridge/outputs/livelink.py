@@ -79,6 +79,7 @@ DEVICE_NAMESPACE = uuid.UUID("5b0e4f0c-3c1e-4c47-9a57-6d6f6d6f7270")
 _TIME = struct.Struct(">ifii")
 _VALUES = struct.Struct(f">B{len(CURVES)}f")
 _SECONDS_PER_DAY = 86400
+_NO_ANGLES = [0.0] * len(ANGLE_CURVES)
 
 
 def _string(text: str) -> bytes:
@@ -142,13 +143,19 @@ class LiveLinkEncoder:
             (i, by_key[n.lower()]) for i, n in enumerate(arkit_names) if n.lower() in by_key
         )
         self._frames_per_day = round(_SECONDS_PER_DAY * self.rate[0] / self.rate[1])
+        #: The weights are the 52 curves in order (the arkit profile): no mapping per frame.
+        self._in_order = [n.lower() for n in arkit_names] == list(by_key)
 
     def encode(self, seq: int, t: float, weights: Sequence[float], pose: Pose | None) -> bytes:
         """The packet of the frame ``seq`` (time ``t``, seconds since the epoch)."""
-        curves = [0.0] * len(CURVES)
-        for src, dst in self._map:
-            w = weights[src]
-            curves[dst] = 0.0 if w < 0.0 else 1.0 if w > 1.0 else w
+        if self._in_order:
+            curves = [0.0 if w < 0.0 else 1.0 if w > 1.0 else w for w in weights]
+            curves += _NO_ANGLES
+        else:
+            curves = [0.0] * len(CURVES)
+            for src, dst in self._map:
+                w = weights[src]
+                curves[dst] = 0.0 if w < 0.0 else 1.0 if w > 1.0 else w
         if pose is not None:
             base = len(ARKIT_CURVES)
             if pose.head is not None:

@@ -1,0 +1,434 @@
+"""Outputs for avatar engines: VMC and Live Link from one process, and MQTT frames behind a broker.
+
+Targets (issue 15):
+
+- 100 agents x 30 fps to VMC and to Live Link from one process: every packet on time (p99 tick
+  lateness <= 5 ms), CPU per agent reported;
+- viewers behind Mosquitto fed by one ``--mqtt-frames`` publisher: the publisher's CPU flat as
+  viewers grow (the broker does the fan-out).
+
+How: the bridge's own parts (:class:`~agent_bridge.core.hub.Hub`, real engines each fed a 6 s
+speech-like utterance that repeats, :class:`~agent_bridge.core.frames.FrameFanout`, the real
+outputs) run on an asyncio ticker like the bridge's (epoch clock, ``t = seq / fps``). Lateness is
+the time from a tick's due time to the moment its last packet was handed to the kernel. The UDP
+receivers and the MQTT viewers run in a separate process (``python -m bench.bench_outputs
+receive|subscribe``), so their cost is not the publisher's. Run: ``python -m bench outputs``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+import os
+import resource
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+
+import aiomqtt
+
+from agent_bridge.animation import Engine
+from agent_bridge.core.frames import FrameFanout
+from agent_bridge.core.hub import Hub
+from agent_bridge.core.rigs import RigProvider
+from agent_bridge.outputs.base import Output
+from agent_bridge.outputs.livelink import LiveLinkOutput, LiveLinkSettings
+from agent_bridge.outputs.mqtt_frames import MqttFramesOutput, MqttFramesSettings
+from agent_bridge.outputs.vmc import VmcOutput, VmcSettings, driven_indices
+from agent_bridge.testing import Mosquitto
+from bench.bench_animation import _load, _utterance
+from schemas import SentenceAnalysis, Topics
+
+TITLE = "Outputs for avatar engines: VMC, Live Link, MQTT frames"
+FPS = 30.0
+TARGET_LATENESS_MS = 5.0
+
+
+class _Null:
+    """An output that wants every agent and only takes its weights (the frames' own cost)."""
+
+    name = "null"
+
+    def __init__(self, rig: object) -> None:
+        self.rig = rig
+
+    def wants(self, agent: str) -> bool:
+        return True
+
+    def watchers(self, agent: str) -> int:
+        return 0
+
+    def consume(self, frames: Sequence[object]) -> None:
+        for frame in frames:
+            frame.weights(self.rig)  # type: ignore[attr-defined]
+
+    def sentences(self, agent: str, utterance: str, sentences: Sequence[SentenceAnalysis]) -> None:
+        return None
+
+    def counters(self) -> dict[str, int]:
+        return {}
+
+    async def start(self) -> None:
+        return None
+
+    async def close(self) -> None:
+        return None
+
+
+def _hub(agents: int, now: float, seconds: float, name: str = "a") -> Hub:
+    """Agents that talk 6 s of every 7, their starts staggered so some always talk."""
+    hub = Hub(Engine, max_agents=agents + 1)
+    for i in range(agents):
+        for k in range(int(seconds / 7) + 3):
+            analysis = dataclasses.replace(
+                _utterance(f"u{k}", 6.0, i * 1000 + k), agent=f"{name}{i}"
+            )
+            hub.feed(analysis, now - 3 + 7.0 * k + i * 0.05, now)
+    return hub
+
+
+async def _tick_loop(
+    fanout: FrameFanout, seconds: float, work: list[float] | None = None
+) -> tuple[list[float], float, float]:
+    """Runs the ticker for ``seconds``; returns per-tick lateness (ms), CPU s and wall s, and
+    appends each tick's own duration (ms) to ``work``."""
+    lateness: list[float] = []
+    seq = math.floor(time.time() * FPS)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    end = time.time() + seconds
+    while time.time() < end:
+        seq += 1
+        due = seq / FPS
+        delay = due - time.time()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        began = time.perf_counter()
+        fanout.tick(seq, due)
+        if work is not None:
+            work.append((time.perf_counter() - began) * 1000.0)
+        lateness.append((time.time() - due) * 1000.0)
+        await asyncio.sleep(0)
+    return lateness, time.process_time() - cpu0, time.perf_counter() - wall0
+
+
+def _receiver() -> tuple[subprocess.Popen[str], int, int]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bench.bench_outputs", "receive"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    vmc_port, link_port = (int(p) for p in proc.stdout.readline().split())
+    return proc, vmc_port, link_port
+
+
+def _p99(values: list[float]) -> float:
+    ordered = sorted(values)
+    return ordered[int(0.99 * (len(ordered) - 1))]
+
+
+async def _udp_case(
+    label: str, agents: int, seconds: float, vmc_port: int, link_port: int
+) -> tuple[str, dict[str, float]]:
+    rigs = RigProvider()
+    outputs: list[Output] = [_Null(rigs.rig("emotion"))]  # type: ignore[list-item]
+    if "VMC" in label:
+        vrm = rigs.rig("vrm")
+        vmc = VmcSettings(targets=(f"127.0.0.1:{vmc_port}",))
+        outputs.append(VmcOutput(vmc, vrm, driven_indices(vrm.gains.tolist())))
+    if "Live Link" in label:
+        link = LiveLinkSettings(targets=(f"127.0.0.1:{link_port}",))
+        outputs.append(LiveLinkOutput(link, rigs.rig("arkit"), FPS))
+    for output in outputs:
+        await output.start()
+    fanout = FrameFanout(_hub(agents, time.time(), seconds), outputs)
+    work: list[float] = []
+    lateness, cpu, wall = await _tick_loop(fanout, seconds, work)
+    counters = fanout.counters()
+    for output in outputs:
+        await output.close()
+    sent = sum(c.get("packets_sent", 0) for c in counters.values())
+    failed = sum(c.get("send_failures", 0) for c in counters.values())
+    stats = {
+        "ticks": len(lateness),
+        "p50": statistics.median(lateness),
+        "p99": _p99(lateness),
+        "max": max(lateness),
+        "work50": statistics.median(work),
+        "work99": _p99(work),
+        "cpu_pct": 100 * cpu / wall,
+        "us_per_agent_frame": 1e6 * cpu / (len(lateness) * agents),
+        "sent": sent,
+        "failed": failed,
+    }
+    return label, stats
+
+
+def _udp_section(agents: int, seconds: float) -> list[str]:
+    proc, vmc_port, link_port = _receiver()
+    rows = []
+    try:
+        labels = ("frames only (no output)", "VMC", "Live Link", "VMC + Live Link")
+        rows = [asyncio.run(_udp_case(x, agents, seconds, vmc_port, link_port)) for x in labels]
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=10)
+    received = out.split()
+    base = rows[0][1]["us_per_agent_frame"]
+    lines = [
+        f"{agents} agents x {FPS:g} fps, {seconds:g} s per row, one process (the ticker, "
+        "engines, outputs); receivers in another process on loopback. Lateness: from a tick's "
+        "due time to its last packet handed to the kernel.",
+        "",
+        "| outputs | ticks | lateness p50 ms | **p99 ms** | max ms | tick work p50 / p99 ms | "
+        "CPU % of a core | us per agent-frame | of which outputs | packets sent | failed |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for label, s in rows:
+        lines.append(
+            f"| {label} | {s['ticks']:.0f} | {s['p50']:.2f} | **{s['p99']:.2f}** | "
+            f"{s['max']:.1f} | {s['work50']:.2f} / {s['work99']:.2f} | {s['cpu_pct']:.0f} | "
+            f"{s['us_per_agent_frame']:.1f} | "
+            f"{s['us_per_agent_frame'] - base:.1f} | {s['sent']:,.0f} | {s['failed']:.0f} |"
+        )
+    both = rows[-1][1]
+    verdict = "met" if both["p99"] <= TARGET_LATENESS_MS else "not met"
+    lines += [
+        "",
+        f"Both outputs at once: p99 tick lateness **{both['p99']:.2f} ms** (target <= "
+        f"{TARGET_LATENESS_MS:g} ms: {verdict} under this load); the tick's own work is "
+        f"{both['work99']:.2f} ms at p99, so the rest of the lateness is time the process waited "
+        f"for a CPU; CPU {both['us_per_agent_frame']:.1f} us per "
+        f"agent-frame in all, {both['us_per_agent_frame'] - base:.1f} us of it VMC and Live "
+        f"Link encoding and sending, i.e. {both['cpu_pct'] / agents:.2f} % of a core per agent. "
+        f"The receivers counted {received[0] if received else '?'} VMC bundles and "
+        f"{received[1] if len(received) > 1 else '?'} Live Link packets over all rows.",
+    ]
+    return lines
+
+
+# MQTT fan-out -------------------------------------------------------------------------------------
+
+
+def _proc_cpu_s(pid: int) -> float:
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()  # noqa: SIM115
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _subscribers(broker: Mosquitto, viewers: int, agent: str) -> subprocess.Popen[str] | None:
+    """The viewers' process, once every viewer is subscribed (``None`` for no viewer)."""
+    if not viewers:
+        return None
+    sub = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bench.bench_outputs",
+            "subscribe",
+            str(broker.port),
+            f"eca/{agent}0/frames",
+            str(viewers),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert sub.stdout is not None
+    sub.stdout.readline()  # "ready": every viewer is subscribed
+    return sub
+
+
+async def _mqtt_level(
+    broker: Mosquitto, viewers: int, seconds: float, agent: str
+) -> dict[str, float]:
+    sub = _subscribers(broker, viewers, agent)
+    rigs = RigProvider()
+    output = MqttFramesOutput(
+        MqttFramesSettings(enabled=True),
+        rigs.rig("emotion"),
+        FPS,
+        Topics("eca"),
+        lambda: aiomqtt.Client("127.0.0.1", broker.port, max_queued_outgoing_messages=1000),
+    )
+    await output.start()
+    fanout = FrameFanout(_hub(1, time.time(), seconds + 2, agent), [output])
+    await _tick_loop(fanout, 1.0)  # connect and settle
+    assert broker.process is not None
+    broker0 = _proc_cpu_s(broker.process.pid)
+    lateness, cpu, wall = await _tick_loop(fanout, seconds)
+    broker_cpu = _proc_cpu_s(broker.process.pid) - broker0
+    counters = output.counters()
+    await output.close()
+    received = 0.0
+    if sub is not None:
+        sub.terminate()
+        out, _ = await asyncio.to_thread(sub.communicate, timeout=30)
+        got = out.split()
+        received = float(got[-2]) / float(got[-1]) if len(got) >= 2 else 0.0  # frames/s, all
+    return {
+        "cpu_pct": 100 * cpu / wall,
+        "broker_pct": 100 * broker_cpu / wall,
+        "p99": _p99(lateness),
+        "sent": counters["frames_sent"],
+        "per_viewer_hz": received / viewers if viewers else 0.0,
+    }
+
+
+def _mqtt_section(levels: Sequence[int], seconds: float) -> list[str]:
+    with Mosquitto() as broker:
+        rows = [(n, asyncio.run(_mqtt_level(broker, n, seconds, f"fanout{n}"))) for n in levels]
+    lines = [
+        f"One publisher (the bridge's MQTT-frames output, 1 agent, {FPS:g} fps) and N viewers "
+        "subscribed to its frames through one Mosquitto 2.0 on loopback; the viewers are plain "
+        "MQTT 3.1.1 TCP connections, all in one other process, counting what they get. "
+        f"{seconds:g} s per row.",
+        "",
+        "| viewers | publisher CPU % of a core | Mosquitto CPU % | publisher p99 lateness ms "
+        "| frames published | frames per viewer per s |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for n, s in rows:
+        lines.append(
+            f"| {n:,} | {s['cpu_pct']:.1f} | {s['broker_pct']:.0f} | {s['p99']:.2f} | "
+            f"{s['sent']:,.0f} | {s['per_viewer_hz']:.1f} |"
+        )
+    return lines
+
+
+def run(quick: bool) -> str:
+    load = _load()
+    agents, seconds = (20, 3.0) if quick else (100, 20.0)
+    levels = (0, 50, 200) if quick else (0, 250, 1000, 2000)
+    lines = [f"_{load} when it started; the machine is shared, figures are under its load._", ""]
+    lines += ["### VMC and Live Link, 100 agents from one process", ""]
+    lines += _udp_section(agents, seconds)
+    lines += ["", "### MQTT frames: viewers behind the broker", ""]
+    lines += _mqtt_section(levels, seconds / 2)
+    return "\n".join(lines) + "\n"
+
+
+# helper processes -------------------------------------------------------------------------------
+
+
+def _serve_receivers() -> None:
+    """Two UDP sockets (VMC, Live Link) that count datagrams until SIGTERM."""
+    import signal
+
+    socks = []
+    for _ in range(2):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+    print(*(s.getsockname()[1] for s in socks), flush=True)
+    counts = [0, 0]
+    stop = False
+
+    def _stop(*_: object) -> None:
+        nonlocal stop
+        stop = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    import selectors
+
+    sel = selectors.DefaultSelector()
+    for i, s in enumerate(socks):
+        s.setblocking(False)
+        sel.register(s, selectors.EVENT_READ, i)
+    while not stop:
+        for key, _ in sel.select(0.2):
+            while True:
+                try:
+                    key.fileobj.recv(65536)  # type: ignore[union-attr]
+                except BlockingIOError:
+                    break
+                counts[key.data] += 1
+    print(*counts, flush=True)
+
+
+def _mqtt_packet(kind: int, body: bytes) -> bytes:
+    size, length = bytearray(), len(body)
+    while True:
+        byte, length = length % 128, length // 128
+        size.append(byte | (0x80 if length else 0))
+        if not length:
+            break
+    return bytes([kind]) + bytes(size) + body
+
+
+def _mqtt_string(text: str) -> bytes:
+    data = text.encode()
+    return len(data).to_bytes(2, "big") + data
+
+
+async def _viewer(
+    port: int, topic: str, index: int, counts: list[int], ready: list[int], done: asyncio.Event
+) -> None:
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    connect = (
+        _mqtt_string("MQTT") + bytes([4, 0x02, 0, 0]) + _mqtt_string(f"v{os.getpid()}-{index}")
+    )
+    writer.write(_mqtt_packet(0x10, connect))
+    writer.write(_mqtt_packet(0x82, b"\x00\x01" + _mqtt_string(topic) + b"\x00"))
+    await writer.drain()
+    buf = b""
+    subscribed = False
+    while True:
+        chunk = await reader.read(65536)
+        if not chunk:
+            return
+        buf += chunk
+        pos = 0
+        while len(buf) - pos >= 2:
+            kind, mult, length, i = buf[pos], 1, 0, pos + 1
+            while i < len(buf):
+                length += (buf[i] & 0x7F) * mult
+                mult *= 128
+                i += 1
+                if not buf[i - 1] & 0x80:
+                    break
+            else:
+                break
+            if len(buf) < i + length:
+                break
+            if kind >> 4 == 3:
+                counts[0] += 1
+            elif kind >> 4 == 9 and not subscribed:  # SUBACK
+                subscribed = True
+                ready[0] += 1
+                if ready[0] == ready[1]:
+                    done.set()
+            pos = i + length
+        buf = buf[pos:]
+
+
+async def _subscribe(port: int, topic: str, viewers: int) -> None:
+    import signal
+
+    counts, ready, done = [0], [0, viewers], asyncio.Event()
+    tasks = []
+    for i in range(viewers):
+        tasks.append(asyncio.create_task(_viewer(port, topic, i, counts, ready, done)))
+        if i % 100 == 99:
+            await asyncio.sleep(0.05)  # connect in waves: the broker's accept backlog
+    await done.wait()
+    start, began = counts[0], time.monotonic()
+    print("ready", flush=True)
+    stop = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
+    await stop.wait()
+    print(counts[0] - start, time.monotonic() - began, flush=True)
+    for task in tasks:
+        task.cancel()
+
+
+if __name__ == "__main__":
+    if sys.argv[1] == "receive":
+        _serve_receivers()
+    elif sys.argv[1] == "subscribe":
+        soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+        asyncio.run(_subscribe(int(sys.argv[2]), sys.argv[3], int(sys.argv[4])))
