@@ -8,7 +8,8 @@ Two topics per agent (:meth:`schemas.topics.Topics.rig` and :meth:`~schemas.topi
   ``rig`` names the rig it is in; a subscriber drops frames of a rig it has not got (the rig
   changed and its retained message is still on the way).
 
-Frames are compact JSON (no spaces, weights to 4 decimals): 18 VRM weights make about 190 bytes.
+Frames are compact JSON (no spaces, weights to 4 decimals): the six `emotion` weights make about
+170 bytes, 18 `vrm` weights about 250.
 """
 
 from __future__ import annotations
