@@ -89,7 +89,7 @@ class _Bridge:
 
 
 def _hub(queue: int = 4, max_agents: int = 1000) -> _Bridge:
-    hub = Hub(_Engine, max_agents=max_agents)
+    hub = Hub(lambda agent: _Engine(), max_agents=max_agents)
     viewers = ViewerFanout(fps=30.0, buffer_bytes=1000, sentence_queue=queue)
     frames = FrameFanout(hub, [viewers])
     hub.watched, hub.on_sentences = frames.watched, frames.sentences
@@ -210,7 +210,7 @@ def test_stream_begin_extend_finish_through_the_hub() -> None:
     answer already given."""
     from agent_bridge.animation import Engine
 
-    hub = Hub(Engine)
+    hub = Hub(lambda agent: Engine())
     hub.playback("a", "s", 100.0, now=99.0)
     assert hub.begin("a", "s", 100.5, now=99.5) == 100.0
     raw = SentenceAnalysis(0, 0.123456789, 0.987654321, Magnitudes(0.712345678, 0, 0, 0, 0))
@@ -232,3 +232,31 @@ def test_stream_begin_extend_finish_through_the_hub() -> None:
     assert [engine.channels_at(100.0 + k / 30) for k in range(60)] == shown
     assert shown[-1].happy > 0.5
     assert not hub.finish(Analysis.decode(final.encode()), 102.5)  # finished already: feed it
+
+
+def test_pose_goes_to_viewers_that_accept_it() -> None:
+    """A posed frame reaches a default viewer as version 2 and a ``pose=0`` viewer as version 1,
+    each encoded once."""
+    from agent_bridge.animation import Channels
+    from agent_bridge.outputs.base import Frame
+    from schemas.channels import Pose
+
+    viewers = ViewerFanout(fps=30.0, buffer_bytes=1000, sentence_queue=4)
+    modern, legacy = _Sink(), _Sink()
+    rig = _PoseRig()
+    viewers.add(modern, "r", "emotion", rig)
+    viewers.add(legacy, "r", "emotion", rig, pose=False)
+    face = Channels(happy=0.5, pose=Pose(head=(0.0, 0.0, 0.0, 1.0)))
+    viewers.consume([Frame("r", 7, 7 / 30, face)])
+    new, old = json.loads(modern.texts[-1]), json.loads(legacy.texts[-1])
+    assert (new["version"], new["pose"]) == (2, {"head": [0.0, 0.0, 0.0, 1.0]})
+    assert old["version"] == 1 and "pose" not in old
+    assert new["weights"] == old["weights"] == [0.5]
+    assert viewers.frames_built == 2
+
+
+class _PoseRig:
+    targets = ("happy",)
+
+    def weights(self, channels: Any) -> tuple[float]:
+        return (channels.happy,)
