@@ -90,8 +90,9 @@ async def _udp_sink() -> tuple[DatagramSink, asyncio.BaseTransport, int]:
 
 @pytest.mark.broker
 async def test_speech_reaches_vmc_and_livelink_receivers(module_mosquitto: Mosquitto) -> None:
-    """A spoken utterance: VMC bundles arrive at the frame rate, Blend/Val (in 0..1) then Apply;
-    Live Link packets hold 61 floats with JawOpen moving; counters in /healthz."""
+    """A spoken utterance: VMC bundles arrive at the frame rate, Blend/Val (in 0..1) then Apply
+    then the Neck/Head/eye bones; Live Link packets hold 61 floats with JawOpen and the head
+    moving; counters in /healthz."""
     osc, osc_transport, osc_port = await _osc_server()
     link, link_transport, link_port = await _udp_sink()
     agent = f"udp-{time.monotonic_ns()}"
@@ -130,15 +131,28 @@ async def test_speech_reaches_vmc_and_livelink_receivers(module_mosquitto: Mosqu
 
     bundles = list(osc.bundles())
     assert len(bundles) > 60
+    posed = 0
     for bundle in bundles:
         addresses = [m[1] for m in bundle]
         assert addresses[:2] == ["/VMC/Ext/OK", "/VMC/Ext/T"]
-        assert addresses[-1] == "/VMC/Ext/Blend/Apply"
-        assert set(addresses[2:-1]) == {"/VMC/Ext/Blend/Val"}
+        apply_at = addresses.index("/VMC/Ext/Blend/Apply")
+        assert set(addresses[2:apply_at]) == {"/VMC/Ext/Blend/Val"}
         for _, _, (name, value) in (m for m in bundle if m[1] == "/VMC/Ext/Blend/Val"):
             assert isinstance(name, str)
             assert isinstance(value, float)
             assert 0.0 <= value <= 1.0
+        bones = [m[2] for m in bundle[apply_at + 1 :]]
+        assert {m[1] for m in bundle[apply_at + 1 :]} <= {"/VMC/Ext/Bone/Pos"}
+        if bones:  # the living face drives the head and eyes: all four bones, unit rotations
+            posed += 1
+            assert [b[0] for b in bones] == ["Neck", "Head", "LeftEye", "RightEye"]
+            for b in bones:
+                assert sum(float(v) ** 2 for v in b[4:8]) == pytest.approx(1.0, abs=1e-4)
+    assert posed == len(bundles)  # pose is on by default and the engine always has one
+    head_turn = [
+        m[2][4:8] for m in osc.messages if m[1] == "/VMC/Ext/Bone/Pos" and m[2][0] == "Head"
+    ]
+    assert max(abs(float(q[3])) for q in head_turn) < 1.0 - 1e-7  # the head moved off rest
     applies = [m[0] for m in osc.messages if m[1] == "/VMC/Ext/Blend/Apply"]
     rate = (len(applies) - 1) / (applies[-1] - applies[0])
     assert rate == pytest.approx(config.fps, rel=0.1)
@@ -153,6 +167,9 @@ async def test_speech_reaches_vmc_and_livelink_receivers(module_mosquitto: Mosqu
     assert len({round(j, 3) for j in jaw}) > 10  # it moves, not two levels
     frames = [p["frame"] for p in packets]
     assert frames == sorted(frames)
+    head_yaw = [p["values"][52] for p in packets]
+    assert max(abs(v) for v in head_yaw) > 0.0  # the head moves (degrees / 180)
+    assert max(abs(v) for v in head_yaw) < 0.5
 
     outputs = health["outputs"]
     assert outputs["vmc"]["packets_sent"] >= received  # every bundle sent arrived so far
