@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import itertools
 import math
 import os
 import resource
@@ -27,7 +28,7 @@ import statistics
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import aiomqtt
 
@@ -35,7 +36,7 @@ from agent_bridge.animation import Engine
 from agent_bridge.core.frames import FrameFanout
 from agent_bridge.core.hub import Hub
 from agent_bridge.core.rigs import RigProvider
-from agent_bridge.outputs.base import Output
+from agent_bridge.outputs.base import Frame, Output
 from agent_bridge.outputs.livelink import LiveLinkOutput, LiveLinkSettings
 from agent_bridge.outputs.mqtt_frames import MqttFramesOutput, MqttFramesSettings
 from agent_bridge.outputs.vmc import VmcOutput, VmcSettings, driven_indices
@@ -166,6 +167,66 @@ async def _udp_case(
         "failed": failed,
     }
     return label, stats
+
+
+def _per_frame_us(quick: bool) -> list[str]:
+    """Best-of-N microseconds per agent-frame of each output's consume (encode and send), the
+    frame's weights included: the figure a shared machine disturbs least (timeit's advice)."""
+    import timeit
+
+    from agent_bridge.animation import EngineConfig
+
+    rigs = RigProvider()
+    engine = Engine(EngineConfig())
+    engine.feed(dataclasses.replace(_utterance("u1", 6.0, 1), agent="a0"), 0.0)
+    channels = engine.channels_at(3.0)
+    proc, vmc_port, link_port = _receiver()
+    vrm = rigs.rig("vrm")
+    cases: list[tuple[str, Output]] = [
+        (
+            "VMC, vrm profile, pose on",
+            VmcOutput(
+                VmcSettings(targets=(f"127.0.0.1:{vmc_port}",)),
+                vrm,
+                driven_indices(vrm.gains.tolist()),
+            ),
+        ),
+        (
+            "Live Link, arkit profile",
+            LiveLinkOutput(
+                LiveLinkSettings(targets=(f"127.0.0.1:{link_port}",)), rigs.rig("arkit"), FPS
+            ),
+        ),
+    ]
+    number, repeat = (500, 3) if quick else (5000, 7)
+    lines = [
+        "| output | CPU us per agent-frame (best of "
+        f"{repeat} x {number:,}) | median | agents at {FPS:g} fps per core (best) |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+
+    async def measure() -> None:
+        for label, output in cases:
+            await output.start()
+
+            counter = itertools.count()
+
+            def one(o: Output = output, seq: Iterator[int] = counter) -> None:
+                n = next(seq)
+                o.consume([Frame("a0", n, n / FPS, channels)])
+
+            # CPU time, not wall time: on a shared machine the wall clock counts the waits.
+            runs = timeit.repeat(one, number=number, repeat=repeat, timer=time.process_time)
+            best, median = min(runs) / number * 1e6, statistics.median(runs) / number * 1e6
+            lines.append(f"| {label} | {best:.1f} | {median:.1f} | {1e6 / (best * FPS):,.0f} |")
+            await output.close()
+
+    try:
+        asyncio.run(measure())
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=10)
+    return lines
 
 
 def _udp_section(agents: int, seconds: float) -> list[str]:
@@ -303,7 +364,9 @@ def run(quick: bool) -> str:
     agents, seconds = (20, 3.0) if quick else (100, 20.0)
     levels = (0, 50, 200) if quick else (0, 250, 1000, 2000)
     lines = [f"_{load} when it started; the machine is shared, figures are under its load._", ""]
-    lines += ["### VMC and Live Link, 100 agents from one process", ""]
+    lines += ["### Cost per agent-frame (encode, send, the frame's weights)", ""]
+    lines += _per_frame_us(quick)
+    lines += ["", "### VMC and Live Link, 100 agents from one process", ""]
     lines += _udp_section(agents, seconds)
     lines += ["", "### MQTT frames: viewers behind the broker", ""]
     lines += _mqtt_section(levels, seconds / 2)
