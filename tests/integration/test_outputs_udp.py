@@ -221,9 +221,9 @@ async def test_head_and_eye_bones_reach_a_vmc_receiver_and_livelink_angles() -> 
 
 
 def _closed_udp_port() -> int:
-    # A port with no listener: bound by us only to learn a free number, then kept bound by a
-    # socket that never reads, would still accept; so bind, read the number, and close it.
-    # (Reuse by another process within the test would only make sends succeed.)
+    """A loopback UDP port nobody listens on: bound to learn a free number, then closed, so
+    sends to it are refused (ICMP port unreachable). Should another process take it meanwhile,
+    sends would succeed and the failure assertions below say so."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port: int = s.getsockname()[1]
