@@ -40,6 +40,7 @@ from agent_bridge.outputs.base import Frame, Output
 from agent_bridge.outputs.livelink import LiveLinkOutput, LiveLinkSettings
 from agent_bridge.outputs.mqtt_frames import MqttFramesOutput, MqttFramesSettings
 from agent_bridge.outputs.vmc import VmcOutput, VmcSettings, driven_indices
+from agent_bridge.shell.service import default_engine
 from agent_bridge.testing import Mosquitto
 from bench.bench_animation import _load, _utterance
 from schemas import SentenceAnalysis, Topics
@@ -82,7 +83,7 @@ class _Null:
 
 def _hub(agents: int, now: float, seconds: float, name: str = "a") -> Hub:
     """Agents that talk 6 s of every 7, their starts staggered so some always talk."""
-    hub = Hub(Engine, max_agents=agents + 1)
+    hub = Hub(default_engine, max_agents=agents + 1)
     for i in range(agents):
         for k in range(int(seconds / 7) + 3):
             analysis = dataclasses.replace(
