@@ -48,6 +48,16 @@ from schemas import SentenceAnalysis, Topics
 TITLE = "Outputs for avatar engines: VMC, Live Link, MQTT frames"
 FPS = 30.0
 TARGET_LATENESS_MS = 5.0
+READING = (
+    "How to read these tables. The CPU microseconds per agent-frame (best of N, CPU time) are "
+    "the cost least disturbed by other processes. Tick lateness and tick work are wall-clock "
+    "figures: on a machine whose load is many times its cores, the ticker waits for a CPU and "
+    "is preempted inside a tick, so both then measure the machine, not the outputs; the 5 ms "
+    "target can only be judged on a quiet machine (`python -m bench outputs`). In the MQTT "
+    "table the claim under test is the publisher's CPU as viewers grow (the broker does the "
+    "fan-out); frames per viewer per second is what the one viewers' process and the broker "
+    "managed to deliver on this machine, not the broker's capacity."
+)
 
 
 class _Null:
@@ -371,6 +381,7 @@ def run(quick: bool) -> str:
     lines += _udp_section(agents, seconds)
     lines += ["", "### MQTT frames: viewers behind the broker", ""]
     lines += _mqtt_section(levels, seconds / 2)
+    lines += ["", READING]
     return "\n".join(lines) + "\n"
 
 
