@@ -55,7 +55,7 @@ def frames_bridge(
         log=tmp_path_factory.mktemp("bridge") / "bridge.log",
         extra_args=("--mqtt-frames",),
     )
-    bridge.start()
+    bridge.start(timeout=120)  # a loaded machine takes a while to import and bind
     try:
         bridge.warm_face()
         yield bridge

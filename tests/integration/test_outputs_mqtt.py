@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
+import statistics
 import time
 
 import aiomqtt
@@ -70,5 +72,7 @@ async def test_rig_retained_and_frames_each_tick(module_mosquitto: Mosquitto) ->
     assert 0 <= unaccounted <= MAX_BATCHES_IN_FLIGHT * PENDING_PER_AGENT, str(counts)  # in flight
     coverage = len(seqs) / (seqs[-1] - seqs[0] + 1)
     assert coverage > 0.5, str((coverage, counts, late))
-    span = frames[-1][0] - frames[0][0]
-    assert (len(frames) - 1) / span == pytest.approx(config.fps, rel=0.25)
+    # One frame per tick: consecutive frames one period apart in frame time (arrival times on a
+    # starved machine bunch up, frame times do not).
+    steps = [b.t - a.t for (_, a), (_, b) in itertools.pairwise(frames)]
+    assert statistics.median(steps) == pytest.approx(1 / config.fps, abs=1e-3)

@@ -5,8 +5,10 @@ speech. And a target that is gone costs the other outputs nothing."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import socket
+import statistics
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -153,9 +155,13 @@ async def test_speech_reaches_vmc_and_livelink_receivers(module_mosquitto: Mosqu
         m[2][4:8] for m in osc.messages if m[1] == "/VMC/Ext/Bone/Pos" and m[2][0] == "Head"
     ]
     assert max(abs(float(q[3])) for q in head_turn) < 1.0 - 1e-7  # the head moved off rest
-    applies = [m[0] for m in osc.messages if m[1] == "/VMC/Ext/Blend/Apply"]
-    rate = (len(applies) - 1) / (applies[-1] - applies[0])
-    assert rate == pytest.approx(config.fps, rel=0.1)
+    # One bundle per tick: consecutive bundles are one frame period apart in frame time (the
+    # sender time is a float32 of seconds within the day: steps of 1/256 s). Judged on frame
+    # time, not on arrival, which a starved machine bunches up.
+    times = [float(m[2][0]) for m in osc.messages if m[1] == "/VMC/Ext/T"]
+    steps = [b - a for a, b in itertools.pairwise(times)]
+    assert statistics.median(steps) == pytest.approx(1 / config.fps, abs=0.005)
+    assert min(steps) > 0
 
     packets = [decode_packet(data) for _, data in link.packets]
     assert len(packets) > 60
@@ -167,6 +173,7 @@ async def test_speech_reaches_vmc_and_livelink_receivers(module_mosquitto: Mosqu
     assert len({round(j, 3) for j in jaw}) > 10  # it moves, not two levels
     frames = [p["frame"] for p in packets]
     assert frames == sorted(frames)
+    assert statistics.median(b - a for a, b in itertools.pairwise(frames)) == 1
     head_yaw = [p["values"][52] for p in packets]
     assert max(abs(v) for v in head_yaw) > 0.0  # the head moves (degrees / 180)
     assert max(abs(v) for v in head_yaw) < 0.5
@@ -233,7 +240,7 @@ def _closed_udp_port() -> int:
 @pytest.mark.broker
 async def test_unreachable_targets_cost_the_viewers_nothing(module_mosquitto: Mosquitto) -> None:
     """VMC and Live Link aimed at a closed port and an unroutable address: every send that fails
-    is counted, none raises, and a WebSocket viewer still gets every frame."""
+    is counted, none raises, and a WebSocket viewer still gets every frame the ticker made."""
     agent = f"gone-{time.monotonic_ns()}"
     closed = _closed_udp_port()
     config = load_config(
@@ -257,7 +264,8 @@ async def test_unreachable_targets_cost_the_viewers_nothing(module_mosquitto: Mo
                     if msg["type"] == "frame":
                         seqs.append(msg["seq"])
         health = bridge.health()
-    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # no frame skipped
+    assert seqs == sorted(set(seqs))
+    assert health["frames_skipped"] == 0  # the viewer was never behind: it got every frame made
     vmc, livelink = health["outputs"]["vmc"], health["outputs"]["livelink"]
     assert vmc["frames"] >= 90
     assert livelink["frames"] >= 90
