@@ -967,3 +967,53 @@ def _assemble(sections: Mapping[str, object], outputs: Mapping[str, object]) -> 
         **sections,  # type: ignore[arg-type]  # checked just above
         outputs=OutputsConfig(types.MappingProxyType(dict(outputs))),
     )
+
+
+#: Default UDP ports of the avatar-engine outputs (VMC protocol; Live Link Face app).
+VMC_PORT = 39539
+LIVELINK_PORT = 11111
+
+
+def parse_target(value: str, default_port: int, *, setting: str = "target") -> tuple[str, int]:
+    """A UDP receiver: ``HOST``, ``HOST:PORT`` or ``[V6]:PORT`` as ``(host, port)``.
+
+    Raises:
+        ConfigError: the host is empty or the port is not 1..65535.
+    """
+    text = value.strip()
+    host, port_text = text, ""
+    if text.startswith("["):
+        host, _, rest = text[1:].partition("]")
+        port_text = rest[1:] if rest.startswith(":") else ""
+    elif text.count(":") == 1:
+        host, _, port_text = text.partition(":")
+    if not host:
+        raise ConfigError(f"{setting}: no host in {value!r}")
+    if not port_text:
+        return host, default_port
+    if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        raise ConfigError(f"{setting}: port must be 1..65535 in {value!r}")
+    return host, int(port_text)
+
+
+def check_agents(agents: tuple[str, ...], setting: str) -> None:
+    """Every entry of an output's ``agents`` list is a valid agent id.
+
+    Raises:
+        ConfigError: naming the setting and the bad id.
+    """
+    for agent in agents:
+        try:
+            validate_id(agent)
+        except SchemaError as exc:
+            raise ConfigError(f"{setting}: {agent!r}: {exc}") from None
+
+
+def check_profile(profile: str, setting: str) -> None:
+    """``profile`` names a built-in rig profile.
+
+    Raises:
+        ConfigError: naming the setting and the profiles there are.
+    """
+    if profile not in PROFILES:
+        raise ConfigError(f"{setting} must be one of {', '.join(PROFILES)}, got {profile!r}")

@@ -49,6 +49,24 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--render-size", metavar="N|WxH", help="MJPEG frame size (default 320)")
     parser.add_argument("--render-fps", type=float, help="MJPEG frame rate, 1..60 (default 15)")
     parser.add_argument(
+        "--vmc",
+        action="append",
+        metavar="HOST[:PORT]",
+        help="send VMC (OSC) bundles to a receiver, port 39539 by default (repeatable)",
+    )
+    parser.add_argument(
+        "--livelink",
+        action="append",
+        metavar="HOST[:PORT]",
+        help="send Live Link Face packets to Unreal, port 11111 by default (repeatable)",
+    )
+    parser.add_argument(
+        "--mqtt-frames",
+        action="store_true",
+        default=None,
+        help="publish frames on {prefix}/{agent}/frames with a retained {prefix}/{agent}/rig",
+    )
+    parser.add_argument(
         "--log-json", action="store_true", default=None, help="one JSON object per log line"
     )
     parser.add_argument("--log-level", help="DEBUG, INFO (default), WARNING")
@@ -95,6 +113,7 @@ FLAG_KEYS: dict[str, str] = {
     "render": "outputs.render.enabled",
     "render_size": "outputs.render.size",
     "render_fps": "outputs.render.fps",
+    "mqtt_frames": "outputs.mqtt.enabled",
     "log_json": "log.json",
     "log_level": "log.level",
 }
@@ -125,6 +144,10 @@ def flags_from(args: argparse.Namespace) -> dict[str, object]:
     origins = getattr(args, "origins", None)
     if origins:
         flags["http.origins"] = tuple(origins)
+    for name in ("vmc", "livelink"):
+        targets = getattr(args, name, None)
+        if targets:
+            flags[f"outputs.{name}.targets"] = tuple(targets)
     return flags
 
 

@@ -62,12 +62,17 @@ class Mosquitto:
         ComponentMissingError: ``mosquitto`` is not installed (from the constructor).
     """
 
-    def __init__(self, *, persistence: bool = False, extra_config: str = "") -> None:
+    def __init__(
+        self, *, persistence: bool = False, extra_config: str = "", websockets: bool = False
+    ) -> None:
         self._exe = str(find_mosquitto())
         self._dir = tempfile.TemporaryDirectory(prefix="emomorph-mosquitto-")
         self.persistence = persistence
         self.extra_config = extra_config
+        #: Also listen for MQTT over WebSocket (what browsers speak) on :attr:`ws_port`.
+        self.websockets = websockets
         self.port = 0
+        self.ws_port = 0
         self.process: subprocess.Popen[bytes] | None = None
 
     @property
@@ -75,12 +80,19 @@ class Mosquitto:
         return f"mqtt://127.0.0.1:{self.port}"
 
     @property
+    def ws_url(self) -> str:
+        """``ws://127.0.0.1:PORT`` of the websockets listener (``websockets=True``)."""
+        return f"ws://127.0.0.1:{self.ws_port}"
+
+    @property
     def log_path(self) -> Path:
         return Path(self._dir.name) / "mosquitto.log"
 
-    def _config(self, port: int) -> str:
-        lines = [
-            f"listener {port} 127.0.0.1",
+    def _config(self, port: int, ws_port: int = 0) -> str:
+        lines = [f"listener {port} 127.0.0.1"]
+        if ws_port:
+            lines += [f"listener {ws_port} 127.0.0.1", "protocol websockets"]
+        lines += [
             "allow_anonymous true",
             f"log_dest file {self.log_path}",
             "log_type error",
@@ -99,15 +111,22 @@ class Mosquitto:
         """Start on ``port``; False (and nothing left running) when it does not come up."""
         if _accepting(port):
             return False
+        ws_port = 0
+        if self.websockets:
+            ws_port = self.ws_port or random.randint(20000, 60000)  # noqa: S311 - not crypto
+            if _accepting(ws_port):
+                return False
         conf = Path(self._dir.name) / "mosquitto.conf"
-        conf.write_text(self._config(port))
+        conf.write_text(self._config(port, ws_port))
         proc = subprocess.Popen(  # noqa: S603 - fixed binary, our own config
             [self._exe, "-c", str(conf)],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
-        if self._wait_listening(port, proc):
-            self.port, self.process = port, proc
+        if self._wait_listening(port, proc) and (
+            not ws_port or self._wait_listening(ws_port, proc)
+        ):
+            self.port, self.ws_port, self.process = port, ws_port, proc
             return True
         proc.kill()
         proc.wait()

@@ -220,7 +220,7 @@ def test_typos_are_errors(tmp_path: Path) -> None:
         ("fsp = 30\n", "'fsp'"),
         ("[animation]\nfsp = 30\n", "[animation] fsp"),
         ("[animaton]\nfps = 30\n", "'animaton'"),
-        ("[outputs.vmc]\nport = 1\n", "[outputs.vmc] is not an output"),
+        ("[outputs.holo]\nport = 1\n", "[outputs.holo] is not an output"),
     ]:
         with pytest.raises(ConfigError, match=re.escape(fragment)):
             load_config(config_file=_toml(tmp_path, text), environ={})
