@@ -339,7 +339,7 @@ class ViewerServer:
                 return text_reply(404, "no such utterance in the audio cache")
             return bytes_reply(wav, "audio/wav", if_none_match=inm, cache="private, max-age=600")
         if match.kind == "three":
-            found = resolve_static(self.root / "node_modules" / "three", match.rest)
+            found = resolve_static(self.root / "node_modules" / match.package, match.rest)
             if found is None:
                 return text_reply(404, "not found")
             return static_reply(found, if_none_match=inm, immutable=True)

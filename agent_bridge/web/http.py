@@ -5,7 +5,10 @@ dependency). Routes::
 
     GET /                           viewer/index.html
     GET /<file>                     a file under viewer/ (not node_modules, not dot-files)
-    GET /node_modules/three/<file>  three.js from viewer/node_modules (the viewer's import map)
+    GET /node_modules/three/<file>  three.js from viewer/node_modules (the viewer's import map),
+                                    with its decoders (Draco, Basis/KTX2, meshopt) under
+                                    examples/jsm/libs/
+    GET /node_modules/@pixiv/three-vrm/<file>  the VRM loader (VENDOR_PACKAGES)
     GET /models/face.glb            the default face (morph_gpu.default_face_glb())
     GET /healthz                    JSON status
     GET /agents                     JSON list of active agents
@@ -40,6 +43,9 @@ MIME_TYPES: dict[str, str] = {
     ".map": "application/json",
     ".glb": "model/gltf-binary",
     ".gltf": "model/gltf+json",
+    ".vrm": "model/gltf-binary",
+    ".bin": "application/octet-stream",
+    ".webp": "image/webp",
     ".png": "image/png",
     ".jpg": "image/jpeg",
     ".jpeg": "image/jpeg",
@@ -51,6 +57,9 @@ MIME_TYPES: dict[str, str] = {
     ".md": "text/markdown; charset=utf-8",
     ".ktx2": "image/ktx2",
 }
+#: npm packages the viewer imports, served from viewer/node_modules/ (pinned in
+#: viewer/package-lock.json); nothing else under node_modules is reachable.
+VENDOR_PACKAGES: tuple[str, ...] = ("three", "@pixiv/three-vrm")
 #: Longest request path considered (a security limit; real paths are far shorter).
 MAX_PATH_CHARS = 2048
 #: Path prefix of the MJPEG streams (``/render/{agent}.mjpeg``).
@@ -161,10 +170,12 @@ def bytes_reply(data: bytes, ctype: str, *, if_none_match: str | None, cache: st
 class Route:
     """What a request path asks for."""
 
-    kind: str  # static, three, face, healthz, agents, audio, ws, render, not_found
+    kind: str  # static, three (a vendor package), face, healthz, agents, audio, ws, render, not_found
     agent: str | None = None
     utterance: str | None = None
     rest: str = ""
+    #: for ``three``: which of :data:`VENDOR_PACKAGES` (its folder under node_modules).
+    package: str = "three"
 
 
 def route(path: str) -> Route:
@@ -191,7 +202,8 @@ def route(path: str) -> Route:
         return Route("audio", agent=unquote(agent), utterance=unquote(name[: -len(".wav")]))
     if path.startswith("/node_modules/"):
         rest = path[len("/node_modules/") :]
-        if rest.startswith("three/"):
-            return Route("three", rest=rest[len("three/") :])
+        for package in VENDOR_PACKAGES:
+            if rest.startswith(package + "/"):
+                return Route("three", rest=rest[len(package) + 1 :], package=package)
         return Route("not_found")
     return Route("static", rest=path)

@@ -1,14 +1,18 @@
 import * as THREE from 'three';
-import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { RoomEnvironment } from 'three/addons/environments/RoomEnvironment.js';
+import { ModelLoader } from './ModelLoader.js';
+import { Posture } from './Posture.js';
 
 /**
  * The 3-D view: renderer, scene, lights, orbit camera and the loaded glTF model.
  *
  * Lighting is a three-point portrait setup (warm key from the upper left, cool fill from the right,
  * rim light from behind) over a dim room environment for image-based reflections, with ACES
- * filmic tone mapping, so skin-like PBR materials read well without a texture.
+ * filmic tone mapping, so skin-like PBR materials read well without a texture. MToon (VRM)
+ * materials are toon-shaded from the direct lights alone and carry their own shade colour, so
+ * for them the lights are scaled down to about one key light's worth and tone mapping is off
+ * (ACES would desaturate the flat colours the artist chose); see {@link FaceView#light}.
  */
 export class FaceView {
 
@@ -54,10 +58,20 @@ export class FaceView {
 		this.rig.add( key, fill, rim );
 		this.camera.add( this.rig );
 		this.scene.add( this.camera );
-		this.scene.add( new THREE.HemisphereLight( 0xf0f4ff, 0x302820, 0.5 ) );
+		const hemisphere = new THREE.HemisphereLight( 0xf0f4ff, 0x302820, 0.5 );
+		this.scene.add( hemisphere );
 
+		this.lights = { key, fill, rim, hemisphere };
+		/** @type {ModelLoader} */
+		this.loader = new ModelLoader( this.renderer );
 		/** @type {THREE.Object3D|null} */
 		this.model = null;
+		/** @type {object|null} the three-vrm VRM when the model is one. */
+		this.vrm = null;
+		/** @type {Posture|null} */
+		this.posture = null;
+		/** @type {boolean} frame the whole model instead of the face (`?frame=body`). */
+		this.whole = false;
 
 		this.resize = this.resize.bind( this );
 		window.addEventListener( 'resize', this.resize );
@@ -109,21 +123,54 @@ export class FaceView {
 	}
 
 	/**
-	 * Parses a glTF/GLB model, replaces the current one with it and frames the camera on it.
+	 * Parses a glTF/GLB/VRM model, replaces the current one with it, lowers the arms of a
+	 * humanoid in a T-pose and frames the camera on the face.
 	 *
 	 * @param {ArrayBuffer} data the file's bytes.
 	 * @param {string} url where it came from (external buffers and textures resolve against it).
 	 * @returns {Promise<THREE.Object3D>} the model's root.
+	 * @throws {Error} saying why the file cannot be shown; the current model stays.
 	 */
 	async show( data, url ) {
 
 		const base = new URL( url, location.href ).href.replace( /[^/]*$/, '' );
-		const gltf = await new GLTFLoader().parseAsync( data, base );
+		const { scene, vrm } = await this.loader.parse( data, base );
 		if ( this.model ) this.scene.remove( this.model );
-		this.model = gltf.scene;
+		this.model = scene;
+		this.vrm = vrm;
 		this.scene.add( this.model );
+		this.posture = new Posture( this.model, vrm );
+		this.posture.relaxArms();
+		// three-vrm copies the normalized pose onto the raw bones in update().
+		vrm?.update( 0 );
+		this.light( this.model );
 		this.frame( this.model );
 		return this.model;
+
+	}
+
+	/**
+	 * Sets the lights and tone mapping for the model's materials: PBR as built in the
+	 * constructor, MToon with a single-key balance (the MToon shader adds the lights up and
+	 * toon-steps them; the full rig would burn its lit side white) and no tone mapping.
+	 *
+	 * @param {THREE.Object3D} object
+	 */
+	light( object ) {
+
+		let toon = false;
+		object.traverse( ( child ) => {
+
+			for ( const material of [ child.material ].flat() ) if ( material?.isMToonMaterial ) toon = true;
+
+		} );
+		const scale = toon ? 0.45 : 1.0;
+		this.lights.key.intensity = 2.4 * scale;
+		this.lights.fill.intensity = 0.9 * scale;
+		this.lights.rim.intensity = 1.6 * scale;
+		this.lights.hemisphere.intensity = toon ? 0.9 : 0.5;
+		this.renderer.toneMapping = toon ? THREE.NoToneMapping : THREE.ACESFilmicToneMapping;
+		this.toon = toon;
 
 	}
 
@@ -141,12 +188,15 @@ export class FaceView {
 
 	/**
 	 * The part of a model worth framing: the meshes that carry morph targets (the face, on a
-	 * full-body avatar), cut to the top when much taller than wide (a head on a neck).
+	 * full-body avatar), cut to the top when much taller than wide (a head on a neck). When
+	 * those meshes are the whole body (one skinned mesh), the head bone places a head-sized box
+	 * instead (a head is about an eighth of a standing figure).
 	 *
 	 * @param {THREE.Object3D} object
+	 * @param {THREE.Object3D|null} [headBone]
 	 * @returns {THREE.Box3}
 	 */
-	static faceBox( object ) {
+	static faceBox( object, headBone = null ) {
 
 		const box = new THREE.Box3();
 		object.updateWorldMatrix( true, true );
@@ -155,7 +205,19 @@ export class FaceView {
 			if ( child.isMesh && child.morphTargetInfluences?.length ) box.expandByObject( child );
 
 		} );
-		if ( box.isEmpty() ) box.setFromObject( object );
+		const whole = new THREE.Box3().setFromObject( object );
+		if ( box.isEmpty() ) box.copy( whole );
+		const figure = whole.max.y - whole.min.y;
+		if ( headBone && figure > 0 && box.max.y - box.min.y > 0.4 * figure ) {
+
+			// Head and neck with a little of the shoulders, as a portrait shows them.
+			const head = figure / 8;
+			const centre = headBone.getWorldPosition( new THREE.Vector3() );
+			centre.y += 0.2 * head;
+			return new THREE.Box3().setFromCenterAndSize( centre, new THREE.Vector3( 1.0 * head, 1.5 * head, 0.9 * head ) );
+
+		}
+
 		const width = box.max.x - box.min.x;
 		// A face is about 1.2 times as tall as wide (crown to chin over ear to ear).
 		if ( width > 0 && box.max.y - box.min.y > 1.4 * width ) box.min.y = box.max.y - 1.3 * width;
@@ -164,14 +226,14 @@ export class FaceView {
 	}
 
 	/**
-	 * Points the orbit camera at a model's face so it fills most of the view, seen from the
-	 * front (+Z).
+	 * Points the orbit camera at a model's face (or, with {@link FaceView#whole}, the whole
+	 * model) so it fills most of the view, seen from the front (+Z).
 	 *
 	 * @param {THREE.Object3D} object
 	 */
 	frame( object ) {
 
-		const box = FaceView.faceBox( object );
+		const box = this.whole ? new THREE.Box3().setFromObject( object ) : FaceView.faceBox( object, this.posture?.headBone ?? null );
 		if ( box.isEmpty() ) return;
 		const center = box.getCenter( new THREE.Vector3() );
 		const size = box.getSize( new THREE.Vector3() );

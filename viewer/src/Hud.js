@@ -4,7 +4,8 @@
  * (no matching morph targets, a model that failed to load).
  *
  * Events (`CustomEvent`): `agent` (`detail` is the chosen agent id), `audio` (`detail` is a
- * boolean, the switch's new state; fired from the click, so audio may start).
+ * boolean, the switch's new state; fired from the click, so audio may start), `file` (`detail`
+ * is the `File` chosen with "open model…").
  */
 export class Hud extends EventTarget {
 
@@ -28,6 +29,8 @@ export class Hud extends EventTarget {
 				<label class="agent-row">agent <select class="agent"></select></label>
 				<p class="detail"><span class="profile"></span></p>
 				<label class="audio-switch"><input type="checkbox" class="audio"> play audio</label>
+				<label class="open-file" title="or drop a .glb, .gltf or .vrm file on the page; it is read here, not uploaded">open model…
+					<input type="file" class="file" accept=".glb,.gltf,.vrm" hidden></label>
 			</section>
 			<section class="panel bars" aria-label="expression">
 				<h2>live</h2>
@@ -44,6 +47,14 @@ export class Hud extends EventTarget {
 		this.sentenceBox = root.querySelector( '.sentence' );
 		this.sentenceId = root.querySelector( '.sentence-id' );
 		this.messageBox = root.querySelector( '.message' );
+		this.fileInput = root.querySelector( '.file' );
+		this.fileInput.addEventListener( 'change', () => {
+
+			const file = this.fileInput.files?.[ 0 ];
+			if ( file ) this.dispatchEvent( new CustomEvent( 'file', { detail: file } ) );
+			this.fileInput.value = '';
+
+		} );
 
 		/** @type {Map<string, {fill: HTMLElement, value: HTMLElement}>} */
 		this.sentenceBars = new Map();

@@ -88,6 +88,8 @@ export class MorphDriver {
 	 */
 	static guessProfile( names ) {
 
+		// VRoid Studio's own shape keys (a VRoid GLB without its VRM extension).
+		if ( names.filter( ( name ) => /^Fcl_(ALL|MTH|EYE)_/.test( name ) ).length >= 2 ) return 'vrm';
 		const canonical = new Set( names.map( ( name ) => MorphDriver.canonicalName( name ) ) );
 		const count = ( list ) => list.filter( ( name ) => canonical.has( name ) ).length;
 		// VRM 1.0 presets include happy/angry/sad/surprised but no fear, so `afraid` marks a model

@@ -3,12 +3,14 @@
  * agent, and drives the face's morph targets at the screen's refresh rate.
  *
  * Query parameters (docs/VIEWER.md):
- * - `model`: glTF/GLB URL (default `/models/face.glb`, the bridge's default face).
+ * - `model`: glTF/GLB/VRM URL (default `/models/face.glb`, the bridge's default face). A file
+ *   dropped on the page (or chosen with "open model") replaces it, read locally, never uploaded.
  * - `agent`: agent id (default: the first active agent from `GET /agents`, else `default`).
  * - `profile`: `emotion`, `arkit` or `vrm` (default: guessed from the model's target names).
  * - `token`: passed on to the WebSocket URL when the bridge asks for one.
  * - `audio=1`: start with audio playback on (the browser may still wait for a click).
  * - `hud=0`: hide the overlay (for embedding).
+ * - `frame=body`: frame the whole model instead of the face.
  * - `pose=name:weight,…`: show a still expression (morph targets by name, weights 0..1) and do
  *   not connect; for documentation images, thumbnails and checking a model's targets.
  *
@@ -19,7 +21,9 @@ import { FaceView } from './FaceView.js';
 import { FrameStream } from './FrameStream.js';
 import { FrameTimeline } from './FrameTimeline.js';
 import { Hud } from './Hud.js';
+import { ModelLoader } from './ModelLoader.js';
 import { MorphDriver } from './MorphDriver.js';
+import { VrmDriver } from './VrmDriver.js';
 
 const DEFAULT_MODEL = '/models/face.glb';
 const DEFAULT_AGENT = 'default';
@@ -27,9 +31,16 @@ const DEFAULT_AGENT = 'default';
 const AGENT_POLL_MS = 10000;
 /** Smallest weight change that is worth a redraw. */
 const REDRAW_EPSILON = 1e-4;
+/**
+ * Values a frame's `pose` adds behind the weights in the playout buffer: head and eyes
+ * quaternions (x, y, z, w each), interpolated with the weights and renormalised (nlerp).
+ */
+const POSE_WIDTH = 8;
+/** How long a VRM keeps being updated and drawn after its last change (spring bones settle). */
+const SETTLE_S = 1.5;
 
 const params = new URLSearchParams( location.search );
-const modelUrl = params.get( 'model' ) || DEFAULT_MODEL;
+let modelUrl = params.get( 'model' ) || DEFAULT_MODEL;
 // Start the download first; the renderer is created once it is done (see createView()).
 const hud = new Hud( document.getElementById( 'hud' ) );
 const modelData = FaceView.fetchModel( modelUrl, {
@@ -42,8 +53,17 @@ let view = null;
 const timeline = new FrameTimeline();
 const audio = new AudioSync( { token: params.get( 'token' ) ?? '' } );
 
-/** @type {MorphDriver|null} */
+/** @type {MorphDriver|VrmDriver|null} */
 let driver = null;
+/** True once a frame of the current rig carried a `pose` (so bones are driven from then on). */
+let poseSeen = false;
+/** @type {Float32Array} the last frame's pose as pushed (for quaternion hemisphere checks). */
+const lastPose = new Float32Array( [ 0, 0, 0, 1, 0, 0, 0, 1 ] );
+/** Page time until which a VRM keeps updating after a change (spring bones), seconds. */
+let settleUntil = 0;
+let lastAnimate = 0;
+/** Time spent in the animation callback and how many callbacks drew (for benchmarks). */
+const cost = { frames: 0, drawn: 0, ms: 0 };
 /** @type {FrameStream|null} */
 let stream = null;
 let agent = params.get( 'agent' ) || '';
@@ -142,6 +162,7 @@ function watch( agentId ) {
 	history.replaceState( null, '', url );
 	timeline.reset( 0, 30 );
 	stream = new FrameStream( { url: streamUrl( agentId ), targets: driver ? driver.targetNames : [] } );
+	poseSeen = false;
 	stream.addEventListener( 'state', ( event ) => {
 
 		const { state, retryIn, closeReason } = event.detail;
@@ -155,7 +176,8 @@ function watch( agentId ) {
 
 		const frame = event.detail;
 		if ( hud.messageBox.dataset.kind === 'closed' ) hud.showMessage( null );
-		if ( timeline.push( frame.seq, frame.t, frame.utterance ?? null, frame.weights, performance.now() / 1000 ) ) framesReceived ++;
+		const packed = packFrame( frame );
+		if ( timeline.push( frame.seq, frame.t, frame.utterance ?? null, packed, performance.now() / 1000 ) ) framesReceived ++;
 
 	} );
 	stream.addEventListener( 'sentence', ( event ) => {
@@ -169,12 +191,45 @@ function watch( agentId ) {
 }
 
 /**
+ * A frame's weights followed by its pose (identity rotations when it has none), for the
+ * playout buffer. Each quaternion is flipped into the hemisphere of the previous one so that
+ * interpolating between frames takes the short way round.
+ *
+ * @param {{weights: number[], pose?: {head?: number[], eyes?: number[]}}} frame
+ * @returns {Float32Array}
+ */
+function packFrame( frame ) {
+
+	const n = frame.weights.length;
+	const packed = new Float32Array( n + POSE_WIDTH );
+	packed.set( frame.weights );
+	const pose = frame.pose && typeof frame.pose === 'object' ? frame.pose : null;
+	[ pose?.head, pose?.eyes ].forEach( ( q, k ) => {
+
+		const valid = Array.isArray( q ) && q.length === 4 && q.every( Number.isFinite );
+		const value = valid ? q : [ 0, 0, 0, 1 ];
+		if ( valid ) poseSeen = true;
+		const dot = value.reduce( ( sum, v, i ) => sum + v * lastPose[ 4 * k + i ], 0 );
+		const sign = dot < 0 ? - 1 : 1;
+		for ( let i = 0; i < 4; i ++ ) {
+
+			packed[ n + 4 * k + i ] = sign * value[ i ];
+			lastPose[ 4 * k + i ] = sign * value[ i ];
+
+		}
+
+	} );
+	return packed;
+
+}
+
+/**
  * @param {{profile: string, fps: number, targets: string[], unmatched?: string[], missing?: string[]}} rig
  */
 function onRig( rig ) {
 
-	timeline.reset( rig.targets.length, rig.fps );
-	shown = new Float32Array( rig.targets.length ).fill( - 1 );
+	timeline.reset( rig.targets.length + POSE_WIDTH, rig.fps );
+	shown = new Float32Array( rig.targets.length + POSE_WIDTH ).fill( - 1 );
 	if ( ! driver ) return;
 	driver.neutral();
 	const { bound } = driver.bind( rig.targets );
@@ -204,23 +259,34 @@ function onRig( rig ) {
 /** Per screen refresh: interpolate, apply, draw. */
 function animate() {
 
-	const now = performance.now() / 1000;
+	const started = performance.now();
+	const now = started / 1000;
+	const delta = lastAnimate > 0 ? Math.min( now - lastAnimate, 0.1 ) : 0;
+	lastAnimate = now;
 	if ( driver && timeline.width > 0 ) {
 
-		const { weights, utterance } = timeline.sample( now );
+		const { weights: packed, utterance } = timeline.sample( now );
 		let changed = false;
-		for ( let i = 0; i < weights.length; i ++ ) {
+		for ( let i = 0; i < packed.length; i ++ ) {
 
-			if ( Math.abs( weights[ i ] - shown[ i ] ) > REDRAW_EPSILON ) changed = true;
+			if ( Math.abs( packed[ i ] - shown[ i ] ) > REDRAW_EPSILON ) changed = true;
 
 		}
 
 		// Paused, the face holds still while time (and the audio) goes on.
 		if ( changed && ! paused ) {
 
+			const weights = packed.subarray( 0, packed.length - POSE_WIDTH );
 			driver.apply( weights );
+			if ( poseSeen && view.posture ) {
+
+				const n = weights.length;
+				view.posture.applyPose( packed.subarray( n, n + 4 ), packed.subarray( n + 4, n + 8 ) );
+
+			}
+
 			hud.setWeights( weights );
-			shown.set( weights );
+			shown.set( packed );
 			needsRedraw = true;
 
 		}
@@ -235,7 +301,29 @@ function animate() {
 
 	}
 
-	if ( view.render( needsRedraw ) ) needsRedraw = false;
+	if ( driver instanceof VrmDriver ) {
+
+		// Expressions reach the morph targets, the pose the raw bones, and spring bones swing,
+		// in update(); keep updating a moment after the last change so the springs settle.
+		if ( needsRedraw ) settleUntil = now + SETTLE_S;
+		if ( now < settleUntil ) {
+
+			driver.update( delta );
+			needsRedraw = true;
+
+		}
+
+	}
+
+	cost.frames ++;
+	if ( view.render( needsRedraw ) ) {
+
+		needsRedraw = false;
+		cost.drawn ++;
+
+	}
+
+	cost.ms += performance.now() - started;
 
 }
 
@@ -248,7 +336,117 @@ function createView() {
 
 	if ( view ) return;
 	view = new FaceView( document.getElementById( 'stage' ) );
+	view.whole = params.get( 'frame' ) === 'body';
 	view.renderer.setAnimationLoop( animate );
+
+}
+
+/**
+ * Shows a model: parses it, picks the driver (VRM expressions or morph targets), says on the
+ * page when it cannot move, guesses the profile when the URL gave none.
+ *
+ * @param {ArrayBuffer} data
+ * @param {string} name the URL or file name (for messages and relative URIs).
+ */
+async function install( data, name ) {
+
+	const model = await view.show( data, name );
+	driver = view.vrm ? new VrmDriver( view.vrm ) : new MorphDriver( model );
+	modelReady = true;
+	needsRedraw = true;
+	hud.showMessage( null );
+	if ( driver.targetNames.length === 0 ) {
+
+		const what = view.vrm ? 'expressions' : 'morph targets';
+		hud.showMessage( `The model ${ name } has no ${ what }, so the face cannot move.`, 'no-targets' );
+
+	}
+
+	if ( ! params.get( 'profile' ) ) profile = view.vrm ? 'vrm' : MorphDriver.guessProfile( driver.targetNames );
+
+}
+
+/** A `?pose=` still: no stream. The driver's name matching still applies. */
+function showStill() {
+
+	const pose = parsePose( params.get( 'pose' ) );
+	if ( driver ) {
+
+		driver.neutral();
+		const { bound } = driver.bind( pose.names );
+		driver.apply( pose.weights );
+		hud.setRig( { profile: 'pose', targets: pose.names }, bound );
+		hud.setWeights( pose.weights );
+
+	}
+
+	hud.setState( 'pose' );
+	posed = true;
+	needsRedraw = true;
+
+}
+
+/**
+ * Opens a model file from this computer (dropped or chosen): read in the page, nothing
+ * uploaded. A file that cannot load gets a message naming it and why; the shown model stays.
+ *
+ * @param {File} file
+ */
+async function openFile( file ) {
+
+	if ( ! ModelLoader.accepts( file.name ) ) {
+
+		hud.showMessage( `Cannot load "${ file.name }": not a .glb, .gltf or .vrm file.`, 'load-error' );
+		return;
+
+	}
+
+	hud.setState( 'loading' );
+	try {
+
+		createView();
+		await install( await file.arrayBuffer(), file.name );
+		modelUrl = file.name;
+
+	} catch ( error ) {
+
+		hud.showMessage( `Cannot load "${ file.name }": ${ error.message ?? error }`, 'load-error' );
+		hud.setState( stream?.state ?? ( posed ? 'pose' : 'loading' ) );
+		return;
+
+	}
+
+	if ( posed ) showStill();
+	else if ( stream ) watch( agent ); // a new hello with the new model's names
+	else hud.setState( 'loading' );
+
+}
+
+/** Drop a file anywhere on the page. */
+function listenForDrops() {
+
+	const stage = document.body;
+	stage.addEventListener( 'dragover', ( event ) => {
+
+		if ( ! event.dataTransfer?.types.includes( 'Files' ) ) return;
+		event.preventDefault();
+		event.dataTransfer.dropEffect = 'copy';
+		stage.classList.add( 'dropping' );
+
+	} );
+	stage.addEventListener( 'dragleave', ( event ) => {
+
+		if ( event.relatedTarget === null ) stage.classList.remove( 'dropping' );
+
+	} );
+	stage.addEventListener( 'drop', ( event ) => {
+
+		event.preventDefault();
+		stage.classList.remove( 'dropping' );
+		const file = event.dataTransfer?.files?.[ 0 ];
+		if ( file ) openFile( file );
+
+	} );
 
 }
 
@@ -259,17 +457,7 @@ async function start() {
 
 		const data = await modelData;
 		createView();
-		const model = await view.show( data, modelUrl );
-		driver = new MorphDriver( model );
-		modelReady = true;
-		needsRedraw = true;
-		if ( driver.targetNames.length === 0 ) {
-
-			hud.showMessage( `The model ${ modelUrl } has no morph targets, so the face cannot move.`, 'no-targets' );
-
-		}
-
-		if ( ! profile ) profile = MorphDriver.guessProfile( driver.targetNames );
+		await install( data, modelUrl );
 
 	} catch ( error ) {
 
@@ -281,20 +469,7 @@ async function start() {
 
 	if ( params.has( 'pose' ) ) {
 
-		// A still: no stream. The driver's name matching still applies (canonical fallback).
-		const pose = parsePose( params.get( 'pose' ) );
-		if ( driver ) {
-
-			const { bound } = driver.bind( pose.names );
-			driver.apply( pose.weights );
-			hud.setRig( { profile: 'pose', targets: pose.names }, bound );
-			hud.setWeights( pose.weights );
-
-		}
-
-		hud.setState( 'pose' );
-		posed = true;
-		needsRedraw = true;
+		showStill();
 		return;
 
 	}
@@ -308,6 +483,8 @@ async function start() {
 }
 
 hud.addEventListener( 'agent', ( event ) => watch( event.detail ) );
+hud.addEventListener( 'file', ( event ) => openFile( event.detail ) );
+listenForDrops();
 hud.addEventListener( 'audio', async ( event ) => {
 
 	if ( event.detail ) {
@@ -413,10 +590,54 @@ window.emomorph = {
 		return box.hidden ? null : box.textContent;
 
 	},
-	/** @returns {Object<string, number>} the model's morph-target influences by name, now. */
+	/**
+	 * @returns {Object<string, number>} the model's morph-target influences by name, now; for a
+	 *   VRM, its expression weights by expression name.
+	 */
 	influences() {
 
 		return driver ? driver.influences() : {};
+
+	},
+	/** @returns {Object<string, number>} morph-target influences by name (VRM: after its rules). */
+	morphs() {
+
+		if ( ! driver ) return {};
+		return driver instanceof VrmDriver ? driver.morphInfluences() : driver.influences();
+
+	},
+	/**
+	 * @returns {object} what the page made of the model: `vrm` (`null`, `'0'` or `'1'`),
+	 *   `relaxed` (arms lowered from a T-pose), `head` (head bone name), `springs` (spring-bone
+	 *   joints), `toon` (MToon lighting).
+	 */
+	model() {
+
+		const vrm = view?.vrm ?? null;
+		return {
+			vrm: vrm ? String( vrm.meta?.metaVersion ?? '' ) : null,
+			relaxed: view?.posture?.relaxed ?? false,
+			head: view?.posture?.headBone?.name ?? null,
+			springs: vrm?.springBoneManager?.joints?.size ?? 0,
+			toon: view?.toon ?? false,
+		};
+
+	},
+	/**
+	 * World positions of humanoid bones (tests: arms down, head pose).
+	 *
+	 * @param {string} role a VRM humanoid bone name (`head`, `leftUpperArm`, …).
+	 * @returns {{position: number[], quaternion: number[]}|null}
+	 */
+	bone( role ) {
+
+		const posture = view?.posture;
+		const bone = posture?.vrm?.humanoid?.getRawBoneNode( role ) ?? posture?.bones[ role ] ?? null;
+		if ( ! bone ) return null;
+		bone.updateWorldMatrix( true, false );
+		const position = bone.getWorldPosition( bone.position.clone() );
+		const quaternion = bone.getWorldQuaternion( bone.quaternion.clone() );
+		return { position: position.toArray(), quaternion: quaternion.toArray() };
 
 	},
 	/** @returns {object} counters: frames, drops, connections, audio. */
@@ -432,6 +653,9 @@ window.emomorph = {
 			audioStarted: audio.started,
 			audioOffset: audio.lastOffset,
 			audioError: audio.lastError,
+			animationFrames: cost.frames,
+			drawnFrames: cost.drawn,
+			animationMs: cost.ms,
 		};
 
 	},

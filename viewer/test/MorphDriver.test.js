@@ -76,3 +76,10 @@ test( 'a model with emotion, ARKit and VRM targets (the default face) gets the e
 	assert.equal( MorphDriver.guessProfile( [ 'happy', 'sad', 'angry', 'surprised', 'relaxed', 'aa', 'ih', 'ou', 'ee', 'oh' ] ), 'vrm' );
 
 } );
+
+test( 'VRoid shape keys pick the vrm profile', () => {
+
+	assert.equal( MorphDriver.guessProfile( [ 'Fcl_ALL_Neutral', 'Fcl_ALL_Joy', 'Fcl_MTH_A', 'Fcl_EYE_Close' ] ), 'vrm' );
+	assert.equal( MorphDriver.guessProfile( [ 'Fcl_Hair_Short' ] ), 'emotion' );
+
+} );
