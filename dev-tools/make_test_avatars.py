@@ -10,6 +10,7 @@ the Basis Universal encoder, all from the viewer's locked npm devDependencies.
 from __future__ import annotations
 
 import argparse
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -21,6 +22,7 @@ sys.path.insert(0, str(ROOT))
 from tests.browser import avatars  # noqa: E402
 
 COMPRESS = ROOT / "viewer" / "tools" / "compress.mjs"
+NODE = shutil.which("node") or "/usr/bin/node"
 
 
 def compress(source: Path, out: Path, *methods: str) -> None:
@@ -28,8 +30,8 @@ def compress(source: Path, out: Path, *methods: str) -> None:
     current = source
     for i, method in enumerate(methods):
         target = out if i == len(methods) - 1 else out.with_suffix(f".{method}.tmp")
-        subprocess.run(
-            ["node", str(COMPRESS), str(current), str(target), method], check=True, cwd=ROOT
+        subprocess.run(  # noqa: S603 - our own script on our own files
+            [NODE, str(COMPRESS), str(current), str(target), method], check=True, cwd=ROOT
         )
         if current != source:
             current.unlink()
@@ -55,7 +57,7 @@ def main() -> None:
     (out / "vroid_v0.vrm").write_bytes(avatars.humanoid("vroid", "0", textured=True))
     for path in sorted(out.glob("*.*")):
         if path.suffix in (".glb", ".vrm"):
-            print(f"{path.relative_to(ROOT)}: {path.stat().st_size} bytes")
+            print(f"{path.relative_to(ROOT)}: {path.stat().st_size} bytes")  # noqa: T201
 
 
 if __name__ == "__main__":

@@ -170,7 +170,7 @@ def bytes_reply(data: bytes, ctype: str, *, if_none_match: str | None, cache: st
 class Route:
     """What a request path asks for."""
 
-    kind: str  # static, three (a vendor package), face, healthz, agents, audio, ws, render, not_found
+    kind: str  # static, three (any vendor package), face, healthz, agents, audio, ws, render, …
     agent: str | None = None
     utterance: str | None = None
     rest: str = ""

@@ -36,7 +36,6 @@ from PIL import Image
 
 from tests.browser.models import (
     _EYE,
-    _MOUTH_Y,
     _arkit_targets,
     _colors,
     _emotion_targets,
@@ -154,7 +153,7 @@ def _box(
 def _torso() -> tuple[F32, npt.NDArray[np.uint32], npt.NDArray[np.int64]]:
     """Hips, waist and chest as three stacked boxes; the bone index of each vertex's box."""
     parts = (
-        ("hips", _world("hips") + (0, -0.08, 0), _world("spine"), 0.15, 0.09),
+        ("hips", _world("hips") + np.array([0.0, -0.08, 0.0]), _world("spine"), 0.15, 0.09),
         ("spine", _world("spine"), _world("chest"), 0.13, 0.085),
         ("chest", _world("chest"), _world("neck"), 0.16, 0.095),
     )
@@ -491,7 +490,7 @@ def humanoid(style: Style, vrm: VrmVersion = None, *, textured: bool = False) ->
     ]
 
     sphere, faces = _sphere(*HEAD_GRID)
-    head_at = _world("head") + (0.0, HEAD_ABOVE_BONE, 0.0)
+    head_at = _world("head") + np.array([0.0, HEAD_ABOVE_BONE, 0.0])
     head_positions = (sphere * HEAD_SCALE + head_at).astype(np.float32)
     targets = {
         name: (delta * HEAD_SCALE).astype(np.float32)
@@ -699,7 +698,10 @@ def _vrm0(w: GltfWriter, roles: list[str], head_mesh: int, targets: dict[str, F3
                     "vectorProperties": {
                         "_Color": material["pbrMetallicRoughness"]["baseColorFactor"],
                         "_ShadeColor": [
-                            *(c * 0.65 for c in material["pbrMetallicRoughness"]["baseColorFactor"][:3]),
+                            *(
+                                0.65 * c
+                                for c in material["pbrMetallicRoughness"]["baseColorFactor"][:3]
+                            ),
                             1.0,
                         ],
                     },
@@ -749,14 +751,3 @@ def _turn_around(w: GltfWriter) -> None:
     data[:, 12] *= -1.0  # column-major: elements 12..14 are the translation
     data[:, 14] *= -1.0
     w.blob[start : start + length] = data.tobytes()
-
-
-def head_centre(style: Style) -> tuple[float, float, float]:
-    """Where the head's centre is (metres, avatar facing +Z): what the viewer should frame."""
-    x, y, z = _world("head") + (0.0, HEAD_ABOVE_BONE, 0.0)
-    return (float(x), float(y), float(z))
-
-
-def mouth_height() -> float:
-    """The mouth line's height above the floor (metres)."""
-    return float(_world("head")[1] + HEAD_ABOVE_BONE + _MOUTH_Y * HEAD_SCALE)

@@ -27,11 +27,14 @@ from tests.browser import models
 from tests.browser.harness import CHROMIUM, CHROMIUM_ARGS, Bridge, Viewer
 
 VIEWPORT = {"width": 800, "height": 560}
+AVATARS = Path(__file__).with_name("avatars")
 #: The test avatars, by the file name the page asks for.
 TEST_MODELS: dict[str, Callable[[], bytes]] = {
     "emotion_head.glb": models.emotion_head,
     "arkit_head.glb": models.arkit_head,
     "unmatched_model.glb": models.unmatched_model,
+    # The avatar files of tests/browser/avatars/ (README.md there says how each was made).
+    **{path.name: path.read_bytes for path in sorted(AVATARS.glob("*.*")) if path.suffix != ".md"},
 }
 
 

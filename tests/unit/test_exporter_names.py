@@ -70,7 +70,8 @@ def test_vroid_emotions_are_driven() -> None:
     fitted = retarget("vrm", list(VROID))
     rig = fitted.rig
     row = {name: rig.gains[i] for i, name in enumerate(rig.targets)}
-    for name in ("Fcl_ALL_Joy", "Fcl_ALL_Angry", "Fcl_ALL_Sorrow", "Fcl_ALL_Surprised", "Fcl_MTH_A"):
+    driven = ("Fcl_ALL_Joy", "Fcl_ALL_Angry", "Fcl_ALL_Sorrow", "Fcl_ALL_Surprised", "Fcl_MTH_A")
+    for name in driven:
         assert row[name].any(), name
 
 

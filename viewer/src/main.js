@@ -523,6 +523,29 @@ window.addEventListener( 'resize', () => {
 } );
 
 /**
+ * The model's base-colour textures as loaded (`compressed` for KTX2 transcoded to a GPU
+ * format), for the test hook.
+ *
+ * @returns {Array<{compressed: boolean, width: number, height: number}>}
+ */
+function baseColorMaps() {
+
+	const maps = [];
+	view?.model?.traverse( ( object ) => {
+
+		for ( const material of [ object.material ].flat() ) {
+
+			const map = material?.map;
+			if ( map?.image ) maps.push( { compressed: Boolean( map.isCompressedTexture ), width: map.image.width, height: map.image.height } );
+
+		}
+
+	} );
+	return maps;
+
+}
+
+/**
  * Test and debugging hook: read-only views of the page's state.
  */
 window.emomorph = {
@@ -609,7 +632,7 @@ window.emomorph = {
 	/**
 	 * @returns {object} what the page made of the model: `vrm` (`null`, `'0'` or `'1'`),
 	 *   `relaxed` (arms lowered from a T-pose), `head` (head bone name), `springs` (spring-bone
-	 *   joints), `toon` (MToon lighting).
+	 *   joints), `toon` (MToon lighting), `maps` (base-colour textures: size, GPU-compressed).
 	 */
 	model() {
 
@@ -620,6 +643,7 @@ window.emomorph = {
 			head: view?.posture?.headBone?.name ?? null,
 			springs: vrm?.springBoneManager?.joints?.size ?? 0,
 			toon: view?.toon ?? false,
+			maps: baseColorMaps(),
 		};
 
 	},

@@ -1,0 +1,184 @@
+"""Avatars as people bring them, in real Chromium against a real bridge and real speech:
+VRM 0.x and 1.0, meshopt- and Draco-compressed glTF, KTX2 and WebP textures, full bodies, and
+files dropped on the page."""
+
+from __future__ import annotations
+
+import base64
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from tests.browser.conftest import AVATARS
+from tests.browser.harness import Bridge, Viewer, ravdess_wav
+
+pytestmark = [pytest.mark.browser, pytest.mark.broker]
+
+#: Records each influence's (and, for a VRM, each expression's) peak while the page animates.
+TRACK_PEAKS = """() => {
+    window.__peaks = {};
+    const step = () => {
+        const e = window.emomorph;
+        for (const [name, value] of Object.entries({...e.influences(), ...e.morphs()})) {
+            window.__peaks[name] = Math.max(window.__peaks[name] ?? 0, value);
+        }
+        requestAnimationFrame(step);
+    };
+    step();
+}"""
+#: Drops a file (name, base64 bytes) on the page as a user's drag and drop would.
+DROP = """([name, data]) => {
+    const bytes = Uint8Array.from(atob(data), (c) => c.charCodeAt(0));
+    const transfer = new DataTransfer();
+    transfer.items.add(new File([bytes], name));
+    for (const type of ["dragover", "drop"]) {
+        document.body.dispatchEvent(
+            new DragEvent(type, {dataTransfer: transfer, bubbles: true, cancelable: true}));
+    }
+}"""
+EMOTIONS = ("happy", "sad", "angry", "surprised")
+
+
+def _peaks_after(
+    viewer: Viewer, names: list[str], above: float, timeout_s: float
+) -> dict[str, float]:
+    """Waits until one of ``names`` peaked above ``above``; returns every peak."""
+    deadline = time.monotonic() + timeout_s
+    peaks: dict[str, float] = {}
+    while time.monotonic() < deadline:
+        peaks = viewer.page.evaluate("window.__peaks")
+        if any(peaks.get(name, 0.0) > above for name in names):
+            break
+        time.sleep(0.25)
+    return peaks
+
+
+def _arms_down(viewer: Viewer) -> None:
+    """Both hands hang well below their shoulders (the file is in a T-pose)."""
+    for side in ("left", "right"):
+        shoulder = viewer.hook(f"e.bone('{side}UpperArm')")
+        elbow = viewer.hook(f"e.bone('{side}LowerArm')")
+        assert shoulder is not None and elbow is not None, side
+        drop = shoulder["position"][1] - elbow["position"][1]
+        assert drop > 0.2, f"{side} elbow only {drop:.2f} m below the shoulder"
+
+
+@pytest.mark.data
+def test_vrm1_meshopt_is_driven_by_expression_presets(
+    open_viewer: Callable[..., Viewer], bridge: Bridge, ravdess: Path, unique_id: str
+) -> None:
+    """A meshopt-compressed VRoid-style VRM 1.0 loads without console errors, offers its
+    expression presets in the hello, gets a ``vrm`` rig of them, hangs its arms, and an angry
+    clip moves its emotion expressions and, through them, the ``Fcl_*`` morph targets."""
+    viewer = open_viewer(f"?agent={unique_id}&model=/test-models/vroid_v1_meshopt.vrm")
+    viewer.wait_live(timeout_ms=120000)
+    model = viewer.hook("e.model()")
+    assert model["vrm"] == "1" and model["toon"] and model["springs"] > 0
+    assert {"happy", "angry", "sad", "surprised", "aa", "blink"} <= set(viewer.hook("e.targets"))
+    rig = viewer.hook("e.rig")
+    assert rig["profile"] == "vrm"
+    assert {"happy", "angry", "aa"} <= set(rig["targets"])
+    _arms_down(viewer)
+    viewer.page.evaluate(TRACK_PEAKS)
+
+    bridge.publish_wav(unique_id, f"{unique_id}-angry", ravdess_wav(ravdess, "angry"))
+    peaks = _peaks_after(viewer, list(EMOTIONS), 0.15, 60)
+    assert max(peaks.get(name, 0.0) for name in EMOTIONS) > 0.15, peaks
+    shapes = ("Fcl_ALL_Joy", "Fcl_ALL_Angry", "Fcl_ALL_Sorrow", "Fcl_ALL_Surprised")
+    assert max(peaks.get(name, 0.0) for name in shapes) > 0.1, peaks
+    assert peaks.get("Fcl_MTH_A", 0.0) > 0.05, "the mouth did not move"
+    assert viewer.errors == []
+
+
+def test_vrm0_presets_and_override_rules(open_viewer: Callable[..., Viewer]) -> None:
+    """A VRM 0.x file (facing -Z, presets ``joy``/``a``/``blink``) is turned to face the camera,
+    its presets answer to VRM 1.0 names, and its rule that ``joy`` blocks blinking holds:
+    with happy and blink both at 1 the eyes stay open."""
+    viewer = open_viewer("?model=/test-models/vroid_v0.vrm&pose=happy:1,blink:1,aa:0.5&hud=0")
+    viewer.page.wait_for_function(
+        "() => window.emomorph.ready && window.emomorph.drawn", timeout=120000
+    )
+    assert viewer.hook("e.model().vrm") == "0"
+    viewer.page.wait_for_function("() => window.emomorph.morphs().Fcl_ALL_Joy > 0.99")
+    morphs = viewer.hook("e.morphs()")
+    assert morphs["Fcl_EYE_Close"] == 0.0, "happy's overrideBlink did not block the blink"
+    assert 0.45 < morphs["Fcl_MTH_A"] < 0.55
+    head = viewer.hook("e.bone('head')")["position"]
+    nose = viewer.hook("e.bone('leftEye')")["position"]
+    assert nose[2] > head[2], "the face looks away from the camera (+Z)"
+    _arms_down(viewer)
+    assert viewer.errors == []
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("name", ["rpm_meshopt.glb", "rpm_draco.glb"])
+def test_compressed_glb_is_driven(
+    name: str,
+    open_viewer: Callable[..., Viewer],
+    bridge: Bridge,
+    ravdess: Path,
+    unique_id: str,
+) -> None:
+    """A Ready Player Me-style full body (ARKit and Oculus names), meshopt- or
+    Draco-compressed, loads without console errors, is framed on its head with arms down,
+    and an angry clip moves its ARKit targets."""
+    viewer = open_viewer(f"?agent={unique_id}&model=/test-models/{name}")
+    viewer.wait_live(timeout_ms=120000)
+    assert viewer.hook("e.profile") == "arkit"
+    assert viewer.hook("e.model().head") == "Head"
+    _arms_down(viewer)
+    viewer.page.evaluate(TRACK_PEAKS)
+    bridge.publish_wav(unique_id, f"{unique_id}-angry", ravdess_wav(ravdess, "angry"))
+    moving = ["browDownLeft", "jawOpen", "eyeWideLeft", "mouthFrownLeft"]
+    peaks = _peaks_after(viewer, moving, 0.1, 60)
+    assert max(peaks.get(n, 0.0) for n in moving) > 0.1, peaks
+    assert viewer.errors == []
+
+
+@pytest.mark.parametrize(("name", "compressed"), [("rpm_ktx2.glb", True), ("rpm_webp.glb", False)])
+def test_compressed_textures_load(
+    name: str, compressed: bool, open_viewer: Callable[..., Viewer]
+) -> None:
+    """KTX2 (Basis, transcoded on the GPU format the browser offers) and WebP textures load
+    with their decoders served by the bridge, at full size, without console errors."""
+    viewer = open_viewer(f"?model=/test-models/{name}&pose=happy:1&hud=0")
+    viewer.page.wait_for_function(
+        "() => window.emomorph.ready && window.emomorph.drawn", timeout=120000
+    )
+    maps = viewer.hook("e.model().maps")
+    assert {"compressed": compressed, "width": 256, "height": 128} in maps, maps
+    assert viewer.errors == []
+
+
+def test_dropped_files_load_locally_or_say_why_not(open_viewer: Callable[..., Viewer]) -> None:
+    """A .vrm dropped on the page replaces the model (read in the page); a file that is not a
+    model, and a broken .glb, each get a message naming the file and the reason, and the
+    model shown stays."""
+    viewer = open_viewer("?model=/test-models/rpm_meshopt.glb&pose=happy:1")
+    viewer.page.wait_for_function("() => window.emomorph.ready", timeout=120000)
+    requests: list[str] = []
+    viewer.page.on("request", lambda r: requests.append(r.url))
+    vrm = (AVATARS / "vroid_v1_meshopt.vrm").read_bytes()
+    viewer.page.evaluate(DROP, ["mine.vrm", base64.b64encode(vrm).decode()])
+    viewer.page.wait_for_function("() => window.emomorph.model().vrm === '1'", timeout=60000)
+    assert viewer.hook("e.modelUrl") == "mine.vrm"
+    assert viewer.hook("e.bound") == ["happy"]
+    assert not [url for url in requests if "mine.vrm" in url], "the file was sent somewhere"
+
+    message = viewer.page.locator("#hud .message[data-kind='load-error']")
+    viewer.page.evaluate(DROP, ["notes.txt", base64.b64encode(b"hello").decode()])
+    message.wait_for(state="visible", timeout=10000)
+    assert 'Cannot load "notes.txt": not a .glb, .gltf or .vrm file' in message.inner_text()
+
+    broken = (AVATARS / "rpm_meshopt.glb").read_bytes()[:5000]
+    viewer.page.evaluate(DROP, ["broken.glb", base64.b64encode(broken).decode()])
+    viewer.page.wait_for_function(
+        "() => (window.emomorph.message || '').includes('broken.glb')", timeout=30000
+    )
+    text = viewer.hook("e.message")
+    assert text.startswith('Cannot load "broken.glb": ') and len(text) > 30, text
+    assert viewer.hook("e.model().vrm") == "1", "the shown model was replaced"
+    errors = [e for e in viewer.errors if "broken.glb" not in e]
+    assert errors == []
