@@ -464,8 +464,15 @@ def write_glb(gltf: dict[str, Any], blob: bytes) -> bytes:
     )
 
 
-def humanoid(style: Style, vrm: VrmVersion = None, *, textured: bool = False) -> bytes:
-    """A full-body avatar of ``style`` as GLB bytes (a ``.vrm`` when ``vrm`` is given)."""
+def humanoid(
+    style: Style,
+    vrm: VrmVersion = None,
+    *,
+    textured: bool = False,
+    grid: tuple[int, int] = HEAD_GRID,
+) -> bytes:
+    """A full-body avatar of ``style`` as GLB bytes (a ``.vrm`` when ``vrm`` is given);
+    ``grid`` (latitude, longitude steps of the head) sets its size: (120, 160) makes ~10 MB."""
     w = GltfWriter()
     names = [getattr(bone, style) for bone in SKELETON]
     roles = [bone.role for bone in SKELETON]
@@ -489,7 +496,7 @@ def humanoid(style: Style, vrm: VrmVersion = None, *, textured: bool = False) ->
         }
     ]
 
-    sphere, faces = _sphere(*HEAD_GRID)
+    sphere, faces = _sphere(*grid)
     head_at = _world("head") + np.array([0.0, HEAD_ABOVE_BONE, 0.0])
     head_positions = (sphere * HEAD_SCALE + head_at).astype(np.float32)
     targets = {
@@ -506,7 +513,7 @@ def humanoid(style: Style, vrm: VrmVersion = None, *, textured: bool = False) ->
         np.full(len(sphere), roles.index("head")),
         targets=targets,
         colors=None if textured else _colors(sphere),
-        uvs=_head_uvs(*HEAD_GRID) if textured else None,
+        uvs=_head_uvs(*grid) if textured else None,
     )
     cloth = w.material("Outfit", (0.18, 0.32, 0.55) if style == "rpm" else (0.55, 0.2, 0.3), None)
     positions, triangles, owner = _torso()

@@ -92,10 +92,10 @@ def test_vrm1_meshopt_is_driven_by_expression_presets(
     assert viewer.errors == []
 
 
-def test_vrm0_presets_and_override_rules(open_viewer: Callable[..., Viewer]) -> None:
-    """A VRM 0.x file (facing -Z, presets ``joy``/``a``/``blink``) is turned to face the camera,
-    its presets answer to VRM 1.0 names, and its rule that ``joy`` blocks blinking holds:
-    with happy and blink both at 1 the eyes stay open."""
+def test_vrm0_presets_face_the_camera(open_viewer: Callable[..., Viewer]) -> None:
+    """A VRM 0.x file (facing -Z, presets ``joy``/``a``/``blink``) is turned to face the camera
+    and its presets answer to VRM 1.0 names; VRM 0.x has no override rules, so happy and blink
+    both show in full."""
     viewer = open_viewer("?model=/test-models/vroid_v0.vrm&pose=happy:1,blink:1,aa:0.5&hud=0")
     viewer.page.wait_for_function(
         "() => window.emomorph.ready && window.emomorph.drawn", timeout=120000
@@ -103,11 +103,11 @@ def test_vrm0_presets_and_override_rules(open_viewer: Callable[..., Viewer]) -> 
     assert viewer.hook("e.model().vrm") == "0"
     viewer.page.wait_for_function("() => window.emomorph.morphs().Fcl_ALL_Joy > 0.99")
     morphs = viewer.hook("e.morphs()")
-    assert morphs["Fcl_EYE_Close"] == 0.0, "happy's overrideBlink did not block the blink"
+    assert morphs["Fcl_EYE_Close"] > 0.99
     assert 0.45 < morphs["Fcl_MTH_A"] < 0.55
     head = viewer.hook("e.bone('head')")["position"]
-    nose = viewer.hook("e.bone('leftEye')")["position"]
-    assert nose[2] > head[2], "the face looks away from the camera (+Z)"
+    eye = viewer.hook("e.bone('leftEye')")["position"]
+    assert eye[2] > head[2], "the face looks away from the camera (+Z)"
     _arms_down(viewer)
     assert viewer.errors == []
 
@@ -153,10 +153,10 @@ def test_compressed_textures_load(
 
 
 def test_dropped_files_load_locally_or_say_why_not(open_viewer: Callable[..., Viewer]) -> None:
-    """A .vrm dropped on the page replaces the model (read in the page); a file that is not a
-    model, and a broken .glb, each get a message naming the file and the reason, and the
-    model shown stays."""
-    viewer = open_viewer("?model=/test-models/rpm_meshopt.glb&pose=happy:1")
+    """A .vrm dropped on the page replaces the model (read in the page, nothing sent) and
+    keeps the VRM 1.0 file's rule that happy blocks blinking; a file that is not a model, and
+    a broken .glb, each get a message naming the file and the reason, and the model stays."""
+    viewer = open_viewer("?model=/test-models/rpm_meshopt.glb&pose=happy:1,blink:1")
     viewer.page.wait_for_function("() => window.emomorph.ready", timeout=120000)
     requests: list[str] = []
     viewer.page.on("request", lambda r: requests.append(r.url))
@@ -164,7 +164,9 @@ def test_dropped_files_load_locally_or_say_why_not(open_viewer: Callable[..., Vi
     viewer.page.evaluate(DROP, ["mine.vrm", base64.b64encode(vrm).decode()])
     viewer.page.wait_for_function("() => window.emomorph.model().vrm === '1'", timeout=60000)
     assert viewer.hook("e.modelUrl") == "mine.vrm"
-    assert viewer.hook("e.bound") == ["happy"]
+    assert viewer.hook("e.bound") == ["happy", "blink"]
+    viewer.page.wait_for_function("() => window.emomorph.morphs().Fcl_ALL_Joy > 0.99")
+    assert viewer.hook("e.morphs().Fcl_EYE_Close") == 0.0, "overrideBlink did not block"
     assert not [url for url in requests if "mine.vrm" in url], "the file was sent somewhere"
 
     message = viewer.page.locator("#hud .message[data-kind='load-error']")

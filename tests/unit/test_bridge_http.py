@@ -86,6 +86,14 @@ def test_routes() -> None:
     assert (audio.kind, audio.agent, audio.utterance) == ("audio", "robot", "u1")
     assert route("/node_modules/three/build/three.module.js").rest == "build/three.module.js"
     assert route("/node_modules/other/x.js").kind == "not_found"
+    vrm = route("/node_modules/@pixiv/three-vrm/lib/three-vrm.module.js")
+    assert (vrm.kind, vrm.package, vrm.rest) == (
+        "three",
+        "@pixiv/three-vrm",
+        "lib/three-vrm.module.js",
+    )
+    assert route("/node_modules/@pixiv/three-vrm-core/x.js").kind == "not_found"
+    assert route("/node_modules/three-stdlib/x.js").kind == "not_found"
     assert route("/models/face.glb").kind == "face"
     assert route("/healthz").kind == "healthz"
     assert route("/agents").kind == "agents"

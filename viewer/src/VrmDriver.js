@@ -33,6 +33,13 @@ export class VrmDriver {
 		this.bound = [];
 		/** @type {string[]} */
 		this.unbound = [];
+		/**
+		 * Set once frames carry `pose.eyes` and the model has a look-at: the gaze then goes
+		 * through VRM's lookAt (bones or its own look expressions, as the file says), and the
+		 * rig's look* weights are left out so the eyes do not turn twice.
+		 * @type {boolean}
+		 */
+		this.gazeByPose = false;
 		/** @type {import('three').Mesh[]} meshes with morph targets (for inspection). */
 		this.meshes = [];
 		vrm.scene.traverse( ( object ) => {
@@ -73,9 +80,19 @@ export class VrmDriver {
 		for ( let i = 0; i < n; i ++ ) {
 
 			const name = this.bindings[ i ];
-			if ( name !== null ) this.expressions.setValue( name, weights[ i ] );
+			if ( name === null || ( this.gazeByPose && LOOK.has( name ) ) ) continue;
+			this.expressions.setValue( name, weights[ i ] );
 
 		}
+
+	}
+
+	/** From now on the gaze comes from `pose.eyes` (see {@link VrmDriver#gazeByPose}). */
+	useGazeFromPose() {
+
+		if ( this.gazeByPose ) return;
+		this.gazeByPose = true;
+		for ( const name of LOOK ) if ( this.targetNames.includes( name ) ) this.expressions.setValue( name, 0 );
 
 	}
 
@@ -137,6 +154,9 @@ export class VrmDriver {
 	}
 
 }
+
+/** The VRM look expressions, which a look-at of type `expression` sets itself. */
+const LOOK = new Set( [ 'lookUp', 'lookDown', 'lookLeft', 'lookRight' ] );
 
 /**
  * @param {string} name

@@ -57,6 +57,8 @@ const audio = new AudioSync( { token: params.get( 'token' ) ?? '' } );
 let driver = null;
 /** True once a frame of the current rig carried a `pose` (so bones are driven from then on). */
 let poseSeen = false;
+/** True once a frame of the current rig carried `pose.eyes`. */
+let eyesSeen = false;
 /** @type {Float32Array} the last frame's pose as pushed (for quaternion hemisphere checks). */
 const lastPose = new Float32Array( [ 0, 0, 0, 1, 0, 0, 0, 1 ] );
 /** Page time until which a VRM keeps updating after a change (spring bones), seconds. */
@@ -163,6 +165,7 @@ function watch( agentId ) {
 	timeline.reset( 0, 30 );
 	stream = new FrameStream( { url: streamUrl( agentId ), targets: driver ? driver.targetNames : [] } );
 	poseSeen = false;
+	eyesSeen = false;
 	stream.addEventListener( 'state', ( event ) => {
 
 		const { state, retryIn, closeReason } = event.detail;
@@ -209,6 +212,7 @@ function packFrame( frame ) {
 		const valid = Array.isArray( q ) && q.length === 4 && q.every( Number.isFinite );
 		const value = valid ? q : [ 0, 0, 0, 1 ];
 		if ( valid ) poseSeen = true;
+		if ( valid && k === 1 ) eyesSeen = true;
 		const dot = value.reduce( ( sum, v, i ) => sum + v * lastPose[ 4 * k + i ], 0 );
 		const sign = dot < 0 ? - 1 : 1;
 		for ( let i = 0; i < 4; i ++ ) {
@@ -281,6 +285,7 @@ function animate() {
 			if ( poseSeen && view.posture ) {
 
 				const n = weights.length;
+				if ( eyesSeen && driver instanceof VrmDriver && view.vrm?.lookAt ) driver.useGazeFromPose();
 				view.posture.applyPose( packed.subarray( n, n + 4 ), packed.subarray( n + 4, n + 8 ) );
 
 			}
