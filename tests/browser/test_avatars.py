@@ -14,7 +14,10 @@ import pytest
 from tests.browser.conftest import AVATARS
 from tests.browser.harness import Bridge, Viewer, ravdess_wav
 
-pytestmark = [pytest.mark.browser, pytest.mark.broker]
+#: A page with a full-body avatar plus a clip's analysis took 15-60 s on the two-core machine
+#: at a load average of 15-20, past the suite's 120 s default once the bridge's first start is
+#: added; these tests get more.
+pytestmark = [pytest.mark.browser, pytest.mark.broker, pytest.mark.timeout(300)]
 
 #: Records each influence's (and, for a VRM, each expression's) peak while the page animates.
 TRACK_PEAKS = """() => {
