@@ -77,7 +77,8 @@ export class MorphDriver {
 	}
 
 	/**
-	 * Picks the rig profile that fits a model's target names: `emotion` when it has an `afraid`
+	 * Picks the rig profile that fits a model's target names: `vrm` for VRoid's own shape keys
+	 * (`Fcl_ALL_Joy`, `Fcl_MTH_A`, …), `emotion` when it has an `afraid`
 	 * target and two more emotions (the paper's per-emotion meshes; the default face has these as
 	 * well as ARKit and VRM ones), `vrm` when it has VRM 1.0 visemes (aa, ih, ou, ee, oh),
 	 * `emotion` when it has three emotions, `arkit` when it has ARKit blendshapes (jawOpen,
