@@ -75,7 +75,14 @@ def _page(browser: Any, files: dict[str, Path]) -> Any:
     return page
 
 
-def _first_frame(browser: Any, bridge: Bridge, path: Path, rounds: int) -> list[float]:
+#: The page's performance marks, milliseconds since navigation start.
+MARKS = """() => {
+    const at = (name) => performance.getEntriesByName(`emomorph:${name}`)[0]?.startTime ?? NaN;
+    return {fetched: at("model-fetched"), shown: at("model-shown"), first: at("first-frame")};
+}"""
+
+
+def _first_frame(browser: Any, bridge: Bridge, path: Path, rounds: int) -> list[dict[str, float]]:
     times = []
     for _ in range(rounds):
         page = _page(browser, {path.name: path})
@@ -86,7 +93,8 @@ def _first_frame(browser: Any, bridge: Bridge, path: Path, rounds: int) -> list[
             timeout=180000,
             polling=50,
         )
-        times.append(time.monotonic() - start)
+        marks = page.evaluate(MARKS)
+        times.append({"total": time.monotonic() - start, **{k: v / 1000 for k, v in marks.items()}})
         if page.errors:
             raise RuntimeError(f"{path.name}: console errors {page.errors}")
         page.close()
@@ -146,21 +154,28 @@ def run(quick: bool) -> str:
         sizes = {name: p.stat().st_size for name, p in big.items()}
     end_load = os.getloadavg()[0]
     lines = [
-        f"## {TITLE}",
-        "",
         f"Headless Chromium ({CHROMIUM}) on SwiftShader, {VIEWPORT['width']}x{VIEWPORT['height']}; "
         f"one-minute load average {load:.1f} at the start, {end_load:.1f} at the end "
         "(the machine is shared). `python -m bench viewer`.",
         "",
         "### First drawn frame of a ~10 MB avatar (target: within 20 s)",
         "",
-        "| avatar | file size | median s | slowest s | runs |",
-        "| --- | ---: | ---: | ---: | ---: |",
+        "Median of the runs, seconds from navigation: the file downloaded (routed, so this is the "
+        "page's own start-up), parsed and set up (decoders, VRM, pose), the first frame drawn "
+        "(shader compilation for the model's materials), and the slowest run's total.",
+        "",
+        "| avatar | file size | downloaded | parsed and set up | first frame | slowest | runs |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for name, times in first.items():
+
+        def median(key: str, runs: list[dict[str, float]] = times) -> float:
+            return statistics.median(r[key] for r in runs)
+
         lines.append(
-            f"| {name} | {sizes[name] / 1e6:.1f} MB | {statistics.median(times):.1f} | "
-            f"{max(times):.1f} | {len(times)} |"
+            f"| {name} | {sizes[name] / 1e6:.1f} MB | {median('fetched'):.1f} | "
+            f"{median('shown'):.1f} | {median('first'):.1f} | "
+            f"{max(r['total'] for r in times):.1f} | {len(times)} |"
         )
     lines += [
         "",

@@ -64,6 +64,7 @@ const lastPose = new Float32Array( [ 0, 0, 0, 1, 0, 0, 0, 1 ] );
 /** Page time until which a VRM keeps updating after a change (spring bones), seconds. */
 let settleUntil = 0;
 let lastAnimate = 0;
+let firstDrawn = false;
 /** Time spent in the animation callback and how many callbacks drew (for benchmarks). */
 const cost = { frames: 0, drawn: 0, ms: 0 };
 /** @type {FrameStream|null} */
@@ -325,6 +326,13 @@ function animate() {
 
 		needsRedraw = false;
 		cost.drawn ++;
+		if ( modelReady && ! firstDrawn ) {
+
+			// Marks for benchmarks: download, parse and set-up, first frame (shader compile).
+			firstDrawn = true;
+			performance.mark( 'emomorph:first-frame' );
+
+		}
 
 	}
 
@@ -461,8 +469,10 @@ async function start() {
 	try {
 
 		const data = await modelData;
+		performance.mark( 'emomorph:model-fetched' );
 		createView();
 		await install( data, modelUrl );
+		performance.mark( 'emomorph:model-shown' );
 
 	} catch ( error ) {
 
