@@ -5,14 +5,15 @@ Stress. The voice envelope (RMS dB, 100 Hz) is smoothed over 50 ms; a local maxi
 :data:`STRESS_RANGE_DB` of the loudest sample so far, confirmed by the samples after it and at
 least :data:`STRESS_GAP_S` after the previous one, is a stressed syllable. Each gives a nod
 (the head tips down and back, up to ``nod_deg`` for the most prominent) and a smaller turn to a
-side drawn from the syllable's time; both are raised-cosine bumps :data:`BUMP_S` long that start
-:data:`LEAD_S` before the syllable's peak (a beat gesture leads the stress a little). A stream's
+side drawn from the syllable's time; both are *beats*: a quick stroke over :data:`RISE_S` centred
+on the syllable's peak and a slow return over :data:`FALL_S`, so the head moves fastest while the
+voice is loudest (beat gestures land on the stress). A stream's
 syllables are found as its envelope arrives, so a bump never starts before the syllable was known
 (it starts then instead): nothing fed at time ``at`` moves the head before ``at``.
 
 Posture follows the emotion channels of this instant (so it eases with them): sadness lowers the
 head, anger lowers it as it pushes forward, surprise lifts it back, happiness tilts it. Drift is
-three slow sines per axis (periods of 5-17 s, phases from the agent's seed); breathing a small
+two slow sines per axis (periods of 5-17 s, phases from the agent's seed); breathing a small
 pitch swing at 0.24 Hz. The sum is bounded softly (``limit * tanh(x / limit)``, ``limit`` at most
 15 degrees), so no angle reaches the limit and the motion stays smooth.
 
@@ -33,15 +34,21 @@ from agent_bridge.animation.tuning import EngineConfig
 from schemas.channels import CHANNEL_INDEX
 
 #: Loudest-so-far minus this is the least level of a stressed syllable, dB.
-STRESS_RANGE_DB = 12.0
+STRESS_RANGE_DB = 15.0
 #: Least time between two stressed syllables, seconds.
-STRESS_GAP_S = 0.25
+STRESS_GAP_S = 0.2
 #: Envelope samples after a peak that confirm it (and its smoothing half-width).
 CONFIRM = 3
 #: Length of a nod or turn, seconds; and how long before the syllable's peak it starts.
-BUMP_S, LEAD_S = 0.45, 0.12
-#: Hard bound of every angle, degrees (the issue's ±15).
+#: A beat: the head goes down over RISE_S, centred on the syllable's peak, and recovers over
+#: FALL_S (a quick stroke on the stress, a slow return: the motion is fastest while loud).
+RISE_S, FALL_S = 0.2, 0.5
+LEAD_S = RISE_S / 2
+BUMP_S = RISE_S + FALL_S
+#: Hard bound of every angle, degrees.
 MAX_DEG = 15.0
+#: Breathing, rad/s (0.24 Hz: about 14 breaths a minute, a resting adult's rate).
+_BREATH = 2 * math.pi * 0.24
 
 _SAD, _ANGRY = CHANNEL_INDEX["sad"], CHANNEL_INDEX["angry"]
 _HAPPY, _SURPRISED = CHANNEL_INDEX["happy"], CHANNEL_INDEX["surprised"]
@@ -118,11 +125,16 @@ def _grow(stress: _Stress, levels: tuple[float, ...], rate: float, known: float,
     stress.checked = max(stress.checked, len(sm) - width)
 
 
-def _bump(u: float) -> float:
-    """A raised-cosine bump over u in [0, 1], 0 outside, 1 in the middle."""
-    if u <= 0.0 or u >= 1.0:
+def _beat(dt: float) -> float:
+    """A beat's displacement ``dt`` seconds after it starts: 0 -> 1 over RISE_S, back over
+    FALL_S (smoothsteps, so it starts and ends at rest with zero speed)."""
+    if dt <= 0.0 or dt >= BUMP_S:
         return 0.0
-    return 0.5 - 0.5 * math.cos(2.0 * math.pi * u)
+    if dt < RISE_S:
+        u = dt / RISE_S
+        return u * u * (3.0 - 2.0 * u)
+    u = (dt - RISE_S) / FALL_S
+    return 1.0 - u * u * (3.0 - 2.0 * u)
 
 
 class HeadLayer:
@@ -156,14 +168,14 @@ class HeadLayer:
         self._beat_starts = [b[0] for b in beats]
         if not self._drift or self._drift_seed != timeline.seed:
             self._drift_seed = timeline.seed
-            u = uniforms(timeline.seed, "drift", 0, 18)
-            # Per axis (yaw, pitch, roll): three sines (amplitude degrees, period s, phase).
-            amps = ((1.2, 0.6, 0.3), (0.8, 0.4, 0.2), (0.5, 0.25, 0.15))
+            u = uniforms(timeline.seed, "drift", 0, 12)
+            # Per axis (yaw, pitch, roll): two sines (amplitude degrees, rad/s, phase).
+            amps = ((1.3, 0.6), (0.85, 0.4), (0.55, 0.25))
             drift = []
             for axis in range(3):
-                for j in range(3):
-                    period, phase = u[6 * axis + 2 * j], u[6 * axis + 2 * j + 1]
-                    drift.append((amps[axis][j], 5.0 + 12.0 * period, 2 * math.pi * phase))
+                for j in range(2):
+                    period, phase = 5.0 + 12.0 * u[4 * axis + 2 * j], u[4 * axis + 2 * j + 1]
+                    drift.append((amps[axis][j], 2 * math.pi / period, 2 * math.pi * phase))
             self._drift = tuple(drift)
 
     def _stress(self, utt: Utterance) -> _Stress:
@@ -198,7 +210,7 @@ class HeadLayer:
         j = i - 1
         while j >= 0 and t - self._beats[j][0] < BUMP_S:
             start, prominence, side = self._beats[j]
-            b = _bump((t - start) / BUMP_S) * prominence
+            b = _beat(t - start) * prominence
             pitch += cfg.nod_deg * b
             yaw += cfg.turn_deg * b * side
             j -= 1
@@ -208,12 +220,14 @@ class HeadLayer:
         roll += posture * 4.0 * v[_HAPPY]
         drift = cfg.drift_scale
         if drift:
-            axes = [0.0, 0.0, 0.0]
-            for n, (amp, period, phase) in enumerate(self._drift):
-                axes[n // 3] += amp * math.sin(2 * math.pi * t / period + phase)
-            yaw += drift * axes[0]
-            pitch += drift * (axes[1] + 0.3 * math.sin(2 * math.pi * 0.24 * t))
-            roll += drift * axes[2]
+            (a0, w0, p0), (a1, w1, p1), (a2, w2, p2), (a3, w3, p3), (a4, w4, p4), (a5, w5, p5) = (
+                self._drift
+            )
+            sin = math.sin
+            yaw += drift * (a0 * sin(w0 * t + p0) + a1 * sin(w1 * t + p1))
+            pitch += drift * (a2 * sin(w2 * t + p2) + a3 * sin(w3 * t + p3))
+            pitch += drift * 0.3 * sin(_BREATH * t)
+            roll += drift * (a4 * sin(w4 * t + p4) + a5 * sin(w5 * t + p5))
         limit = cfg.limit_deg
         return (
             limit * math.tanh(yaw / limit),
