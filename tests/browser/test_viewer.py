@@ -14,7 +14,9 @@ from PIL import Image
 from tests.browser.harness import Bridge, Viewer, ravdess_wav
 from tests.browser.models import ARKIT_HEAD_NAMES, ARKIT_JAW_NAME
 
-pytestmark = [pytest.mark.browser, pytest.mark.broker]
+#: The module's first test also pays for the bridge building the default face, which took
+#: over 120 s at a load average above 20 on the two-core machine.
+pytestmark = [pytest.mark.browser, pytest.mark.broker, pytest.mark.timeout(300)]
 
 #: Records each influence's peak while the page animates, so a test sees motion it did not sample.
 TRACK_PEAKS = """() => {
