@@ -3,7 +3,7 @@ SHELL := /bin/bash
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-APT_PACKAGES := mosquitto mosquitto-clients chromium libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg docker-compose
+APT_PACKAGES := mosquitto mosquitto-clients chromium libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg docker-compose espeak-ng wamerican
 
 .PHONY: setup test lint typecheck pytest demo bench schemas lock clean
 
@@ -44,15 +44,40 @@ test: lint typecheck pytest
 demo: setup
 	$(BIN)/emomorph demo
 
-bench: setup
+# The bench extra (openSMILE, a benchmark peer) on top of setup; pinned in constraints.txt's
+# last section.
+$(VENV)/.stamp-bench: $(VENV)/.stamp-py
+	$(BIN)/python -m pip install -q -c constraints.txt -e ".[dev,bench]"
+	# pylipsync declares numpy<2.4 against our pin; it runs on ours (bench/bench_lipsync.py).
+	$(BIN)/python -m pip install -q --no-deps -c constraints.txt pylipsync
+	@touch $@
+
+bench: setup $(VENV)/.stamp-bench
 	$(BIN)/python -m bench
 
 # Regenerate docs/asyncapi.yaml and docs/schemas/*.json from the schemas package.
 schemas: setup
 	$(BIN)/python -m schemas.export docs
 
-lock: setup
-	$(BIN)/python -m pip freeze --exclude-editable | sed '1i # Exact versions for a reproducible install: pip install -c constraints.txt -e ".[dev]"\n# Regenerate after changing pyproject.toml ranges: make lock' > constraints.txt
+# Re-resolve every pin from the pyproject.toml ranges in a scratch venv: first what the product
+# and its tests need, then what the bench extra adds on top (its own section).
+LOCK := .lock-venv
+lock:
+	rm -rf $(LOCK) && $(PY) -m venv $(LOCK)
+	$(LOCK)/bin/python -m pip install -q --upgrade pip
+	$(LOCK)/bin/python -m pip install -q -e ".[dev]"
+	$(LOCK)/bin/python -m pip freeze --exclude-editable | LC_ALL=C sort -f > $(LOCK)/dev.txt
+	$(LOCK)/bin/python -m pip install -q -e ".[dev,bench]"
+	$(LOCK)/bin/python -m pip install -q --no-deps pylipsync
+	$(LOCK)/bin/python -m pip freeze --exclude-editable | LC_ALL=C sort -f > $(LOCK)/all.txt
+	{ echo '# Exact versions for a reproducible install: pip install -c constraints.txt -e ".[dev]"'; \
+	  echo '# Regenerate after changing pyproject.toml ranges: make lock (it rewrites both sections).'; \
+	  echo '# --- the product and its tests: `make setup` installs these (".[dev]") ---'; \
+	  cat $(LOCK)/dev.txt; \
+	  echo '# --- bench extra only: `make bench` adds these (".[bench]": openSMILE, librosa and pylipsync, ---'; \
+	  echo '# --- benchmark peers never imported by emomorph, and what they pull in) ---'; \
+	  grep -vxFf $(LOCK)/dev.txt $(LOCK)/all.txt; } > constraints.txt
+	rm -rf $(LOCK)
 
 clean:
-	rm -rf $(VENV) .stamp-apt viewer/node_modules .mypy_cache .ruff_cache
+	rm -rf $(VENV) .stamp-apt viewer/node_modules .mypy_cache .ruff_cache $(LOCK)

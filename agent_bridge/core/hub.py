@@ -16,7 +16,7 @@ from typing import Protocol
 
 from agent_bridge.animation import Channels
 from agent_bridge.core.buffers import BoundedMap
-from schemas import Analysis, Magnitudes, SentenceAnalysis
+from schemas import Analysis, SentenceAnalysis
 
 log = logging.getLogger("emomorph.hub")
 
@@ -163,7 +163,7 @@ class Hub:
         state = self.agents.get(agent)
         if state is None:
             return False
-        published = [_as_published(s) for s in sentences]
+        published = [s.published() for s in sentences]
         return bool(
             state.engine.extend(utterance, now, sentences=published, envelope_db=envelope_db)
         )
@@ -219,9 +219,3 @@ class Hub:
         """Let every engine drop utterances that ended before ``t``."""
         for state in self.agents.values():
             state.engine.prune(t)
-
-
-def _as_published(s: SentenceAnalysis) -> SentenceAnalysis:
-    """A sentence with the numbers the analysis message carries (4 decimals)."""
-    magnitudes = Magnitudes(*(round(v, 4) for v in s.magnitudes.as_tuple()))
-    return SentenceAnalysis(s.index, round(s.start, 4), round(s.end, 4), magnitudes)

@@ -6,12 +6,13 @@ One :class:`asyncio.TaskGroup` owns the named tasks::
     ticker    one frame for every watched agent every 1/fps s, on the epoch clock
     janitor   once a second: idle streams time out, engines prune, idle agents are forgotten
     analyze … one task per admitted utterance, awaiting the process pool
-    stream …  one task per open stream: looks at its audio as it arrives, analyses each sentence
-              once it closes, publishes it at once, and at ``end`` finishes the utterance
+    look …    one task per look at a stream, as the stream core asks for it
 
 Pure parts it drives: :class:`~agent_bridge.inputs.mqtt.InputRouter` (topics and payloads to
-actions), :class:`~agent_bridge.core.hub.Hub` (engines and viewers), the predictor (in workers,
-through :class:`~agent_bridge.analysis.executor.AnalysisExecutor`) and the animation engine.
+actions), :class:`~agent_bridge.core.stream.StreamCore` (what a streamed utterance does when; the
+shell performs its actions), :class:`~agent_bridge.core.hub.Hub` (engines and viewers), the
+predictor (in workers, through :class:`~agent_bridge.analysis.executor.AnalysisExecutor`) and
+the animation engine.
 
 Time: frames are computed at ``t = seq / fps`` seconds since the epoch, and every analysis carries
 ``started_at`` (the playback event's time, else the moment the analysis was ready, or for a
@@ -20,6 +21,16 @@ bridge that animates an agent computes the same frame for the same ``seq``.
 
 Outbound MQTT messages go through a bounded outbox (:data:`OUTBOX_LIMIT` messages; when full the
 oldest is dropped and counted), so a broker outage never blocks analysis or frames.
+
+Delivery (docs/RELIABILITY.md): a whole-utterance WAV is acknowledged to the broker (QoS 1
+PUBACK) only once its outcome, analysis or error event, has been written to the connection,
+so an utterance held by a bridge that dies is delivered again (to its persistent session, or
+by brokers that do so to another member of a shared group); every other message is
+acknowledged as it is read. Repeats are recognised by utterance id
+(:class:`~agent_bridge.inputs.mqtt.RecentUtterances`). On SIGTERM a bridge with a persistent
+session hands back the WAVs it holds (unacknowledged, so the broker keeps them); a member of a
+shared group unsubscribes, finishes what it holds for up to ``shutdown_drain_s`` and ends its
+session (DISCONNECT with session expiry 0).
 """
 
 from __future__ import annotations
@@ -27,17 +38,16 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import functools
 import logging
 import math
 import random
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import aiomqtt
+from paho.mqtt import client as mqtt
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
@@ -71,9 +81,12 @@ from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
+    Duplicate,
     InputRouter,
     PlaybackAt,
+    RecentUtterances,
     StreamGrew,
+    UtteranceKey,
 )
 from agent_bridge.inputs.streams import StreamAssembler
 from agent_bridge.outputs import OUTPUTS, OutputBuilder, OutputContext
@@ -81,7 +94,14 @@ from agent_bridge.outputs.base import Output
 from agent_bridge.outputs.render import MjpegStreams
 from agent_bridge.outputs.viewers import VIEWER_COUNTERS, ViewerFanout
 from agent_bridge.outputs.websocket import ViewerServer
-from schemas import Analysis, EmotionMLDocument, SentenceAnalysis, SentenceEmotion, Status, Topics
+from schemas import (
+    Analysis,
+    EmotionMLDocument,
+    SentenceAnalysis,
+    SentenceEmotion,
+    Status,
+    Topics,
+)
 
 log = logging.getLogger("emomorph.bridge")
 
@@ -92,6 +112,27 @@ OUTBOX_LIMIT = 10_000
 CATCH_UP_FRAMES = 5
 #: Frame intervals remembered for the health report (about 30 s at 30 fps).
 INTERVALS_KEPT = 1000
+#: Longest wait for the broker's UNSUBACK when a shared member leaves, seconds.
+UNSUBSCRIBE_TIMEOUT_S = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class _Outgoing:
+    """A message for the broker (QoS 1)."""
+
+    topic: str
+    payload: bytes
+    retain: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class _Ack:
+    """A PUBACK owed for message ``mid`` received on connection ``connection``; written in
+    order with the outbox, so it follows the outcome it confirms. Stale after a reconnect
+    (the broker sends the message again with a new id)."""
+
+    connection: int
+    mid: int
 
 
 def default_engine(agent: str) -> EngineLike:
@@ -126,22 +167,29 @@ class Bridge:
         outputs: Sequence[OutputBuilder] = OUTPUTS,
     ) -> None:
         self.config = config
-        self.topics = Topics(config.prefix)
+        self.topics = Topics(config.mqtt.prefix)
         self.assembler = StreamAssembler(
-            max_bytes=config.max_wav_bytes,
-            max_per_agent=config.max_streams_per_agent,
-            max_total=config.max_streams_total,
+            max_bytes=config.inputs.max_wav_bytes,
+            max_per_agent=config.inputs.max_streams_per_agent,
+            max_total=config.inputs.max_streams_total,
         )
-        self.router = InputRouter(self.topics, self.assembler, max_wav_bytes=config.max_wav_bytes)
-        self.analyzes = config.role in ("all", "analyze")
-        self.animates = config.role in ("all", "animate")
+        self.router = InputRouter(
+            self.topics,
+            self.assembler,
+            max_wav_bytes=config.inputs.max_wav_bytes,
+            recent=RecentUtterances(
+                window_s=config.inputs.duplicate_window_s, limit=config.inputs.duplicate_ids
+            ),
+        )
+        self.analyzes = config.bridge.role in ("all", "analyze")
+        self.animates = config.bridge.role in ("all", "animate")
         self.executor = (
             AnalysisExecutor(
-                workers=config.worker_count,
-                max_per_agent=config.max_queue_per_agent,
-                max_total=config.max_queue_total,
-                timeout_s=config.analysis_timeout_s,
-                adapt=config.adapt,
+                workers=config.analysis.worker_count,
+                max_per_agent=config.analysis.max_queue_per_agent,
+                max_total=config.analysis.max_queue_total,
+                timeout_s=config.analysis.timeout_s,
+                adapt=config.analysis.adapt,
                 predictor=predictor,
             )
             if self.analyzes
@@ -151,19 +199,21 @@ class Bridge:
         context = OutputContext(config, self.rigs)
         built = (make(context) for make in outputs) if self.animates else ()
         self.outputs: list[Output] = [o for o in built if o is not None]
-        self.hub = Hub(engine_factory, max_agents=config.max_agents)
+        self.hub = Hub(engine_factory, max_agents=config.animation.max_agents)
         self.frames = FrameFanout(self.hub, self.outputs)
         self.hub.watched = self.frames.watched
         self.hub.on_sentences = self.frames.sentences
         self.audio = AudioCache(
-            per_agent=config.audio_cache_utterances, max_bytes=config.audio_cache_bytes
+            per_agent=config.http.audio_cache_utterances, max_bytes=config.http.audio_cache_bytes
         )
         self.server: ViewerServer | None = None
-        self.status_topic = self.topics.status(config.client_id)
+        self.status_topic = self.topics.status(config.mqtt.client_id)
         self.connected = False
         self.ready = asyncio.Event()
         self._stop = asyncio.Event()
-        self._outbox: deque[tuple[str, bytes, bool]] = deque()
+        self._outbox: deque[_Outgoing | _Ack] = deque()
+        self._connection = 0  # counts connections; an _Ack names the one it belongs to
+        self._held: dict[UtteranceKey, _Ack] = {}  # PUBACKs owed once the outcome is out
         self._outbox_event = asyncio.Event()
         self.outbox_dropped = 0
         self._jobs: dict[asyncio.Task[None], Job] = {}
@@ -172,20 +222,24 @@ class Bridge:
                 self.assembler,
                 self.executor,
                 animates=self.animates,
-                start_delay_s=config.start_delay_s,
+                start_delay_s=config.animation.start_delay_s,
             )
             if self.executor is not None
             else None
         )
         self._looks: dict[int, _Look] = {}
-        # Envelope steps of streams, off the event loop; one thread keeps them in order.
-        self._envelopes = ThreadPoolExecutor(1, thread_name_prefix="emomorph-envelope")
         self._tg: asyncio.TaskGroup | None = None
         self._own: BoundedMap[tuple[str, str, float], None] = BoundedMap(4096)
         self._playback: BoundedMap[tuple[str, str], float] = BoundedMap(4096)
         self.intervals_ms: deque[float] = deque(maxlen=INTERVALS_KEPT)
         self.frames_late = 0
-        self.counts = {"analysed": 0, "rejected": 0, "analyses_in": 0, "playbacks": 0}
+        self.counts = {
+            "analysed": 0,
+            "rejected": 0,
+            "duplicates": 0,
+            "analyses_in": 0,
+            "playbacks": 0,
+        }
         self.started = time.time()
 
     # wiring -------------------------------------------------------------------------------------
@@ -221,7 +275,8 @@ class Bridge:
             for output in self.outputs:
                 await output.start()
                 started.append(output)
-            viewers = next(o for o in self.outputs if isinstance(o, ViewerFanout))
+            # Role analyze registers no viewer output (it serves no viewers).
+            viewers = next((o for o in self.outputs if isinstance(o, ViewerFanout)), None)
             mjpeg = next((o for o in self.outputs if isinstance(o, MjpegStreams)), None)
         except BaseException:
             await self._close_outputs(started)
@@ -231,7 +286,9 @@ class Bridge:
         self.server = ViewerServer(
             self.config,
             self.hub,
-            viewers if self.animates else ViewerFanout(fps=1.0, buffer_bytes=0, sentence_queue=1),
+            viewers
+            if viewers is not None
+            else ViewerFanout(fps=1.0, buffer_bytes=0, sentence_queue=1),
             self.rigs,
             self.audio,
             health=self.health,
@@ -251,7 +308,6 @@ class Bridge:
                 await mqtt_task
                 await self.server.close(1001, "bridge shutting down")
         finally:
-            self._envelopes.shutdown(wait=False, cancel_futures=True)
             if self.executor is not None:
                 self.executor.close()
             await self._close_outputs(started)
@@ -270,30 +326,33 @@ class Bridge:
     # MQTT ---------------------------------------------------------------------------------------
     def _client(self) -> aiomqtt.Client:
         cfg = self.config
-        addr = cfg.broker
+        addr = cfg.mqtt.broker
         kwargs: dict[str, Any] = {
             "hostname": addr.host,
             "port": addr.port,
-            "username": cfg.username or addr.username,
-            "password": cfg.password or addr.password,
-            "identifier": cfg.client_id,
+            "username": cfg.mqtt.username or addr.username,
+            "password": cfg.mqtt.password or addr.password,
+            "identifier": cfg.mqtt.client_id,
             "will": aiomqtt.Will(self.status_topic, Status("offline").encode(), 1, True),
-            "keepalive": cfg.keepalive_s,
-            "max_queued_incoming_messages": cfg.mqtt_queue,
+            "keepalive": cfg.mqtt.keepalive_s,
+            "max_queued_incoming_messages": cfg.mqtt.queue,
             "timeout": 10,
         }
-        if cfg.protocol == "5":
+        if cfg.mqtt.protocol == "5":
             props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
-            props.SessionExpiryInterval = cfg.session_expiry_s
+            props.SessionExpiryInterval = cfg.effective_session_expiry_s
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V5, clean_start=False, properties=props)
         else:
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V311, clean_session=False)
         if addr.tls:
             kwargs["tls_params"] = aiomqtt.TLSParameters(
-                ca_certs=cfg.ca_file, certfile=cfg.cert_file, keyfile=cfg.key_file
+                ca_certs=cfg.mqtt.ca_file, certfile=cfg.mqtt.cert_file, keyfile=cfg.mqtt.key_file
             )
-            kwargs["tls_insecure"] = cfg.tls_insecure
-        return aiomqtt.Client(**kwargs)
+            kwargs["tls_insecure"] = cfg.mqtt.tls_insecure
+        client = aiomqtt.Client(**kwargs)
+        # aiomqtt 2.5 has no public switch for manual acknowledgement; its paho client does.
+        _paho(client).manual_ack_set(True)
+        return client
 
     def _filters(self) -> list[str]:
         filters = [self.topics.playback_filter()]
@@ -305,11 +364,12 @@ class Bridge:
 
     async def _mqtt_loop(self) -> None:
         cfg = self.config
-        delay = cfg.reconnect_min_s
+        delay = cfg.mqtt.reconnect_min_s
         while not self._stop.is_set():
             try:
                 async with self._client() as client:
-                    delay = cfg.reconnect_min_s
+                    self._connection += 1
+                    delay = cfg.mqtt.reconnect_min_s
                     await client.publish(
                         self.status_topic, Status("online").encode(), qos=1, retain=True
                     )
@@ -318,20 +378,22 @@ class Bridge:
                     self.connected = True
                     log.info(
                         "connected to %s as %s (MQTT %s, role %s)",
-                        cfg.broker_url,
-                        cfg.client_id,
-                        cfg.protocol,
-                        cfg.role,
+                        cfg.mqtt.broker_url,
+                        cfg.mqtt.client_id,
+                        cfg.mqtt.protocol,
+                        cfg.bridge.role,
                     )
                     self.ready.set()
                     await self._serve_connection(client)
                     await self._goodbye(client)
+                    if cfg.use_shared_subscription:
+                        await _end_session(client)
                     return
             except aiomqtt.MqttError as exc:
                 if self.connected:
                     log.warning("broker connection lost: %s", exc)
                 else:
-                    log.warning("cannot reach broker %s: %s", cfg.broker_url, exc)
+                    log.warning("cannot reach broker %s: %s", cfg.mqtt.broker_url, exc)
             finally:
                 self.connected = False
             if self._stop.is_set():
@@ -340,7 +402,7 @@ class Bridge:
             wait = delay / 2 + random.uniform(0, delay / 2)  # noqa: S311 - not crypto
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), wait)
-            delay = min(delay * 2, cfg.reconnect_max_s)
+            delay = min(delay * 2, cfg.mqtt.reconnect_max_s)
         self._abandon_jobs()
         if self._outbox:
             log.warning(
@@ -355,6 +417,10 @@ class Bridge:
             done, _ = await asyncio.wait(
                 {reader, writer, stopper}, return_when=asyncio.FIRST_COMPLETED
             )
+            if done == {stopper} and self.config.use_shared_subscription:
+                reader.cancel()
+                await asyncio.gather(reader, return_exceptions=True)
+                await self._leave_group(client)  # the writer still runs
         finally:
             for task in (reader, writer, stopper):
                 task.cancel()
@@ -365,23 +431,48 @@ class Bridge:
 
     async def _read(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
-            payload = message.payload
-            data = (
-                payload
-                if isinstance(payload, bytes | bytearray)
-                else str(payload if payload is not None else "").encode()
-            )
-            try:
-                self._on_message(str(message.topic), bytes(data))
-            except Exception:
-                # A bug in handling one message must not take the bridge down.
-                log.exception("handling a message on %r failed", str(message.topic)[:200])
+            self._take(message)
+
+    def _take(self, message: aiomqtt.Message) -> None:
+        payload = message.payload
+        data = (
+            payload
+            if isinstance(payload, bytes | bytearray)
+            else str(payload if payload is not None else "").encode()
+        )
+        ack = _Ack(self._connection, message.mid) if message.qos > 0 else None
+        try:
+            self._on_message(str(message.topic), bytes(data), ack)
+        except Exception:
+            # A bug in handling one message must not take the bridge down.
+            log.exception("handling a message on %r failed", str(message.topic)[:200])
+
+    async def _leave_group(self, client: aiomqtt.Client) -> None:
+        """A shared member stops: no new share, then finish what it holds (bounded)."""
+        filters = self.topics.audio_filters(shared=True)
+        try:
+            await client.unsubscribe(filters, timeout=UNSUBSCRIBE_TIMEOUT_S)
+        except aiomqtt.MqttError as exc:
+            log.warning("could not unsubscribe on shutdown: %s", exc)
+        # Messages the broker sent before the UNSUBACK are ours to finish.
+        while len(client.messages):
+            self._take(await anext(aiter(client.messages)))
+        work = set(self._jobs) | {look.task for look in self._looks.values()}
+        if work:
+            log.info("finishing %d utterances before leaving the group", len(work))
+            await asyncio.wait(work, timeout=self.config.mqtt.shutdown_drain_s)
+
+    async def _send(self, client: aiomqtt.Client, item: _Outgoing | _Ack) -> None:
+        if isinstance(item, _Ack):
+            if item.connection == self._connection:
+                _paho(client).ack(item.mid, 1)
+            return
+        await client.publish(item.topic, item.payload, qos=1, retain=item.retain)
 
     async def _write(self, client: aiomqtt.Client) -> None:
         while True:
             while self._outbox:
-                topic, payload, retain = self._outbox[0]
-                await client.publish(topic, payload, qos=1, retain=retain)
+                await self._send(client, self._outbox[0])
                 self._outbox.popleft()
             self._outbox_event.clear()
             await self._outbox_event.wait()
@@ -399,25 +490,42 @@ class Bridge:
         try:
             async with asyncio.timeout(3.0):
                 while self._outbox:
-                    topic, payload, retain = self._outbox[0]
-                    await client.publish(topic, payload, qos=1, retain=retain)
+                    await self._send(client, self._outbox[0])
                     self._outbox.popleft()
         except (TimeoutError, aiomqtt.MqttError) as exc:
             log.warning("could not flush %d messages on shutdown: %r", len(self._outbox), exc)
 
     def _publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
+        self._enqueue(_Outgoing(topic, payload, retain))
+
+    def _enqueue(self, item: _Outgoing | _Ack) -> None:
         if len(self._outbox) >= OUTBOX_LIMIT:
+            # A dropped _Ack only means the broker delivers that message again (a duplicate).
             self._outbox.popleft()
             self.outbox_dropped += 1
             if self.outbox_dropped % 100 == 1:
                 log.warning("outbox full: dropped %d oldest messages", self.outbox_dropped)
-        self._outbox.append((topic, payload, retain))
+        self._outbox.append(item)
         self._outbox_event.set()
+
+    def _settle(self, agent: str | None, utterance: str | None, *, analysed: bool) -> None:
+        """An utterance's outcome is in the outbox: owe its PUBACK after it, and remember the
+        id (analysed) or forget it (rejected: a retry is taken)."""
+        if agent is None or utterance is None:
+            return
+        key = (agent, utterance)
+        if analysed:
+            self.router.recent.done(key, asyncio.get_running_loop().time())
+        else:
+            self.router.recent.release(key)
+        ack = self._held.pop(key, None)
+        if ack is not None:
+            self._enqueue(ack)
 
     def _reject(self, exc: InputRejected) -> None:
         self.counts["rejected"] += 1
         event = exc.event()
-        topic = self.router.error_topic(exc.agent, self.config.client_id)
+        topic = self.topics.error_for(exc.agent, self.config.mqtt.client_id)
         log.warning(
             "rejected %s/%s: %s %s",
             (exc.agent or "?")[:80],
@@ -434,19 +542,40 @@ class Bridge:
             },
         )
         self._publish(topic, event.encode())
+        self._settle(exc.agent, exc.utterance, analysed=False)
 
     # inputs -------------------------------------------------------------------------------------
-    def _on_message(self, topic: str, payload: bytes) -> None:
+    def _on_message(self, topic: str, payload: bytes, ack: _Ack | None = None) -> None:
+        """Handle one message; ``ack`` is the PUBACK it is owed (QoS 1), sent once handled
+        (a WAV: once its outcome is out)."""
         loop_now = asyncio.get_running_loop().time()
         try:
             action = self.router.route(topic, payload, loop_now)
         except InputRejected as exc:
             self._reject(exc)
             self._stream_failed(exc.agent, exc.utterance)
-            return
+            action = None
+        if ack is not None:
+            if isinstance(action, AnalyzeWav):
+                self._held[(action.agent, action.utterance)] = ack
+            elif isinstance(action, Duplicate) and self.router.recent.in_flight(
+                (action.agent, action.utterance)
+            ):
+                # Sent again (a reconnect) while we still work on it: the PUBACK owed is now
+                # this delivery's; the old one belonged to a connection that is gone.
+                self._held[(action.agent, action.utterance)] = ack
+            else:
+                self._enqueue(ack)
         if action is None:
             return
-        if isinstance(action, StreamGrew):
+        if isinstance(action, Duplicate):
+            self.counts["duplicates"] += 1
+            log.info(
+                "utterance %s/%s arrived again; not analysed twice",
+                action.agent[:80],
+                action.utterance[:80],
+            )
+        elif isinstance(action, StreamGrew):
             self._stream_grew(action.agent, action.utterance)
         elif isinstance(action, AnalyzeSamples):
             self._stream_ended(action)
@@ -480,7 +609,15 @@ class Bridge:
         # the stream core; whole WAVs in ``_jobs`` here.
         if self.streams is not None:
             self._perform(self.streams.shutdown())
+        hand_back = not self.config.use_shared_subscription
         for task, job in list(self._jobs.items()):
+            key = (job.agent, job.utterance)
+            if hand_back and key in self._held and task.cancel():
+                # Unacknowledged in a persistent session: the broker delivers it again when
+                # this bridge returns, so it is analysed then, not reported lost now.
+                del self._held[key]
+                self.router.recent.release(key)
+                continue
             if task.cancel():
                 self._reject(
                     InputRejected(
@@ -528,7 +665,7 @@ class Bridge:
         now = time.time()
         start = self._playback.pop((job.agent, job.utterance))
         if start is None:
-            start = begun if begun is not None else now + self.config.start_delay_s
+            start = begun if begun is not None else now + self.config.animation.start_delay_s
         # Animate exactly what is published (its numbers rounded by the codec), so this bridge
         # and every bridge animating from the analysis message compute identical frames.
         payload = dataclasses.replace(result, started_at=start).encode()
@@ -542,6 +679,7 @@ class Bridge:
         document = EmotionMLDocument(analysis.agent, analysis.utterance, analysis.sentences)
         self._publish(self.topics.emotionml(job.agent), document.encode())
         self._publish(self.topics.analysis(job.agent), payload)
+        self._settle(job.agent, job.utterance, analysed=True)
         self._log_utterance(job, analysis, analysis_ms)
 
     def _announce(
@@ -594,11 +732,11 @@ class Bridge:
                     running = self._looks.pop(action.look_id, None)
                     if running is not None:
                         running.task.cancel()
-                case RunEnvelope():
-                    done = asyncio.get_running_loop().run_in_executor(
-                        self._envelopes, envelope_levels, action.job
-                    )
-                    done.add_done_callback(functools.partial(self._enveloped, action))
+                case RunEnvelope() if self.streams is not None:
+                    # On the loop, at once: the mouth of a chunk plays start_delay_s after it
+                    # arrives, and a hop to a thread and back cost it that time under load.
+                    levels = envelope_levels(action.job)
+                    self._perform(self.streams.enveloped(action.stream, action.job, levels))
                 case Announce():
                     self._announce(action.agent, action.utterance, action.sentences, action.model)
                 case Reject():
@@ -656,16 +794,6 @@ class Bridge:
             # Cancelled before it ran, so the executor never saw it: give its place back here.
             self.executor.admission.release(running.agent)
 
-    def _enveloped(self, action: RunEnvelope, done: asyncio.Future[tuple[float, ...]]) -> None:
-        levels = None
-        if not done.cancelled():
-            if done.exception() is None:
-                levels = done.result()
-            else:
-                log.error("envelope of a stream failed", exc_info=done.exception())
-        if self.streams is not None:
-            self._perform(self.streams.enveloped(action.stream, action.job, levels))
-
     def _log_utterance(self, job: Job, analysis: Analysis, analysis_ms: float) -> None:
         parts = []
         for s in analysis.sentences:
@@ -704,7 +832,7 @@ class Bridge:
 
     # frames -------------------------------------------------------------------------------------
     async def _ticker(self) -> None:
-        fps = self.config.fps
+        fps = self.config.animation.fps
         seq = math.floor(time.time() * fps)
         last = time.perf_counter()
         while not self._stop.is_set():
@@ -735,7 +863,7 @@ class Bridge:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), 1.0)
             loop_now = asyncio.get_running_loop().time()
-            for exc in self.assembler.expire(loop_now, cfg.stream_idle_s):
+            for exc in self.assembler.expire(loop_now, cfg.inputs.stream_idle_s):
                 self._reject(exc)
                 self._stream_failed(exc.agent, exc.utterance)
             now = time.time()
@@ -743,30 +871,30 @@ class Bridge:
                 self.hub.prune(now)
             except Exception:
                 log.exception("engine prune failed")
-            self.hub.forget_idle(now, cfg.agent_idle_s)
+            self.hub.forget_idle(now, cfg.animation.agent_idle_s)
 
     # health -------------------------------------------------------------------------------------
     def health(self) -> dict[str, Any]:
         """The ``/healthz`` body."""
         ex = self.executor
-        period_ms = 1000.0 / self.config.fps
+        period_ms = 1000.0 / self.config.animation.fps
         errors = sorted(abs(i - period_ms) for i in self.intervals_ms)
         p99 = errors[int(0.99 * (len(errors) - 1))] if errors else None
         return {
             "status": "ok" if self.connected else "degraded",
             "version": __version__,
-            "role": self.config.role,
-            "client_id": self.config.client_id,
+            "role": self.config.bridge.role,
+            "client_id": self.config.mqtt.client_id,
             "broker_connected": self.connected,
-            "protocol": self.config.protocol,
-            "fps": self.config.fps,
+            "protocol": self.config.mqtt.protocol,
+            "fps": self.config.animation.fps,
             "agents": sorted(self.hub.agents),
             "viewers": sum(o.watchers(a) for o in self.outputs for a in self.hub.agents),
             "queues": {
                 "analysis_total": ex.admission.total if ex else 0,
                 "analysis_per_agent": ex.admission.depths() if ex else {},
-                "analysis_limit_total": self.config.max_queue_total,
-                "analysis_limit_per_agent": self.config.max_queue_per_agent,
+                "analysis_limit_total": self.config.analysis.max_queue_total,
+                "analysis_limit_per_agent": self.config.analysis.max_queue_per_agent,
                 "streams_open": len(self.assembler),
                 "outbox": len(self._outbox),
                 "outbox_dropped": self.outbox_dropped,
@@ -791,6 +919,24 @@ class Bridge:
                 counts = output.counters()
                 return {k: counts[k] for k in VIEWER_COUNTERS}
         return dict.fromkeys(VIEWER_COUNTERS, 0)
+
+
+def _paho(client: aiomqtt.Client) -> mqtt.Client:
+    """The paho client inside an aiomqtt one: aiomqtt 2.5 exposes neither manual PUBACKs nor
+    DISCONNECT properties, which the delivery rules above need."""
+    return client._client
+
+
+async def _end_session(client: aiomqtt.Client) -> None:
+    """DISCONNECT with session expiry 0 (MQTT 5, section 3.14.2.2.2): the broker drops this
+    session now, so a shared group stops giving it a share."""
+    props = Properties(PacketTypes.DISCONNECT)  # type: ignore[no-untyped-call]
+    props.SessionExpiryInterval = 0
+    paho = _paho(client)
+    if paho.disconnect(properties=props) != mqtt.MQTT_ERR_SUCCESS:
+        return
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(asyncio.shield(client._disconnected), 2.0)
 
 
 @dataclasses.dataclass(eq=False)
