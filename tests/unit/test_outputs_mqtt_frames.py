@@ -76,6 +76,6 @@ def test_agent_selection() -> None:
 def test_viewer_serves_mqtt_browser_build_only() -> None:
     """/node_modules/mqtt/dist/ is routed for the viewer's import map; the rest of the package
     is not."""
-    assert route("/node_modules/mqtt/dist/mqtt.esm.js").kind == "mqtt"
-    assert route("/node_modules/mqtt/dist/mqtt.esm.js").rest == "mqtt.esm.js"
+    served = route("/node_modules/mqtt/dist/mqtt.esm.js")
+    assert (served.kind, served.package, served.rest) == ("three", "mqtt/dist", "mqtt.esm.js")
     assert route("/node_modules/mqtt/package.json").kind == "not_found"

@@ -77,7 +77,8 @@ export class MorphDriver {
 	}
 
 	/**
-	 * Picks the rig profile that fits a model's target names: `emotion` when it has an `afraid`
+	 * Picks the rig profile that fits a model's target names: `vrm` for VRoid's own shape keys
+	 * (`Fcl_ALL_Joy`, `Fcl_MTH_A`, …), `emotion` when it has an `afraid`
 	 * target and two more emotions (the paper's per-emotion meshes; the default face has these as
 	 * well as ARKit and VRM ones), `vrm` when it has VRM 1.0 visemes (aa, ih, ou, ee, oh),
 	 * `emotion` when it has three emotions, `arkit` when it has ARKit blendshapes (jawOpen,
@@ -88,6 +89,8 @@ export class MorphDriver {
 	 */
 	static guessProfile( names ) {
 
+		// VRoid Studio's own shape keys (a VRoid GLB without its VRM extension).
+		if ( names.filter( ( name ) => /^Fcl_(ALL|MTH|EYE)_/.test( name ) ).length >= 2 ) return 'vrm';
 		const canonical = new Set( names.map( ( name ) => MorphDriver.canonicalName( name ) ) );
 		const count = ( list ) => list.filter( ( name ) => canonical.has( name ) ).length;
 		// VRM 1.0 presets include happy/angry/sad/surprised but no fear, so `afraid` marks a model
