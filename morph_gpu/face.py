@@ -67,6 +67,19 @@ ARKIT_TARGETS: tuple[str, ...] = (
     "mouthPucker",
     "mouthRollLower",
     "mouthRollUpper",
+    "eyeLookUpLeft",
+    "eyeLookUpRight",
+    "eyeLookDownLeft",
+    "eyeLookDownRight",
+    "eyeLookInLeft",
+    "eyeLookInRight",
+    "eyeLookOutLeft",
+    "eyeLookOutRight",
+    "mouthClose",
+    "mouthLowerDownLeft",
+    "mouthLowerDownRight",
+    "mouthUpperUpLeft",
+    "mouthUpperUpRight",
 )
 #: The paper's per-emotion meshes (the ``emotion`` rig profile).
 EMOTION_TARGETS: tuple[str, ...] = ("happy", "sad", "angry", "afraid", "surprised", "mouthOpen")
@@ -148,6 +161,8 @@ RECIPES: dict[str, dict[str, float]] = {
 
 # --- landmarks (metres) --------------------------------------------------------------------------
 _RAY_ORIGIN = np.array([0.0, -0.005, 0.0])
+#: Below this elevation (radians) the grid's rays start from lower down the neck.
+_NECK_ELEVATION = -0.75
 _EYE_CENTRE = np.array([0.031, 0.0145, 0.0692])  # left eye; the right one mirrors x
 _EYE_RADIUS = 0.0125
 _LIP_Y = -0.047  # the lip line at the front
@@ -213,29 +228,53 @@ def _mirror(p: F64) -> F64:
     return q
 
 
+def _elliptic_capsule(
+    p: F64, a: tuple[float, float, float], b: tuple[float, float, float], rx: float, rz: float
+) -> F64:
+    """A capsule whose cross-section is an ellipse (rx across, rz deep): a capsule in x-scaled
+    space, scaled back (a bound, like the ellipsoid's, good enough for sphere tracing)."""
+    s = np.array([rz / rx, 1.0, 1.0])
+    a_s = tuple(float(v) for v in np.asarray(a) * s)
+    b_s = tuple(float(v) for v in np.asarray(b) * s)
+    return _capsule(p * s, a_s, b_s, rz) * min(1.0, rx / rz)  # type: ignore[arg-type]
+
+
 def head_sdf(p: F64) -> F64:
     """Signed distance (metres, approximate) to the skin surface; negative inside."""
     m = _mirror(p)
-    d = _ellipsoid(p, (0.0, 0.034, -0.008), (0.073, 0.084, 0.090))  # cranium
-    d = _smin(d, _ellipsoid(p, (0.0, -0.022, 0.030), (0.058, 0.066, 0.057)), 0.03)  # face mass
-    d = _smin(d, _ellipsoid(m, (0.046, -0.050, 0.004), (0.016, 0.026, 0.030)), 0.02)  # jaw angle
-    d = _smin(d, _capsule(m, (0.046, -0.058, 0.010), (0.012, -0.086, 0.060), 0.010), 0.02)  # jaw
-    d = _smin(d, _ellipsoid(p, (0.0, -0.084, 0.067), (0.020, 0.016, 0.019)), 0.02)  # chin
-    d = _smin(d, _ellipsoid(m, (0.041, 0.000, 0.054), (0.022, 0.015, 0.020)), 0.02)  # cheekbone
-    d = _smin(d, _ellipsoid(m, (0.031, -0.030, 0.062), (0.020, 0.020, 0.022)), 0.02)  # cheek
+    d = _ellipsoid(p, (0.0, 0.036, -0.010), (0.074, 0.083, 0.091))  # cranium
+    d = _smin(d, _ellipsoid(p, (0.0, -0.050, -0.058), (0.050, 0.040, 0.034)), 0.03)  # occiput
+    d = _smin(d, _ellipsoid(p, (0.0, -0.012, 0.030), (0.059, 0.056, 0.054)), 0.03)  # mid-face
+    # The mandible: ramus up to the ear, the angle, the body along the jawline to the chin.
+    d = _smin(d, _capsule(m, (0.050, -0.012, 0.000), (0.049, -0.066, -0.002), 0.008), 0.016)
+    d = _smin(d, _capsule(m, (0.049, -0.066, -0.002), (0.010, -0.093, 0.060), 0.0085), 0.02)
+    d = _smin(d, _ellipsoid(m, (0.044, -0.040, 0.016), (0.014, 0.026, 0.028)), 0.02)  # masseter
+    d = _smin(d, _ellipsoid(m, (0.038, -0.036, 0.036), (0.019, 0.024, 0.028)), 0.02)  # buccal
+    d = _smin(d, _ellipsoid(p, (0.0, -0.087, 0.075), (0.021, 0.016, 0.016)), 0.016)  # chin
+    d = _smin(d, _ellipsoid(p, (0.0, -0.052, 0.056), (0.031, 0.030, 0.030)), 0.02)  # dental arch
+    d = _smin(d, _ellipsoid(m, (0.041, 0.000, 0.054), (0.021, 0.014, 0.019)), 0.02)  # cheekbone
+    d = _smin(d, _ellipsoid(m, (0.030, -0.030, 0.058), (0.020, 0.022, 0.022)), 0.02)  # cheek
     d = _smin(d, _ellipsoid(p, (0.0, 0.037, 0.070), (0.050, 0.013, 0.015)), 0.02)  # brow ridge
-    d = _smin(d, _capsule(p, (0.0, 0.026, 0.083), (0.0, -0.008, 0.108), 0.0068), 0.012)  # nose
-    d = _smin(d, _ellipsoid(p, (0.0, -0.012, 0.106), (0.0115, 0.0105, 0.0115)), 0.008)  # tip
-    d = _smin(d, _ellipsoid(m, (0.0130, -0.018, 0.095), (0.0088, 0.0078, 0.0088)), 0.006)  # ala
-    d = _smin(d, _ellipsoid(p, (0.0, -0.040, 0.087), (0.026, 0.0085, 0.011)), 0.010)  # upper lip
-    d = _smin(d, _ellipsoid(p, (0.0, -0.054, 0.084), (0.022, 0.0085, 0.012)), 0.010)  # lower lip
-    d = _smin(d, _ellipsoid(m, (0.073, 0.004, -0.006), (0.010, 0.030, 0.018)), 0.010)  # ear
-    d = _smin(d, _capsule(p, (0.0, -0.060, -0.030), (0.0, -0.180, -0.040), 0.052), 0.02)  # neck
+    d = _smin(d, _capsule(p, (0.0, 0.026, 0.083), (0.0, -0.008, 0.107), 0.0066), 0.012)  # nose
+    d = _smin(d, _ellipsoid(p, (0.0, -0.012, 0.106), (0.0110, 0.0100, 0.0110)), 0.008)  # tip
+    d = _smin(d, _ellipsoid(m, (0.0128, -0.018, 0.094), (0.0085, 0.0076, 0.0086)), 0.006)  # ala
+    d = _smin(d, _ellipsoid(p, (0.0, -0.040, 0.087), (0.025, 0.0082, 0.010)), 0.010)  # upper lip
+    d = _smin(d, _ellipsoid(p, (0.0, -0.0545, 0.0835), (0.021, 0.0088, 0.0115)), 0.010)  # lower
+    d = _smin(d, _ellipsoid(m, (0.073, 0.004, -0.010), (0.009, 0.028, 0.016)), 0.008)  # ear
+    # The neck leans forward as it rises, wider than deep near the shoulders; the
+    # sternocleidomastoids run from behind the ears to the top of the breastbone.
+    d = _smin(
+        d, _elliptic_capsule(p, (0.0, -0.050, -0.020), (0.0, -0.240, -0.036), 0.056, 0.053), 0.03
+    )
+    d = _smin(d, _capsule(m, (0.050, -0.040, -0.028), (0.014, -0.200, 0.012), 0.006), 0.02)
+    d = _smin(d, _ellipsoid(p, (0.0, -0.125, 0.024), (0.008, 0.010, 0.008)), 0.010)  # larynx
     # Eye sockets: a flattened ellipsoid in front of each eyeball, carved out of the skin.
     socket = _ellipsoid(m, (0.031, 0.0150, 0.0730), (0.0185, 0.0080, 0.0125))
     d = _smax(d, -socket, 0.0015)
     # Nostrils and the lip crease.
     d = _smax(d, -_ellipsoid(m, (0.0088, -0.0215, 0.099), (0.0035, 0.002, 0.004)), 0.002)
+    # The groove between the lower lip and the chin (mentolabial sulcus).
+    d = _smax(d, -_ellipsoid(p, (0.0, -0.0685, 0.0895), (0.016, 0.0045, 0.007)), 0.005)
     crease = _ellipsoid(p, (0.0, _LIP_Y, _LIP_Z + 0.0045), (_MOUTH_HALF_WIDTH, 0.0009, 0.0068))
     return _smax(d, -crease, 0.0015)
 
@@ -251,13 +290,17 @@ def _sdf_normal(p: F64) -> F64:
 
 
 def _cast(directions: F64, origin: F64 = _RAY_ORIGIN) -> F64:
-    """Outermost skin point along each ray (sphere tracing inward from 0.4 m, then bisection)."""
+    """Outermost skin point along each ray (sphere tracing inward from 0.4 m, then bisection).
+
+    `origin` is one point for every ray, or one per ray (N, 3).
+    """
     t = np.full(directions.shape[0], 0.4)
+    origin = np.broadcast_to(origin, directions.shape)
     active = np.arange(directions.shape[0])
     for _ in range(200):  # march only the rays still outside the surface
         if not active.size:
             break
-        d = head_sdf(origin + t[active, None] * directions[active])
+        d = head_sdf(origin[active] + t[active, None] * directions[active])
         t[active] -= np.maximum(d, 2e-5) * 0.7
         active = active[d > 5e-5]
     lo = t - 2e-3
@@ -341,8 +384,10 @@ class _Part:
     material: Material
     #: 1 where the vertex rides with the jaw, 0 where it stays with the skull.
     jaw: F64
-    #: Whether soft-tissue fields (brows, lids, lips) move it; eyeballs and teeth are rigid.
+    #: Whether soft-tissue fields (brows, cheeks, lips) move it; eyeballs and teeth are rigid.
     soft: bool
+    #: Eyelids only: per vertex (side, 1 upper / -1 lower, column angle, row 0..1 from margin).
+    lid: F64 | None = None
 
 
 def _skin() -> tuple[_Part, float]:
@@ -357,8 +402,10 @@ def _skin() -> tuple[_Part, float]:
     lip_row = _ROWS // 2 - 1
     azim = _warped(_COLS + 1, -np.pi, np.pi, (0.0, 0.7, 3.5))[:-1]
     el, az = np.meshgrid(elev, azim, indexing="ij")
+    origins, el = _neck_rays(el)
     dirs = _direction(el.ravel(), az.ravel())
-    pos = _relax(_cast(dirs).reshape(_ROWS, _COLS, 3), fixed_row=_ROWS // 2 - 1).reshape(-1, 3)
+    grid = _cast(dirs, origins.reshape(-1, 3)).reshape(_ROWS, _COLS, 3)
+    pos = _relax(grid, fixed_row=_ROWS // 2 - 1).reshape(-1, 3)
     n_grid = _ROWS * _COLS
     idx = np.arange(n_grid).reshape(_ROWS, _COLS)
     corner_az = float(np.arctan2(_MOUTH_HALF_WIDTH * 0.97, _LIP_Z))
@@ -387,7 +434,7 @@ def _skin() -> tuple[_Part, float]:
         [
             pos,
             pos[slit],
-            [_cast(np.array([[0.0, -1.0, 0.0]]))[0]],
+            [_cast(np.array([[0.0, -1.0, 0.0]]), origins[0, 0])[0]],
             [_cast(np.array([[0, 1.0, 0]]))[0]],
         ]
     )
@@ -432,6 +479,20 @@ def _skin() -> tuple[_Part, float]:
     return _Part("skin", pos_all, triangles, colours, material, jaw, True), lip_elev
 
 
+def _neck_rays(elevation: F64) -> tuple[F64, F64]:
+    """Ray origins and elevations for the grid: below the chin the origin slides down the neck
+    and the rays level out, so the under-chin and the neck are sampled by rays that meet them
+    head-on rather than grazing (one centre for the whole head stretched a web under the chin).
+    """
+    u = np.clip((_NECK_ELEVATION - elevation) / (_NECK_ELEVATION + 1.35), 0.0, 1.0)
+    ease = u * u * (3 - 2 * u)
+    origins = np.zeros((*elevation.shape, 3))
+    origins[..., 1] = _RAY_ORIGIN[1] - 0.20 * ease
+    origins[..., 2] = _RAY_ORIGIN[2] - 0.025 * ease
+    levelled = np.where(u > 0, _NECK_ELEVATION + (elevation - _NECK_ELEVATION) * 0.35, elevation)
+    return origins, levelled
+
+
 def _mouth_lens(x: F64) -> F64:
     """Share of the jaw's motion the lower lip takes across the mouth: 1 mid-lip, 0 at a corner."""
     u = np.clip(np.abs(x) / _MOUTH_HALF_WIDTH, 0.0, 1.0)
@@ -457,7 +518,7 @@ def _jaw_weight(p: F64) -> F64:
     front = np.clip((p[:, 2] + 0.01) / 0.05, 0.0, 1.0)
     # The chin moves whole; under the jaw the weight fades into the neck, which stays.
     neck = np.maximum(
-        np.clip((p[:, 1] + 0.105) / 0.03, 0.0, 1.0), np.clip((p[:, 2] - 0.03) / 0.03, 0, 1)
+        np.clip((p[:, 1] + 0.125) / 0.045, 0.0, 1.0), np.clip((p[:, 2] - 0.05) / 0.02, 0, 1)
     )
     return np.asarray(ramp * front * neck)
 
@@ -513,6 +574,147 @@ def _eyes() -> _Part:
     )
 
 
+# --- eyelids ---------------------------------------------------------------------------------------
+#: Eyelid shells: how far outside the eyeball they ride, and where their hidden far edges lie.
+_LID_GAP = 0.0011
+_LID_TOP = np.radians(78.0)
+_LID_BOTTOM = np.radians(-58.0)
+_LID_HALF_SPAN = np.radians(80.0)
+_LOOKS = ("eyeLookUp", "eyeLookDown", "eyeLookIn", "eyeLookOut")
+#: Gaze targets at weight 1, degrees (ARKit's eyeLook* at full weight is about this far).
+_LOOK_DEGREES = {"eyeLookUp": 20.0, "eyeLookDown": 25.0, "eyeLookIn": 25.0, "eyeLookOut": 25.0}
+
+
+def _lid_margins(beta: F64, side: float) -> tuple[F64, F64]:
+    """Elevations (radians, from the eye's forward axis) of the upper and lower lid margins
+    across the eye (`beta`, radians about +y, positive toward +x): an almond, the corners meeting
+    at the canthi, the outer corner a little higher than the inner one."""
+    c = np.clip(1.0 - (beta / np.radians(60.0)) ** 2, 0.0, 1.0) ** 0.7
+    tilt = np.radians(2.5) * np.clip(side * beta / np.radians(60.0), -1.0, 1.0)
+    return np.radians(1.5 + 25.0 * c) + tilt, np.radians(1.5 - 19.0 * c) + tilt
+
+
+def _lid_point(side: float, alpha: F64, beta: F64, row: F64, upper: F64) -> F64:
+    """A point of a lid shell: elevation alpha, column beta, row 0 (margin) to 1 (hidden edge).
+
+    The shell is a sphere around the eyeball, `_LID_GAP` outside it, its margin rounded down onto
+    the eyeball (the lid's thickness) and its far part flaring out to meet the skin; `upper` is
+    1 for an upper lid, -1 for a lower one.
+    """
+    rounding = np.clip(row / 0.06, 0.0, 1.0)
+    rounding = rounding * (2.0 - rounding)
+    flare = np.where(upper > 0, 0.009, 0.004)  # the upper lid meets the skin under the brow
+    radius = _EYE_RADIUS + 0.00015 + (_LID_GAP - 0.00015) * rounding + flare * row**1.5
+    direction = _direction(alpha, beta)
+    return np.asarray(_EYE_CENTRE * np.array([side, 1.0, 1.0]) + radius[:, None] * direction)
+
+
+def _lid_alpha(lid: F64, upper_margin: F64, lower_margin: F64) -> F64:
+    """Elevation of each lid vertex when the margins are at the given elevations."""
+    up = lid[:, 1] > 0
+    far = np.where(up, _LID_TOP, _LID_BOTTOM)
+    margin = np.where(up, upper_margin, lower_margin)
+    return np.asarray(margin + lid[:, 3] * (far - margin))
+
+
+def _lids() -> _Part:
+    """Upper and lower lids of both eyes: shells over the eyeball that slide to blink."""
+    n_across, n_rows = 33, 14
+    positions, triangles, lids = [], [], []
+    offset = 0
+    beta = np.linspace(-_LID_HALF_SPAN, _LID_HALF_SPAN, n_across)
+    row = np.linspace(0.0, 1.0, n_rows) ** 1.6  # finer at the margin
+    bb, rr = np.meshgrid(beta, row, indexing="ij")
+    idx = np.arange(n_across * n_rows).reshape(n_across, n_rows)
+    quads: list[tuple[int, int, int]] = []
+    for i in range(n_across - 1):
+        for j in range(n_rows - 1):
+            a, b, c, d = idx[i, j], idx[i + 1, j], idx[i + 1, j + 1], idx[i, j + 1]
+            quads += [(a, b, c), (a, c, d)]
+    tri = np.array(quads, dtype=np.int64)
+    for side in (1.0, -1.0):
+        for upper in (1.0, -1.0):
+            lid = np.stack(
+                [np.full(bb.size, side), np.full(bb.size, upper), bb.ravel(), rr.ravel()], axis=1
+            )
+            up_m, lo_m = _lid_margins(lid[:, 2], side)
+            alpha = _lid_alpha(lid, up_m, lo_m)
+            positions.append(_lid_point(side, alpha, lid[:, 2], lid[:, 3], lid[:, 1]))
+            # Outward-facing winding whichever way the rows run.
+            triangles.append((tri if upper * side > 0 else tri[:, ::-1]) + offset)
+            lids.append(lid)
+            offset += bb.size
+    pos_all = np.concatenate(positions)
+    lid_all = np.concatenate(lids)
+    # Skin colour; the upper margin dark (lashes and their shadow), the lower a little darker.
+    upper = lid_all[:, 1] > 0
+    lash = np.where(
+        upper,
+        0.92 * np.clip((0.17 - lid_all[:, 3]) / 0.06, 0.0, 1.0),
+        0.5 * np.clip((0.10 - lid_all[:, 3]) / 0.05, 0.0, 1.0),
+    )
+    skin = _linear(_SKIN_SRGB)
+    colour = skin[None] * (1 - lash[:, None]) + _linear((0.06, 0.04, 0.035))[None] * lash[:, None]
+    return _Part(
+        "lids",
+        pos_all,
+        np.concatenate(triangles),
+        colour,
+        Material("skin", (1.0, 1.0, 1.0, 1.0), roughness=0.5, double_sided=True),
+        np.zeros(pos_all.shape[0]),
+        False,
+        lid_all,
+    )
+
+
+def _lid_fields(p: F64, lid: F64, side: float, suffix: str) -> dict[str, F64]:
+    """The lid targets of one eye: each moves the margins (degrees) and the rows follow."""
+    mine = (lid[:, 0] == side)[:, None]
+    up_m, lo_m = _lid_margins(lid[:, 2], side)
+    closed = lo_m + 0.28 * (up_m - lo_m)
+    # Moves fade toward the corners, which stay where they are.
+    k = np.sqrt(np.clip(1.0 - (lid[:, 2] / np.radians(60.0)) ** 2, 0.0, 1.0))
+    moves = {
+        "eyeBlink": (closed - np.radians(2.0) - up_m, closed - lo_m),
+        "eyeWide": (np.radians(10.0) * k, np.radians(-3.0) * k),
+        "eyeSquint": (np.radians(-4.0) * k, np.radians(9.0) * k),
+        "_lidDroop": (np.radians(-12.0) * k, 0.0 * k),
+        # The lids follow the gaze up and down, the upper lid more than the lower.
+        "eyeLookUp": (np.radians(9.0) * k, np.radians(4.0) * k),
+        "eyeLookDown": (np.radians(-15.0) * k, np.radians(-6.0) * k),
+    }
+    out = {}
+    for name, (d_up, d_lo) in moves.items():
+        alpha = _lid_alpha(lid, up_m + d_up, lo_m + d_lo)
+        moved = _lid_point(side, alpha, lid[:, 2], lid[:, 3], lid[:, 1])
+        out[f"{name}{suffix}"] = (moved - p) * mine
+    return out
+
+
+def _look_fields(p: F64, side: float, suffix: str) -> dict[str, F64]:
+    """Gaze targets of one eyeball: a rotation about its centre (up, down, in toward the nose,
+    out toward the ear)."""
+    centre = _EYE_CENTRE * np.array([side, 1.0, 1.0])
+    mine = ((p[:, 0] > 0) == (side > 0))[:, None]
+    rel = p - centre
+    out = {}
+    for name, degrees in _LOOK_DEGREES.items():
+        angle = np.radians(degrees)
+        c, s = np.cos(angle), np.sin(angle)
+        moved = rel.copy()
+        if name in ("eyeLookUp", "eyeLookDown"):
+            s = s if name == "eyeLookUp" else -s  # up turns +z toward +y
+            moved[:, 1] = rel[:, 1] * c + rel[:, 2] * s
+            moved[:, 2] = -rel[:, 1] * s + rel[:, 2] * c
+        else:
+            # Out turns the left eye toward +x, the right toward -x; in is the other way.
+            s = s * side * (1.0 if name == "eyeLookOut" else -1.0)
+            moved[:, 0] = rel[:, 0] * c + rel[:, 2] * s
+            moved[:, 2] = -rel[:, 0] * s + rel[:, 2] * c
+        out[f"{name}{suffix}"] = (moved - rel) * mine
+    return out
+
+
 def _on_skin(xy: F64, lift: F64) -> tuple[F64, F64]:
     """Project front-view points (x, y) onto the skin along rays; lift them along the normal."""
     target = np.stack([xy[:, 0], xy[:, 1], np.full(xy.shape[0], 0.08)], axis=1)
@@ -566,7 +768,8 @@ def _brows() -> _Part:
 
 
 def _teeth_and_mouth() -> list[_Part]:
-    """Upper and lower teeth (curved strips behind the lips) and the dark inside of the mouth."""
+    """Upper and lower teeth (curved strips behind the lips), the tongue and the dark inside of
+    the mouth."""
     parts = []
     n_x, n_y = 40, 6
     xs = np.linspace(-0.019, 0.019, n_x)
@@ -597,7 +800,21 @@ def _teeth_and_mouth() -> list[_Part]:
                 False,
             )
         )
-    pos, tri = _uv_sphere(np.array([0.0, -0.049, 0.066]), np.array([0.021, 0.014, 0.020]), 16, 24)
+    # The tongue lies on the floor of the mouth and rides with the jaw.
+    pos, tri = _uv_sphere(np.array([0.0, -0.0565, 0.060]), np.array([0.016, 0.0055, 0.019]), 12, 20)
+    shade = 0.75 + 0.25 * np.clip((pos[:, 2] - 0.045) / 0.03, 0.0, 1.0)
+    parts.append(
+        _Part(
+            "tongue",
+            pos,
+            tri,
+            np.tile(_linear((0.62, 0.30, 0.30)), (pos.shape[0], 1)) * shade[:, None],
+            Material("tongue", (1, 1, 1, 1), roughness=0.45),
+            np.ones(pos.shape[0]),
+            False,
+        )
+    )
+    pos, tri = _uv_sphere(np.array([0.0, -0.049, 0.054]), np.array([0.023, 0.015, 0.022]), 16, 24)
     jaw = np.clip((-0.046 - pos[:, 1]) / 0.01, 0, 1)
     colour = np.tile(_linear((0.10, 0.025, 0.03)), (pos.shape[0], 1))
     parts.append(
@@ -636,24 +853,6 @@ def _rotate_x(p: F64, pivot: F64, angle: F64) -> F64:
     return out
 
 
-def _lid_rotation(p: F64, side: float, upper: float, lower: float) -> F64:
-    """Rotate lid skin about the eyeball centre: `upper`/`lower` radians, positive opens."""
-    eye = _EYE_CENTRE * np.array([side, 1.0, 1.0])
-    rel = p - eye
-    near = np.exp(
-        -(((rel[:, 0]) / 0.017) ** 2) - ((np.linalg.norm(rel[:, 1:], axis=1) - 0.013) / 0.008) ** 2
-    )
-    near = near * (rel[:, 2] > -0.004)
-    above = np.clip(rel[:, 1] / 0.004 + 0.5, 0.0, 1.0)
-    above = above * above * (3 - 2 * above)
-    # Upper lid fades above the brow-side fold; lower lid fades into the cheek.
-    up_w = above * np.exp(-((np.maximum(rel[:, 1] - 0.006, 0) / 0.008) ** 2))
-    lo_w = (1 - above) * np.exp(-((np.maximum(-rel[:, 1] - 0.006, 0) / 0.008) ** 2))
-    # Opening the upper lid rotates its front upward: negative angle about +x (y' = y c - z s).
-    angle = near * (-upper * up_w + lower * lo_w)
-    return _rotate_x(p, eye, angle)
-
-
 def _mouth_side(p: F64, side: float) -> F64:
     """Smooth selector of the character's left (side=1) or right (-1) half of the mouth."""
     return np.asarray(1.0 / (1.0 + np.exp(-side * p[:, 0] / 0.004)))
@@ -684,16 +883,16 @@ def _fields(part: _Part) -> dict[str, F64]:
         out[f"browDown{suffix}"] = vec(-side * 0.0050 * gi, -0.0065 * g - 0.0060 * gi, 0.0018 * g)
         g = _bump(p, (side * 0.048, 0.030, 0.06), (0.016, 0.016, 0.06)) * front
         out[f"browOuterUp{suffix}"] = vec(side * 0.0005 * g, 0.0090 * g, 0.0)
-        if part.soft:
-            out[f"eyeWide{suffix}"] = _lid_rotation(p, side, 0.42, 0.12) * front[:, None]
-            squint = _lid_rotation(p, side, -0.08, -0.30) * front[:, None]
-            cheek_push = _bump(p, (side * 0.034, -0.002, 0.065), (0.016, 0.010, 0.05)) * front
-            out[f"eyeSquint{suffix}"] = squint + vec(0.0, 0.0012 * cheek_push, 0.0008 * cheek_push)
-            out[f"eyeBlink{suffix}"] = _lid_rotation(p, side, -0.95, -0.12) * front[:, None]
-            out[f"_lidDroop{suffix}"] = _lid_rotation(p, side, -0.18, 0.0) * front[:, None]
-        else:
-            for k in ("eyeWide", "eyeSquint", "eyeBlink", "_lidDroop"):
-                out[f"{k}{suffix}"] = zero
+        # The lids are their own primitives (:func:`_lid_fields`); on the skin a squint only
+        # pushes the cheek up under the eye.
+        cheek_push = _bump(p, (side * 0.034, -0.002, 0.065), (0.016, 0.010, 0.05)) * front
+        out[f"eyeSquint{suffix}"] = vec(0.0, 0.0012 * cheek_push, 0.0008 * cheek_push)
+        for k in ("eyeWide", "eyeBlink", "_lidDroop", *_LOOKS):
+            out[f"{k}{suffix}"] = zero
+        if part.lid is not None:
+            out.update(_lid_fields(part.positions, part.lid, side, suffix))
+        if part.name == "eyes":
+            out.update(_look_fields(part.positions, side, suffix))
         g = _bump(p, (side * 0.036, -0.014, 0.065), (0.018, 0.014, 0.05)) * front
         out[f"cheekSquint{suffix}"] = vec(side * 0.0008 * g, 0.0045 * g, 0.0022 * g)
         corner = (side * _MOUTH_HALF_WIDTH, corner_y, 0.080)
@@ -722,6 +921,18 @@ def _fields(part: _Part) -> dict[str, F64]:
     roll = vec(0.0, -(p[:, 1] - _LIP_Y) * 0.6 * g, -0.0035 * g)
     out["mouthRollLower"] = roll * lower_side[:, None]
     out["mouthRollUpper"] = roll * upper_side[:, None]
+    for side, suffix in ((1.0, "Left"), (-1.0, "Right")):
+        # AU25 by one side: the lower lip pulled down, the upper lip raised (AU10), baring teeth.
+        g = _bump(p, (side * 0.010, -0.055, 0.085), (0.013, 0.009, 0.03)) * front
+        out[f"mouthLowerDown{suffix}"] = vec(0.0, -0.0042 * g, 0.0010 * g) * lower_side[:, None]
+        g = _bump(p, (side * 0.010, -0.040, 0.088), (0.013, 0.008, 0.03)) * front
+        out[f"mouthUpperUp{suffix}"] = vec(0.0, 0.0036 * g, 0.0010 * g) * upper_side[:, None]
+    # Lips closed whatever the jaw does: undoes the jaw's pull on the lower lip (so jawOpen +
+    # mouthClose is a closed mouth with the jaw down) and lowers the upper lip to meet it.
+    g = np.clip(1.6 * _bump(p, (0.0, -0.054, 0.082), (0.040, 0.017, 0.05)), 0.0, 1.0) * front
+    jaw_on_lips = _rotate_x(p, _JAW_PIVOT, _JAW_OPEN_RAD * lower)
+    g_up = _bump(p, (0.0, -0.042, 0.088), (0.026, 0.007, 0.03)) * front * upper_side
+    out["mouthClose"] = -jaw_on_lips * g[:, None] + vec(0.0, -0.0008 * g_up, 0.0)
     g = _bump(p, (0.0, -0.040, 0.09), (0.020, 0.008, 0.04)) * front
     out["_upperLipRaise"] = vec(0.0, 0.0025 * g * upper, 0.0)
     g = _bump(p, (0.0, -0.068, 0.07), (0.022, 0.016, 0.05)) * front
@@ -758,7 +969,7 @@ def build_face() -> MorphModel:
         :data:`TARGET_NAMES`.
     """
     skin, _ = _skin()
-    parts = [skin, _eyes(), _brows(), *_teeth_and_mouth()]
+    parts = [skin, _eyes(), _lids(), _brows(), *_teeth_and_mouth()]
     primitives = []
     for part in parts:
         normals = _vertex_normals(part.positions, part.triangles)
