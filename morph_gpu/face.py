@@ -801,7 +801,7 @@ def _teeth_and_mouth() -> list[_Part]:
             )
         )
     # The tongue lies on the floor of the mouth and rides with the jaw.
-    pos, tri = _uv_sphere(np.array([0.0, -0.0565, 0.060]), np.array([0.016, 0.0055, 0.019]), 12, 20)
+    pos, tri = _uv_sphere(np.array([0.0, -0.0545, 0.063]), np.array([0.016, 0.0050, 0.016]), 12, 20)
     shade = 0.75 + 0.25 * np.clip((pos[:, 2] - 0.045) / 0.03, 0.0, 1.0)
     parts.append(
         _Part(
@@ -929,7 +929,7 @@ def _fields(part: _Part) -> dict[str, F64]:
         out[f"mouthUpperUp{suffix}"] = vec(0.0, 0.0036 * g, 0.0010 * g) * upper_side[:, None]
     # Lips closed whatever the jaw does: undoes the jaw's pull on the lower lip (so jawOpen +
     # mouthClose is a closed mouth with the jaw down) and lowers the upper lip to meet it.
-    g = np.clip(1.6 * _bump(p, (0.0, -0.054, 0.082), (0.040, 0.017, 0.05)), 0.0, 1.0) * front
+    g = np.clip(1.6 * _bump(p, (0.0, -0.054, 0.082), (0.055, 0.017, 0.05)), 0.0, 1.0) * front
     jaw_on_lips = _rotate_x(p, _JAW_PIVOT, _JAW_OPEN_RAD * lower)
     g_up = _bump(p, (0.0, -0.042, 0.088), (0.026, 0.007, 0.03)) * front * upper_side
     out["mouthClose"] = -jaw_on_lips * g[:, None] + vec(0.0, -0.0008 * g_up, 0.0)

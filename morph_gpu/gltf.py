@@ -110,7 +110,21 @@ def to_glb(model: MorphModel) -> bytes:
     def add_target(deltas: npt.NDArray[np.float32]) -> int:
         """A morph-target accessor, sparse when most vertices do not move (section 3.6.2.3)."""
         moving = np.flatnonzero(np.any(deltas != 0.0, axis=1))
-        if moving.size >= 0.6 * deltas.shape[0] or moving.size == 0:
+        if moving.size == 0:
+            # No bufferView: the accessor reads as zeros (section 3.6.2.1), no bytes stored
+            # (a target that moves one primitive leaves the others' still).
+            accessors.append(
+                g.Accessor(
+                    componentType=5126,
+                    count=int(deltas.shape[0]),
+                    type="VEC3",
+                    byteOffset=None,
+                    min=[0.0, 0.0, 0.0],
+                    max=[0.0, 0.0, 0.0],
+                )
+            )
+            return len(accessors) - 1
+        if moving.size >= 0.6 * deltas.shape[0]:
             return add(deltas, "VEC3", 5126, _ARRAY_BUFFER)
         small = deltas.shape[0] <= 65536
         idx = moving.astype(np.uint16 if small else np.uint32)

@@ -39,6 +39,8 @@ import numpy.typing as npt
 from morph_gpu.blend import blend_normals, blend_positions, sanitize_weights
 from morph_gpu.errors import RenderError, RenderUnavailable
 from morph_gpu.model import F32, MorphModel, Primitive
+from morph_gpu.pose import PoseRig, rig_for, unit_quat
+from schemas.channels import Pose
 
 #: Width of the delta textures in texels; 4096 is within every GL 3.3 driver's limit.
 _DELTA_ROW = 4096
@@ -77,6 +79,39 @@ void morph(out vec3 pos, out vec3 nrm) {
     float len = length(nrm);
     nrm = len > 1e-12 ? nrm / len : in_nrm;
 }
+
+// Pose (morph_gpu.pose is the numpy reference): eyeballs turn about their centres, then the
+// head about the top of the neck, each vertex by its share of the turn (a smoothstep of its
+// height over the neck, normalised interpolation from identity).
+uniform vec4 u_head_q;      // unit quaternion (x, y, z, w), w >= 0; identity when undriven
+uniform vec3 u_head_pivot;
+uniform vec2 u_neck;        // heights where the head's share of the turn starts and is full
+uniform vec4 u_eye_q;
+uniform vec3 u_eye_left;    // eyeball centres (+x and -x side)
+uniform vec3 u_eye_right;
+uniform float u_mid_x;
+uniform int u_is_eye;       // this primitive is an eyeball
+uniform int u_posed;        // 1: the head is turned, 2: the eyes are (undriven parts stay exact)
+
+vec3 quat_rotate(vec4 q, vec3 v) {
+    vec3 t = 2.0 * cross(q.xyz, v);
+    return v + q.w * t + cross(q.xyz, t);
+}
+
+void pose(inout vec3 pos, inout vec3 nrm) {
+    float s = clamp((pos.y - u_neck.x) / (u_neck.y - u_neck.x), 0.0, 1.0);
+    s = s * s * (3.0 - 2.0 * s);
+    if ((u_posed & 2) != 0 && u_is_eye != 0) {
+        vec3 centre = pos.x > u_mid_x ? u_eye_left : u_eye_right;
+        pos = quat_rotate(u_eye_q, pos - centre) + centre;
+        nrm = quat_rotate(u_eye_q, nrm);
+    }
+    if ((u_posed & 1) != 0) {
+        vec4 q = normalize(mix(vec4(0.0, 0.0, 0.0, 1.0), u_head_q, s));
+        pos = quat_rotate(q, pos - u_head_pivot) + u_head_pivot;
+        nrm = quat_rotate(q, nrm);
+    }
+}
 """.replace("%ROW%", str(_DELTA_ROW))
 
 _DRAW_VS = (
@@ -93,6 +128,7 @@ out vec3 v_nrm;
 void main() {
     vec3 pos; vec3 nrm;
     morph(pos, nrm);
+    pose(pos, nrm);
     v_pos = pos;
     v_nrm = nrm;
 #ifdef VERTEX_COLOR
@@ -113,7 +149,11 @@ uniform ivec2 u_target_size;
 flat out vec3 v_pos;
 flat out vec3 v_nrm;
 void main() {
-    morph(v_pos, v_nrm);
+    vec3 pos; vec3 nrm;
+    morph(pos, nrm);
+    pose(pos, nrm);
+    v_pos = pos;
+    v_nrm = nrm;
     ivec2 pixel = ivec2(gl_VertexID % u_target_size.x, gl_VertexID / u_target_size.x);
     gl_Position = vec4((vec2(pixel) + 0.5) / vec2(u_target_size) * 2.0 - 1.0, 0.0, 1.0);
     gl_PointSize = 1.0;
@@ -494,6 +534,8 @@ class Renderer:
         self.target_names = model.target_names
         self.width, self.height = width, height
         self.camera = camera or Camera.framing(model)
+        #: Where a pose turns the head and the eyes (:func:`morph_gpu.pose.rig_for`).
+        self.pose_rig: PoseRig = rig_for(model)
         self.background = background
         self._owns_context = context is None
         self.ctx = create_context() if context is None else context
@@ -676,8 +718,34 @@ class Renderer:
                 w[i] = named[name]
         return w
 
-    def draw(self, weights: npt.ArrayLike | None = None) -> None:
-        """Draw one frame into the framebuffer without reading it back (see :meth:`read`)."""
+    def _bind_pose(self, prog: Any, pose: Pose | None, primitive: int) -> None:
+        """Set the pose uniforms of `prog` for one primitive (identity where undriven)."""
+        rig = self.pose_rig
+        head = unit_quat(pose.head if pose is not None else None)
+        eyes = unit_quat(pose.eyes if pose is not None and rig.eyes is not None else None)
+        centres = rig.eyes or ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        values = {
+            "u_head_q": tuple(float(v) for v in head),
+            "u_head_pivot": rig.head_pivot,
+            "u_neck": rig.neck,
+            "u_eye_q": tuple(float(v) for v in eyes),
+            "u_eye_left": centres[0],
+            "u_eye_right": centres[1],
+            "u_mid_x": rig.mid_x,
+            "u_is_eye": int(rig.eye_primitives[primitive] and rig.eyes is not None),
+            "u_posed": int(pose is not None and pose.head is not None)
+            + 2 * int(pose is not None and pose.eyes is not None and rig.eyes is not None),
+        }
+        for name, value in values.items():
+            if name in prog:
+                prog[name].value = value
+
+    def draw(self, weights: npt.ArrayLike | None = None, pose: Pose | None = None) -> None:
+        """Draw one frame into the framebuffer without reading it back (see :meth:`read`).
+
+        `pose` turns the head and the eyes (unit quaternions in glTF's frame, relative to rest;
+        :mod:`morph_gpu.pose`); None draws the rest pose.
+        """
         w = self._weights(weights)
         ctx = self.ctx
         self._fbo_draw.use()
@@ -692,9 +760,10 @@ class Renderer:
             prog["u_view_proj"].write(view_proj)
             if "u_eye" in prog:
                 prog["u_eye"].value = eye
-        for gp in self._prims:
+        for i, gp in enumerate(self._prims):
             mat = gp.prim.material
             prog = gp.program
+            self._bind_pose(prog, pose, i)
             shininess = max(2.0 / max(mat.roughness**4, 1e-4) - 2.0, 1.0)
             wrap = 0.35 if mat.name == "skin" else 0.0
             material = {
@@ -740,31 +809,42 @@ class Renderer:
         img = np.frombuffer(data, dtype=np.uint8).reshape(self.height, self.width, 4)
         return np.ascontiguousarray(img[::-1])
 
-    def render(self, weights: npt.ArrayLike | None = None) -> npt.NDArray[np.uint8]:
-        """Draw and read back one frame at `weights` (by ``target_names``; None = neutral)."""
-        self.draw(weights)
+    def render(
+        self, weights: npt.ArrayLike | None = None, pose: Pose | None = None
+    ) -> npt.NDArray[np.uint8]:
+        """Draw and read back one frame at `weights` (by ``target_names``; None = neutral),
+        turned by `pose` (None = rest)."""
+        self.draw(weights, pose)
         return self.read()
 
-    def render_batch(self, weights: npt.ArrayLike) -> npt.NDArray[np.uint8]:
-        """Render F frames from an (F, T) weight array into an (F, H, W, 4) array."""
+    def render_batch(
+        self, weights: npt.ArrayLike, poses: Sequence[Pose | None] | None = None
+    ) -> npt.NDArray[np.uint8]:
+        """Render F frames from an (F, T) weight array (and F poses) into (F, H, W, 4)."""
         w = np.asarray(weights, dtype=np.float64)
         if w.ndim != 2:
             raise RenderError(f"expected an (F, T) weight array, got shape {w.shape}")
+        if poses is not None and len(poses) != w.shape[0]:
+            raise RenderError(f"{len(poses)} poses for {w.shape[0]} frames")
         out = np.empty((w.shape[0], self.height, self.width, 4), dtype=np.uint8)
         for i, row in enumerate(w):
-            out[i] = self.render(row)
+            out[i] = self.render(row, None if poses is None else poses[i])
         return out
 
-    def blended(self, weights: npt.ArrayLike | None = None) -> list[tuple[F32, F32]]:
-        """GPU-blended (positions, normals) per primitive, read back from float render targets.
+    def blended(
+        self, weights: npt.ArrayLike | None = None, pose: Pose | None = None
+    ) -> list[tuple[F32, F32]]:
+        """GPU-blended and posed (positions, normals) per primitive, read back from float
+        render targets.
 
         The same shader code as :meth:`draw` writes each vertex's result to its own texel, so
-        this is what the GPU draws, for comparison with :mod:`morph_gpu.blend`.
+        this is what the GPU draws, for comparison with :mod:`morph_gpu.blend` and
+        :func:`morph_gpu.pose.apply_pose`.
         """
         w = self._weights(weights)
         ctx = self.ctx
         out = []
-        for gp in self._prims:
+        for i, gp in enumerate(self._prims):
             n = gp.prim.vertex_count
             size = (min(n, _DELTA_ROW), -(-n // _DELTA_ROW))
             targets = [ctx.texture(size, 4, dtype="f4") for _ in range(2)]
@@ -775,6 +855,7 @@ class Renderer:
                 fbo.clear(0.0, 0.0, 0.0, 0.0)
                 ctx.disable(ctx.DEPTH_TEST | ctx.BLEND)
                 self._bind_weights(gp, w, self._feedback)
+                self._bind_pose(self._feedback, pose, i)
                 self._feedback["u_target_size"].value = size
                 gp.feedback_vao.render(ctx.POINTS, vertices=n)
                 pos, nrm = (

@@ -20,11 +20,91 @@ def test_face_has_enough_vertices_and_all_targets() -> None:
         assert name in model.target_names
 
 
-def test_every_target_moves_the_skin() -> None:
-    """Each target displaces some skin vertex by at least a millimetre."""
-    skin = default_face().meshes[0].primitives[0]
-    moved = np.abs(skin.target_positions).max(axis=(1, 2))
+def test_every_target_moves_the_face() -> None:
+    """Each target displaces some vertex (skin, lids, eyes, teeth) by at least a millimetre."""
+    prims = default_face().meshes[0].primitives
+    moved = np.max([np.abs(p.target_positions).max(axis=(1, 2)) for p in prims], axis=0)
     assert np.all(moved > 1e-3), [n for n, m in zip(TARGET_NAMES, moved, strict=True) if m <= 1e-3]
+
+
+def _part(name: str, nth: int = 0) -> int:
+    names = [p.material.name for p in default_face().meshes[0].primitives]
+    return [i for i, n in enumerate(names) if n == name][nth]
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "jawOpen", "mouthClose", "mouthFunnel", "mouthPucker", "mouthStretchLeft",
+        "mouthStretchRight", "mouthPressLeft", "mouthPressRight", "mouthRollLower",
+        "mouthRollUpper", "mouthLowerDownLeft", "mouthLowerDownRight", "mouthUpperUpLeft",
+        "mouthUpperUpRight", "mouthSmileLeft", "mouthSmileRight",
+    ],
+)  # fmt: skip
+def test_mouth_shapes_move_the_lips(name: str) -> None:
+    """Every mouth shape a viseme can drive moves the lips (skin within 2 cm of the lip line's
+    middle) by at least a millimetre, and leaves the eyes alone."""
+    skin = default_face().meshes[0].primitives[0]
+    lips = np.linalg.norm(skin.positions - np.array([0.0, -0.047, 0.09]), axis=1) < 0.02
+    delta = skin.target_positions[TARGET_NAMES.index(name)]
+    assert np.linalg.norm(delta[lips], axis=1).max() > 1e-3
+    eyes = default_face().meshes[0].primitives[_part("eye")]
+    assert np.abs(eyes.target_positions[TARGET_NAMES.index(name)]).max() == 0.0
+
+
+def test_mouth_close_closes_an_open_jaw() -> None:
+    """jawOpen + mouthClose (ARKit's pairing) brings the lower lip's middle back within a
+    millimetre of where it rests, while jawOpen alone drops it by more than 5 mm."""
+    skin = default_face().meshes[0].primitives[0]
+    jaw = skin.target_positions[TARGET_NAMES.index("jawOpen")]
+    close = skin.target_positions[TARGET_NAMES.index("mouthClose")]
+    p = skin.positions
+    lower_lip = (np.abs(p[:, 0]) < 0.008) & (p[:, 1] < -0.049) & (p[:, 1] > -0.058)
+    lower_lip &= p[:, 2] > 0.085
+    assert lower_lip.sum() >= 3
+    assert np.linalg.norm(jaw[lower_lip], axis=1).min() > 5e-3
+    assert np.linalg.norm((jaw + close)[lower_lip], axis=1).max() < 1e-3
+
+
+def test_blink_closes_the_lids_over_the_pupil() -> None:
+    """eyeBlinkLeft brings the left upper and lower lid margins together in front of the pupil
+    (within 1.5 mm of each other), and the right lids do not move."""
+    lids = default_face().meshes[0].primitives[_part("skin", 1)]  # the skin, then the lids
+    assert lids.material.name == "skin" and lids.vertex_count < 5000
+    blink = lids.positions + lids.target_positions[TARGET_NAMES.index("eyeBlinkLeft")]
+    left = lids.positions[:, 0] > 0
+    # The margins are the rows nearest the eye's middle column; compare their heights.
+    middle = left & (np.abs(lids.positions[:, 0] - 0.031) < 0.0015)
+    moving = np.linalg.norm(lids.target_positions[TARGET_NAMES.index("eyeBlinkLeft")], axis=1)
+    assert moving[~left].max() == 0.0
+    front = middle & (blink[:, 2] > 0.0692 + 0.010)
+    heights = blink[front, 1]
+    assert heights.size >= 2 and heights.max() - heights.min() < 0.015
+    rest = lids.positions[front]
+    assert rest[:, 1].max() - rest[:, 1].min() > heights.max() - heights.min()
+
+
+@pytest.mark.parametrize(
+    ("name", "axis", "sign"),
+    [
+        ("eyeLookUpLeft", 1, 1.0),
+        ("eyeLookDownLeft", 1, -1.0),
+        ("eyeLookOutLeft", 0, 1.0),
+        ("eyeLookInLeft", 0, -1.0),
+        ("eyeLookOutRight", 0, -1.0),
+        ("eyeLookInRight", 0, 1.0),
+    ],
+)
+def test_gaze_targets_turn_the_pupil(name: str, axis: int, sign: float) -> None:
+    """An eyeLook target moves that eye's pupil (its front-most vertex) by at least 3 mm the
+    right way (up, down, out toward its ear, in toward the nose) and leaves the other eye."""
+    eyes = default_face().meshes[0].primitives[_part("eye")]
+    side = 1.0 if name.endswith("Left") else -1.0
+    mine = eyes.positions[:, 0] * side > 0
+    pupil = np.flatnonzero(mine)[np.argmax(eyes.positions[mine, 2])]
+    delta = eyes.target_positions[TARGET_NAMES.index(name)]
+    assert delta[pupil, axis] * sign > 3e-3
+    assert np.abs(delta[~mine]).max() == 0.0
 
 
 def test_normals_are_unit_and_point_outward() -> None:
