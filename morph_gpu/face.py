@@ -248,8 +248,7 @@ def head_sdf(p: F64) -> F64:
     # The mandible: ramus up to the ear, the angle, the body along the jawline to the chin.
     d = _smin(d, _capsule(m, (0.050, -0.012, 0.000), (0.049, -0.066, -0.002), 0.008), 0.016)
     d = _smin(d, _capsule(m, (0.049, -0.066, -0.002), (0.010, -0.093, 0.060), 0.0085), 0.02)
-    d = _smin(d, _ellipsoid(m, (0.044, -0.040, 0.016), (0.014, 0.026, 0.028)), 0.02)  # masseter
-    d = _smin(d, _ellipsoid(m, (0.038, -0.036, 0.036), (0.019, 0.024, 0.028)), 0.02)  # buccal
+    d = _smin(d, _ellipsoid(p, (0.0, -0.048, 0.018), (0.050, 0.044, 0.050)), 0.02)  # lower face
     d = _smin(d, _ellipsoid(p, (0.0, -0.087, 0.075), (0.021, 0.016, 0.016)), 0.016)  # chin
     d = _smin(d, _ellipsoid(p, (0.0, -0.052, 0.056), (0.031, 0.030, 0.030)), 0.02)  # dental arch
     d = _smin(d, _ellipsoid(m, (0.041, 0.000, 0.054), (0.021, 0.014, 0.019)), 0.02)  # cheekbone
@@ -268,6 +267,8 @@ def head_sdf(p: F64) -> F64:
     )
     d = _smin(d, _capsule(m, (0.050, -0.040, -0.028), (0.014, -0.200, 0.012), 0.006), 0.02)
     d = _smin(d, _ellipsoid(p, (0.0, -0.125, 0.024), (0.008, 0.010, 0.008)), 0.010)  # larynx
+    # The neck's base widens into the shoulders (trapezius).
+    d = _smin(d, _ellipsoid(m, (0.060, -0.255, -0.035), (0.060, 0.035, 0.048)), 0.04)
     # Eye sockets: a flattened ellipsoid in front of each eyeball, carved out of the skin.
     socket = _ellipsoid(m, (0.031, 0.0150, 0.0730), (0.0185, 0.0080, 0.0125))
     d = _smax(d, -socket, 0.0015)
