@@ -84,7 +84,20 @@ ARKIT_TARGETS: tuple[str, ...] = (
 #: The paper's per-emotion meshes (the ``emotion`` rig profile).
 EMOTION_TARGETS: tuple[str, ...] = ("happy", "sad", "angry", "afraid", "surprised", "mouthOpen")
 #: VRM 1.0 expression presets beyond the emotions (visemes and blink), for the ``vrm`` profile.
-VRM_TARGETS: tuple[str, ...] = ("aa", "ih", "ou", "ee", "oh", "blink")
+VRM_TARGETS: tuple[str, ...] = (
+    "aa",
+    "ih",
+    "ou",
+    "ee",
+    "oh",
+    "blink",
+    "blinkLeft",
+    "blinkRight",
+    "lookUp",
+    "lookDown",
+    "lookLeft",
+    "lookRight",
+)
 TARGET_NAMES: tuple[str, ...] = ARKIT_TARGETS + EMOTION_TARGETS + VRM_TARGETS
 
 #: Composed targets (emotions, VRM visemes) as weighted sums of the AU-style fields.
@@ -157,6 +170,13 @@ RECIPES: dict[str, dict[str, float]] = {
     },
     "oh": {"mouthFunnel": 0.8, "jawOpen": 0.45},
     "blink": {"eyeBlinkLeft": 1.0, "eyeBlinkRight": 1.0},
+    "blinkLeft": {"eyeBlinkLeft": 1.0},
+    "blinkRight": {"eyeBlinkRight": 1.0},
+    # VRM's gaze presets; left is the character's left (+x), as for ARKit's names.
+    "lookUp": {"eyeLookUpLeft": 1.0, "eyeLookUpRight": 1.0},
+    "lookDown": {"eyeLookDownLeft": 1.0, "eyeLookDownRight": 1.0},
+    "lookLeft": {"eyeLookOutLeft": 1.0, "eyeLookInRight": 1.0},
+    "lookRight": {"eyeLookInLeft": 1.0, "eyeLookOutRight": 1.0},
 }
 
 # --- landmarks (metres) --------------------------------------------------------------------------
@@ -575,7 +595,7 @@ def _eyes() -> _Part:
     )
 
 
-# --- eyelids ---------------------------------------------------------------------------------------
+# --- eyelids ------------------------------------------------------------------------------------
 #: Eyelid shells: how far outside the eyeball they ride, and where their hidden far edges lie.
 _LID_GAP = 0.0011
 _LID_TOP = np.radians(78.0)
@@ -648,9 +668,8 @@ def _lids() -> _Part:
     pos_all = np.concatenate(positions)
     lid_all = np.concatenate(lids)
     # Skin colour; the upper margin dark (lashes and their shadow), the lower a little darker.
-    upper = lid_all[:, 1] > 0
     lash = np.where(
-        upper,
+        lid_all[:, 1] > 0,
         0.92 * np.clip((0.17 - lid_all[:, 3]) / 0.06, 0.0, 1.0),
         0.5 * np.clip((0.10 - lid_all[:, 3]) / 0.05, 0.0, 1.0),
     )

@@ -5,9 +5,9 @@ A pose (:class:`schemas.channels.Pose`) gives unit quaternions ``(x, y, z, w)`` 
 eyeballs. Our models are flat meshes without a skeleton, so :func:`rig_for` finds what to turn:
 
 - the head turns about a pivot at the top of the neck; a vertex's share of the turn rises
-  smoothly with its height (after morphing, before turning), from 0 at the base of the neck to 1 at the jaw, so the neck
-  bends instead of shearing (each vertex turns by the rotation scaled by its share: the
-  normalised interpolation between identity and the rotation);
+  smoothly with its height (after morphing, before turning), from 0 at the base of the neck
+  to 1 at the jaw, so the neck bends instead of shearing (each vertex turns by the rotation
+  scaled by its share: the normalised interpolation between identity and the rotation);
 - an eyeball (a primitive whose material name contains "eye") turns about its own centre; each
   vertex belongs to the eye on its side of the face.
 

@@ -223,8 +223,10 @@ def run(args: argparse.Namespace) -> int:
                 folder.mkdir(parents=True, exist_ok=True)
             for i in range(frames):
                 weights[:] = 0.0
-                weights[slots] = engine.frame_at(i / fps, fitted.rig)
-                image = renderer.render(weights)
+                face_now = engine.channels_at(i / fps)
+                weights[slots] = fitted.rig.weights(face_now)
+                # Head and eye turns, when a layer drives them (morph_gpu.pose).
+                image = renderer.render(weights, face_now.pose)
                 if proc is not None and proc.stdin is not None:
                     proc.stdin.write(image.tobytes())
                 else:

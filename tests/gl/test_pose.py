@@ -58,7 +58,8 @@ def test_head_turn_moves_the_nose_and_keeps_the_neck_base(renderer: Renderer) ->
     tip = int(np.argmax(skin_rest[:, 2]))
     pivot = np.asarray(renderer.pose_rig.head_pivot)
     reach = np.hypot(*(skin_rest[tip] - pivot)[[0, 2]])
-    assert pos[tip, 0] - skin_rest[tip, 0] == pytest.approx(reach * np.sin(np.radians(15)), rel=0.05)
+    expected = reach * np.sin(np.radians(15))
+    assert pos[tip, 0] - skin_rest[tip, 0] == pytest.approx(expected, rel=0.05)
     base = skin_rest[:, 1] < renderer.pose_rig.neck[0]
     assert base.sum() > 100
     np.testing.assert_allclose(pos[base], skin_rest[base], atol=1e-6)

@@ -16,7 +16,7 @@ def _matrix(axis: tuple[float, float, float], degrees: float) -> np.ndarray:
     k = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
     kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     a = np.radians(degrees)
-    return np.eye(3) + np.sin(a) * kx + (1 - np.cos(a)) * kx @ kx
+    return np.asarray(np.eye(3) + np.sin(a) * kx + (1 - np.cos(a)) * kx @ kx)
 
 
 @pytest.mark.parametrize(
@@ -62,10 +62,12 @@ def _toy() -> MorphModel:
     deltas = np.zeros((1, 41, 3), np.float32)
     deltas[0, ys > -0.1, 2] = 0.001
     tri = np.array([[0, 1, 2]], np.uint32)
-    nrm = np.tile(np.float32([0, 0, 1]), (41, 1))
+    nrm = np.tile(np.array([0, 0, 1], np.float32), (41, 1))
     body = Primitive(column, nrm, tri, deltas, np.zeros_like(deltas), material=Material("skin"))
-    eyes = np.float32([[0.03, 0.0, 0.08], [0.03, 0.0, 0.10], [-0.03, 0.0, 0.08], [-0.03, 0.0, 0.1]])
-    eye_nrm = np.tile(np.float32([0, 0, 1]), (4, 1))
+    eyes = np.array(
+        [[0.03, 0.0, 0.08], [0.03, 0.0, 0.10], [-0.03, 0.0, 0.08], [-0.03, 0.0, 0.1]], np.float32
+    )
+    eye_nrm = np.tile(np.array([0, 0, 1], np.float32), (4, 1))
     eye = Primitive(
         eyes, eye_nrm, np.array([[0, 1, 2]], np.uint32), np.zeros((1, 4, 3), np.float32),
         np.zeros((1, 4, 3), np.float32), material=Material("eye"),
