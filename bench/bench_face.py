@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ def _weights(count: int, frames: int, seed: int = 0) -> np.ndarray:
     return w
 
 
-def _loop(renderer: Renderer, posed: bool) -> object:
+def _loop(renderer: Renderer, posed: bool) -> Callable[[], None]:
     w = _weights(len(renderer.target_names), 64)
     poses = [
         Pose(
@@ -62,6 +63,7 @@ def _describe(model: MorphModel) -> tuple[int, int, int]:
 def run(quick: bool) -> str:
     """Measure and return the Markdown section."""
     seconds = 1.0 if quick else 6.0
+    load_start = os.getloadavg()[0]
     faces: dict[str, MorphModel] = {}
     old = os.environ.get("EMOMORPH_BENCH_OLD_FACE")
     if old:
@@ -78,25 +80,27 @@ def run(quick: bool) -> str:
                 name: Renderer(m, 512, 512, antialias=antialias, context=ctx)
                 for name, m in faces.items()
             }
-            steps = {}
+            steps: dict[str, Callable[[], None]] = {}
             for name, r in renderers.items():
-                steps[(name, False)] = _loop(r, False)
+                steps[f"{name}|False"] = _loop(r, False)
                 if name == "sculpted face":
-                    steps[(name, True)] = _loop(r, True)
-            costs = _costs({f"{k[0]}|{k[1]}": s for k, s in steps.items()}, seconds)  # type: ignore[misc]
-            for key, (_, ms) in costs.items():
+                    steps[f"{name}|True"] = _loop(r, True)
+            for key, (_, ms) in _costs(steps, seconds).items():
                 name, posed = key.split("|")
                 rows.append((antialias, name, posed == "True", ms))
             for r in renderers.values():
                 r.close()
     finally:
         ctx.release()
+    load_end = os.getloadavg()[0]
     lines = [
         "Drawn and read back at 512 x 512 on llvmpipe, a random third of the targets active "
         "and changing every frame; median CPU ms per frame (this process and llvmpipe's "
         "threads), loops interleaved. "
         f"Building the sculpted face from scratch took {build_s:.1f} s of CPU in this run "
-        "(the face cache keeps it between processes).",
+        "(the face cache keeps it between processes). "
+        f"Load average (1 min): {load_start:.1f} at the start, {load_end:.1f} at the end, on "
+        f"{os.cpu_count()} cores shared with other work; run under `nice -n 10`.",
         "",
         "| face | vertices | targets | primitives | GLB |",
         "| --- | ---: | ---: | ---: | ---: |",
@@ -112,7 +116,7 @@ def run(quick: bool) -> str:
         "| antialiasing | face | pose | CPU ms / frame |",
         "| --- | --- | --- | ---: |",
     ]
-    for antialias, name, posed, ms in rows:
-        pose = "head and eyes turning" if posed else "none"
+    for antialias, name, turning, ms in rows:
+        pose = "head and eyes turning" if turning else "none"
         lines.append(f"| {antialias} | {name} | {pose} | {ms:.1f} |")
     return "\n".join(lines)

@@ -67,21 +67,32 @@ def test_mouth_close_closes_an_open_jaw() -> None:
 
 
 def test_blink_closes_the_lids_over_the_pupil() -> None:
-    """eyeBlinkLeft brings the left upper and lower lid margins together in front of the pupil
-    (within 1.5 mm of each other), and the right lids do not move."""
+    """Along the left eye's middle column: at rest no lid covers elevations -15 to +24 degrees
+    (the eye is open); with eyeBlinkLeft the upper lid's margin comes down to or past the lower
+    lid's in front of the pupil (each lid a continuous shell from its margin to its hidden edge,
+    so the eye is covered), still outside the eyeball; the right lids do not move."""
     lids = default_face().meshes[0].primitives[_part("skin", 1)]  # the skin, then the lids
-    assert lids.material.name == "skin" and lids.vertex_count < 5000
-    blink = lids.positions + lids.target_positions[TARGET_NAMES.index("eyeBlinkLeft")]
+    assert lids.vertex_count < 5000
+    delta = lids.target_positions[TARGET_NAMES.index("eyeBlinkLeft")]
     left = lids.positions[:, 0] > 0
-    # The margins are the rows nearest the eye's middle column; compare their heights.
-    middle = left & (np.abs(lids.positions[:, 0] - 0.031) < 0.0015)
-    moving = np.linalg.norm(lids.target_positions[TARGET_NAMES.index("eyeBlinkLeft")], axis=1)
-    assert moving[~left].max() == 0.0
-    front = middle & (blink[:, 2] > 0.0692 + 0.010)
-    heights = blink[front, 1]
-    assert heights.size >= 2 and heights.max() - heights.min() < 0.015
-    rest = lids.positions[front]
-    assert rest[:, 1].max() - rest[:, 1].min() > heights.max() - heights.min()
+    assert np.abs(delta[~left]).max() == 0.0
+    centre = np.array([0.031, 0.0145, 0.0692])
+    middle = left & (np.abs(lids.positions[:, 0] - centre[0]) < 0.0015)
+
+    def elevation(points: np.ndarray) -> np.ndarray:
+        rel = points[middle] - centre
+        return np.degrees(np.arctan2(rel[:, 1], rel[:, 2]))
+
+    rest = elevation(lids.positions)
+    assert not np.any((rest > -15.0) & (rest < 24.0))
+    upper = rest > 0
+    blinked = lids.positions + delta
+    closed = elevation(blinked)
+    upper_margin, lower_margin = closed[upper].min(), closed[~upper].max()
+    assert -15.0 < lower_margin < 24.0 and -15.0 < upper_margin < 24.0
+    assert upper_margin <= lower_margin + 0.5
+    radius = np.linalg.norm(blinked[middle] - centre, axis=1)
+    assert radius.min() > 0.0125
 
 
 @pytest.mark.parametrize(
