@@ -6,12 +6,13 @@ One :class:`asyncio.TaskGroup` owns the named tasks::
     ticker    one frame for every watched agent every 1/fps s, on the epoch clock
     janitor   once a second: idle streams time out, engines prune, idle agents are forgotten
     analyze … one task per admitted utterance, awaiting the process pool
-    stream …  one task per open stream: looks at its audio as it arrives, analyses each sentence
-              once it closes, publishes it at once, and at ``end`` finishes the utterance
+    look …    one task per look at a stream, as the stream core asks for it
 
 Pure parts it drives: :class:`~agent_bridge.inputs.mqtt.InputRouter` (topics and payloads to
-actions), :class:`~agent_bridge.core.hub.Hub` (engines and viewers), the predictor (in workers,
-through :class:`~agent_bridge.analysis.executor.AnalysisExecutor`) and the animation engine.
+actions), :class:`~agent_bridge.core.stream.StreamCore` (what a streamed utterance does when; the
+shell performs its actions), :class:`~agent_bridge.core.hub.Hub` (engines and viewers), the
+predictor (in workers, through :class:`~agent_bridge.analysis.executor.AnalysisExecutor`) and
+the animation engine.
 
 Time: frames are computed at ``t = seq / fps`` seconds since the epoch, and every analysis carries
 ``started_at`` (the playback event's time, else the moment the analysis was ready, or for a
@@ -20,6 +21,16 @@ bridge that animates an agent computes the same frame for the same ``seq``.
 
 Outbound MQTT messages go through a bounded outbox (:data:`OUTBOX_LIMIT` messages; when full the
 oldest is dropped and counted), so a broker outage never blocks analysis or frames.
+
+Delivery (docs/RELIABILITY.md): a whole-utterance WAV is acknowledged to the broker (QoS 1
+PUBACK) only once its outcome, analysis or error event, has been written to the connection,
+so an utterance held by a bridge that dies is delivered again (to its persistent session, or
+by brokers that do so to another member of a shared group); every other message is
+acknowledged as it is read. Repeats are recognised by utterance id
+(:class:`~agent_bridge.inputs.mqtt.RecentUtterances`). On SIGTERM a bridge with a persistent
+session hands back the WAVs it holds (unacknowledged, so the broker keeps them); a member of a
+shared group unsubscribes, finishes what it holds for up to ``shutdown_drain_s`` and ends its
+session (DISCONNECT with session expiry 0).
 """
 
 from __future__ import annotations
@@ -27,17 +38,16 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import functools
 import logging
 import math
 import random
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import aiomqtt
+from paho.mqtt import client as mqtt
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
@@ -71,9 +81,12 @@ from agent_bridge.inputs.mqtt import (
     AnalysisArrived,
     AnalyzeSamples,
     AnalyzeWav,
+    Duplicate,
     InputRouter,
     PlaybackAt,
+    RecentUtterances,
     StreamGrew,
+    UtteranceKey,
 )
 from agent_bridge.inputs.streams import StreamAssembler
 from agent_bridge.outputs import OUTPUTS, OutputBuilder, OutputContext
@@ -92,6 +105,27 @@ OUTBOX_LIMIT = 10_000
 CATCH_UP_FRAMES = 5
 #: Frame intervals remembered for the health report (about 30 s at 30 fps).
 INTERVALS_KEPT = 1000
+#: Longest wait for the broker's UNSUBACK when a shared member leaves, seconds.
+UNSUBSCRIBE_TIMEOUT_S = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class _Outgoing:
+    """A message for the broker (QoS 1)."""
+
+    topic: str
+    payload: bytes
+    retain: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class _Ack:
+    """A PUBACK owed for message ``mid`` received on connection ``connection``; written in
+    order with the outbox, so it follows the outcome it confirms. Stale after a reconnect
+    (the broker sends the message again with a new id)."""
+
+    connection: int
+    mid: int
 
 
 def default_engine(agent: str) -> EngineLike:
@@ -132,7 +166,12 @@ class Bridge:
             max_per_agent=config.max_streams_per_agent,
             max_total=config.max_streams_total,
         )
-        self.router = InputRouter(self.topics, self.assembler, max_wav_bytes=config.max_wav_bytes)
+        self.router = InputRouter(
+            self.topics,
+            self.assembler,
+            max_wav_bytes=config.max_wav_bytes,
+            recent=RecentUtterances(window_s=config.duplicate_window_s, limit=config.duplicate_ids),
+        )
         self.analyzes = config.role in ("all", "analyze")
         self.animates = config.role in ("all", "animate")
         self.executor = (
@@ -163,7 +202,9 @@ class Bridge:
         self.connected = False
         self.ready = asyncio.Event()
         self._stop = asyncio.Event()
-        self._outbox: deque[tuple[str, bytes, bool]] = deque()
+        self._outbox: deque[_Outgoing | _Ack] = deque()
+        self._connection = 0  # counts connections; an _Ack names the one it belongs to
+        self._held: dict[UtteranceKey, _Ack] = {}  # PUBACKs owed once the outcome is out
         self._outbox_event = asyncio.Event()
         self.outbox_dropped = 0
         self._jobs: dict[asyncio.Task[None], Job] = {}
@@ -178,14 +219,18 @@ class Bridge:
             else None
         )
         self._looks: dict[int, _Look] = {}
-        # Envelope steps of streams, off the event loop; one thread keeps them in order.
-        self._envelopes = ThreadPoolExecutor(1, thread_name_prefix="emomorph-envelope")
         self._tg: asyncio.TaskGroup | None = None
         self._own: BoundedMap[tuple[str, str, float], None] = BoundedMap(4096)
         self._playback: BoundedMap[tuple[str, str], float] = BoundedMap(4096)
         self.intervals_ms: deque[float] = deque(maxlen=INTERVALS_KEPT)
         self.frames_late = 0
-        self.counts = {"analysed": 0, "rejected": 0, "analyses_in": 0, "playbacks": 0}
+        self.counts = {
+            "analysed": 0,
+            "rejected": 0,
+            "duplicates": 0,
+            "analyses_in": 0,
+            "playbacks": 0,
+        }
         self.started = time.time()
 
     # wiring -------------------------------------------------------------------------------------
@@ -221,7 +266,8 @@ class Bridge:
             for output in self.outputs:
                 await output.start()
                 started.append(output)
-            viewers = next(o for o in self.outputs if isinstance(o, ViewerFanout))
+            # Role analyze registers no viewer output (it serves no viewers).
+            viewers = next((o for o in self.outputs if isinstance(o, ViewerFanout)), None)
             mjpeg = next((o for o in self.outputs if isinstance(o, MjpegStreams)), None)
         except BaseException:
             await self._close_outputs(started)
@@ -231,7 +277,9 @@ class Bridge:
         self.server = ViewerServer(
             self.config,
             self.hub,
-            viewers if self.animates else ViewerFanout(fps=1.0, buffer_bytes=0, sentence_queue=1),
+            viewers
+            if viewers is not None
+            else ViewerFanout(fps=1.0, buffer_bytes=0, sentence_queue=1),
             self.rigs,
             self.audio,
             health=self.health,
@@ -251,7 +299,6 @@ class Bridge:
                 await mqtt_task
                 await self.server.close(1001, "bridge shutting down")
         finally:
-            self._envelopes.shutdown(wait=False, cancel_futures=True)
             if self.executor is not None:
                 self.executor.close()
             await self._close_outputs(started)
@@ -284,7 +331,7 @@ class Bridge:
         }
         if cfg.protocol == "5":
             props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
-            props.SessionExpiryInterval = cfg.session_expiry_s
+            props.SessionExpiryInterval = cfg.effective_session_expiry_s
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V5, clean_start=False, properties=props)
         else:
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V311, clean_session=False)
@@ -293,7 +340,10 @@ class Bridge:
                 ca_certs=cfg.ca_file, certfile=cfg.cert_file, keyfile=cfg.key_file
             )
             kwargs["tls_insecure"] = cfg.tls_insecure
-        return aiomqtt.Client(**kwargs)
+        client = aiomqtt.Client(**kwargs)
+        # aiomqtt 2.5 has no public switch for manual acknowledgement; its paho client does.
+        _paho(client).manual_ack_set(True)
+        return client
 
     def _filters(self) -> list[str]:
         filters = [self.topics.playback_filter()]
@@ -309,6 +359,7 @@ class Bridge:
         while not self._stop.is_set():
             try:
                 async with self._client() as client:
+                    self._connection += 1
                     delay = cfg.reconnect_min_s
                     await client.publish(
                         self.status_topic, Status("online").encode(), qos=1, retain=True
@@ -326,6 +377,8 @@ class Bridge:
                     self.ready.set()
                     await self._serve_connection(client)
                     await self._goodbye(client)
+                    if cfg.use_shared_subscription:
+                        await _end_session(client)
                     return
             except aiomqtt.MqttError as exc:
                 if self.connected:
@@ -355,6 +408,10 @@ class Bridge:
             done, _ = await asyncio.wait(
                 {reader, writer, stopper}, return_when=asyncio.FIRST_COMPLETED
             )
+            if done == {stopper} and self.config.use_shared_subscription:
+                reader.cancel()
+                await asyncio.gather(reader, return_exceptions=True)
+                await self._leave_group(client)  # the writer still runs
         finally:
             for task in (reader, writer, stopper):
                 task.cancel()
@@ -365,23 +422,48 @@ class Bridge:
 
     async def _read(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
-            payload = message.payload
-            data = (
-                payload
-                if isinstance(payload, bytes | bytearray)
-                else str(payload if payload is not None else "").encode()
-            )
-            try:
-                self._on_message(str(message.topic), bytes(data))
-            except Exception:
-                # A bug in handling one message must not take the bridge down.
-                log.exception("handling a message on %r failed", str(message.topic)[:200])
+            self._take(message)
+
+    def _take(self, message: aiomqtt.Message) -> None:
+        payload = message.payload
+        data = (
+            payload
+            if isinstance(payload, bytes | bytearray)
+            else str(payload if payload is not None else "").encode()
+        )
+        ack = _Ack(self._connection, message.mid) if message.qos > 0 else None
+        try:
+            self._on_message(str(message.topic), bytes(data), ack)
+        except Exception:
+            # A bug in handling one message must not take the bridge down.
+            log.exception("handling a message on %r failed", str(message.topic)[:200])
+
+    async def _leave_group(self, client: aiomqtt.Client) -> None:
+        """A shared member stops: no new share, then finish what it holds (bounded)."""
+        filters = self.topics.audio_filters(shared=True)
+        try:
+            await client.unsubscribe(filters, timeout=UNSUBSCRIBE_TIMEOUT_S)
+        except aiomqtt.MqttError as exc:
+            log.warning("could not unsubscribe on shutdown: %s", exc)
+        # Messages the broker sent before the UNSUBACK are ours to finish.
+        while len(client.messages):
+            self._take(await anext(aiter(client.messages)))
+        work = set(self._jobs) | {look.task for look in self._looks.values()}
+        if work:
+            log.info("finishing %d utterances before leaving the group", len(work))
+            await asyncio.wait(work, timeout=self.config.shutdown_drain_s)
+
+    async def _send(self, client: aiomqtt.Client, item: _Outgoing | _Ack) -> None:
+        if isinstance(item, _Ack):
+            if item.connection == self._connection:
+                _paho(client).ack(item.mid, 1)
+            return
+        await client.publish(item.topic, item.payload, qos=1, retain=item.retain)
 
     async def _write(self, client: aiomqtt.Client) -> None:
         while True:
             while self._outbox:
-                topic, payload, retain = self._outbox[0]
-                await client.publish(topic, payload, qos=1, retain=retain)
+                await self._send(client, self._outbox[0])
                 self._outbox.popleft()
             self._outbox_event.clear()
             await self._outbox_event.wait()
@@ -399,20 +481,37 @@ class Bridge:
         try:
             async with asyncio.timeout(3.0):
                 while self._outbox:
-                    topic, payload, retain = self._outbox[0]
-                    await client.publish(topic, payload, qos=1, retain=retain)
+                    await self._send(client, self._outbox[0])
                     self._outbox.popleft()
         except (TimeoutError, aiomqtt.MqttError) as exc:
             log.warning("could not flush %d messages on shutdown: %r", len(self._outbox), exc)
 
     def _publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
+        self._enqueue(_Outgoing(topic, payload, retain))
+
+    def _enqueue(self, item: _Outgoing | _Ack) -> None:
         if len(self._outbox) >= OUTBOX_LIMIT:
+            # A dropped _Ack only means the broker delivers that message again (a duplicate).
             self._outbox.popleft()
             self.outbox_dropped += 1
             if self.outbox_dropped % 100 == 1:
                 log.warning("outbox full: dropped %d oldest messages", self.outbox_dropped)
-        self._outbox.append((topic, payload, retain))
+        self._outbox.append(item)
         self._outbox_event.set()
+
+    def _settle(self, agent: str | None, utterance: str | None, *, analysed: bool) -> None:
+        """An utterance's outcome is in the outbox: owe its PUBACK after it, and remember the
+        id (analysed) or forget it (rejected: a retry is taken)."""
+        if agent is None or utterance is None:
+            return
+        key = (agent, utterance)
+        if analysed:
+            self.router.recent.done(key, asyncio.get_running_loop().time())
+        else:
+            self.router.recent.release(key)
+        ack = self._held.pop(key, None)
+        if ack is not None:
+            self._enqueue(ack)
 
     def _reject(self, exc: InputRejected) -> None:
         self.counts["rejected"] += 1
@@ -434,19 +533,40 @@ class Bridge:
             },
         )
         self._publish(topic, event.encode())
+        self._settle(exc.agent, exc.utterance, analysed=False)
 
     # inputs -------------------------------------------------------------------------------------
-    def _on_message(self, topic: str, payload: bytes) -> None:
+    def _on_message(self, topic: str, payload: bytes, ack: _Ack | None = None) -> None:
+        """Handle one message; ``ack`` is the PUBACK it is owed (QoS 1), sent once handled
+        (a WAV: once its outcome is out)."""
         loop_now = asyncio.get_running_loop().time()
         try:
             action = self.router.route(topic, payload, loop_now)
         except InputRejected as exc:
             self._reject(exc)
             self._stream_failed(exc.agent, exc.utterance)
-            return
+            action = None
+        if ack is not None:
+            if isinstance(action, AnalyzeWav):
+                self._held[(action.agent, action.utterance)] = ack
+            elif isinstance(action, Duplicate) and self.router.recent.in_flight(
+                (action.agent, action.utterance)
+            ):
+                # Sent again (a reconnect) while we still work on it: the PUBACK owed is now
+                # this delivery's; the old one belonged to a connection that is gone.
+                self._held[(action.agent, action.utterance)] = ack
+            else:
+                self._enqueue(ack)
         if action is None:
             return
-        if isinstance(action, StreamGrew):
+        if isinstance(action, Duplicate):
+            self.counts["duplicates"] += 1
+            log.info(
+                "utterance %s/%s arrived again; not analysed twice",
+                action.agent[:80],
+                action.utterance[:80],
+            )
+        elif isinstance(action, StreamGrew):
             self._stream_grew(action.agent, action.utterance)
         elif isinstance(action, AnalyzeSamples):
             self._stream_ended(action)
@@ -480,7 +600,15 @@ class Bridge:
         # the stream core; whole WAVs in ``_jobs`` here.
         if self.streams is not None:
             self._perform(self.streams.shutdown())
+        hand_back = not self.config.use_shared_subscription
         for task, job in list(self._jobs.items()):
+            key = (job.agent, job.utterance)
+            if hand_back and key in self._held and task.cancel():
+                # Unacknowledged in a persistent session: the broker delivers it again when
+                # this bridge returns, so it is analysed then, not reported lost now.
+                del self._held[key]
+                self.router.recent.release(key)
+                continue
             if task.cancel():
                 self._reject(
                     InputRejected(
@@ -542,6 +670,7 @@ class Bridge:
         document = EmotionMLDocument(analysis.agent, analysis.utterance, analysis.sentences)
         self._publish(self.topics.emotionml(job.agent), document.encode())
         self._publish(self.topics.analysis(job.agent), payload)
+        self._settle(job.agent, job.utterance, analysed=True)
         self._log_utterance(job, analysis, analysis_ms)
 
     def _announce(
@@ -594,11 +723,11 @@ class Bridge:
                     running = self._looks.pop(action.look_id, None)
                     if running is not None:
                         running.task.cancel()
-                case RunEnvelope():
-                    done = asyncio.get_running_loop().run_in_executor(
-                        self._envelopes, envelope_levels, action.job
-                    )
-                    done.add_done_callback(functools.partial(self._enveloped, action))
+                case RunEnvelope() if self.streams is not None:
+                    # On the loop, at once: the mouth of a chunk plays start_delay_s after it
+                    # arrives, and a hop to a thread and back cost it that time under load.
+                    levels = envelope_levels(action.job)
+                    self._perform(self.streams.enveloped(action.stream, action.job, levels))
                 case Announce():
                     self._announce(action.agent, action.utterance, action.sentences, action.model)
                 case Reject():
@@ -655,16 +784,6 @@ class Bridge:
         if not running.started and self.executor is not None:
             # Cancelled before it ran, so the executor never saw it: give its place back here.
             self.executor.admission.release(running.agent)
-
-    def _enveloped(self, action: RunEnvelope, done: asyncio.Future[tuple[float, ...]]) -> None:
-        levels = None
-        if not done.cancelled():
-            if done.exception() is None:
-                levels = done.result()
-            else:
-                log.error("envelope of a stream failed", exc_info=done.exception())
-        if self.streams is not None:
-            self._perform(self.streams.enveloped(action.stream, action.job, levels))
 
     def _log_utterance(self, job: Job, analysis: Analysis, analysis_ms: float) -> None:
         parts = []
@@ -791,6 +910,24 @@ class Bridge:
                 counts = output.counters()
                 return {k: counts[k] for k in VIEWER_COUNTERS}
         return dict.fromkeys(VIEWER_COUNTERS, 0)
+
+
+def _paho(client: aiomqtt.Client) -> mqtt.Client:
+    """The paho client inside an aiomqtt one: aiomqtt 2.5 exposes neither manual PUBACKs nor
+    DISCONNECT properties, which the delivery rules above need."""
+    return client._client
+
+
+async def _end_session(client: aiomqtt.Client) -> None:
+    """DISCONNECT with session expiry 0 (MQTT 5, section 3.14.2.2.2): the broker drops this
+    session now, so a shared group stops giving it a share."""
+    props = Properties(PacketTypes.DISCONNECT)  # type: ignore[no-untyped-call]
+    props.SessionExpiryInterval = 0
+    paho = _paho(client)
+    if paho.disconnect(properties=props) != mqtt.MQTT_ERR_SUCCESS:
+        return
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(asyncio.shield(client._disconnected), 2.0)
 
 
 @dataclasses.dataclass(eq=False)

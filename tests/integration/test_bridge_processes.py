@@ -18,6 +18,8 @@ from typing import Any
 import aiomqtt
 import pytest
 import websockets
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
 
 from agent_bridge.client import BridgeClient
 from agent_bridge.shell.demo import load_clips
@@ -74,17 +76,27 @@ async def _frames(
     return frames
 
 
+SHARED = {"EMOMORPH_SHARED_SUBSCRIPTION": "true"}
+
+
 @pytest.mark.asyncio
 async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: str) -> None:
     """Two bridges on one broker share the audio (each utterance analysed exactly once) and
     their viewers receive identical frames."""
     agent = unique_id
     with (
+        # Role all subscribes without $share unless asked: scale-out asks.
         BridgeProcess(
-            mosquitto_broker.url, client_id=f"{unique_id}-a", extra_args=("--workers", "1")
+            mosquitto_broker.url,
+            client_id=f"{unique_id}-a",
+            extra_args=("--workers", "1"),
+            env=SHARED,
         ) as a,
         BridgeProcess(
-            mosquitto_broker.url, client_id=f"{unique_id}-b", extra_args=("--workers", "1")
+            mosquitto_broker.url,
+            client_id=f"{unique_id}-b",
+            extra_args=("--workers", "1"),
+            env=SHARED,
         ) as b,
     ):
         n = 6
@@ -139,8 +151,9 @@ async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: s
 
 @pytest.mark.asyncio
 async def test_sigterm_shuts_down_cleanly(mosquitto_broker: Mosquitto, unique_id: str) -> None:
-    """SIGTERM: exit 0 within seconds, viewers closed with 1001, status retained as offline,
-    and every utterance either analysed or reported with an error event."""
+    """SIGTERM: exit 0 within seconds, viewers closed with 1001, status retained as offline;
+    every utterance is analysed, before the stop or (handed back) after the restart, or
+    reported with a shutdown event, and none twice."""
     agent = unique_id
     bridge = BridgeProcess(
         mosquitto_broker.url, client_id=f"{unique_id}-t", extra_args=("--workers", "1")
@@ -180,10 +193,32 @@ async def test_sigterm_shuts_down_cleanly(mosquitto_broker: Mosquitto, unique_id
             if t.endswith("/error")
         }
         assert set(failed.values()) <= {"shutdown"}
-        assert done | set(failed) == {f"s{i}" for i in range(n)}
         status: list[tuple[str, bytes]] = []
         await _collect(mosquitto_broker, f"eca/_bridge/{unique_id}-t/status", bool, 5.0, status)
         assert status[0][1] == b"offline"
+        # WAVs still in analysis were handed back (never acknowledged): the broker keeps them in
+        # the bridge's persistent session and delivers them to whoever resumes it. Resume it
+        # with a plain client under the bridge's id (no analysis needed to see that).
+        handed_back = {f"s{i}" for i in range(n)} - done - set(failed)
+        redelivered: set[str] = set()
+        if handed_back:
+            props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
+            props.SessionExpiryInterval = 3600
+            async with aiomqtt.Client(
+                "127.0.0.1",
+                mosquitto_broker.port,
+                identifier=f"{unique_id}-t",
+                protocol=aiomqtt.ProtocolVersion.V5,
+                clean_start=False,
+                properties=props,
+            ) as resumed:
+                async with asyncio.timeout(30):
+                    async for message in resumed.messages:
+                        redelivered.add(str(message.topic).split("/")[3])
+                        if handed_back <= redelivered:
+                            break
+        assert handed_back <= redelivered, (handed_back, redelivered)
+        assert not redelivered & done, "an analysed utterance was not acknowledged"
     finally:
         bridge.stop()
 
