@@ -38,7 +38,7 @@ MESSAGES: tuple[type[JsonMessage], ...] = (
     SentenceMessage,
     HelloMessage,
 )
-VERSION = "1.0.0"
+VERSION = "1.1.0"
 
 
 def schema_file_name(cls: type[JsonMessage]) -> str:

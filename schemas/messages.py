@@ -15,7 +15,7 @@ import math
 import re
 import struct
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar, Literal, Self
 
 from schemas._fields import Field, decode_fields, object_schema
@@ -176,6 +176,31 @@ def _magnitude_fields() -> tuple[Field, ...]:
 MAGNITUDES_FIELD = Field(
     "magnitudes", "object", "predicted emotion magnitudes", sub=_magnitude_fields()
 )
+#: Per-sentence confidence (message version 2; optional, absent from models without one).
+CONFIDENCE_FIELD = Field(
+    "confidence",
+    "number",
+    "how far the magnitudes can be trusted, 0 (not at all) to 1: the rate at which held-out "
+    "sentences like this one had all five magnitudes within 0.25 of their labels; consumers "
+    "damp low-confidence sentences towards their current state; absent when the model gives "
+    "none",
+    minimum=0.0,
+    maximum=1.0,
+    required=False,
+)
+#: Version of the messages that carry sentence magnitudes: 2 adds the optional ``confidence``.
+#: Version 1 messages (or no version) still decode, with no confidence.
+SENTENCE_MESSAGES_VERSION = 2
+
+
+def _check_confidence(value: float | None) -> None:
+    if value is not None and (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or not 0.0 <= value <= 1.0
+    ):
+        raise SchemaError(f"confidence: {value!r} is not a number in 0..1", field="confidence")
 
 
 @dataclass(frozen=True)
@@ -480,8 +505,11 @@ class PcmChunk:
 class SentenceMagnitudes(JsonMessage):
     """Base of the two messages that carry one sentence's magnitudes: ``emotion`` on MQTT
     (:class:`SentenceEmotion`) and ``sentence`` to viewers (:class:`schemas.ws.SentenceMessage`).
+
+    Version 2 adds the optional ``confidence`` (0..1, keyword-only; ``None``: not given).
     """
 
+    VERSION: ClassVar[int] = SENTENCE_MESSAGES_VERSION
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field("agent", "id", "agent id"),
         Field("utterance", "id", "utterance id"),
@@ -495,6 +523,7 @@ class SentenceMagnitudes(JsonMessage):
         Field("start", "number", "sentence start, seconds from the utterance start", minimum=0.0),
         Field("end", "number", "sentence end, seconds from the utterance start", minimum=0.0),
         MAGNITUDES_FIELD,
+        CONFIDENCE_FIELD,
     )
 
     agent: str
@@ -503,6 +532,10 @@ class SentenceMagnitudes(JsonMessage):
     start: float
     end: float
     magnitudes: Magnitudes
+    confidence: float | None = field(default=None, kw_only=True)
+
+    def __post_init__(self) -> None:
+        _check_confidence(self.confidence)
 
     def _to_json(self) -> dict[str, Any]:
         return {
@@ -512,6 +545,7 @@ class SentenceMagnitudes(JsonMessage):
             "start": round(self.start, 4),
             "end": round(self.end, 4),
             "magnitudes": self.magnitudes.to_json(),
+            "confidence": None if self.confidence is None else round(self.confidence, 4),
         }
 
     @classmethod
@@ -541,25 +575,33 @@ SENTENCE_FIELDS: tuple[Field, ...] = (
     Field("start", "number", "seconds from the utterance start", minimum=0.0),
     Field("end", "number", "seconds from the utterance start", minimum=0.0),
     MAGNITUDES_FIELD,
+    CONFIDENCE_FIELD,
 )
 
 
 @dataclass(frozen=True)
 class SentenceAnalysis:
-    """One sentence of an analysis: its span (seconds) and magnitudes."""
+    """One sentence of an analysis: its span (seconds), magnitudes and optional confidence."""
 
     index: int
     start: float
     end: float
     magnitudes: Magnitudes
+    confidence: float | None = field(default=None, kw_only=True)
+
+    def __post_init__(self) -> None:
+        _check_confidence(self.confidence)
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "index": self.index,
             "start": round(self.start, 4),
             "end": round(self.end, 4),
             "magnitudes": self.magnitudes.to_json(),
         }
+        if self.confidence is not None:
+            out["confidence"] = round(self.confidence, 4)
+        return out
 
 
 #: Longest voice envelope accepted (10 minutes at 100 Hz).
@@ -574,6 +616,8 @@ class Analysis(JsonMessage):
     """
 
     TYPE: ClassVar[str] = "analysis"
+    #: 2: sentences carry the optional ``confidence``; version 1 messages still decode.
+    VERSION: ClassVar[int] = SENTENCE_MESSAGES_VERSION
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field("agent", "id", "agent id"),
         Field("utterance", "id", "utterance id"),
@@ -640,7 +684,13 @@ class Analysis(JsonMessage):
     @classmethod
     def _from_fields(cls, values: dict[str, Any]) -> Analysis:
         values["sentences"] = tuple(
-            SentenceAnalysis(s["index"], s["start"], s["end"], Magnitudes(**s["magnitudes"]))
+            SentenceAnalysis(
+                s["index"],
+                s["start"],
+                s["end"],
+                Magnitudes(**s["magnitudes"]),
+                confidence=s.get("confidence"),
+            )
             for s in values["sentences"]
         )
         return super()._from_fields(values)
@@ -649,7 +699,14 @@ class Analysis(JsonMessage):
         """One :class:`SentenceEmotion` per sentence."""
         return [
             SentenceEmotion(
-                self.agent, self.utterance, s.index, s.start, s.end, s.magnitudes, self.model
+                self.agent,
+                self.utterance,
+                s.index,
+                s.start,
+                s.end,
+                s.magnitudes,
+                self.model,
+                confidence=s.confidence,
             )
             for s in self.sentences
         ]

@@ -249,7 +249,9 @@ class Hub:
         self, state: AgentState, agent: str, utterance: str, sentences: Iterable[SentenceAnalysis]
     ) -> None:
         texts = [
-            SentenceMessage(agent, utterance, s.index, s.start, s.end, s.magnitudes).encode()
+            SentenceMessage(
+                agent, utterance, s.index, s.start, s.end, s.magnitudes, confidence=s.confidence
+            ).encode()
             for s in sentences
         ]
         for viewer in state.viewers:
@@ -366,4 +368,7 @@ class Hub:
 def _as_published(s: SentenceAnalysis) -> SentenceAnalysis:
     """A sentence with the numbers the analysis message carries (4 decimals)."""
     magnitudes = Magnitudes(*(round(v, 4) for v in s.magnitudes.as_tuple()))
-    return SentenceAnalysis(s.index, round(s.start, 4), round(s.end, 4), magnitudes)
+    confidence = None if s.confidence is None else round(s.confidence, 4)
+    return SentenceAnalysis(
+        s.index, round(s.start, 4), round(s.end, 4), magnitudes, confidence=confidence
+    )

@@ -492,7 +492,16 @@ class Bridge:
     ) -> None:
         """Sentences are ready: an ``emotion`` event each, and a sentence message to viewers."""
         for s in sentences:
-            event = SentenceEmotion(agent, utterance, s.index, s.start, s.end, s.magnitudes, model)
+            event = SentenceEmotion(
+                agent,
+                utterance,
+                s.index,
+                s.start,
+                s.end,
+                s.magnitudes,
+                model,
+                confidence=s.confidence,
+            )
             self._publish(self.topics.emotion(agent), event.encode())
         if self.animates and sentences:
             self.hub.announce(agent, utterance, sentences, time.time())

@@ -73,7 +73,7 @@ def test_encoded_message_starts_with_type_and_version() -> None:
     """Every encoded message carries its type tag and version first."""
     obj = json.loads(sample_analysis().encode())
     assert list(obj)[:2] == ["type", "version"]
-    assert obj["type"] == "analysis" and obj["version"] == 1
+    assert obj["type"] == "analysis" and obj["version"] == Analysis.VERSION == 2
 
 
 def test_sentence_events_from_analysis() -> None:
@@ -207,9 +207,43 @@ def test_error_event_codes() -> None:
 def test_version_newer_than_known_rejected() -> None:
     """A message from a newer schema version is rejected, not misread."""
     obj = json.loads(sample_analysis().encode())
-    obj["version"] = 2
+    obj["version"] = Analysis.VERSION + 1
     with pytest.raises(SchemaError, match="version"):
         Analysis.decode(json.dumps(obj))
+
+
+def test_confidence_is_optional_and_round_trips() -> None:
+    """Version 2 sentences carry an optional confidence; version 1 messages still decode."""
+    a = sample_analysis()
+    sentences = (
+        SentenceAnalysis(0, 0.4, 1.6, Magnitudes(0.1, 0.0, 0.8, 0.05, 0.0), confidence=0.62),
+        a.sentences[1],
+    )
+    b = Analysis(
+        a.agent, a.utterance, a.duration, sentences, a.envelope_rate, a.envelope_db, a.model
+    )
+    obj = json.loads(b.encode())
+    assert obj["sentences"][0]["confidence"] == 0.62 and "confidence" not in obj["sentences"][1]
+    assert Analysis.decode(b.encode()) == b
+    events = b.sentence_events()
+    assert [e.confidence for e in events] == [0.62, None]
+    assert json.loads(events[0].encode())["confidence"] == 0.62
+    assert "confidence" not in json.loads(events[1].encode())
+    assert SentenceEmotion.decode(events[0].encode()) == events[0]
+    old = json.loads(a.encode())
+    old["version"] = 1
+    assert Analysis.decode(json.dumps(old)) == a
+
+
+def test_confidence_out_of_range_is_one_error() -> None:
+    """A confidence outside 0..1 (or not a number) is a SchemaError naming the field."""
+    obj = json.loads(sample_analysis().sentence_events()[0].encode())
+    for bad in (1.5, -0.1, "high", True):
+        obj["confidence"] = bad
+        with pytest.raises(SchemaError, match="confidence"):
+            SentenceEmotion.decode(json.dumps(obj))
+    with pytest.raises(SchemaError, match="confidence"):
+        SentenceAnalysis(0, 0.0, 1.0, Magnitudes(), confidence=float("nan"))
 
 
 def test_status_plain_text() -> None:
