@@ -71,23 +71,36 @@ def predict_rows(
 
     The adapter is updated with ``rows`` first, so a sentence counts towards its own speaker's
     statistics; a model with ``output_adaptation`` then re-centres the magnitudes on the
-    speaker's running output mean (:meth:`SpeakerAdapter.adapt_outputs`).
+    speaker's running output mean (:meth:`SpeakerAdapter.adapt_outputs`); last, the model's
+    calibration table maps them (:mod:`predictor.calibration`).
     """
+    return predict_rows_with_confidence(rows, model, speaker=speaker, adapter=adapter)[0]
+
+
+def predict_rows_with_confidence(
+    rows: npt.NDArray[np.float64],
+    model: Model,
+    *,
+    speaker: str | None = None,
+    adapter: SpeakerAdapter | None = None,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
+    """:func:`predict_rows` and each row's confidence 0..1 (``None`` for a model without one)."""
     if adapter is not None and tuple(adapter.feature_names) != model.feature_names:
         raise ValueError("the adapter keeps statistics of other features than the model reads")
     prior_mean, prior_var = model.arrays["prior_mean"], model.arrays["prior_var"]
     if adapter is not None and speaker is not None:
         adapter.update(speaker, rows)
     if not model.speaker_normalised:
-        return model.predict_features(rows)
+        magnitudes, density = model.predict_with_density(model.standardise(rows))
+        return model.calibrate(magnitudes), model.confidence(density)
     if adapter is not None and speaker is not None:
         z = adapter.normalise(speaker, rows, prior_mean, prior_var)
     else:  # no adaptation: the population prior alone (the adapter's state before any sentence)
         z = (rows - prior_mean) / np.sqrt(np.maximum(prior_var, 1e-12))
-    magnitudes = model.predict_features(z)
+    magnitudes, density = model.predict_with_density(model.standardise(z))
     if model.output_adaptation and adapter is not None and speaker is not None:
         magnitudes = adapter.adapt_outputs(speaker, magnitudes, model.arrays["output_prior"])
-    return magnitudes
+    return model.calibrate(magnitudes), model.confidence(density)
 
 
 def predict(
@@ -113,10 +126,17 @@ def predict(
     m = model or load_default_model()
     sentences: tuple[SentenceAnalysis, ...] = ()
     if not extraction.no_speech and len(extraction.spans):
-        mags = predict_rows(model_inputs(extraction, m), m, speaker=agent, adapter=adapter)
+        mags, conf = predict_rows_with_confidence(
+            model_inputs(extraction, m), m, speaker=agent, adapter=adapter
+        )
+        confidences = [None] * len(mags) if conf is None else [float(c) for c in conf]
         sentences = tuple(
-            SentenceAnalysis(i, float(a), float(b), Magnitudes.from_sequence(row.tolist()))
-            for i, ((a, b), row) in enumerate(zip(extraction.spans, mags, strict=True))
+            SentenceAnalysis(
+                i, float(a), float(b), Magnitudes.from_sequence(row.tolist()), confidence=c
+            )
+            for i, ((a, b), row, c) in enumerate(
+                zip(extraction.spans, mags, confidences, strict=True)
+            )
         )
     return Analysis(
         agent=agent,

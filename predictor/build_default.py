@@ -1,12 +1,15 @@
 """Rebuild the shipped model: ``python -m predictor.build_default [--data DIR] [--out STEM]``.
 
-Reads RAVDESS ``labels.csv`` (the label mapping of :mod:`predictor.corpus`), extracts the
-``extended`` features (cached in ``.cache/``), runs a nested speaker-grouped cross-validation for
-the unseen-speaker metrics stored in the model, searches the hyperparameters with ``GroupKFold``
-by actor on all 20 actors, fits on all of them (with transformed copies of the training files,
-:data:`predictor.augment.DEFAULT_AUGMENTATIONS`) and writes ``predictor/data/default_model.npz``
-and ``.json`` with the CC BY-NC-SA 4.0 notice and RAVDESS attribution. Deterministic: libsvm's SVR
-has no randomness and the folds are fixed by actor.
+Reads the ``labels.csv`` of RAVDESS and nEMO (the label mapping of :mod:`predictor.corpus`),
+extracts the ``extended`` features (cached in ``.cache/``, one file per corpus and copy set),
+and trains the recipe :data:`DEFAULT_RECIPE` with :func:`predictor.crossval.train`: a nested
+cross-validation with corpus folds by speaker for the unseen-speaker metrics stored in the
+model, the hyperparameter search on all 26 speakers, calibration and confidence tables from the
+search's out-of-fold predictions, the fit on every file (RAVDESS files also as voice-shifted
+copies, :data:`predictor.augment.DEFAULT_AUGMENTATIONS`). Writes
+``predictor/data/default_model.npz`` and ``.json`` with the CC BY-NC-SA 4.0 notice and the
+attribution of both corpora. Deterministic: libsvm's SVR and the isotonic fits have no
+randomness, the folds are fixed by speaker and the online order by a fixed seed.
 """
 
 from __future__ import annotations
@@ -16,6 +19,34 @@ import sys
 from pathlib import Path
 
 from predictor.api import default_model_path
+from predictor.corpus import Manifest
+from predictor.crossval import Recipe, Rows
+
+#: Corpora beside a checkout (../shared/data/).
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+#: The corpora of the shipped model, and those whose files also train as voice-shifted copies
+#: (nEMO has 2.8 times RAVDESS's files per speaker; copying them too would treble the biggest
+#: part of the training rows for the corpus that least needs more rows per speaker).
+CORPORA = ("ravdess", "nemo")
+AUGMENTED_CORPORA = ("ravdess",)
+#: The shipped recipe: extended features, per-speaker normalisation, relevance weighting.
+DEFAULT_RECIPE = Recipe(
+    "shipped",
+    grid={"C": (1.0, 3.0), "gamma": (0.0025, 0.005), "epsilon": (0.1,)},
+)
+
+LICENSE = (
+    "CC BY-NC-SA 4.0 (https://creativecommons.org/licenses/by-nc-sa/4.0/): this model is trained "
+    "on RAVDESS and nEMO and carries their license; non-commercial use, share alike, with "
+    "attribution. The emomorph code is GPL-3.0-or-later."
+)
+ATTRIBUTION = (
+    "Livingstone S. R., Russo F. A. (2018). The Ryerson Audio-Visual Database of Emotional "
+    "Speech and Song (RAVDESS). PLoS ONE 13(5): e0196391. doi:10.1371/journal.pone.0196391. "
+    "Data: doi:10.5281/zenodo.1188976. -- Christop I. (2024). nEMO: Dataset of Emotional Speech "
+    "in Polish. Proceedings of LREC-COLING 2024, pp. 12111-12116 "
+    "(aclanthology.org/2024.lrec-main.1059); data: the amu-cai/nEMO repository."
+)
 
 
 def _say(text: str, err: bool = False) -> None:
@@ -25,8 +56,27 @@ def _say(text: str, err: bool = False) -> None:
     stream.flush()
 
 
-#: The corpus beside a checkout (../shared/data/ravdess).
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ravdess"
+def load_rows(data: Path, cache: Path, feature_set: str = "extended") -> tuple[Manifest, Rows]:
+    """The manifest of both corpora and their :class:`predictor.crossval.Rows` (cached
+    features; copies of :data:`AUGMENTED_CORPORA` only)."""
+    from predictor.augment import DEFAULT_AUGMENTATIONS
+    from predictor.corpus import corpora_features, read_manifests
+    from predictor.progress import ProgressBar
+
+    manifest = read_manifests([data / c / "labels.csv" for c in CORPORA])
+    x = corpora_features(manifest, feature_set, cache_dir=cache, progress=ProgressBar("features"))
+    copies = tuple(
+        corpora_features(
+            manifest,
+            feature_set,
+            cache_dir=cache,
+            augmentation=aug,
+            augmented_corpora=AUGMENTED_CORPORA,
+            progress=ProgressBar(f"features {aug.name}"),
+        )
+        for aug in DEFAULT_AUGMENTATIONS
+    )
+    return manifest, Rows(x, manifest.targets, manifest.speakers, manifest.corpora, copies)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,68 +84,71 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     from predictor.augment import DEFAULT_AUGMENTATIONS
-    from predictor.corpus import corpus_features, read_manifest
+    from predictor.crossval import train
     from predictor.features import FEATURE_SETS
     from predictor.progress import ProgressBar
-    from predictor.train import RAVDESS_NOTICE, train_from_features
+    from predictor.train import AUGMENTATION_NORMALISATION
 
     parser = argparse.ArgumentParser(prog="python -m predictor.build_default")
-    parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="RAVDESS folder")
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder of the corpora")
     parser.add_argument("--out", type=Path, default=default_model_path(), help="model stem")
     parser.add_argument("--cache", type=Path, default=Path(".cache"))
-    parser.add_argument("--feature-set", default="extended", choices=sorted(FEATURE_SETS))
-    args = parser.parse_args(argv)
-    manifest = read_manifest(args.data / "labels.csv")
-    x = corpus_features(
-        manifest, args.feature_set, cache_dir=args.cache, progress=ProgressBar("features")
+    parser.add_argument(
+        "--no-nested", action="store_true", help="skip the nested CV (trials; not the shipped file)"
     )
-    if np.isnan(x).any():
+    args = parser.parse_args(argv)
+    manifest, rows = load_rows(args.data, args.cache)
+    if np.isnan(rows.x).any():
         _say("build_default: a corpus file gave no speech", err=True)
         return 1
-    copies = [
-        (
-            aug,
-            corpus_features(
-                manifest,
-                args.feature_set,
-                cache_dir=args.cache,
-                augmentation=aug,
-                progress=ProgressBar(f"features {aug.name}"),
-            ),
-        )
-        for aug in DEFAULT_AUGMENTATIONS
-    ]
-    model = train_from_features(
-        x,
-        manifest.targets,
-        manifest.speakers,
-        feature_set=args.feature_set,
-        feature_names=FEATURE_SETS[args.feature_set],
-        adapt=True,
-        nested=True,
-        augmented=copies,
+    corp = np.asarray(manifest.corpora)
+    model, _ = train(
+        rows,
+        DEFAULT_RECIPE,
+        feature_set="extended",
+        feature_names=FEATURE_SETS["extended"],
+        nested_cv=not args.no_nested,
         progress=ProgressBar("training"),
         extra_meta={
-            **RAVDESS_NOTICE,
+            "license": LICENSE,
+            "attribution": ATTRIBUTION,
             "training": {
-                "corpus": "RAVDESS speech, actors 1-20, 16 kHz mono FLAC",
-                "files": len(manifest.paths),
-                "speakers": len(set(manifest.speakers)),
-                "labels": "labelled emotion 0.5 (normal) / 1.0 (strong), others 0; neutral and "
-                "calm 0 for all; disgust left out; the duplicate "
-                "Actor_07/03-01-03-01-02-02-07 left out",
+                "corpora": {
+                    "ravdess": "RAVDESS speech, actors 1-20, 16 kHz mono FLAC",
+                    "nemo": "nEMO, speakers EB0 KD0 KS0 MP0 TP0 WR0, 16 kHz mono FLAC",
+                },
+                "files": {c: int((corp == c).sum()) for c in CORPORA},
+                "speakers": {
+                    c: len({s for s, k in zip(manifest.speakers, corp == c, strict=True) if k})
+                    for c in CORPORA
+                },
+                "labels": "labelled emotion 0.5 (RAVDESS normal) / 1.0 (RAVDESS strong; nEMO, "
+                "one unlabelled intensity), others 0; neutral and calm 0 for all; disgust "
+                "left out; the duplicate Actor_07/03-01-03-01-02-02-07 left out",
+                "normalisation": "per speaker, online; corpus-balanced population prior and "
+                "output centre (predictor.crossval)",
                 "command": "python -m predictor.build_default",
+            },
+            "augmentation": {
+                "copies": [aug.to_json() for aug in DEFAULT_AUGMENTATIONS],
+                "corpora": list(AUGMENTED_CORPORA),
+                "normalisation": AUGMENTATION_NORMALISATION,
+                "labels": "each copy has its source file's labels",
+                "rows": [int((~np.isnan(c).any(axis=1)).sum()) for c in rows.copies],
             },
         },
     )
     npz, js = model.save(args.out)
-    cv = model.meta["cv_metrics"]
     _say(f"{model.id}: {npz}, {js}")
-    _say(
-        f"nested CV (unseen actors, online adaptation): mean r {cv['model']['mean_r']:.3f}, "
-        f"mean RMSE {cv['model']['mean_rmse']:.3f}; baseline RMSE "
-        f"{cv['baseline']['mean_rmse']:.3f}"
-    )
+    cv = model.meta["cv_metrics"]
+    for c in CORPORA:
+        if c in cv:
+            m = cv[c]["adapted_calibrated"]
+            _say(
+                f"nested CV, {c} speakers unseen, adapted online, calibrated: mean r "
+                f"{m['mean_r']:.3f}, RMSE {m['mean_rmse']:.3f}, calibration error "
+                f"{m['mean_ece']:.3f}"
+            )
     return 0
 
 

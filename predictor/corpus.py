@@ -3,8 +3,15 @@
 A manifest is a CSV with a ``path`` column (relative to the manifest's folder or absolute), a
 ``speaker`` column (``actor`` is accepted), and either one magnitude column per emotion
 (``happy, sad, angry, afraid, surprised``, each 0..1) or ``emotion`` + ``intensity`` mapped as the
-RAVDESS README says: the labelled emotion gets 0.5 at normal and 1.0 at strong intensity, the others
-0; neutral and calm get 0 for all five.
+RAVDESS README says: the labelled emotion gets 0.5 at normal and 1.0 at strong intensity, the
+others 0; neutral and calm get 0 for all five. A corpus with one acted intensity (nEMO:
+``unknown``) gets :data:`UNLABELLED_MAGNITUDE` (1.0) for its labelled emotion: the evaluation
+scores such files at 1.0, and a RAVDESS-trained model, asked about nEMO's files, puts their labelled emotion nearer its
+"strong" than its "normal" RAVDESS files (docs/PREDICTOR.md, "Label mapping").
+
+Several corpora: an optional ``corpus`` column names each row's corpus (default: the manifest's
+folder name, e.g. ``ravdess``, ``nemo``); :func:`read_manifests` joins manifests. Speakers are
+qualified by their corpus (``nemo/EB0``, ``ravdess/1``), so two corpora's actor numbers never merge.
 
 Disgust is not one of the five emotions. It is left out of training and evaluation
 (:data:`SKIPPED_EMOTIONS`), the first option the data README offers: labelling disgusted speech as
@@ -43,7 +50,9 @@ RAVDESS_EMOTIONS: dict[str, str | None] = {
     "surprised": "surprised",
 }
 SKIPPED_EMOTIONS = frozenset({"disgust"})
-INTENSITY_MAGNITUDE = {"normal": 0.5, "strong": 1.0}
+#: Magnitude of a labelled emotion whose corpus has a single, unlabelled intensity.
+UNLABELLED_MAGNITUDE = 1.0
+INTENSITY_MAGNITUDE = {"normal": 0.5, "strong": 1.0, "unknown": UNLABELLED_MAGNITUDE}
 #: Files with identical audio to another file in the corpus (RAVDESS README); only the first is
 #: kept so a duplicate cannot sit on both sides of a fold.
 KNOWN_DUPLICATES = frozenset({"Actor_07/03-01-03-01-02-02-07.flac"})
@@ -61,13 +70,33 @@ class Manifest:
 
     Attributes:
         paths: absolute file paths.
-        speakers: speaker name per file (the CV groups).
+        speakers: speaker name per file (the CV groups), qualified by the corpus
+            (``corpus/speaker``).
         targets: ``(n, 5)`` magnitudes in :data:`schemas.EMOTIONS` order.
+        corpora: corpus name per file.
     """
 
     paths: tuple[Path, ...]
     speakers: tuple[str, ...]
     targets: npt.NDArray[np.float64]
+    corpora: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.corpora:  # one unnamed corpus
+            object.__setattr__(self, "corpora", ("corpus",) * len(self.paths))
+        if not len(self.paths) == len(self.speakers) == len(self.targets) == len(self.corpora):
+            raise ValueError("manifest columns of different lengths")
+
+    def subset(self, rows: npt.NDArray[np.bool_]) -> Manifest:
+        """The rows where ``rows`` is true."""
+        keep = np.asarray(rows, bool).tolist()
+        pick = [i for i, k in enumerate(keep) if k]
+        return Manifest(
+            tuple(self.paths[i] for i in pick),
+            tuple(self.speakers[i] for i in pick),
+            self.targets[pick],
+            tuple(self.corpora[i] for i in pick),
+        )
 
 
 def ravdess_targets(emotion: str, intensity: str) -> npt.NDArray[np.float64] | None:
@@ -81,6 +110,23 @@ def ravdess_targets(emotion: str, intensity: str) -> npt.NDArray[np.float64] | N
     if target is not None:
         out[EMOTIONS.index(target)] = INTENSITY_MAGNITUDE[intensity]
     return out
+
+
+def read_manifests(paths: Iterable[str | Path]) -> Manifest:
+    """Several manifests as one (rows in order; see :func:`read_manifest`).
+
+    Raises:
+        ManifestError: one of them cannot be read, or none given.
+    """
+    parts = [read_manifest(p) for p in paths]
+    if not parts:
+        raise ManifestError("", "no manifest given")
+    return Manifest(
+        tuple(p for m in parts for p in m.paths),
+        tuple(s for m in parts for s in m.speakers),
+        np.vstack([m.targets for m in parts]),
+        tuple(c for m in parts for c in m.corpora),
+    )
 
 
 def read_manifest(path: str | Path) -> Manifest:
@@ -104,7 +150,8 @@ def read_manifest(path: str | Path) -> Manifest:
     direct = set(EMOTIONS) <= cols
     if not direct and not {"emotion", "intensity"} <= cols:
         raise ManifestError(str(p), f"needs columns {', '.join(EMOTIONS)} or emotion, intensity")
-    paths, speakers, targets = [], [], []
+    default_corpus = p.resolve().parent.name.lower() or "corpus"
+    paths, speakers, targets, corpora = [], [], [], []
     for i, row in enumerate(rows, start=2):
         rel = row["path"]
         if rel in KNOWN_DUPLICATES:
@@ -122,10 +169,16 @@ def read_manifest(path: str | Path) -> Manifest:
         except (KeyError, ValueError) as exc:
             raise ManifestError(str(p), f"line {i}: {exc}") from None
         fp = Path(rel)
+        corpus = (row.get("corpus") or default_corpus).strip()
+        if not corpus or "/" in corpus:
+            raise ManifestError(str(p), f"line {i}: a corpus name is a word without '/'")
         paths.append(fp if fp.is_absolute() else p.parent / fp)
-        speakers.append(str(row[speaker_col]))
+        speakers.append(f"{corpus}/{row[speaker_col]}")
         targets.append(t)
-    return Manifest(tuple(paths), tuple(speakers), np.vstack(targets))
+        corpora.append(corpus)
+    if not targets:
+        raise ManifestError(str(p), "the manifest has no usable rows")
+    return Manifest(tuple(paths), tuple(speakers), np.vstack(targets), tuple(corpora))
 
 
 def file_features(
@@ -213,3 +266,39 @@ def corpus_features(
         cache_file.parent.mkdir(parents=True, exist_ok=True)
         np.savez(cache_file, features=features)
     return features[:, columns]
+
+
+def corpora_features(
+    manifest: Manifest,
+    feature_set: str,
+    *,
+    cache_dir: Path | None = None,
+    workers: int = 2,
+    augmentation: Augmentation | None = None,
+    augmented_corpora: Iterable[str] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> npt.NDArray[np.float64]:
+    """:func:`corpus_features` corpus by corpus (so each corpus has its own cache file, reused
+    whichever corpora are trained together), rows in manifest order.
+
+    With ``augmentation``, only the corpora in ``augmented_corpora`` (default: all) are
+    transformed; the rows of the others are NaN (no copy).
+    """
+    from predictor.features import FEATURE_SETS
+
+    corp = np.asarray(manifest.corpora)
+    out = np.full((len(manifest.paths), len(FEATURE_SETS[feature_set])), np.nan)
+    wanted = None if augmented_corpora is None else set(augmented_corpora)
+    for c in dict.fromkeys(manifest.corpora):
+        if augmentation is not None and wanted is not None and c not in wanted:
+            continue
+        rows = corp == c
+        out[rows] = corpus_features(
+            manifest.subset(rows),
+            feature_set,
+            cache_dir=cache_dir,
+            workers=workers,
+            augmentation=augmentation,
+            progress=progress,
+        )
+    return out

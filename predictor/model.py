@@ -26,6 +26,11 @@ Model file (format ``emomorph-svr``, :data:`FORMAT_VERSION`):
 ``output_prior``    (n_emotions,) mean training magnitudes, the centre of output adaptation
                     (version 2; a version 1 file has none and loads with zeros and
                     ``output_adaptation`` false)
+``calibration``     (n_emotions, 101) calibrated magnitude at predictions 0, 0.01, ..., 1
+                    (:mod:`predictor.calibration`; version 3; older files load with the identity)
+``confidence``      (2, 51) scores (row 0) and confidence at each (row 1) of the sentence
+                    confidence (version 3; older files have no confidence, ``has_confidence``
+                    false)
 ==================  ==============================================================================
 
 The JSON holds ``format``, ``format_version``, ``feature_set``, ``feature_names``, ``emotions``,
@@ -35,7 +40,8 @@ The JSON holds ``format``, ``format_version``, ``feature_set``, ``feature_names`
 
 A relevance-weighted estimator (``feature_weighting="relevance"``) exports its weights folded into
 ``scaler_scale`` (``scale / w``): the standardised-and-weighted rows are what the support vectors
-live in, so inference is unchanged. Version 1 files (no ``output_prior``) still load.
+live in, so inference is unchanged. Version 1 files (no ``output_prior``) and version 2 files (no
+calibration, no confidence) still load.
 """
 
 from __future__ import annotations
@@ -53,15 +59,16 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from predictor.calibration import CALIBRATION_POINTS, CONFIDENCE_POINTS
 from predictor.errors import ModelFileError
 from schemas import EMOTIONS
 
 FloatArray = npt.NDArray[np.float64]
 
 FORMAT = "emomorph-svr"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 #: Format versions this emomorph reads.
-READABLE_VERSIONS = (1, 2)
+READABLE_VERSIONS = (1, 2, 3)
 ARRAYS_V1 = (
     "scaler_mean",
     "scaler_scale",
@@ -71,13 +78,18 @@ ARRAYS_V1 = (
     "prior_mean",
     "prior_var",
 )
-ARRAYS = (*ARRAYS_V1, "output_prior")
+ARRAYS_V2 = (*ARRAYS_V1, "output_prior")
+ARRAYS = (*ARRAYS_V2, "calibration", "confidence")
 #: Largest model file accepted, bytes (a security limit: the file is read into memory).
 MAX_MODEL_BYTES = 256 << 20
 
 
 def _array_names(version: int) -> tuple[str, ...]:
-    return ARRAYS_V1 if version == 1 else ARRAYS
+    return ARRAYS_V1 if version == 1 else ARRAYS_V2 if version == 2 else ARRAYS
+
+
+def _no_confidence() -> FloatArray:
+    return np.vstack([np.linspace(0.0, 1.0, CONFIDENCE_POINTS), np.zeros(CONFIDENCE_POINTS)])
 
 
 def _sha256(arrays: dict[str, FloatArray], version: int = FORMAT_VERSION) -> str:
@@ -156,13 +168,19 @@ class Model:
         speaker_normalised: bool = False,
         warmup: float = 0.0,
         output_prior: FloatArray | None = None,
+        calibration: FloatArray | None = None,
+        confidence: FloatArray | None = None,
         extra_meta: dict[str, Any] | None = None,
     ) -> Model:
         """Export a fitted :class:`predictor.estimator.EmotionSVR` with five outputs.
 
         With ``output_prior`` (mean training magnitudes) the model adapts its outputs per speaker
-        (``output_adaptation``); it needs ``speaker_normalised``.
+        (``output_adaptation``); it needs ``speaker_normalised``. ``calibration`` and
+        ``confidence`` are the tables of :mod:`predictor.calibration` (default: the identity
+        calibration and no confidence).
         """
+        from predictor.calibration import identity_calibration
+
         if output_prior is not None and not speaker_normalised:
             raise ValueError("output adaptation needs a speaker-normalised model")
         if est.n_outputs_ != len(EMOTIONS):
@@ -190,6 +208,12 @@ class Model:
             "output_prior": np.zeros(len(EMOTIONS))
             if output_prior is None
             else np.asarray(output_prior, np.float64),
+            "calibration": identity_calibration(len(EMOTIONS))
+            if calibration is None
+            else np.asarray(calibration, np.float64),
+            "confidence": _no_confidence()
+            if confidence is None
+            else np.asarray(confidence, np.float64),
         }
         meta = {
             "format": FORMAT,
@@ -207,6 +231,8 @@ class Model:
             "speaker_normalised": speaker_normalised,
             "warmup": warmup,
             "output_adaptation": output_prior is not None,
+            "calibrated": calibration is not None,
+            "has_confidence": confidence is not None,
             "arrays_sha256": _sha256(arrays),
             "versions": _versions(),
             **(extra_meta or {}),
@@ -227,6 +253,8 @@ class Model:
             "prior_mean": (n_feat,),
             "prior_var": (n_feat,),
             "output_prior": (len(self.emotions),),
+            "calibration": (len(self.emotions), CALIBRATION_POINTS),
+            "confidence": (2, CONFIDENCE_POINTS),
         }
         for key, shape in shapes.items():
             if a[key].shape != shape:
@@ -237,11 +265,20 @@ class Model:
                 raise ModelFileError(name, f"array {key} holds NaN or infinite values")
         if (a["scaler_scale"] <= 0).any() or (a["prior_var"] < 0).any():
             raise ModelFileError(name, "scales must be positive")
+        if (np.diff(a["calibration"], axis=1) < 0).any() or (
+            np.diff(a["confidence"][0]) <= 0
+        ).any():
+            raise ModelFileError(name, "calibration and confidence tables must be increasing")
         gamma = self.meta.get("gamma")
         if not isinstance(gamma, int | float) or not math.isfinite(gamma) or gamma <= 0:
             raise ModelFileError(name, "gamma must be a positive number")
         if tuple(self.emotions) != EMOTIONS:
             raise ModelFileError(name, f"emotions {self.emotions} are not {EMOTIONS}")
+
+    @property
+    def has_confidence(self) -> bool:
+        """Whether the model gives a per-sentence confidence (a fitted ``confidence`` table)."""
+        return bool(self.meta.get("has_confidence", False))
 
     def standardise(self, features: FloatArray) -> FloatArray:
         """The scaler's transform of ``(n, n_features)`` rows."""
@@ -249,11 +286,32 @@ class Model:
 
     def predict_standardised(self, z: FloatArray) -> FloatArray:
         """Magnitudes ``(n, 5)`` in [0, 1] of already standardised rows; one kernel for all."""
+        return self.predict_with_density(z)[0]
+
+    def predict_with_density(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Magnitudes ``(n, 5)`` of standardised rows (uncalibrated) and each row's mean kernel
+        value against the support vectors (the confidence's density, same kernel product)."""
         v = self.arrays["support_vectors"]
         d2 = np.sum(z * z, axis=1)[:, None] + self._sv_norms[None, :] - 2.0 * (z @ v.T)
         kernel = np.exp(-float(self.meta["gamma"]) * np.maximum(d2, 0.0))
         out = kernel @ self.arrays["dual_coef"] + self.arrays["intercept"]
-        return np.asarray(np.clip(out, 0.0, 1.0), np.float64)
+        density = kernel.mean(axis=1) if kernel.shape[1] else np.zeros(len(z))
+        return np.asarray(np.clip(out, 0.0, 1.0), np.float64), np.asarray(density, np.float64)
+
+    def calibrate(self, magnitudes: FloatArray) -> FloatArray:
+        """The calibration table applied to (adapted) magnitudes ``(n, 5)``."""
+        from predictor.calibration import calibrate
+
+        return calibrate(magnitudes, self.arrays["calibration"])
+
+    def confidence(self, density: FloatArray) -> FloatArray | None:
+        """Per-row confidence 0..1 from :meth:`predict_with_density`'s density (``None`` for a
+        model without a confidence table)."""
+        if not self.has_confidence:
+            return None
+        from predictor.calibration import confidence, density_score
+
+        return confidence(density_score(density), self.arrays["confidence"])
 
     def predict_features(self, features: FloatArray) -> FloatArray:
         """Magnitudes ``(n, 5)`` in [0, 1] of model-input rows ``(n, n_features)``."""
@@ -360,6 +418,12 @@ def load_model(path: str | Path) -> Model:
         )
     if version == 1:  # no output adaptation: a neutral centre keeps the arrays uniform
         arrays["output_prior"] = np.zeros(len(meta["emotions"]))
+    if version in (1, 2):  # no calibration, no confidence
+        from predictor.calibration import identity_calibration
+
+        arrays["calibration"] = identity_calibration(len(meta["emotions"]))
+        arrays["confidence"] = _no_confidence()
+        meta = {**meta, "calibrated": False, "has_confidence": False}
     model = Model(arrays, meta)
     model._check(str(npz))
     return model

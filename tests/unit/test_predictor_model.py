@@ -235,3 +235,55 @@ def test_predict_rows_adapts_outputs_per_speaker() -> None:
     np.testing.assert_array_equal(plain, model.predict_features(z))
     with pytest.raises(ValueError, match="speaker-normalised"):
         Model.from_estimator(est, output_prior=y.mean(axis=0), **kwargs)
+
+
+def test_version_2_files_load_uncalibrated_without_confidence(
+    fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path
+) -> None:
+    """A version 2 pair (no calibration, no confidence arrays) loads with the identity
+    calibration and gives no confidence."""
+    from predictor.api import predict_rows_with_confidence
+    from predictor.model import ARRAYS_V2
+
+    _, model, x = fitted
+    meta = dict(model.meta, format_version=2)
+    meta["arrays_sha256"] = _sha256(model.arrays, 2)
+    np.savez(tmp_path / "v2.npz", **{k: model.arrays[k] for k in ARRAYS_V2})
+    (tmp_path / "v2.json").write_text(json.dumps(meta), encoding="utf-8")
+    old = load_model(tmp_path / "v2")
+    assert not old.has_confidence
+    mags, conf = predict_rows_with_confidence(x, old)
+    assert conf is None
+    np.testing.assert_array_equal(mags, model.predict_features(x))
+
+
+def test_calibration_and_confidence_tables_apply_in_predict(
+    fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path
+) -> None:
+    """A version 3 model maps its outputs through its calibration table and gives each row
+    the confidence its table reads at the row's kernel density; both survive a round trip."""
+    from predictor.api import predict_rows_with_confidence
+    from predictor.calibration import CALIBRATION_POINTS, CONFIDENCE_POINTS, density_score
+
+    est, _, x = fitted
+    halved = np.tile(np.linspace(0.0, 0.5, CALIBRATION_POINTS), (5, 1))
+    scores = np.linspace(-50.0, 0.0, CONFIDENCE_POINTS)
+    conf_table = np.vstack([scores, np.linspace(0.1, 0.9, CONFIDENCE_POINTS)])
+    model = Model.from_estimator(
+        est,
+        feature_set="paper33",
+        feature_names=PAPER_FEATURES,
+        calibration=halved,
+        confidence=conf_table,
+    )
+    model.save(tmp_path / "v3")
+    again = load_model(tmp_path / "v3")
+    mags, conf = predict_rows_with_confidence(x, again)
+    raw, density = again.predict_with_density(again.standardise(x))
+    np.testing.assert_allclose(mags, raw / 2, atol=1e-12)
+    assert conf is not None
+    expected = np.interp(density_score(density), scores, conf_table[1])
+    np.testing.assert_allclose(conf, expected, atol=1e-12)
+    bad = dict(again.arrays, calibration=halved[:, ::-1].copy())
+    with pytest.raises(ModelFileError, match="increasing"):
+        Model(bad, again.meta)._check("x")
