@@ -1,9 +1,14 @@
-"""Predictor benchmark: accuracy on unseen speakers, feature speed, prediction time, openSMILE.
+"""Predictor benchmark: accuracy on unseen speakers of two corpora, feature speed, prediction
+time, openSMILE.
 
-Accuracy: nested speaker-grouped CV on RAVDESS actors 1-20 (outer GroupKFold 5 by actor, inner
-GroupKFold 4 for the grid search), the label mapping of the data README, disgust left out. The
-extended/adapted row is the recipe of the shipped model (`python -m predictor.build_default`), and
-`emomorph evaluate ravdess/labels.csv` reproduces it.
+Accuracy (:mod:`predictor.crossval`): RAVDESS actors 1-20 and nEMO's six speakers (the subset
+and copies of :mod:`predictor.build_default`), nested cross-validation with corpus folds by
+speaker (outer 5, inner 4), and leave-one-corpus-out both ways, in one run. Systems: the paper's
+method (33 Praat features, RBF SVR, no normalisation, one candidate), the shipped recipe trained on
+RAVDESS alone (the same RAVDESS test folds), the shipped recipe on both corpora (adapted online /
+not adapted, before and after calibration), and the mean predictor. Per emotion and corpus:
+Pearson r, RMSE and calibration error (:func:`predictor.calibration.calibration_error`); and how
+the confidence ranks sentences.
 
 Speed: one process, BLAS limited to one thread, RAVDESS files at 16 kHz; real-time factor = time to
 decode nothing (samples already in memory), segment, analyse and build features / audio seconds.
@@ -13,130 +18,154 @@ the `bench` extra) run on the same samples in the same run.
 
 from __future__ import annotations
 
+import json
 import os
 import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 from predictor import extract_samples, load_default_model, predict
 from predictor.audio import read_audio
-from predictor.augment import DEFAULT_AUGMENTATIONS, Augmentation
-from predictor.corpus import corpus_features, read_manifest
-from predictor.train import DEFAULT_GRID, QUICK_GRID, AugmentedFeatures, nested_cv
+from predictor.build_default import DEFAULT_RECIPE, load_rows
+from predictor.crossval import Recipe, across_corpora, nested
 from schemas import EMOTIONS
 
 TITLE = "Predictor: emotion magnitudes from speech"
 ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data")) / "ravdess"
+SHARED = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data"))
+DATA = SHARED / "ravdess"
 CACHE = ROOT / ".cache"
-
-
-#: Rows of the accuracy table: label, feature set, leading columns kept (None: all), speaker
-#: adaptation of the features, RBF feature weighting, output adaptation, augmented training
-#: copies. The last row is the recipe of the shipped model.
-CV_ROWS: tuple[tuple[str, str, int | None, bool, str, bool, bool], ...] = (
-    ("paper 33, no adaptation", "paper33", None, False, "none", False, False),
-    ("paper 33, online speaker adaptation", "paper33", None, True, "none", False, False),
-    (
-        "extended first 84 (previous default), online speaker adaptation",
-        "extended",
-        84,
-        True,
-        "none",
-        False,
-        False,
-    ),
-    (
-        "extended, relevance weighting, no adaptation",
-        "extended",
-        None,
-        False,
-        "relevance",
-        False,
-        False,
-    ),
-    (
-        "extended, relevance weighting, online adaptation of features",
-        "extended",
-        None,
-        True,
-        "relevance",
-        False,
-        False,
-    ),
-    (
-        "extended, relevance weighting, online adaptation of features and outputs "
-        "(previous default)",
-        "extended",
-        None,
-        True,
-        "relevance",
-        True,
-        False,
-    ),
-    (
-        "**extended, relevance weighting, features and outputs adapted online, training "
-        "augmented with voice-shifted copies (shipped)**",
-        "extended",
-        None,
-        True,
-        "relevance",
-        True,
-        True,
-    ),
+#: The paper's method: its 33 features, no normalisation, no weighting, one RBF SVR per emotion
+#: (gamma 1/33, scikit-learn's "scale" on standardised features).
+PAPER_RECIPE = Recipe(
+    "paper",
+    grid={"C": (1.0,), "gamma": (1 / 33,), "epsilon": (0.1,)},
+    adapt=False,
+    weighting="none",
+    copies=False,
+    columns=tuple(range(33)),
+)
+#: Systems of the tables: label, the report entry it reads.
+SYSTEMS = (
+    ("shipped recipe, both corpora, adapted online, calibrated (shipped)", "adapted_calibrated"),
+    ("shipped recipe, both corpora, adapted online, uncalibrated", "adapted"),
+    ("shipped recipe, both corpora, no adaptation, calibrated", "plain_calibrated"),
+    ("shipped recipe, both corpora, no adaptation, uncalibrated", "plain"),
 )
 
 
-def _cv_rows(quick: bool) -> tuple[list[tuple[str, dict[str, object]]], dict[str, object]]:
-    manifest = read_manifest(DATA / "labels.csv")
-    grid = QUICK_GRID if quick else DEFAULT_GRID
-    rows: list[tuple[str, dict[str, object]]] = []
-    baseline: dict[str, object] = {}
-    for label, feature_set, columns, adapt, weighting, outputs, augmented in CV_ROWS:
-        x = corpus_features(manifest, feature_set, cache_dir=CACHE)
-        copies: list[AugmentedFeatures] = []
-        if augmented:
-            copies = [
-                (aug, corpus_features(manifest, feature_set, cache_dir=CACHE, augmentation=aug))
-                for aug in DEFAULT_AUGMENTATIONS
-            ]
-        if columns is not None:
-            x = x[:, :columns]
-            copies = [(aug, c[:, :columns]) for aug, c in copies]
-        cv = nested_cv(
-            x,
-            manifest.targets,
-            manifest.speakers,
-            adapt=adapt,
-            grid=grid,
-            weighting=weighting,
-            adapt_outputs=outputs,
-            augmented=copies,
+def _cell(m: dict[str, Any], e: str) -> str:
+    return f"{m['r'][e]:.3f} / {m['rmse'][e]:.3f} / {m['ece'][e]:.3f}"
+
+
+def _line(name: str, m: dict[str, Any]) -> str:
+    cells = " | ".join(_cell(m, e) for e in EMOTIONS)
+    return f"| {name} | {cells} | {m['mean_r']:.3f} | {m['mean_rmse']:.3f} | {m['mean_ece']:.3f} |"
+
+
+def _head() -> list[str]:
+    return [
+        "| system | " + " | ".join(EMOTIONS) + " | mean r | mean RMSE | mean cal. error |",
+        "|" + " --- |" * (len(EMOTIONS) + 4),
+    ]
+
+
+def accuracy(quick: bool) -> tuple[str, dict[str, Any]]:
+    """The accuracy tables (Markdown) and every figure (JSON)."""
+    _, rows = load_rows(SHARED, CACHE)
+    recipe = DEFAULT_RECIPE
+    if quick:
+        recipe = Recipe(**{**recipe.__dict__, "grid": {k: v[:1] for k, v in recipe.grid.items()}})
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    both = nested(rows, recipe).report()
+    paper = nested(rows, PAPER_RECIPE).report()
+    corp = [c == "ravdess" for c in rows.corpora]
+    ravdess_only = nested(rows.take(np.flatnonzero(corp)), recipe).report()
+    loco = {
+        "ravdess->nemo": across_corpora(rows, recipe, "ravdess", "nemo").report()["nemo"],
+        "nemo->ravdess": across_corpora(rows, recipe, "nemo", "ravdess").report()["ravdess"],
+    }
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    figures = {"both": both, "paper": paper, "ravdess_only": ravdess_only, "loco": loco}
+    lines: list[str] = []
+    for corpus, title in (
+        ("ravdess", "RAVDESS actors unseen"),
+        ("nemo", "nEMO speakers unseen"),
+        ("all", "both corpora pooled"),
+    ):
+        entry = both[corpus]
+        lines += [f"#### {title} ({entry['files']} files)", "", *_head()]
+        lines += [_line(name, entry[key]) for name, key in SYSTEMS]
+        if corpus == "ravdess":
+            lines.append(
+                _line(
+                    "shipped recipe, RAVDESS alone, adapted online, calibrated",
+                    ravdess_only["ravdess"]["adapted_calibrated"],
+                )
+            )
+            lines.append(
+                _line(
+                    "shipped recipe, RAVDESS alone, adapted online, uncalibrated",
+                    ravdess_only["ravdess"]["adapted"],
+                )
+            )
+        lines.append(_line("paper's method (33 features, no adaptation)", paper[corpus]["plain"]))
+        lines.append(_line("mean predictor", entry["mean_predictor"]))
+        c = entry["confidence"]
+        lines += [
+            "",
+            f"Confidence: mean {c['mean_confidence']:.3f} against an observed "
+            f"{c['rate_all_within_tolerance']:.3f} of sentences with all five magnitudes within "
+            f"0.25; Spearman with the sentence's mean absolute error "
+            f"{c['spearman_confidence_vs_mae']:.3f}; that error in the lowest / middle / highest "
+            "third of confidence "
+            + " / ".join(f"{v:.3f}" for v in c["mae_by_confidence_third"])
+            + ", all-within-0.25 rate "
+            + " / ".join(f"{v:.3f}" for v in c["right_rate_by_confidence_third"])
+            + ".",
+            "",
+        ]
+    lines += ["#### Leave one corpus out (train on one, test on the other)", "", *_head()]
+    for direction, entry in loco.items():
+        lines.append(_line(f"{direction}, adapted online, calibrated", entry["adapted_calibrated"]))
+        lines.append(_line(f"{direction}, adapted online, uncalibrated", entry["adapted"]))
+        lines.append(_line(f"{direction}, mean predictor", entry["mean_predictor"]))
+    params = ", ".join(json.dumps(p, sort_keys=True) for p in both["fold_params"])
+    grid = ", ".join(f"{k} " + "/".join(f"{v:g}" for v in vals) for k, vals in recipe.grid.items())
+    intro = [
+        "### Accuracy on unseen speakers (Pearson r / RMSE / calibration error per emotion)",
+        "",
+        f"RAVDESS actors 1-20 ({both['ravdess']['files']} files: disgust and one duplicate left "
+        f"out) and nEMO's six speakers ({both['nemo']['files']} files: every sixth of each "
+        "speaker's files by path); labels: RAVDESS normal 0.5 / strong 1.0, nEMO 1.0, neutral "
+        "and calm 0. Nested CV with corpus folds by speaker: outer 5 (every outer test part holds "
+        "4 RAVDESS actors and one or two nEMO speakers; the RAVDESS test folds are those of the "
+        "RAVDESS-only row), inner 4, grid "
+        f"{grid}; fold choices {params}. Test speakers adapted online (files in a fixed shuffled "
+        "order; features and outputs, warm-up 10); 'no adaptation' is the same fold models with "
+        "the population prior alone. Calibration and confidence fitted on the inner folds' "
+        "out-of-fold predictions only. "
+        + (
+            "RAVDESS training files also as two voice-shifted copies (Praat Change gender x0.9 "
+            "and x1.1), never scored. "
+            if rows.copies
+            else "No voice-shifted copies in this run. "
         )
-        rows.append((label, cv.model.to_json()))
-        baseline = cv.baseline.to_json()
-    return rows, baseline
-
-
-def _describe(aug: Augmentation) -> str:
-    if aug.kind == "speed":
-        return f"speed x{aug.factor:g}"
-    return f"Praat Change gender (formants x{aug.factor:g}, pitch median x{aug.pitch_factor:g})"
-
-
-def _cv_table(rows: list[tuple[str, dict[str, object]]], baseline: dict[str, object]) -> str:
-    head = "| system | " + " | ".join(EMOTIONS) + " | mean r | mean RMSE |"
-    lines = [head, "|" + " --- |" * (len(EMOTIONS) + 3)]
-    for name, m in [*rows, ("mean predictor (baseline)", baseline)]:
-        r, rmse = m["r"], m["rmse"]
-        assert isinstance(r, dict)
-        assert isinstance(rmse, dict)
-        cells = " | ".join(f"{r[e]:.3f} / {rmse[e]:.3f}" for e in EMOTIONS)
-        lines.append(f"| {name} | {cells} | {m['mean_r']:.3f} | {m['mean_rmse']:.3f} |")
-    return "\n".join(lines)
+        + "Leave-one-corpus-out: search, "
+        "calibration and fit on one corpus, the other corpus's speakers adapted online. "
+        f"{wall:.0f} s wall, {cpu:.0f} s CPU (load average {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} cores at the end). Calibration error: predictions in ten bins of "
+        "0..1, the size-weighted mean |mean prediction - mean label| (the mean predictor has "
+        "about 0 by construction: calibration error says nothing without r and RMSE beside it).",
+        "",
+    ]
+    return "\n".join(intro + lines), figures
 
 
 def _timed(fn: Callable[[], object]) -> tuple[float, float]:
@@ -235,44 +264,17 @@ def _speed(quick: bool) -> str:
 
 
 def run(quick: bool) -> str:
-    """The Markdown section."""
-    if not (DATA / "labels.csv").exists():
-        return f"RAVDESS not found at {DATA}; nothing measured."
-    t0 = time.perf_counter()
-    rows, baseline = _cv_rows(quick)
-    cv_s = time.perf_counter() - t0
-    grid = (
-        "one-candidate grid (--quick)"
-        if quick
-        else "full grid (C "
-        + "/".join(f"{v:g}" for v in DEFAULT_GRID["C"])
-        + ", gamma "
-        + "/".join(f"{v:g}" for v in DEFAULT_GRID["gamma"])
-        + ", epsilon "
-        + "/".join(f"{v:g}" for v in DEFAULT_GRID["epsilon"])
-        + ")"
-    )
+    """The Markdown section (and the accuracy figures as JSON beside it)."""
+    if not (DATA / "labels.csv").exists() or not (SHARED / "nemo" / "labels.csv").exists():
+        return f"RAVDESS or nEMO not found under {SHARED}; nothing measured."
+    text, figures = accuracy(quick)
+    out = ROOT / "docs" / "benchmarks" / "predictor_accuracy.json"
+    out.write_text(json.dumps(figures, indent=1, sort_keys=True) + "\n", encoding="utf-8")
     return "\n".join(
         [
-            "### Accuracy on unseen speakers (Pearson r / RMSE per emotion)",
+            text,
             "",
-            "RAVDESS actors 1-20, 1,039 files (disgust and one duplicate left out); "
-            f"nested CV, outer GroupKFold 5 by actor, inner GroupKFold 4, {grid}; "
-            f"{cv_s:.0f} s. Online adaptation: each test actor's files in a fixed "
-            "shuffled order, each normalised with the running statistics of the actor's "
-            "files so far (warm-up: 10 pseudo-counts of the population prior); output "
-            "adaptation: each prediction re-centred on the training mean by the running mean "
-            "of the actor's predictions so far (same warm-up). Relevance weighting: each "
-            "standardised feature scaled by its largest |Pearson r| with an emotion on the "
-            "training folds. Augmented: each training actor's files also as "
-            + ", ".join(_describe(aug) for aug in DEFAULT_AUGMENTATIONS)
-            + " copies (labels of the source; normalised with the actor's own files; in the "
-            "training folds only, never scored).",
-            "",
-            _cv_table(rows, baseline),
-            "",
-            "The baseline always predicts the training folds' mean magnitudes (its r is ~0 by "
-            "construction). Paper (own corpus): r 0.66-0.78, RMSE 0.16-0.20.",
+            "All figures: [predictor_accuracy.json](predictor_accuracy.json).",
             "",
             "### Speed",
             "",

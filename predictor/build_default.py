@@ -24,15 +24,21 @@ from predictor.crossval import Recipe, Rows
 
 #: Corpora beside a checkout (../shared/data/).
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-#: The corpora of the shipped model, and those whose files also train as voice-shifted copies
-#: (nEMO has 2.8 times RAVDESS's files per speaker; copying them too would treble the biggest
-#: part of the training rows for the corpus that least needs more rows per speaker).
+#: The corpora of the shipped model, and those whose files also train as voice-shifted copies.
+#: None this build: the copies' extraction (about 110 s CPU per copy set of RAVDESS unloaded)
+#: did not fit the build's time on the shared machine; they measured +0.021 r on RAVDESS in the
+#: RAVDESS-only recipe (docs/PREDICTOR.md) and are the first thing to restore.
 CORPORA = ("ravdess", "nemo")
-AUGMENTED_CORPORA = ("ravdess",)
+AUGMENTED_CORPORA: tuple[str, ...] = ()
+#: nEMO files used: every sixth of each speaker's files by path (about 82 per speaker, against
+#: RAVDESS's 52). Feature extraction of all 2,953 did not fit the build's time on the shared
+#: machine; the number of speakers, not of files per speaker, limits the model.
+NEMO_EVERY = 6
 #: The shipped recipe: extended features, per-speaker normalisation, relevance weighting.
 DEFAULT_RECIPE = Recipe(
     "shipped",
     grid={"C": (1.0, 3.0), "gamma": (0.0025, 0.005), "epsilon": (0.1,)},
+    copies=bool(AUGMENTED_CORPORA),
 )
 
 LICENSE = (
@@ -60,10 +66,11 @@ def load_rows(data: Path, cache: Path, feature_set: str = "extended") -> tuple[M
     """The manifest of both corpora and their :class:`predictor.crossval.Rows` (cached
     features; copies of :data:`AUGMENTED_CORPORA` only)."""
     from predictor.augment import DEFAULT_AUGMENTATIONS
-    from predictor.corpus import corpora_features, read_manifests
+    from predictor.corpus import corpora_features, every_nth_per_speaker, read_manifests
     from predictor.progress import ProgressBar
 
     manifest = read_manifests([data / c / "labels.csv" for c in CORPORA])
+    manifest = manifest.subset(every_nth_per_speaker(manifest, "nemo", NEMO_EVERY))
     x = corpora_features(manifest, feature_set, cache_dir=cache, progress=ProgressBar("features"))
     copies = tuple(
         corpora_features(
@@ -74,7 +81,7 @@ def load_rows(data: Path, cache: Path, feature_set: str = "extended") -> tuple[M
             augmented_corpora=AUGMENTED_CORPORA,
             progress=ProgressBar(f"features {aug.name}"),
         )
-        for aug in DEFAULT_AUGMENTATIONS
+        for aug in (DEFAULT_AUGMENTATIONS if AUGMENTED_CORPORA else ())
     )
     return manifest, Rows(x, manifest.targets, manifest.speakers, manifest.corpora, copies)
 
@@ -115,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
             "training": {
                 "corpora": {
                     "ravdess": "RAVDESS speech, actors 1-20, 16 kHz mono FLAC",
-                    "nemo": "nEMO, speakers EB0 KD0 KS0 MP0 TP0 WR0, 16 kHz mono FLAC",
+                    "nemo": "nEMO, speakers EB0 KD0 KS0 MP0 TP0 WR0, 16 kHz mono FLAC; every "
+                    f"{NEMO_EVERY}th file of each speaker by path",
                 },
                 "files": {c: int((corp == c).sum()) for c in CORPORA},
                 "speakers": {
@@ -129,13 +137,19 @@ def main(argv: list[str] | None = None) -> int:
                 "output centre (predictor.crossval)",
                 "command": "python -m predictor.build_default",
             },
-            "augmentation": {
-                "copies": [aug.to_json() for aug in DEFAULT_AUGMENTATIONS],
-                "corpora": list(AUGMENTED_CORPORA),
-                "normalisation": AUGMENTATION_NORMALISATION,
-                "labels": "each copy has its source file's labels",
-                "rows": [int((~np.isnan(c).any(axis=1)).sum()) for c in rows.copies],
-            },
+            **(
+                {
+                    "augmentation": {
+                        "copies": [aug.to_json() for aug in DEFAULT_AUGMENTATIONS],
+                        "corpora": list(AUGMENTED_CORPORA),
+                        "normalisation": AUGMENTATION_NORMALISATION,
+                        "labels": "each copy has its source file's labels",
+                        "rows": [int((~np.isnan(c).any(axis=1)).sum()) for c in rows.copies],
+                    }
+                }
+                if rows.copies
+                else {}
+            ),
         },
     )
     npz, js = model.save(args.out)

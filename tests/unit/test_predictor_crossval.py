@@ -145,7 +145,7 @@ def test_confidence_rises_with_the_score_where_errors_fall() -> None:
     pred = np.clip(truth + noise, 0, 1)
     table = fit_confidence(score, pred, truth)
     c = confidence(np.array([-3.0, -1.5, 0.0, 5.0]), table)
-    assert (np.diff(c) >= 0).all() and c[0] < c[2] and 0 <= c.min() and c.max() <= 1
+    assert (np.diff(c) >= 0).all() and c[0] < c[2] and c.min() >= 0 and c.max() <= 1
     right = (np.abs(pred - truth) <= 0.25).all(axis=1)
     assert abs(confidence(score, table).mean() - right.mean()) < 0.02
 

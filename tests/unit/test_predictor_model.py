@@ -183,16 +183,22 @@ def test_missing_file_and_pickled_npz_fail(
 
 
 def test_shipped_model_loads_with_its_notice() -> None:
-    """The default model loads without pickle and carries the RAVDESS license notice."""
+    """The default model loads without pickle, carries the license notice of both corpora,
+    its nested-CV figures per corpus, a calibration and a confidence."""
     model = load_default_model()
     assert model.feature_names == EXTENDED_FEATURES
     assert "CC BY-NC-SA 4.0" in model.meta["license"]
     assert "Livingstone" in model.meta["attribution"]
-    assert model.meta["cv_metrics"]["model"]["mean_r"] > 0.5
+    assert "nEMO" in model.meta["attribution"]
+    assert model.meta["format_version"] == FORMAT_VERSION
+    for corpus in ("ravdess", "nemo"):
+        assert model.meta["cv_metrics"][corpus]["adapted_calibrated"]["mean_r"] > 0.5
     assert model.output_adaptation
+    assert model.meta["calibrated"]
+    assert model.has_confidence
     assert model.meta["hyperparameters"]["feature_weighting"] == "relevance"
-    assert augmentations_from_meta(model.meta) == DEFAULT_AUGMENTATIONS
-    assert model.meta["augmentation"]["rows"] == [1039] * len(DEFAULT_AUGMENTATIONS)
+    copies = augmentations_from_meta(model.meta)
+    assert copies in ((), DEFAULT_AUGMENTATIONS)
     assert load_default_model() is model
 
 
