@@ -34,10 +34,14 @@ AUGMENTED_CORPORA: tuple[str, ...] = ()
 #: RAVDESS's 52). Feature extraction of all 2,953 did not fit the build's time on the shared
 #: machine; the number of speakers, not of files per speaker, limits the model.
 NEMO_EVERY = 6
-#: The shipped recipe: extended features, per-speaker normalisation, relevance weighting.
+#: The shipped recipe: extended features, per-speaker normalisation, relevance weighting; the
+#: search also picks nEMO's row weight (screened on one outer fold, RAVDESS / nEMO test r with C 1,
+#: gamma 0.005: RAVDESS alone 0.680 / 0.215, nEMO weight 0.15 0.652 / 0.372, 0.3 0.631 / 0.403,
+#: 0.5 0.606 / 0.423, 1 0.562 / 0.455: each nEMO gain costs RAVDESS; C 3, gamma 0.01, no
+#: relevance weighting or nEMO labels at 0.75 did not change that).
 DEFAULT_RECIPE = Recipe(
     "shipped",
-    grid={"C": (1.0, 3.0), "gamma": (0.0025, 0.005), "epsilon": (0.1,)},
+    grid={"C": (1.0,), "gamma": (0.0025, 0.005), "epsilon": (0.1,), "weight:nemo": (0.3, 1.0)},
     copies=bool(AUGMENTED_CORPORA),
 )
 

@@ -5,9 +5,9 @@ A manifest is a CSV with a ``path`` column (relative to the manifest's folder or
 (``happy, sad, angry, afraid, surprised``, each 0..1) or ``emotion`` + ``intensity`` mapped as the
 RAVDESS README says: the labelled emotion gets 0.5 at normal and 1.0 at strong intensity, the
 others 0; neutral and calm get 0 for all five. A corpus with one acted intensity (nEMO:
-``unknown``) gets :data:`UNLABELLED_MAGNITUDE` (1.0) for its labelled emotion: the evaluation
-scores such files at 1.0, and a RAVDESS-trained model, asked about nEMO's files, puts their labelled emotion nearer its
-"strong" than its "normal" RAVDESS files (docs/PREDICTOR.md, "Label mapping").
+``unknown``) gets :data:`UNLABELLED_MAGNITUDE` (1.0) for its labelled emotion, as the data
+README's evaluation scores it; docs/PREDICTOR.md ("Label mapping") gives the measurement behind
+the choice.
 
 Several corpora: an optional ``corpus`` column names each row's corpus (default: the manifest's
 folder name, e.g. ``ravdess``, ``nemo``); :func:`read_manifests` joins manifests. Speakers are

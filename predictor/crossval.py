@@ -118,6 +118,8 @@ class Recipe:
     copies: bool = True
     columns: tuple[int, ...] | None = None  # None: every column
     warmup: float = DEFAULT_WARMUP
+    #: Weight of each corpus's rows in the fit (each row's C is scaled by it); default 1.
+    corpus_weights: tuple[tuple[str, float], ...] = ()
 
 
 def corpus_folds(speakers: Sequence[str], corpora: Sequence[str], n_splits: int) -> Folds:
@@ -179,12 +181,27 @@ class Fitted:
     warmup: float
 
 
+#: Grid keys ``weight:CORPUS`` search a corpus's row weight beside C, gamma and epsilon.
+WEIGHT_KEY = "weight:"
+
+
+def corpus_weights_of(params: dict[str, float]) -> dict[str, float]:
+    """The corpus weights among a candidate's parameters."""
+    return {k[len(WEIGHT_KEY) :]: v for k, v in params.items() if k.startswith(WEIGHT_KEY)}
+
+
 def fit_rows(rows: Rows, recipe: Recipe, params: dict[str, float], **model_kw: Any) -> Fitted:
-    """Fit the recipe on ``rows`` (with their copies when the recipe uses them)."""
+    """Fit the recipe on ``rows`` (with their copies when the recipe uses them); a row's C is
+    scaled by its corpus's weight (the recipe's, or a ``weight:CORPUS`` parameter; speakers are
+    ``corpus/name``)."""
     from predictor.estimator import EmotionSVR
 
     copies = list(rows.copies) if recipe.copies else []
     x_all, y_all, s_all, _ = with_copies(rows.x, rows.y, rows.speakers, copies)
+    weights = None
+    table = {**dict(recipe.corpus_weights), **corpus_weights_of(params)}
+    if table:
+        weights = np.array([table.get(s.split("/", 1)[0], 1.0) for s in s_all])
     prior = corpus_prior(rows.x, rows.speakers, rows.corpora)
     centre = output_centre(rows.y, rows.corpora)
     x_fit = normalise_speakers(x_all, s_all, prior, recipe.warmup) if recipe.adapt else x_all
@@ -193,7 +210,7 @@ def fit_rows(rows: Rows, recipe: Recipe, params: dict[str, float], **model_kw: A
         gamma=params["gamma"],
         epsilon=params["epsilon"],
         feature_weighting=recipe.weighting,
-    ).fit(x_fit, y_all)
+    ).fit(x_fit, y_all, sample_weight=weights)
     n = rows.x.shape[1]
     model = Model.from_estimator(
         est,
@@ -529,6 +546,10 @@ def train(
         feature_names=list(feature_names),
         calibration=tables.calibration,
         confidence=tables.confidence,
-        extra_meta={"cv_metrics": cv, **(extra_meta or {})},
+        extra_meta={
+            "cv_metrics": cv,
+            "corpus_weights": {**dict(recipe.corpus_weights), **corpus_weights_of(found.params)},
+            **(extra_meta or {}),
+        },
     )
     return fitted.model, outcome

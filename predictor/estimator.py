@@ -21,16 +21,21 @@ WEIGHTINGS = ("none", "relevance")
 MIN_WEIGHT = 1e-3
 
 
-def relevance_weights(z: FloatArray, y: FloatArray) -> FloatArray:
+def relevance_weights(
+    z: FloatArray, y: FloatArray, sample_weight: FloatArray | None = None
+) -> FloatArray:
     """Per-feature weights of standardised ``z`` from their correlation with the targets.
 
     ``w_j = max_k |r(z_j, y_k)|`` (Pearson r with any of the outputs), floored at
     :data:`MIN_WEIGHT`, scaled so that ``mean(w**2) = 1`` (the kernel width keeps its meaning:
     gamma ~ 1 / n_features). Features linked to some emotion count more in the RBF distance;
-    the many weakly linked ones no longer drown them. Computed on the training rows only.
+    the many weakly linked ones no longer drown them. Computed on the training rows only
+    (weighted Pearson r with ``sample_weight``).
     """
-    zc = z - z.mean(axis=0)
-    yc = y - y.mean(axis=0)
+    w = np.ones(len(z)) if sample_weight is None else np.asarray(sample_weight, np.float64)
+    sw = np.sqrt(w / w.sum())[:, None]
+    zc = (z - np.average(z, axis=0, weights=w)) * sw
+    yc = (y - np.average(y, axis=0, weights=w)) * sw
     denom = np.sqrt((zc**2).sum(axis=0))[:, None] * np.sqrt((yc**2).sum(axis=0))[None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
         r = np.where(denom > 0, np.abs(zc.T @ yc) / np.where(denom > 0, denom, 1.0), 0.0)
@@ -77,8 +82,9 @@ class EmotionSVR(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         tags.regressor_tags.poor_score = True
         return tags
 
-    def fit(self, X: Any, y: Any) -> EmotionSVR:  # noqa: N803 - scikit-learn names
-        """Fit the scaler and one SVR per column of ``y`` (1-D ``y`` is one output)."""
+    def fit(self, X: Any, y: Any, sample_weight: Any = None) -> EmotionSVR:  # noqa: N803
+        """Fit the scaler and one SVR per column of ``y`` (1-D ``y`` is one output);
+        ``sample_weight`` scales each row's C (and weighs it in the scaler and the relevance)."""
         X, y = validate_data(  # noqa: N806
             self, X, y, multi_output=True, y_numeric=True, dtype=np.float64
         )
@@ -89,10 +95,15 @@ class EmotionSVR(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             raise ValueError(
                 f"feature_weighting must be one of {WEIGHTINGS}, not {self.feature_weighting!r}"
             )
-        self.scaler_ = StandardScaler().fit(X)
+        weights = None
+        if sample_weight is not None:
+            weights = np.asarray(sample_weight, np.float64).reshape(-1)
+            if weights.shape != (len(X),) or not (np.isfinite(weights) & (weights >= 0)).all():
+                raise ValueError("sample_weight must be one finite weight >= 0 per row")
+        self.scaler_ = StandardScaler().fit(X, sample_weight=weights)
         z = self.scaler_.transform(X)
         if self.feature_weighting == "relevance":
-            self.feature_weights_ = relevance_weights(z, np.asarray(y2, np.float64))
+            self.feature_weights_ = relevance_weights(z, np.asarray(y2, np.float64), weights)
         else:
             self.feature_weights_ = np.ones(z.shape[1])
         z = z * self.feature_weights_
@@ -102,7 +113,9 @@ class EmotionSVR(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         else:
             self.gamma_ = float(self.gamma)
         self.svrs_ = [
-            SVR(kernel="rbf", C=self.C, gamma=self.gamma_, epsilon=self.epsilon).fit(z, y2[:, k])
+            SVR(kernel="rbf", C=self.C, gamma=self.gamma_, epsilon=self.epsilon).fit(
+                z, y2[:, k], sample_weight=weights
+            )
             for k in range(self.n_outputs_)
         ]
         return self
