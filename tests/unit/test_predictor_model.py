@@ -17,12 +17,21 @@ from predictor.model import ARRAYS_V1, FORMAT_VERSION, Model, _sha256
 from schemas import EMOTIONS
 
 
+#: The checks scikit-learn itself expects its SVR to fail (libsvm's sample weights scale C;
+#: the solver's tolerance makes them only nearly equivalent to repeating rows).
+SVR_EXPECTED_FAILURES = {
+    "check_sample_weight_equivalence_on_dense_data": "libsvm: weights only nearly equal repeats",
+    "check_sample_weight_equivalence_on_sparse_data": "libsvm: weights only nearly equal repeats",
+}
+
+
 @parametrize_with_checks(
     [
         EmotionSVR(),
         EmotionSVR(C=3.0, gamma=0.05, epsilon=0.05),
         EmotionSVR(feature_weighting="relevance"),
-    ]
+    ],
+    expected_failed_checks=lambda _: SVR_EXPECTED_FAILURES,
 )
 def test_sklearn_estimator_contract(estimator: EmotionSVR, check: object) -> None:
     """EmotionSVR passes scikit-learn's estimator checks."""
@@ -293,3 +302,17 @@ def test_calibration_and_confidence_tables_apply_in_predict(
     bad = dict(again.arrays, calibration=halved[:, ::-1].copy())
     with pytest.raises(ModelFileError, match="increasing"):
         Model(bad, again.meta)._check("x")
+
+
+def test_zero_sample_weight_rows_do_not_count() -> None:
+    """Rows of weight 0 take no part in the fit (scaler, relevance weights, SVRs): the model
+    predicts as one fitted without them."""
+    x, y = _data()
+    noise = np.random.default_rng(9).normal(0, 3, x[:40].shape)
+    x_all, y_all = np.vstack([x, noise]), np.vstack([y, np.ones((40, 5))])
+    w = np.r_[np.ones(len(x)), np.zeros(40)]
+    weighted = EmotionSVR(C=2.0, gamma=0.02, feature_weighting="relevance").fit(x_all, y_all, w)
+    alone = EmotionSVR(C=2.0, gamma=0.02, feature_weighting="relevance").fit(x, y)
+    np.testing.assert_allclose(weighted.predict(x), alone.predict(x), atol=1e-3)
+    with pytest.raises(ValueError, match="sample_weight"):
+        EmotionSVR().fit(x, y, -np.ones(len(x)))
