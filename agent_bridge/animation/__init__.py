@@ -10,7 +10,7 @@
 """
 
 from agent_bridge.animation.channels import CHANNELS, NEUTRAL_CHANNELS, Channels
-from agent_bridge.animation.engine import Engine, EngineConfig
+from agent_bridge.animation.engine import Engine, EngineConfig, LayerFactory, agent_seed
 from agent_bridge.animation.errors import AnimationError, ConfigError, ProfileError
 from agent_bridge.animation.profiles import (
     BUILTIN_PROFILES,
@@ -31,10 +31,12 @@ __all__ = [
     "ConfigError",
     "Engine",
     "EngineConfig",
+    "LayerFactory",
     "Profile",
     "ProfileError",
     "Retarget",
     "Rig",
+    "agent_seed",
     "load_profile",
     "name_key",
     "retarget",
