@@ -335,7 +335,8 @@ def nested_cv(
 def evaluate_model(
     model: Model, x: FloatArray, y: FloatArray, speakers: Sequence[str], *, adapt: bool
 ) -> Metrics:
-    """Metrics of a trained model on rows of its feature order (adaptation online per speaker)."""
+    """Metrics of a trained model on rows of its feature order (adaptation online per speaker;
+    the model's calibration applied last, as :func:`predictor.api.predict_rows` does)."""
     if model.speaker_normalised:
         prior = (model.arrays["prior_mean"], model.arrays["prior_var"])
         if adapt:
@@ -345,8 +346,8 @@ def evaluate_model(
         pred = model.predict_features(z)
         if adapt and model.output_adaptation:
             pred = online_adapt_outputs(pred, speakers, model.arrays["output_prior"], model.warmup)
-        return metrics(pred, y)
-    return metrics(model.predict_features(x), y)
+        return metrics(model.calibrate(pred), y)
+    return metrics(model.calibrate(model.predict_features(x)), y)
 
 
 def train_model(
