@@ -16,7 +16,6 @@ from predictor.features import EXTENDED_FEATURES, PAPER_FEATURES
 from predictor.model import ARRAYS_V1, FORMAT_VERSION, Model, _sha256
 from schemas import EMOTIONS
 
-
 #: The checks scikit-learn itself expects its SVR to fail (libsvm's sample weights scale C;
 #: the solver's tolerance makes them only nearly equivalent to repeating rows).
 SVR_EXPECTED_FAILURES = {
