@@ -15,9 +15,10 @@ Calibration error (:func:`calibration_error`): the expected calibration error of
 predictions put into ten equal-width bins of 0..1, ``sum_b n_b / n * |mean(pred_b) - mean(y_b)|``.
 
 Confidence: how likely a sentence's five magnitudes are all right. Its score is the sentence's
-mean RBF kernel value against the model's support vectors (a density of the training voices
-around it, computed in the same kernel product as the prediction, so free at inference), on a log
-scale. An isotonic non-decreasing map, fitted on held-out sentences, turns the score into the
+mean value of a narrow RBF kernel (the model's, to the power :data:`CONFIDENCE_KERNEL_POWER`)
+against the model's support vectors: a density of the training voices close to it, from the
+distances the prediction computes anyway; on a log scale. An isotonic non-decreasing map, fitted
+on held-out sentences, turns the score into the
 observed frequency that every one of the five magnitudes was within :data:`CONFIDENCE_TOLERANCE`
 of its label: ``confidence`` 0.7 reads "7 in 10 such sentences had all five magnitudes within
 0.25". Tabulated at :data:`CONFIDENCE_POINTS` scores between the held-out minimum and maximum.
@@ -41,6 +42,12 @@ CONFIDENCE_TOLERANCE = 0.25
 CONFIDENCE_POINTS = 51
 #: Floor of the mean kernel value before its logarithm.
 MIN_DENSITY = 1e-300
+#: The confidence's kernel is the model's RBF raised to this power (``exp(-16 * gamma * d2)``):
+#: narrower, so it measures how near the closest training voices are rather than the nearly
+#: constant average over all of them. Screened on two outer folds (Spearman of the score with the
+#: sentence's mean absolute error, powers 1 / 4 / 16 / 64): -0.23 / -0.37 / -0.48 / -0.49 and
+#: -0.11 / -0.22 / -0.32 / -0.36.
+CONFIDENCE_KERNEL_POWER = 16.0
 
 
 def _isotonic(x: FloatArray, y: FloatArray, grid: FloatArray) -> FloatArray:

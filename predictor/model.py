@@ -59,7 +59,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from predictor.calibration import CALIBRATION_POINTS, CONFIDENCE_POINTS
+from predictor.calibration import (
+    CALIBRATION_POINTS,
+    CONFIDENCE_KERNEL_POWER,
+    CONFIDENCE_POINTS,
+)
 from predictor.errors import ModelFileError
 from schemas import EMOTIONS
 
@@ -233,6 +237,7 @@ class Model:
             "output_adaptation": output_prior is not None,
             "calibrated": calibration is not None,
             "has_confidence": confidence is not None,
+            "confidence_kernel_power": CONFIDENCE_KERNEL_POWER,
             "arrays_sha256": _sha256(arrays),
             "versions": _versions(),
             **(extra_meta or {}),
@@ -289,13 +294,16 @@ class Model:
         return self.predict_with_density(z)[0]
 
     def predict_with_density(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Magnitudes ``(n, 5)`` of standardised rows (uncalibrated) and each row's mean kernel
-        value against the support vectors (the confidence's density, same kernel product)."""
+        """Magnitudes ``(n, 5)`` of standardised rows (uncalibrated) and each row's mean value of
+        the confidence's kernel (the model's to the power ``confidence_kernel_power`` of the
+        metadata, default 1) against the support vectors."""
         v = self.arrays["support_vectors"]
         d2 = np.sum(z * z, axis=1)[:, None] + self._sv_norms[None, :] - 2.0 * (z @ v.T)
         kernel = np.exp(-float(self.meta["gamma"]) * np.maximum(d2, 0.0))
         out = kernel @ self.arrays["dual_coef"] + self.arrays["intercept"]
-        density = kernel.mean(axis=1) if kernel.shape[1] else np.zeros(len(z))
+        power = float(self.meta.get("confidence_kernel_power", 1.0))
+        narrow = kernel if power == 1.0 else np.power(kernel, power)
+        density = narrow.mean(axis=1) if kernel.shape[1] else np.zeros(len(z))
         return np.asarray(np.clip(out, 0.0, 1.0), np.float64), np.asarray(density, np.float64)
 
     def calibrate(self, magnitudes: FloatArray) -> FloatArray:
