@@ -41,7 +41,7 @@ MESSAGES: tuple[type[JsonMessage], ...] = (
     MqttRig,
     MqttFrame,
 )
-VERSION = "1.0.0"
+VERSION = "1.1.0"
 
 
 def schema_file_name(cls: type[JsonMessage]) -> str:

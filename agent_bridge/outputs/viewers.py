@@ -119,7 +119,9 @@ class ViewerFanout:
         if not viewers or not sentences:
             return
         texts = [
-            SentenceMessage(agent, utterance, s.index, s.start, s.end, s.magnitudes).encode()
+            SentenceMessage(
+                agent, utterance, s.index, s.start, s.end, s.magnitudes, confidence=s.confidence
+            ).encode()
             for s in sentences
         ]
         for viewer in viewers:

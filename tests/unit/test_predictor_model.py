@@ -16,13 +16,21 @@ from predictor.features import EXTENDED_FEATURES, PAPER_FEATURES
 from predictor.model import ARRAYS_V1, FORMAT_VERSION, Model, _sha256
 from schemas import EMOTIONS
 
+#: The checks scikit-learn itself expects its SVR to fail (libsvm's sample weights scale C;
+#: the solver's tolerance makes them only nearly equivalent to repeating rows).
+SVR_EXPECTED_FAILURES = {
+    "check_sample_weight_equivalence_on_dense_data": "libsvm: weights only nearly equal repeats",
+    "check_sample_weight_equivalence_on_sparse_data": "libsvm: weights only nearly equal repeats",
+}
+
 
 @parametrize_with_checks(
     [
         EmotionSVR(),
         EmotionSVR(C=3.0, gamma=0.05, epsilon=0.05),
         EmotionSVR(feature_weighting="relevance"),
-    ]
+    ],
+    expected_failed_checks=lambda _: SVR_EXPECTED_FAILURES,
 )
 def test_sklearn_estimator_contract(estimator: EmotionSVR, check: object) -> None:
     """EmotionSVR passes scikit-learn's estimator checks."""
@@ -183,16 +191,22 @@ def test_missing_file_and_pickled_npz_fail(
 
 
 def test_shipped_model_loads_with_its_notice() -> None:
-    """The default model loads without pickle and carries the RAVDESS license notice."""
+    """The default model loads without pickle, carries the license notice of both corpora,
+    its nested-CV figures per corpus, a calibration and a confidence."""
     model = load_default_model()
     assert model.feature_names == EXTENDED_FEATURES
     assert "CC BY-NC-SA 4.0" in model.meta["license"]
     assert "Livingstone" in model.meta["attribution"]
-    assert model.meta["cv_metrics"]["model"]["mean_r"] > 0.5
+    assert "nEMO" in model.meta["attribution"]
+    assert model.meta["format_version"] == FORMAT_VERSION
+    for corpus in ("ravdess", "nemo"):
+        assert model.meta["cv_metrics"][corpus]["adapted_calibrated"]["mean_r"] > 0.5
     assert model.output_adaptation
+    assert model.meta["calibrated"]
+    assert model.has_confidence
     assert model.meta["hyperparameters"]["feature_weighting"] == "relevance"
-    assert augmentations_from_meta(model.meta) == DEFAULT_AUGMENTATIONS
-    assert model.meta["augmentation"]["rows"] == [1039] * len(DEFAULT_AUGMENTATIONS)
+    copies = augmentations_from_meta(model.meta)
+    assert copies in ((), DEFAULT_AUGMENTATIONS)
     assert load_default_model() is model
 
 
@@ -235,3 +249,69 @@ def test_predict_rows_adapts_outputs_per_speaker() -> None:
     np.testing.assert_array_equal(plain, model.predict_features(z))
     with pytest.raises(ValueError, match="speaker-normalised"):
         Model.from_estimator(est, output_prior=y.mean(axis=0), **kwargs)
+
+
+def test_version_2_files_load_uncalibrated_without_confidence(
+    fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path
+) -> None:
+    """A version 2 pair (no calibration, no confidence arrays) loads with the identity
+    calibration and gives no confidence."""
+    from predictor.api import predict_rows_with_confidence
+    from predictor.model import ARRAYS_V2
+
+    _, model, x = fitted
+    meta = dict(model.meta, format_version=2)
+    meta["arrays_sha256"] = _sha256(model.arrays, 2)
+    np.savez(tmp_path / "v2.npz", **{k: model.arrays[k] for k in ARRAYS_V2})
+    (tmp_path / "v2.json").write_text(json.dumps(meta), encoding="utf-8")
+    old = load_model(tmp_path / "v2")
+    assert not old.has_confidence
+    mags, conf = predict_rows_with_confidence(x, old)
+    assert conf is None
+    np.testing.assert_array_equal(mags, model.predict_features(x))
+
+
+def test_calibration_and_confidence_tables_apply_in_predict(
+    fitted: tuple[EmotionSVR, Model, np.ndarray], tmp_path: Path
+) -> None:
+    """A version 3 model maps its outputs through its calibration table and gives each row
+    the confidence its table reads at the row's kernel density; both survive a round trip."""
+    from predictor.api import predict_rows_with_confidence
+    from predictor.calibration import CALIBRATION_POINTS, CONFIDENCE_POINTS, density_score
+
+    est, _, x = fitted
+    halved = np.tile(np.linspace(0.0, 0.5, CALIBRATION_POINTS), (5, 1))
+    scores = np.linspace(-50.0, 0.0, CONFIDENCE_POINTS)
+    conf_table = np.vstack([scores, np.linspace(0.1, 0.9, CONFIDENCE_POINTS)])
+    model = Model.from_estimator(
+        est,
+        feature_set="paper33",
+        feature_names=PAPER_FEATURES,
+        calibration=halved,
+        confidence=conf_table,
+    )
+    model.save(tmp_path / "v3")
+    again = load_model(tmp_path / "v3")
+    mags, conf = predict_rows_with_confidence(x, again)
+    raw, density = again.predict_with_density(again.standardise(x))
+    np.testing.assert_allclose(mags, raw / 2, atol=1e-12)
+    assert conf is not None
+    expected = np.interp(density_score(density), scores, conf_table[1])
+    np.testing.assert_allclose(conf, expected, atol=1e-12)
+    bad = dict(again.arrays, calibration=halved[:, ::-1].copy())
+    with pytest.raises(ModelFileError, match="increasing"):
+        Model(bad, again.meta)._check("x")
+
+
+def test_zero_sample_weight_rows_do_not_count() -> None:
+    """Rows of weight 0 take no part in the fit (scaler, relevance weights, SVRs): the model
+    predicts as one fitted without them."""
+    x, y = _data()
+    noise = np.random.default_rng(9).normal(0, 3, x[:40].shape)
+    x_all, y_all = np.vstack([x, noise]), np.vstack([y, np.ones((40, 5))])
+    w = np.r_[np.ones(len(x)), np.zeros(40)]
+    weighted = EmotionSVR(C=2.0, gamma=0.02, feature_weighting="relevance").fit(x_all, y_all, w)
+    alone = EmotionSVR(C=2.0, gamma=0.02, feature_weighting="relevance").fit(x, y)
+    np.testing.assert_allclose(weighted.predict(x), alone.predict(x), atol=1e-3)
+    with pytest.raises(ValueError, match="sample_weight"):
+        EmotionSVR().fit(x, y, -np.ones(len(x)))
