@@ -51,7 +51,9 @@ from paho.mqtt.properties import Properties
 
 from agent_bridge.shell.demo import load_clips
 from agent_bridge.testing import BridgeProcess, Mosquitto
-from schemas import Analysis, ErrorEvent
+from schemas import Analysis, ErrorEvent, Topics
+
+TOPICS = Topics()
 
 TITLE = "Chaos soak: broker restarts, killed workers and bridges, viewer churn"
 #: Agents and seconds between one agent's utterances (``EMOMORPH_CHAOS_AGENTS``,
@@ -69,7 +71,10 @@ WARMUP_S = 20.0
 QUIET_S = 90.0
 #: Viewer recovery target (issue 18): every viewer back within 5 s of each broker restart.
 VIEWER_BACK_TARGET_S = 5.0
-QUEUE_ENV = {"EMOMORPH_MAX_QUEUE_PER_AGENT": "32", "EMOMORPH_MAX_QUEUE_TOTAL": "128"}
+QUEUE_ENV = {
+    "EMOMORPH_ANALYSIS_MAX_QUEUE_PER_AGENT": "32",
+    "EMOMORPH_ANALYSIS_MAX_QUEUE_TOTAL": "128",
+}
 
 
 # --- bookkeeping ------------------------------------------------------------------------------
@@ -148,7 +153,7 @@ async def _publisher(broker: Mosquitto, tally: Tally, stop: asyncio.Event) -> No
                     utt = await tally.outbox.get()
                     try:
                         await client.publish(
-                            f"eca/{utt.agent}/utterance/{utt.uid}/wav", utt.wav, qos=1, timeout=5
+                            TOPICS.wav(utt.agent, utt.uid), utt.wav, qos=1, timeout=5
                         )
                     except BaseException:
                         tally.outbox.put_nowait(utt)  # not confirmed: send again
@@ -180,15 +185,17 @@ async def _counter(broker: Mosquitto, tally: Tally, ready: asyncio.Event) -> Non
                 properties=props,
                 timeout=5,
             ) as client:
-                await client.subscribe("eca/+/analysis", qos=1)
-                await client.subscribe("eca/+/error", qos=1)
+                await client.subscribe(TOPICS.output_filter("analysis"), qos=1)
+                await client.subscribe(TOPICS.output_filter("error"), qos=1)
                 ready.set()
                 async for message in client.messages:
                     payload = message.payload
                     data = bytes(payload) if isinstance(payload, bytes | bytearray) else b""
-                    topic = str(message.topic)
-                    agent = topic.split("/")[1]
-                    if topic.endswith("/analysis"):
+                    match = TOPICS.parse_output(str(message.topic))
+                    if match is None:
+                        continue
+                    agent = match.agent
+                    if match.kind == "analysis":
                         uid = Analysis.decode(data).utterance
                         utt = tally.utterances.get((agent, uid))
                         if utt is not None:
@@ -536,7 +543,7 @@ async def _kill9_cost(burst: int = 20) -> dict[str, Any]:
             await asyncio.to_thread(victim.process.wait)
             victim.process = None
             async with aiomqtt.Client("127.0.0.1", broker.port) as client:
-                await client.subscribe("eca/_bridge/kill9-2/status", qos=1)
+                await client.subscribe(TOPICS.status("kill9-2"), qos=1)
                 async with asyncio.timeout(60):
                     async for message in client.messages:
                         if message.payload == b"offline":

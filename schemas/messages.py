@@ -17,9 +17,10 @@ import math
 import re
 import struct
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar, Literal, Self
 
+from schemas import rounding
 from schemas._fields import Field, decode_fields, object_schema
 from schemas.errors import SchemaError
 
@@ -183,6 +184,31 @@ def _magnitude_fields() -> tuple[Field, ...]:
 MAGNITUDES_FIELD = Field(
     "magnitudes", "object", "predicted emotion magnitudes", sub=_magnitude_fields()
 )
+#: Per-sentence confidence (message version 2; optional, absent from models without one).
+CONFIDENCE_FIELD = Field(
+    "confidence",
+    "number",
+    "how far the magnitudes can be trusted, 0 (not at all) to 1: the rate at which held-out "
+    "sentences like this one had all five magnitudes within 0.25 of their labels; consumers "
+    "damp low-confidence sentences towards their current state; absent when the model gives "
+    "none",
+    minimum=0.0,
+    maximum=1.0,
+    required=False,
+)
+#: Version of the messages that carry sentence magnitudes: 2 adds the optional ``confidence``.
+#: Version 1 messages (or no version) still decode, with no confidence.
+SENTENCE_MESSAGES_VERSION = 2
+
+
+def _check_confidence(value: float | None) -> None:
+    if value is not None and (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or not 0.0 <= value <= 1.0
+    ):
+        raise SchemaError(f"confidence: {value!r} is not a number in 0..1", field="confidence")
 
 
 @dataclass(frozen=True)
@@ -232,8 +258,14 @@ class Magnitudes:
     def as_tuple(self) -> tuple[float, float, float, float, float]:
         return (self.happy, self.sad, self.angry, self.afraid, self.surprised)
 
-    def to_json(self, digits: int = 4) -> dict[str, float]:
+    def to_json(self, digits: int = rounding.MAGNITUDE_DECIMALS) -> dict[str, float]:
+        """By emotion name, rounded to ``digits`` (the published precision unless a log line
+        asks for fewer)."""
         return {e: round(v, digits) for e, v in zip(EMOTIONS, self.as_tuple(), strict=True)}
+
+    def published(self) -> Magnitudes:
+        """These magnitudes with the precision messages carry."""
+        return Magnitudes(*(rounding.magnitude(v) for v in self.as_tuple()))
 
 
 NEUTRAL = Magnitudes()
@@ -487,8 +519,11 @@ class PcmChunk:
 class SentenceMagnitudes(JsonMessage):
     """Base of the two messages that carry one sentence's magnitudes: ``emotion`` on MQTT
     (:class:`SentenceEmotion`) and ``sentence`` to viewers (:class:`schemas.ws.SentenceMessage`).
+
+    Version 2 adds the optional ``confidence`` (0..1, keyword-only; ``None``: not given).
     """
 
+    VERSION: ClassVar[int] = SENTENCE_MESSAGES_VERSION
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field("agent", "id", "agent id"),
         Field("utterance", "id", "utterance id"),
@@ -502,6 +537,7 @@ class SentenceMagnitudes(JsonMessage):
         Field("start", "number", "sentence start, seconds from the utterance start", minimum=0.0),
         Field("end", "number", "sentence end, seconds from the utterance start", minimum=0.0),
         MAGNITUDES_FIELD,
+        CONFIDENCE_FIELD,
     )
 
     agent: str
@@ -510,15 +546,20 @@ class SentenceMagnitudes(JsonMessage):
     start: float
     end: float
     magnitudes: Magnitudes
+    confidence: float | None = field(default=None, kw_only=True)
+
+    def __post_init__(self) -> None:
+        _check_confidence(self.confidence)
 
     def _to_json(self) -> dict[str, Any]:
         return {
             "agent": self.agent,
             "utterance": self.utterance,
             "sentence": self.sentence,
-            "start": round(self.start, 4),
-            "end": round(self.end, 4),
+            "start": rounding.seconds(self.start),
+            "end": rounding.seconds(self.end),
             "magnitudes": self.magnitudes.to_json(),
+            "confidence": None if self.confidence is None else rounding.magnitude(self.confidence),
         }
 
     @classmethod
@@ -548,25 +589,44 @@ SENTENCE_FIELDS: tuple[Field, ...] = (
     Field("start", "number", "seconds from the utterance start", minimum=0.0),
     Field("end", "number", "seconds from the utterance start", minimum=0.0),
     MAGNITUDES_FIELD,
+    CONFIDENCE_FIELD,
 )
 
 
 @dataclass(frozen=True)
 class SentenceAnalysis:
-    """One sentence of an analysis: its span (seconds) and magnitudes."""
+    """One sentence of an analysis: its span (seconds), magnitudes and optional confidence."""
 
     index: int
     start: float
     end: float
     magnitudes: Magnitudes
+    confidence: float | None = field(default=None, kw_only=True)
+
+    def __post_init__(self) -> None:
+        _check_confidence(self.confidence)
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "index": self.index,
-            "start": round(self.start, 4),
-            "end": round(self.end, 4),
+            "start": rounding.seconds(self.start),
+            "end": rounding.seconds(self.end),
             "magnitudes": self.magnitudes.to_json(),
         }
+        if self.confidence is not None:
+            out["confidence"] = rounding.magnitude(self.confidence)
+        return out
+
+    def published(self) -> SentenceAnalysis:
+        """This sentence with the numbers an analysis message carries (what a decoder gets)."""
+        confidence = None if self.confidence is None else rounding.magnitude(self.confidence)
+        return SentenceAnalysis(
+            self.index,
+            rounding.seconds(self.start),
+            rounding.seconds(self.end),
+            self.magnitudes.published(),
+            confidence=confidence,
+        )
 
 
 #: Longest voice envelope accepted (10 minutes at 100 Hz).
@@ -680,6 +740,8 @@ class Analysis(JsonMessage):
     """
 
     TYPE: ClassVar[str] = "analysis"
+    #: 2: sentences carry the optional ``confidence``; version 1 messages still decode.
+    VERSION: ClassVar[int] = SENTENCE_MESSAGES_VERSION
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field("agent", "id", "agent id"),
         Field("utterance", "id", "utterance id"),
@@ -736,10 +798,10 @@ class Analysis(JsonMessage):
         return {
             "agent": self.agent,
             "utterance": self.utterance,
-            "duration": round(self.duration, 4),
+            "duration": rounding.seconds(self.duration),
             "sentences": [s.to_json() for s in self.sentences],
             "envelope_rate": self.envelope_rate,
-            "envelope_db": [round(v, 2) for v in self.envelope_db],
+            "envelope_db": [rounding.level_db(v) for v in self.envelope_db],
             "model": self.model,
             "no_speech": self.no_speech,
             "started_at": self.started_at,
@@ -751,7 +813,13 @@ class Analysis(JsonMessage):
         if values.get("visemes") is not None:
             values["visemes"] = VisemeTrack.from_json(values["visemes"])
         values["sentences"] = tuple(
-            SentenceAnalysis(s["index"], s["start"], s["end"], Magnitudes(**s["magnitudes"]))
+            SentenceAnalysis(
+                s["index"],
+                s["start"],
+                s["end"],
+                Magnitudes(**s["magnitudes"]),
+                confidence=s.get("confidence"),
+            )
             for s in values["sentences"]
         )
         return super()._from_fields(values)
@@ -760,7 +828,14 @@ class Analysis(JsonMessage):
         """One :class:`SentenceEmotion` per sentence."""
         return [
             SentenceEmotion(
-                self.agent, self.utterance, s.index, s.start, s.end, s.magnitudes, self.model
+                self.agent,
+                self.utterance,
+                s.index,
+                s.start,
+                s.end,
+                s.magnitudes,
+                self.model,
+                confidence=s.confidence,
             )
             for s in self.sentences
         ]

@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from schemas import rounding
 from schemas._fields import Field
 from schemas.channels import Pose
 from schemas.errors import SchemaError
@@ -136,9 +137,9 @@ class FrameMessage(JsonMessage):
     def _to_json(self) -> dict[str, Any]:
         body: dict[str, Any] = {
             "seq": self.seq,
-            "t": round(self.t, 4),
+            "t": rounding.seconds(self.t),
             "utterance": self.utterance,
-            "weights": [round(w, 4) for w in self.weights],
+            "weights": [rounding.weight(w) for w in self.weights],
         }
         if self.pose is not None and not self.pose.is_empty():
             body["pose"] = self.pose.to_json()

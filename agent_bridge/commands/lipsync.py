@@ -48,12 +48,13 @@ def register(parser: argparse.ArgumentParser) -> None:
 def file_result(path: str, frames: Any, fps: int) -> dict[str, Any]:
     """The JSON line of one file; weights rounded to 4 decimals."""
     from predictor.visemes import VISEMES
+    from schemas import rounding
 
     return {
         "file": path,
         "fps": fps,
         "visemes": list(VISEMES),
-        "frames": [[round(float(v), 4) for v in row] for row in frames],
+        "frames": [[rounding.weight(v) for v in row] for row in frames],
     }
 
 

@@ -50,7 +50,7 @@ from agent_bridge.inputs.incremental import Look, StreamProgress
 from agent_bridge.inputs.mqtt import AnalyzeSamples
 from agent_bridge.inputs.streams import StreamAssembler, s16le_to_mono
 from predictor.envelope import envelope_db_between, settled_count, window_first_frame
-from schemas import Analysis, SentenceAnalysis
+from schemas import Analysis, SentenceAnalysis, rounding
 
 if TYPE_CHECKING:
     from predictor import StreamScan
@@ -102,7 +102,7 @@ def envelope_levels(job: EnvelopeJob) -> tuple[float, ...]:
     audio = job.audio
     samples = s16le_to_mono(audio, job.channels) if isinstance(audio, bytes) else audio
     levels = envelope_db_between(samples, job.offset, job.sample_rate, job.first, job.stop)
-    return tuple(round(float(v), 2) for v in levels)
+    return tuple(rounding.level_db(v) for v in levels)
 
 
 # actions -----------------------------------------------------------------------------------------

@@ -119,7 +119,9 @@ class ViewerFanout:
         if not viewers or not sentences:
             return
         texts = [
-            SentenceMessage(agent, utterance, s.index, s.start, s.end, s.magnitudes).encode()
+            SentenceMessage(
+                agent, utterance, s.index, s.start, s.end, s.magnitudes, confidence=s.confidence
+            ).encode()
             for s in sentences
         ]
         for viewer in viewers:
@@ -195,5 +197,7 @@ def build(context: OutputContext) -> ViewerFanout:
     """The WebSocket output (always on where the bridge serves viewers)."""
     cfg = context.config
     return ViewerFanout(
-        fps=cfg.fps, buffer_bytes=cfg.viewer_buffer_bytes, sentence_queue=cfg.sentence_queue
+        fps=cfg.animation.fps,
+        buffer_bytes=cfg.outputs.websocket.buffer_bytes,
+        sentence_queue=cfg.outputs.websocket.sentence_queue,
     )

@@ -94,7 +94,14 @@ from agent_bridge.outputs.base import Output
 from agent_bridge.outputs.render import MjpegStreams
 from agent_bridge.outputs.viewers import VIEWER_COUNTERS, ViewerFanout
 from agent_bridge.outputs.websocket import ViewerServer
-from schemas import Analysis, EmotionMLDocument, SentenceAnalysis, SentenceEmotion, Status, Topics
+from schemas import (
+    Analysis,
+    EmotionMLDocument,
+    SentenceAnalysis,
+    SentenceEmotion,
+    Status,
+    Topics,
+)
 
 log = logging.getLogger("emomorph.bridge")
 
@@ -160,27 +167,29 @@ class Bridge:
         outputs: Sequence[OutputBuilder] = OUTPUTS,
     ) -> None:
         self.config = config
-        self.topics = Topics(config.prefix)
+        self.topics = Topics(config.mqtt.prefix)
         self.assembler = StreamAssembler(
-            max_bytes=config.max_wav_bytes,
-            max_per_agent=config.max_streams_per_agent,
-            max_total=config.max_streams_total,
+            max_bytes=config.inputs.max_wav_bytes,
+            max_per_agent=config.inputs.max_streams_per_agent,
+            max_total=config.inputs.max_streams_total,
         )
         self.router = InputRouter(
             self.topics,
             self.assembler,
-            max_wav_bytes=config.max_wav_bytes,
-            recent=RecentUtterances(window_s=config.duplicate_window_s, limit=config.duplicate_ids),
+            max_wav_bytes=config.inputs.max_wav_bytes,
+            recent=RecentUtterances(
+                window_s=config.inputs.duplicate_window_s, limit=config.inputs.duplicate_ids
+            ),
         )
-        self.analyzes = config.role in ("all", "analyze")
-        self.animates = config.role in ("all", "animate")
+        self.analyzes = config.bridge.role in ("all", "analyze")
+        self.animates = config.bridge.role in ("all", "animate")
         self.executor = (
             AnalysisExecutor(
-                workers=config.worker_count,
-                max_per_agent=config.max_queue_per_agent,
-                max_total=config.max_queue_total,
-                timeout_s=config.analysis_timeout_s,
-                adapt=config.adapt,
+                workers=config.analysis.worker_count,
+                max_per_agent=config.analysis.max_queue_per_agent,
+                max_total=config.analysis.max_queue_total,
+                timeout_s=config.analysis.timeout_s,
+                adapt=config.analysis.adapt,
                 predictor=predictor,
             )
             if self.analyzes
@@ -190,15 +199,15 @@ class Bridge:
         context = OutputContext(config, self.rigs)
         built = (make(context) for make in outputs) if self.animates else ()
         self.outputs: list[Output] = [o for o in built if o is not None]
-        self.hub = Hub(engine_factory, max_agents=config.max_agents)
+        self.hub = Hub(engine_factory, max_agents=config.animation.max_agents)
         self.frames = FrameFanout(self.hub, self.outputs)
         self.hub.watched = self.frames.watched
         self.hub.on_sentences = self.frames.sentences
         self.audio = AudioCache(
-            per_agent=config.audio_cache_utterances, max_bytes=config.audio_cache_bytes
+            per_agent=config.http.audio_cache_utterances, max_bytes=config.http.audio_cache_bytes
         )
         self.server: ViewerServer | None = None
-        self.status_topic = self.topics.status(config.client_id)
+        self.status_topic = self.topics.status(config.mqtt.client_id)
         self.connected = False
         self.ready = asyncio.Event()
         self._stop = asyncio.Event()
@@ -213,7 +222,7 @@ class Bridge:
                 self.assembler,
                 self.executor,
                 animates=self.animates,
-                start_delay_s=config.start_delay_s,
+                start_delay_s=config.animation.start_delay_s,
             )
             if self.executor is not None
             else None
@@ -317,19 +326,19 @@ class Bridge:
     # MQTT ---------------------------------------------------------------------------------------
     def _client(self) -> aiomqtt.Client:
         cfg = self.config
-        addr = cfg.broker
+        addr = cfg.mqtt.broker
         kwargs: dict[str, Any] = {
             "hostname": addr.host,
             "port": addr.port,
-            "username": cfg.username or addr.username,
-            "password": cfg.password or addr.password,
-            "identifier": cfg.client_id,
+            "username": cfg.mqtt.username or addr.username,
+            "password": cfg.mqtt.password or addr.password,
+            "identifier": cfg.mqtt.client_id,
             "will": aiomqtt.Will(self.status_topic, Status("offline").encode(), 1, True),
-            "keepalive": cfg.keepalive_s,
-            "max_queued_incoming_messages": cfg.mqtt_queue,
+            "keepalive": cfg.mqtt.keepalive_s,
+            "max_queued_incoming_messages": cfg.mqtt.queue,
             "timeout": 10,
         }
-        if cfg.protocol == "5":
+        if cfg.mqtt.protocol == "5":
             props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
             props.SessionExpiryInterval = cfg.effective_session_expiry_s
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V5, clean_start=False, properties=props)
@@ -337,9 +346,9 @@ class Bridge:
             kwargs.update(protocol=aiomqtt.ProtocolVersion.V311, clean_session=False)
         if addr.tls:
             kwargs["tls_params"] = aiomqtt.TLSParameters(
-                ca_certs=cfg.ca_file, certfile=cfg.cert_file, keyfile=cfg.key_file
+                ca_certs=cfg.mqtt.ca_file, certfile=cfg.mqtt.cert_file, keyfile=cfg.mqtt.key_file
             )
-            kwargs["tls_insecure"] = cfg.tls_insecure
+            kwargs["tls_insecure"] = cfg.mqtt.tls_insecure
         client = aiomqtt.Client(**kwargs)
         # aiomqtt 2.5 has no public switch for manual acknowledgement; its paho client does.
         _paho(client).manual_ack_set(True)
@@ -355,12 +364,12 @@ class Bridge:
 
     async def _mqtt_loop(self) -> None:
         cfg = self.config
-        delay = cfg.reconnect_min_s
+        delay = cfg.mqtt.reconnect_min_s
         while not self._stop.is_set():
             try:
                 async with self._client() as client:
                     self._connection += 1
-                    delay = cfg.reconnect_min_s
+                    delay = cfg.mqtt.reconnect_min_s
                     await client.publish(
                         self.status_topic, Status("online").encode(), qos=1, retain=True
                     )
@@ -369,10 +378,10 @@ class Bridge:
                     self.connected = True
                     log.info(
                         "connected to %s as %s (MQTT %s, role %s)",
-                        cfg.broker_url,
-                        cfg.client_id,
-                        cfg.protocol,
-                        cfg.role,
+                        cfg.mqtt.broker_url,
+                        cfg.mqtt.client_id,
+                        cfg.mqtt.protocol,
+                        cfg.bridge.role,
                     )
                     self.ready.set()
                     await self._serve_connection(client)
@@ -384,7 +393,7 @@ class Bridge:
                 if self.connected:
                     log.warning("broker connection lost: %s", exc)
                 else:
-                    log.warning("cannot reach broker %s: %s", cfg.broker_url, exc)
+                    log.warning("cannot reach broker %s: %s", cfg.mqtt.broker_url, exc)
             finally:
                 self.connected = False
             if self._stop.is_set():
@@ -393,7 +402,7 @@ class Bridge:
             wait = delay / 2 + random.uniform(0, delay / 2)  # noqa: S311 - not crypto
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), wait)
-            delay = min(delay * 2, cfg.reconnect_max_s)
+            delay = min(delay * 2, cfg.mqtt.reconnect_max_s)
         self._abandon_jobs()
         if self._outbox:
             log.warning(
@@ -451,7 +460,7 @@ class Bridge:
         work = set(self._jobs) | {look.task for look in self._looks.values()}
         if work:
             log.info("finishing %d utterances before leaving the group", len(work))
-            await asyncio.wait(work, timeout=self.config.shutdown_drain_s)
+            await asyncio.wait(work, timeout=self.config.mqtt.shutdown_drain_s)
 
     async def _send(self, client: aiomqtt.Client, item: _Outgoing | _Ack) -> None:
         if isinstance(item, _Ack):
@@ -516,7 +525,7 @@ class Bridge:
     def _reject(self, exc: InputRejected) -> None:
         self.counts["rejected"] += 1
         event = exc.event()
-        topic = self.router.error_topic(exc.agent, self.config.client_id)
+        topic = self.topics.error_for(exc.agent, self.config.mqtt.client_id)
         log.warning(
             "rejected %s/%s: %s %s",
             (exc.agent or "?")[:80],
@@ -656,7 +665,7 @@ class Bridge:
         now = time.time()
         start = self._playback.pop((job.agent, job.utterance))
         if start is None:
-            start = begun if begun is not None else now + self.config.start_delay_s
+            start = begun if begun is not None else now + self.config.animation.start_delay_s
         # Animate exactly what is published (its numbers rounded by the codec), so this bridge
         # and every bridge animating from the analysis message compute identical frames.
         payload = dataclasses.replace(result, started_at=start).encode()
@@ -678,7 +687,16 @@ class Bridge:
     ) -> None:
         """Sentences are ready: an ``emotion`` event each, and a sentence message to viewers."""
         for s in sentences:
-            event = SentenceEmotion(agent, utterance, s.index, s.start, s.end, s.magnitudes, model)
+            event = SentenceEmotion(
+                agent,
+                utterance,
+                s.index,
+                s.start,
+                s.end,
+                s.magnitudes,
+                model,
+                confidence=s.confidence,
+            )
             self._publish(self.topics.emotion(agent), event.encode())
         if self.animates and sentences:
             self.hub.announce(agent, utterance, sentences, time.time())
@@ -823,7 +841,7 @@ class Bridge:
 
     # frames -------------------------------------------------------------------------------------
     async def _ticker(self) -> None:
-        fps = self.config.fps
+        fps = self.config.animation.fps
         seq = math.floor(time.time() * fps)
         last = time.perf_counter()
         while not self._stop.is_set():
@@ -854,7 +872,7 @@ class Bridge:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), 1.0)
             loop_now = asyncio.get_running_loop().time()
-            for exc in self.assembler.expire(loop_now, cfg.stream_idle_s):
+            for exc in self.assembler.expire(loop_now, cfg.inputs.stream_idle_s):
                 self._reject(exc)
                 self._stream_failed(exc.agent, exc.utterance)
             now = time.time()
@@ -862,30 +880,30 @@ class Bridge:
                 self.hub.prune(now)
             except Exception:
                 log.exception("engine prune failed")
-            self.hub.forget_idle(now, cfg.agent_idle_s)
+            self.hub.forget_idle(now, cfg.animation.agent_idle_s)
 
     # health -------------------------------------------------------------------------------------
     def health(self) -> dict[str, Any]:
         """The ``/healthz`` body."""
         ex = self.executor
-        period_ms = 1000.0 / self.config.fps
+        period_ms = 1000.0 / self.config.animation.fps
         errors = sorted(abs(i - period_ms) for i in self.intervals_ms)
         p99 = errors[int(0.99 * (len(errors) - 1))] if errors else None
         return {
             "status": "ok" if self.connected else "degraded",
             "version": __version__,
-            "role": self.config.role,
-            "client_id": self.config.client_id,
+            "role": self.config.bridge.role,
+            "client_id": self.config.mqtt.client_id,
             "broker_connected": self.connected,
-            "protocol": self.config.protocol,
-            "fps": self.config.fps,
+            "protocol": self.config.mqtt.protocol,
+            "fps": self.config.animation.fps,
             "agents": sorted(self.hub.agents),
             "viewers": sum(o.watchers(a) for o in self.outputs for a in self.hub.agents),
             "queues": {
                 "analysis_total": ex.admission.total if ex else 0,
                 "analysis_per_agent": ex.admission.depths() if ex else {},
-                "analysis_limit_total": self.config.max_queue_total,
-                "analysis_limit_per_agent": self.config.max_queue_per_agent,
+                "analysis_limit_total": self.config.analysis.max_queue_total,
+                "analysis_limit_per_agent": self.config.analysis.max_queue_per_agent,
                 "streams_open": len(self.assembler),
                 "outbox": len(self._outbox),
                 "outbox_dropped": self.outbox_dropped,

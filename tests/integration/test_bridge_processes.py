@@ -76,7 +76,7 @@ async def _frames(
     return frames
 
 
-SHARED = {"EMOMORPH_SHARED_SUBSCRIPTION": "true"}
+SHARED = {"EMOMORPH_MQTT_SHARED_SUBSCRIPTION": "true"}
 
 
 @pytest.mark.asyncio

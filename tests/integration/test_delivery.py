@@ -34,7 +34,7 @@ pytestmark = [pytest.mark.broker]
 
 #: The bridge waits 1.5 to 3 s before its first reconnection, so a test can publish into the
 #: gap between the broker's return and the bridge's.
-SLOW_RECONNECT = {"EMOMORPH_RECONNECT_MIN_S": "3", "EMOMORPH_RECONNECT_MAX_S": "3"}
+SLOW_RECONNECT = {"EMOMORPH_MQTT_RECONNECT_MIN_S": "3", "EMOMORPH_MQTT_RECONNECT_MAX_S": "3"}
 
 
 def wav_topic(agent: str, utterance: str) -> str:
@@ -131,7 +131,7 @@ async def test_sigterm_ends_a_shared_session_even_with_a_long_expiry(unique_id: 
     (none waits in the stopped one's session)."""
     agent = unique_id
     names = [f"s{i:02d}" for i in range(10)]
-    long_expiry = {"EMOMORPH_SHARED_SESSION_EXPIRY_S": "3600"}
+    long_expiry = {"EMOMORPH_MQTT_SHARED_SESSION_EXPIRY_S": "3600"}
     with broker_with_persistence() as broker:
         async with (
             running_bridge(broker, f"{unique_id}-a", "--role", "analyze") as stays,
