@@ -23,7 +23,12 @@ async def test_viewer_on_the_oculus_rig_sees_the_lips_close(module_mosquitto: Mo
     """The rig lists the 15 viseme_* targets; during the utterance viseme_PP rises over 0.5
     (a closure) while it is 0 before it; the analysis on MQTT carries the viseme track."""
     config = load_config(
-        {"broker_url": module_mosquitto.url, "http": "127.0.0.1:0", "workers": 1},
+        {
+            "mqtt.broker_url": module_mosquitto.url,
+            "http.host": "127.0.0.1",
+            "http.port": 0,
+            "analysis.workers": 1,
+        },
         environ={},
     )
     clip = load_clips()[0]
@@ -57,7 +62,7 @@ async def test_viewer_on_the_oculus_rig_sees_the_lips_close(module_mosquitto: Mo
                     analysis = Analysis.decode(bytes(published.payload))  # type: ignore[arg-type]
                     break
     assert all(f["weights"][pp] == 0.0 for f in idle if f["type"] == "frame")
-    assert len(during) >= clip.duration * config.fps * 0.8
+    assert len(during) >= clip.duration * config.animation.fps * 0.8
     assert max(during) >= 0.5
     assert sum(1 for w in during if w >= 0.5) < len(during) / 4  # closures, not a shut mouth
     assert analysis.visemes is not None

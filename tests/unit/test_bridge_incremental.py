@@ -82,6 +82,7 @@ def test_analysis_joins_the_sentences_with_the_final_envelope() -> None:
     class FinalExtraction:
         duration: float
         envelope_db: np.ndarray
+        visemes: np.ndarray | None = None
 
     p = StreamProgress("a", "u", 16000)
     p.next_look(samples(), 0.0, 2.0)
