@@ -247,6 +247,7 @@ class Engine:
             ordered = sorted(sentences, key=lambda s: (s.start, s.end, s.index))
             utt.spans += tuple((float(s.start), float(max(s.end, s.start))) for s in ordered)
             utt.magnitudes += tuple(s.magnitudes.as_tuple() for s in ordered)
+            utt.confidences += tuple(s.confidence for s in ordered)
             utt.known += (known,) * len(ordered)
             utt.end = max(utt.end, utt.spans[-1][1])
         levels = tuple(_finite(v, "envelope sample") for v in envelope_db)
@@ -484,6 +485,7 @@ def _record(analysis: Analysis, start: float) -> Utterance:
         float(analysis.envelope_rate),
         visemes=() if track is None else tuple(track.weights()),
         viseme_rate=100.0 if track is None else float(track.rate),
+        confidences=tuple(s.confidence for s in ordered),
     )
 
 

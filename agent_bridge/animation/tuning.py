@@ -40,6 +40,12 @@ class EngineConfig:
             ``"queue"`` (it waits until the current one's audio ends).
         blend_s: duration of the handover blend between utterances and of the talking gate.
         max_utterances: utterances kept at once; feeding more drops the earliest.
+        confidence_full: a sentence whose ``confidence`` is at least this moves the emotion
+            channels all the way to its magnitudes; a less certain one moves them only the
+            fraction ``confidence / confidence_full`` of the way (from where they are), so a
+            doubtful sentence barely changes the face. A sentence without a confidence counts
+            as certain; 0 turns damping off. 0.35 is about the mean confidence of held-out
+            sentences of the shipped model (docs/PREDICTOR.md).
     """
 
     fps: float = 30.0
@@ -57,6 +63,7 @@ class EngineConfig:
     on_new_utterance: Literal["interrupt", "queue"] = "interrupt"
     blend_s: float = 0.2
     max_utterances: int = 16
+    confidence_full: float = 0.35
 
     def __post_init__(self) -> None:
         positive = (
@@ -80,6 +87,8 @@ class EngineConfig:
             raise ConfigError("EngineConfig.stream_peak_db must be finite")
         if not 0.0 <= self.mouth_region_limit <= 1.0:
             raise ConfigError("EngineConfig.mouth_region_limit must be in 0..1")
+        if not 0.0 <= self.confidence_full <= 1.0:
+            raise ConfigError("EngineConfig.confidence_full must be in 0..1")
         if self.oscillator_step > 1.0:
             raise ConfigError("EngineConfig.oscillator_step must be at most 1")
         if self.mouth not in ("envelope", "oscillator"):

@@ -125,3 +125,23 @@ def test_two_layers_cannot_own_one_channel() -> None:
 
     with pytest.raises(ValueError, match="'mouthOpen' is written by mouth and nod"):
         Engine(layers=(*DEFAULT_LAYERS, SecondMouth))
+
+
+def test_a_doubtful_sentence_moves_the_face_less() -> None:
+    """A sentence below confidence_full moves emotion only that fraction of the way; one
+    without a confidence, or above it, all the way."""
+    faces = {}
+    for confidence in (None, 0.07, 0.9):
+        sentence = SentenceAnalysis(
+            0, 0.2, 1.8, Magnitudes(1.0, 0.0, 0.0, 0.0, 0.0), confidence=confidence
+        )
+        analysis = Analysis("a", "u", 2.0, (sentence,), 100.0, (-30.0,) * 200, "test")
+        engine = Engine.speech_only(EngineConfig(confidence_full=0.35))
+        engine.feed(analysis, 0.0)
+        faces[confidence] = engine.channels_at(1.5).happy
+    assert faces[None] == faces[0.9] == pytest.approx(1.0)
+    assert faces[0.07] == pytest.approx(0.2)
+    undamped = Engine.speech_only(EngineConfig(confidence_full=0.0))
+    sentence = SentenceAnalysis(0, 0.2, 1.8, Magnitudes(1.0, 0, 0, 0, 0), confidence=0.07)
+    undamped.feed(Analysis("a", "u", 2.0, (sentence,), 100.0, (-30.0,) * 200, "test"), 0.0)
+    assert undamped.channels_at(1.5).happy == pytest.approx(1.0)

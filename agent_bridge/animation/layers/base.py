@@ -78,6 +78,7 @@ class Utterance:
         known: per sentence, the utterance time from which it is known (empty: always known).
         open: a stream that has not finished (never at rest, no end event).
         finished: utterance time the stream finished or was abandoned; ``-inf`` for a feed.
+        confidences: per sentence, the predictor's confidence (``None``: not given).
         streamed: for a stream, what arrived piece by piece (kept through its finish).
         carry: what it took over from dropped predecessors.
         cache: per layer name, what that layer derived from this record.
@@ -96,6 +97,7 @@ class Utterance:
     known: tuple[float, ...] = ()
     open: bool = False
     finished: float = -math.inf
+    confidences: tuple[float | None, ...] = ()
     streamed: Streamed | None = None
     carry: Carry | None = None
     cache: dict[str, object] = field(default_factory=dict)

@@ -8,7 +8,8 @@ events of one utterance (times relative to its start):
 - at 0, the handover: targets neutral, ``T = blend_s`` (an interrupted expression blends out);
 - at each sentence start (or when the sentence became known, if later): targets that sentence's
   magnitudes, ``T = attack_s`` for a channel that rises, ``release_s`` for one that falls;
-  between sentences the channels hold;
+  between sentences the channels hold. A sentence the predictor is unsure of (``confidence``
+  below ``confidence_full``) targets only that fraction of the way from where each channel is;
 - at the end of the audio (no earlier than a stream's finish): targets neutral, ``T = relax_s``.
 
 A smoothstep between two values in [0, 1] never leaves [0, 1] (no overshoot) and moves at most
@@ -86,11 +87,18 @@ class EmotionLayer:
         ends = [0.0] * _N_RAMPS
 
         def retarget(
-            t0: float, targets: tuple[float, ...], which: tuple[int, ...], rise: float, fall: float
+            t0: float,
+            targets: tuple[float, ...],
+            which: tuple[int, ...],
+            rise: float,
+            fall: float,
+            *,
+            weight: float = 1.0,
         ) -> None:
             for c in which:
                 x0 = ease(ramps[c], t0)
-                g = targets[c]
+                # Exactly the target when certain (x0 + 1 * (g - x0) can miss it by an ulp).
+                g = targets[c] if weight >= 1.0 else x0 + weight * (targets[c] - x0)
                 duration = rise if g > x0 else fall
                 ramps[c] = (t0, x0, g, 1.0 / duration)
                 # Kept exactly: t0 + 1 / (1 / d) can land an ulp past t0 + d.
@@ -102,8 +110,12 @@ class EmotionLayer:
             # (time, order at equal times, kind, payload)
             events: list[tuple[float, int, str, tuple[float, ...]]] = [(begin, 0, "handover", ())]
             known = utt.known or (-math.inf,) * len(utt.spans)
-            for (s0, _), mags, seen in zip(utt.spans, utt.magnitudes, known, strict=True):
-                events.append((begin + max(s0, seen), 1, "sentence", mags))
+            sure = utt.confidences or (None,) * len(utt.spans)
+            for (s0, _), mags, seen, conf in zip(
+                utt.spans, utt.magnitudes, known, sure, strict=True
+            ):
+                # The sentence's weight rides after its five magnitudes.
+                events.append((begin + max(s0, seen), 1, "sentence", (*mags, self._weight(conf))))
             if utt.spans:
                 events.append((begin + max(utt.spans[0][0], known[0]), 2, "gate_on", ()))
                 if not utt.open:
@@ -118,7 +130,9 @@ class EmotionLayer:
                 if kind == "handover":
                     retarget(when, _NEUTRAL, everything, cfg.blend_s, cfg.blend_s)
                 elif kind == "sentence":
-                    retarget(when, (*payload, 0.0), _ALL_EMOTIONS, cfg.attack_s, cfg.release_s)
+                    targets, weight = (*payload[:_N], 0.0), payload[_N]
+                    rise, fall = cfg.attack_s, cfg.release_s
+                    retarget(when, targets, _ALL_EMOTIONS, rise, fall, weight=weight)
                 elif kind == "gate_on":
                     retarget(when, (*_NEUTRAL[:_GATE], 1.0), (_GATE,), cfg.blend_s, cfg.blend_s)
                 elif kind == "gate_off":
@@ -128,6 +142,13 @@ class EmotionLayer:
                 times.append(when)
                 states.append(tuple(ramps))
         self._rest = max(ends)
+
+    def _weight(self, confidence: float | None) -> float:
+        """How far a sentence moves the face toward its magnitudes (1: all the way)."""
+        full = self.config.confidence_full
+        if confidence is None or full <= 0.0 or confidence >= full:
+            return 1.0
+        return max(0.0, confidence) / full
 
     def sample(self, t: float, shown: int, face: FaceDraft) -> None:
         i = bisect_right(self._times, t) - 1
