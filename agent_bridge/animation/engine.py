@@ -392,7 +392,7 @@ class Engine:
             if spans:
                 # As the gate: on once the first sentence is known, off no earlier than a finish.
                 on = max(spans[0][0], utt.known[0]) if utt.known else spans[0][0]
-                talking = on <= tau and (utt.open or tau < max(spans[-1][1], utt.finished))
+                talking = on <= tau and (utt.open or tau < max(spans[-1][1], utt.closed))
             shown = utt.utterance
         return _channels(face, talking, shown, 1.0 - self._limit_span * face.gate)
 
@@ -434,7 +434,7 @@ class Engine:
                 if utt.carry is not None:
                     begin = max(begin, utt.carry.not_before)
             starts.append(begin)
-            previous_end = begin + max(utt.end, utt.finished)
+            previous_end = begin + max(utt.end, utt.closed)
         timeline = Timeline(utts, starts, [*starts[1:], math.inf], waiting, self.seed)
         for layer in self.layers:
             layer.layout(timeline)
@@ -444,7 +444,7 @@ class Engine:
             self._rest = math.inf
         else:
             # The last handover's blend and the end event bound this from below as well.
-            end = starts[-1] + max(utts[-1].end, utts[-1].finished)
+            end = starts[-1] + max(utts[-1].end, utts[-1].closed)
             self._rest = max(end, *(layer.rest_time() for layer in self.layers))
         return timeline
 

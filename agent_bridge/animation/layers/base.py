@@ -104,6 +104,13 @@ class Utterance:
     visemes: tuple[tuple[float, ...], ...] = ()
     viseme_rate: float = 100.0
 
+    @property
+    def closed(self) -> float:
+        """Utterance time from which nothing more of it can become known: its finish, or a
+        sentence known later than the finish was stamped (a caller may stamp a finish earlier
+        than an extension it gave before). Its end and talking gate come no earlier."""
+        return max(self.finished, max(self.known, default=-math.inf))
+
     def carried(self, layer: str) -> object | None:
         """What this utterance took over for ``layer``, or ``None``."""
         return None if self.carry is None else self.carry.states.get(layer)

@@ -119,10 +119,10 @@ class EmotionLayer:
             if utt.spans:
                 events.append((begin + max(utt.spans[0][0], known[0]), 2, "gate_on", ()))
                 if not utt.open:
-                    gate_off = max(utt.spans[-1][1], utt.finished)
+                    gate_off = max(utt.spans[-1][1], utt.closed)
                     events.append((begin + gate_off, 3, "gate_off", ()))
             if not utt.open:
-                events.append((begin + max(utt.end, utt.finished), 4, "end", ()))
+                events.append((begin + max(utt.end, utt.closed), 4, "end", ()))
             events.sort(key=lambda e: (e[0], e[1]))
             for when, _, kind, payload in events:
                 if when >= bound and kind != "handover":
