@@ -52,7 +52,9 @@ $(VENV)/.stamp-bench: $(VENV)/.stamp-py
 	$(BIN)/python -m pip install -q --no-deps -c constraints.txt pylipsync
 	@touch $@
 
+# The long variants of the tests (soaks, load, heavy browser and corpus runs), then the benchmarks.
 bench: setup $(VENV)/.stamp-bench
+	$(BIN)/python -m pytest -m slow -q
 	$(BIN)/python -m bench
 
 # Regenerate docs/asyncapi.yaml and docs/schemas/*.json from the schemas package.
