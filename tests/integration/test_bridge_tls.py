@@ -3,7 +3,6 @@ whose certificate it cannot verify."""
 
 from __future__ import annotations
 
-import os
 import random
 import shutil
 import subprocess
@@ -85,10 +84,8 @@ def tls_broker(tmp_path: Path) -> Iterator[tuple[Mosquitto, int, Path]]:
             f"listener {tls_port} 127.0.0.1\ncafile {tmp_path / 'ca.pem'}\n"
             f"certfile {tmp_path / 'server.pem'}\nkeyfile {tmp_path / 'server.key'}\n"
         )
-        if os.geteuid() == 0:
-            # Mosquitto started as root drops to user "mosquitto", who cannot read the key in
-            # pytest's private temporary folder.
-            extra += "user root\n"
+        # (The broker's own config keeps the current user, so it can read the key in pytest's
+        # private temporary folder; a second "user" line would be a configuration error.)
         try:
             broker = Mosquitto(extra_config=extra)
         except ComponentMissingError as exc:

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent_bridge.animation import NEUTRAL_CHANNELS, Engine, load_profile
+from agent_bridge.animation import NEUTRAL_CHANNELS, Engine, EngineConfig, load_profile
 from agent_bridge.cli import main
 from predictor import extract_audio, predict
 
@@ -32,7 +32,7 @@ def test_rigs_animate_the_predictors_analyses(ravdess: Path) -> None:
             utterance=f"file-{k}",
         )
         assert analysis.sentences, name
-        engine = Engine.speech_only()
+        engine = Engine.speech_only(EngineConfig(confidence_full=0.0))  # magnitudes as given
         engine.feed(analysis, 100.0)
         rest = engine.rest_time()
         assert rest is not None

@@ -44,6 +44,7 @@ class FakeExtraction:
 
     duration: float
     envelope_db: tuple[float, ...] = ()
+    visemes: None = None
 
 
 @dataclass
