@@ -150,6 +150,7 @@ class Engine:
         self._fed: dict[str, Utterance] = {}
         self._timeline: Timeline | None = None
         self._rest = -math.inf
+        self._forget = -math.inf
         self._limit_span = 1.0 - self.config.mouth_region_limit
 
     @classmethod
@@ -320,7 +321,7 @@ class Engine:
         timeline = self._get_timeline()
         if not timeline.utts:
             return
-        if t >= self._rest:
+        if t >= self._forget:
             self._fed.clear()
             self._timeline = None
             return
@@ -356,6 +357,12 @@ class Engine:
         when nothing is held."""
         timeline = self._get_timeline()
         return self._rest if timeline.utts else None
+
+    def forget_time(self) -> float | None:
+        """Time from which nothing held changes any answer, the living layers' included (a
+        prune there frees everything); None when nothing is held."""
+        timeline = self._get_timeline()
+        return self._forget if timeline.utts else None
 
     # ----------------------------------------------------------------------------------------
     # Querying
@@ -439,13 +446,18 @@ class Engine:
         for layer in self.layers:
             layer.layout(timeline)
         if not utts:
-            self._rest = -math.inf
+            self._rest = self._forget = -math.inf
         elif waiting or utts[-1].open:
-            self._rest = math.inf
+            self._rest = self._forget = math.inf
         else:
             # The last handover's blend and the end event bound this from below as well.
             end = starts[-1] + max(utts[-1].end, utts[-1].closed)
-            self._rest = max(end, *(layer.rest_time() for layer in self.layers))
+            still = [layer.rest_time() for layer in self.layers if not layer.living]
+            self._rest = max([end, *still])
+            # A living layer moves on at rest, but what the utterances gave it (a glance, a
+            # sentence-end blink, a nod) may outlast the rest of the face.
+            moving = [layer.rest_time() for layer in self._living]
+            self._forget = max([self._rest, *moving])
         return timeline
 
     def _drop_leading(self, count: int) -> None:

@@ -79,13 +79,6 @@ async def _frames(
 SHARED = {"EMOMORPH_MQTT_SHARED_SUBSCRIPTION": "true"}
 
 
-@pytest.mark.xfail(
-    reason=(
-        "known bug: with the living layers two bridges' frames of one agent can differ"
-        " (gaze weights); open"
-    ),
-    strict=False,
-)
 @pytest.mark.asyncio
 async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: str) -> None:
     """Two bridges on one broker share the audio (each utterance analysed exactly once) and

@@ -11,7 +11,9 @@ voice envelope, how much of a stream is known). A *layer* turns the timeline int
   already holds what the layers before it wrote (precedence: the order of the engine's layers);
 - :meth:`Layer.carry` gives the state a laid-out utterance takes over at its handover, which the
   engine keeps when the utterances before it are dropped, so later answers do not change;
-- :meth:`Layer.rest_time` says from when the layer's channels stay at rest.
+- :meth:`Layer.rest_time` says from when the laid-out utterances no longer change the layer's
+  output: its channels stay at rest from then, or, for a living layer, it goes on with idle
+  motion alone (the engine frees all utterances only past every layer's rest time).
 
 Utterance times (``spans``, ``known``, ``end``) are seconds from the utterance's start; timeline
 times (``starts``, ``t``) are on the caller's clock. A layer never reads a clock, never does I/O
@@ -179,4 +181,5 @@ class Layer(Protocol):
         """The state utterance ``index`` of the last timeline takes over at its handover."""
 
     def rest_time(self) -> float:
-        """Caller's time from which this layer's channels are 0 (``-inf``: already)."""
+        """Caller's time from which the laid-out utterances no longer change this layer's output
+        (``-inf``: already): its channels are 0 then, or a living layer's idle motion alone."""

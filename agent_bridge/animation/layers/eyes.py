@@ -24,6 +24,8 @@ degrees). The gaze goes out twice: as ``pose.eyes`` (for eye bones) and as the e
 (for rigs that look with shapes; 1 = :data:`schemas.channels.EYE_LOOK_FULL_DEG`).
 
 Every value is a pure function of the timeline, the seed and ``t``; nothing is kept per frame.
+An utterance dropped from the timeline hands its recent sentences and its glance to the next one
+(:meth:`EyesLayer.carry`), so pruning never changes a blink or a glance still to come.
 """
 
 from __future__ import annotations
@@ -52,6 +54,11 @@ CLOSE_S, HOLD_S, OPEN_S = 0.08, 0.04, 0.16
 DOUBLE_AFTER_S = 0.3
 #: A fixation's saccade, seconds.
 SACCADE_S = 0.05
+#: How long a glance takes to come back after its hold, seconds.
+GLANCE_BACK_S = 0.25
+#: How long a sentence still matters to the blinks after it ended, seconds: its sentence-end
+#: blink (up to 0.3 s later, lasting up to 0.7 s) and the check that no kept blink is near it.
+SPEECH_MEMORY_S = 2.0
 
 _BLINK_L = CHANNEL_INDEX["eyeBlinkLeft"]
 _BLINK_R = CHANNEL_INDEX["eyeBlinkRight"]
@@ -98,6 +105,18 @@ class _Candidate:
     keep: float  # uniform: kept when below rate / CANDIDATE_RATE
     scale: float  # duration scale
     double: bool
+
+
+#: A glance away: begin (caller's clock), yaw and pitch (degrees), hold (seconds).
+Glance = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class _Handed:
+    """What dropped utterances hand to their heir: sentence spans and glances (as laid out)."""
+
+    speech: tuple[tuple[float, float, float], ...]
+    glances: tuple[Glance, ...]
 
 
 @dataclass(frozen=True)
@@ -184,12 +203,16 @@ class EyesLayer:
             raise TypeError(f"eyes settings must be EyesSettings, got {type(settings).__name__}")
         self.settings = settings if settings is not None else EyesSettings()
         self._timeline = Timeline([], [], [])
-        # Per laid-out utterance: sentence spans on the caller's clock with their surprise, and
-        # the sentence-end blink times; the glance of each utterance.
+        # Sentence spans on the caller's clock with their surprise, and the sentence-end blink
+        # times; the glances (begin, yaw, pitch, hold) in time order. Each includes what dropped
+        # utterances handed over.
         self._speech: list[tuple[float, float, float]] = []
         self._speech_starts: list[float] = []
         self._end_blinks: list[tuple[float, float]] = []
-        self._glances: list[tuple[float, float, float, float]] = []
+        self._glances: list[Glance] = []
+        self._glance_starts: list[float] = []
+        self._owned: list[tuple[int, int]] = []  # per utterance: counts of it and before it
+        self._by_utterance: tuple[list[tuple[float, float, float]], list[Glance]] = ([], [])
         self._blocks: dict[int, tuple[list[float], list[tuple[float, float, float, bool]]]] = {}
 
     # layout ---------------------------------------------------------------------------------
@@ -197,9 +220,14 @@ class EyesLayer:
         self._timeline = timeline
         self._blocks.clear()
         speech: list[tuple[float, float, float]] = []
-        glances: list[tuple[float, float, float, float]] = []
+        glances: list[Glance] = []
+        owned: list[tuple[int, int]] = []
         for k, utt in enumerate(timeline.utts):
             begin, bound = timeline.starts[k], timeline.bounds[k]
+            handed = utt.carried(self.name)
+            if isinstance(handed, _Handed):
+                speech.extend(handed.speech)
+                glances.extend(handed.glances)
             known = utt.known or (-math.inf,) * len(utt.spans)
             for (s0, e0), mags, seen in zip(utt.spans, utt.magnitudes, known, strict=True):
                 a, b = begin + max(s0, seen), min(begin + e0, bound)
@@ -210,10 +238,16 @@ class EyesLayer:
             glances.append(
                 (begin, side * (6.0 + 6.0 * u[1]), 4.0 * (2 * u[2] - 1), 0.6 + 0.6 * u[3])
             )
+            owned.append((len(speech), len(glances)))
+        # In utterance order, for the handover: what belongs to the utterances before an heir.
+        self._owned = owned
+        self._by_utterance = (list(speech), list(glances))
         speech.sort()
+        glances.sort()
         self._speech = speech
         self._speech_starts = [s for s, _, _ in speech]
         self._glances = glances
+        self._glance_starts = [g[0] for g in glances]
         ends: list[tuple[float, float]] = []
         for _, e, _ in speech:
             u = uniforms(timeline.seed, "sentence-end", int(e * 1000), 2)
@@ -223,11 +257,11 @@ class EyesLayer:
 
     # blinks ---------------------------------------------------------------------------------
     def _surprise_and_talking(self, t: float) -> tuple[float, bool]:
+        """The surprise of the sentence being said at ``t`` (0 between sentences)."""
         i = bisect_right(self._speech_starts, t) - 1
-        if i < 0:
+        if i < 0 or t >= self._speech[i][1]:
             return 0.0, False
-        _, e, surprise = self._speech[i]
-        return surprise, t < e
+        return self._speech[i][2], True
 
     def _kept(self, c: _Candidate) -> bool:
         cfg = self.settings
@@ -286,8 +320,8 @@ class EyesLayer:
         return True
 
     # gaze -----------------------------------------------------------------------------------
-    def gaze_at(self, t: float, shown: int, gate: float, sad: float) -> tuple[float, float]:
-        """Gaze (degrees): to the face's left, and up; ``shown`` as in :meth:`sample`."""
+    def gaze_at(self, t: float, gate: float, sad: float) -> tuple[float, float]:
+        """Gaze (degrees): to the face's left, and up, with the talking gate and sadness."""
         seed = self._timeline.seed
         block = math.floor(t / BLOCK_S)
         fixes = _fixations(seed, block)
@@ -302,12 +336,13 @@ class EyesLayer:
         shrink = 1.0 - 0.5 * gate
         yaw = shrink * (previous.yaw + (current.yaw - previous.yaw) * s)
         pitch = shrink * (previous.pitch + (current.pitch - previous.pitch) * s)
-        for k in (shown - 1, shown):  # a glance outlasts its utterance only at a quick handover
-            if 0 <= k < len(self._glances):
+        last = bisect_right(self._glance_starts, t) - 1
+        for k in (last - 1, last):  # a glance outlasts its utterance only at a quick handover
+            if k >= 0:
                 begin, g_yaw, g_pitch, hold = self._glances[k]
-                if begin <= t < begin + hold + 0.25:
+                if t < begin + hold + GLANCE_BACK_S:
                     rise = smoothstep((t - begin) / 0.12)
-                    w = rise * (1.0 - smoothstep((t - begin - hold) / 0.25))
+                    w = rise * (1.0 - smoothstep((t - begin - hold) / GLANCE_BACK_S))
                     yaw += w * g_yaw
                     pitch += w * g_pitch
         pitch -= 12.0 * sad
@@ -322,7 +357,7 @@ class EyesLayer:
         base = min(0.6, 0.25 * values[_SAD] + 0.12 * values[_ANGRY])
         lid = base + (1.0 - base) * self.blink_at(t)
         values[_BLINK_L] = values[_BLINK_R] = lid
-        yaw, up = self.gaze_at(t, shown, face.gate, values[_SAD])
+        yaw, up = self.gaze_at(t, face.gate, values[_SAD])
         # Gaze stays well inside EYE_LOOK_FULL_DEG (at most about 30 degrees), so one side is
         # 0 and the other below 1; the clamps only guard scaled settings.
         side, lift = yaw * _PER_DEG, up * _PER_DEG
@@ -334,7 +369,19 @@ class EyesLayer:
             face.eyes = quat_from_angles(yaw, -up)  # looking up is a negative pitch
 
     def carry(self, index: int) -> object:
-        return None  # nothing of the eyes depends on utterances that were dropped
+        # What the utterances before the heir's start still decide from it on: their recent
+        # sentences (blink rate, sentence-end blinks) and their glances not yet back.
+        begin = self._timeline.starts[index]
+        n_speech, n_glances = self._owned[index - 1]
+        speech, glances = self._by_utterance
+        return _Handed(
+            tuple(s for s in speech[:n_speech] if s[1] > begin - SPEECH_MEMORY_S),
+            tuple(g for g in glances[:n_glances] if g[0] + g[3] + GLANCE_BACK_S > begin),
+        )
 
     def rest_time(self) -> float:
-        return -math.inf
+        # From here on the eyes are the seed's idle blinks and fixations alone.
+        return max(
+            max((e + SPEECH_MEMORY_S for _, e, _ in self._speech), default=-math.inf),
+            max((g[0] + g[3] + GLANCE_BACK_S for g in self._glances), default=-math.inf),
+        )

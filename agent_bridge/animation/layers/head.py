@@ -150,6 +150,9 @@ class HeadLayer:
         self.settings = settings if settings is not None else HeadSettings()
         self._beats: list[tuple[float, float, float]] = []  # caller's clock, sorted
         self._beat_starts: list[float] = []
+        self._heir_starts: list[float] = []
+        self._owned: list[int] = []  # per utterance: beats of it and those before it
+        self._by_utterance: list[tuple[float, float, float]] = []
         self._drift: tuple[tuple[float, float, float], ...] = ()
         self._drift_seed = 0
         self._seed = 0
@@ -157,15 +160,24 @@ class HeadLayer:
     def layout(self, timeline: Timeline) -> None:
         self._seed = timeline.seed
         beats: list[tuple[float, float, float]] = []
+        self._owned = []
         for k, utt in enumerate(timeline.utts):
             begin, bound = timeline.starts[k], timeline.bounds[k]
+            handed = utt.carried(self.name)
+            if isinstance(handed, tuple):
+                beats.extend(handed)
             for start, prominence, side in self._stress(utt).beats:
                 at = begin + start
                 if at < bound:  # a bump begun before the next utterance runs to its end
                     beats.append((at, prominence, side))
+            self._owned.append(len(beats))
+        # In utterance order, for the handover (a syllable's lead may start a beat before its
+        # utterance does, so time alone does not say whose it is).
+        self._by_utterance = list(beats)
         beats.sort()
         self._beats = beats
         self._beat_starts = [b[0] for b in beats]
+        self._heir_starts = timeline.starts
         if not self._drift or self._drift_seed != timeline.seed:
             self._drift_seed = timeline.seed
             u = uniforms(timeline.seed, "drift", 0, 12)
@@ -240,7 +252,12 @@ class HeadLayer:
             face.head = quat_from_angles(*self.angles_at(t, face))
 
     def carry(self, index: int) -> object:
-        return None
+        # Beats of the dropped utterances (and what they were handed) still moving the head
+        # at the heir's start or later.
+        begin = self._heir_starts[index]
+        mine = self._by_utterance[: self._owned[index - 1]]
+        return tuple(b for b in mine if b[0] + BUMP_S > begin)
 
     def rest_time(self) -> float:
-        return -math.inf
+        # From here on the head is the seed's drift and breathing (and the emotion posture).
+        return max((b[0] + BUMP_S for b in self._beats), default=-math.inf)
