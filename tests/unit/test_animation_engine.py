@@ -353,6 +353,7 @@ def test_set_start_retimes_an_utterance() -> None:
     assert "never-fed" not in engine
 
 
+@pytest.mark.parametrize("living", [False, True], ids=["speech-layers", "every-layer"])
 @settings(max_examples=30, deadline=None)
 @given(
     config=configs,
@@ -361,43 +362,14 @@ def test_set_start_retimes_an_utterance() -> None:
     cut=st.floats(0.0, 20.0),
 )
 def test_prune_keeps_answers_from_its_time_on(
-    config: EngineConfig, items: list[Analysis], gaps: list[float], cut: float
+    living: bool, config: EngineConfig, items: list[Analysis], gaps: list[float], cut: float
 ) -> None:
-    """Pruning at t changes nothing for times >= t and frees what is finished."""
-    full, pruned = Engine.speech_only(config), Engine.speech_only(config)
-    _check_prune(full, pruned, items, gaps, cut)
-    rest = full.rest_time()
-    assert rest is not None
-    pruned.prune(rest)
-    assert len(pruned) == 0
-    assert pruned.channels_at(rest + 1.0) == NEUTRAL_CHANNELS
-
-
-@settings(max_examples=30, deadline=None)
-@given(
-    config=configs,
-    items=st.lists(analyses(), min_size=1, max_size=5),
-    gaps=st.lists(st.floats(-1.0, 4.0), min_size=5, max_size=5),
-    cut=st.floats(0.0, 20.0),
-)
-def test_prune_keeps_answers_of_the_living_layers(
-    config: EngineConfig, items: list[Analysis], gaps: list[float], cut: float
-) -> None:
-    """With blinks, gaze and head motion too: a glance, a sentence-end blink or a nod that
-    outlasts its utterance's handover survives the prune of that utterance, and so does the
-    whole face at rest (two bridges prune at different moments and must show the same face)."""
-    full, pruned = Engine(config, seed=7), Engine(config, seed=7)
-    _check_prune(full, pruned, items, gaps, cut)
-    settled = max(cut, full.forget_time() or cut)
-    pruned.prune(settled)
-    assert len(pruned) == 0
-    for t in np.linspace(settled, settled + 5.0, 60):
-        assert pruned.channels_at(t) == full.channels_at(t)
-
-
-def _check_prune(
-    full: Engine, pruned: Engine, items: list[Analysis], gaps: list[float], cut: float
-) -> None:
+    """Pruning at t changes nothing for times >= t and frees what is finished. With the living
+    layers too: a glance, a sentence-end blink or a nod that outlasts its utterance's handover
+    survives the prune of that utterance (two bridges prune at different moments and must show
+    the same face)."""
+    make = (lambda: Engine(config, seed=7)) if living else (lambda: Engine.speech_only(config))
+    full, pruned = make(), make()
     start = 0.0
     for k, analysis in enumerate(items):
         renamed = make_analysis(
@@ -413,6 +385,17 @@ def _check_prune(
     assert len(pruned) <= len(full)
     for t in np.linspace(cut, cut + 25.0, 300):
         assert pruned.channels_at(t) == full.channels_at(t)
+    settled = full.forget_time()
+    assert settled is not None
+    if not living:
+        assert settled == full.rest_time()
+    settled = max(settled, cut)
+    pruned.prune(settled)
+    assert len(pruned) == 0
+    for t in np.linspace(settled, settled + 5.0, 60):
+        assert pruned.channels_at(t) == full.channels_at(t)
+    if not living:
+        assert pruned.channels_at(settled + 1.0) == NEUTRAL_CHANNELS
 
 
 def test_utterance_bound_drops_the_earliest() -> None:
