@@ -73,20 +73,13 @@ def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -
     assert viewer.errors == []
 
 
-@pytest.mark.xfail(
-    reason=(
-        "known bug: audio playback (audio=1) no longer starts after the viewer's VRM and MQTT"
-        " changes; the face checks before it pass"
-    ),
-    strict=False,
-)
 @pytest.mark.data
 def test_angry_utterance_moves_the_face(
     open_viewer: Callable[..., Viewer], bridge: Bridge, ravdess: Path, unique_id: str
 ) -> None:
     """A strong angry clip published on MQTT moves the default face, anger most of the five
-    emotions, the rendered face differs from neutral, and with audio on the clip plays from
-    where the face is (a fraction of a second in at most)."""
+    emotions, the rendered face differs from neutral, and with audio on the clip plays in step
+    with the face."""
     viewer = open_viewer(f"?agent={unique_id}&hud=0&audio=1")
     viewer.wait_live()
     viewer.wait_drawn()
@@ -94,6 +87,22 @@ def test_angry_utterance_moves_the_face(
     neutral = _pixels(viewer.canvas_png())
 
     bridge.publish_wav(unique_id, f"{unique_id}-angry", ravdess_wav(ravdess, "angry"))
+    # Sound and face stay together: the clip starts where the face is (what a slow machine
+    # spent fetching it is skipped, not added) and both clocks then run at one pace. A screenshot
+    # holds the page's main thread, so this is checked before any.
+    viewer.page.wait_for_function("() => window.emomorph.stats().audioStarted > 0", timeout=30000)
+    stats = viewer.hook("e.stats()")
+    assert stats["audioError"] is None
+    first = viewer.hook("e.sync()")
+    time.sleep(0.5)
+    second = viewer.hook("e.sync()")
+    for sync in (first, second):
+        assert sync["utterance"] == f"{unique_id}-angry"
+        assert sync["audio"] is not None, (first, second, stats)
+        assert abs(sync["audio"] - sync["face"]) < 0.1, (first, second)
+    assert second["audio"] - first["audio"] > 0.3, (first, second)
+    # How much of the clip's start the fetch cost; a fraction of a second on an idle machine.
+    assert 0.0 <= stats["audioOffset"] < 2.0, stats
     # Hold the face in the same animation frame the expression shows, so that a screenshot
     # (which takes a while on SwiftShader) sees it before it fades.
     viewer.page.wait_for_function(FREEZE_WHEN_EXPRESSIVE, timeout=60000, polling="raf")
@@ -106,10 +115,7 @@ def test_angry_utterance_moves_the_face(
     changed = np.abs(driven - neutral).max(axis=2) > 24
     assert changed.mean() > 0.001, f"only {changed.mean():.4%} of pixels changed"
     assert viewer.hook("e.lastSentence.utterance") == f"{unique_id}-angry"
-    viewer.page.wait_for_function("() => window.emomorph.stats().audioStarted > 0", timeout=10000)
-    stats = viewer.hook("e.stats()")
-    assert stats["audioError"] is None
-    assert 0.0 <= stats["audioOffset"] < 0.5
+    assert viewer.hook("e.stats().audioStarted") == 1
     assert viewer.errors == []
 
 

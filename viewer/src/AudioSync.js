@@ -6,9 +6,17 @@
  * face has reached: `played = playout time - time of the utterance's first frame`, so the fetch and
  * decode delay is skipped over rather than added.
  *
+ * The bridge announces an utterance (its sentence messages) before the face shows it, so
+ * `prepare()` fetches and decodes the clip then; fetching and decoding take from tenths of a
+ * second to seconds on a slow machine, and started only when the face shows it they would cut
+ * that much from the clip's start.
+ *
  * Browsers start audio only after a user gesture (Chrome's autoplay policy), so `enable()` must be
  * called from a click or key handler. Only one utterance plays at a time; a newer one stops it.
  */
+
+/** Clips fetched ahead and kept decoded (the oldest is dropped, its fetch aborted). */
+const PREPARED_MAX = 4;
 export class AudioSync {
 
 	/**
@@ -29,6 +37,9 @@ export class AudioSync {
 		this.source = null;
 		/** @type {AbortController|null} */
 		this.pending = null;
+		/** @type {Map<string, {controller: AbortController, buffer: Promise<AudioBuffer>}>} clips
+		 * fetched ahead, by agent and utterance. */
+		this.prepared = new Map();
 		/** @type {number} utterances started (for tests and the HUD). */
 		this.started = 0;
 		/** @type {number|null} seconds into the last started clip at which it began (the time the
@@ -36,6 +47,8 @@ export class AudioSync {
 		this.lastOffset = null;
 		/** @type {string|null} why the last utterance could not play. */
 		this.lastError = null;
+		/** @type {number} audio-clock time at which the playing clip's start would have been. */
+		this.startedAt = 0;
 
 	}
 
@@ -58,6 +71,58 @@ export class AudioSync {
 		this.enabled = false;
 		this.stop();
 		this.current = null;
+		for ( const { controller } of this.prepared.values() ) controller.abort();
+		this.prepared.clear();
+
+	}
+
+	/**
+	 * Fetches and decodes an utterance's clip ahead of the face showing it; call when the bridge
+	 * announces it (a sentence message). Idempotent.
+	 *
+	 * @param {string} agent
+	 * @param {string} utterance
+	 */
+	prepare( agent, utterance ) {
+
+		if ( this.enabled ) this.clip( agent, utterance );
+
+	}
+
+	/**
+	 * @private
+	 * @param {string} agent
+	 * @param {string} utterance
+	 * @returns {{controller: AbortController, buffer: Promise<AudioBuffer>}}
+	 */
+	clip( agent, utterance ) {
+
+		const key = `${ agent }\n${ utterance }`;
+		let entry = this.prepared.get( key );
+		if ( entry ) return entry;
+		const controller = new AbortController();
+		const query = this.token ? `?token=${ encodeURIComponent( this.token ) }` : '';
+		const url = `${ this.base }/audio/${ encodeURIComponent( agent ) }/${ encodeURIComponent( utterance ) }.wav${ query }`;
+		const buffer = ( async () => {
+
+			const response = await fetch( url, { signal: controller.signal } );
+			if ( ! response.ok ) throw new Error( `${ url }: HTTP ${ response.status }` );
+			const bytes = await response.arrayBuffer();
+			return pcmWav( this.context, bytes ) ?? this.context.decodeAudioData( bytes );
+
+		} )();
+		buffer.catch( () => {} ); // reported by play(), if it is ever shown
+		entry = { controller, buffer };
+		this.prepared.set( key, entry );
+		while ( this.prepared.size > PREPARED_MAX ) {
+
+			const [ oldest, { controller: dropped } ] = this.prepared.entries().next().value;
+			dropped.abort();
+			this.prepared.delete( oldest );
+
+		}
+
+		return entry;
 
 	}
 
@@ -78,6 +143,17 @@ export class AudioSync {
 	}
 
 	/**
+	 * Seconds into the clip that plays now, by the audio clock; null when none plays.
+	 *
+	 * @returns {number|null}
+	 */
+	position() {
+
+		return this.source && this.context ? this.context.currentTime - this.startedAt : null;
+
+	}
+
+	/**
 	 * Tells the player which utterance the face shows now; call on every displayed frame.
 	 *
 	 * @param {string} agent
@@ -92,11 +168,9 @@ export class AudioSync {
 		this.stop();
 		const controller = new AbortController();
 		this.pending = controller;
-		const query = this.token ? `?token=${ encodeURIComponent( this.token ) }` : '';
-		const url = `${ this.base }/audio/${ encodeURIComponent( agent ) }/${ encodeURIComponent( utterance ) }.wav${ query }`;
-		this.play( url, controller, elapsed ).catch( ( error ) => {
+		this.play( this.clip( agent, utterance ).buffer, controller, elapsed ).catch( ( error ) => {
 
-			if ( error.name !== 'AbortError' ) this.lastError = `${ url }: ${ error.message }`;
+			if ( error.name !== 'AbortError' ) this.lastError = error.message;
 
 		} );
 
@@ -104,15 +178,13 @@ export class AudioSync {
 
 	/**
 	 * @private
-	 * @param {string} url
-	 * @param {AbortController} controller
+	 * @param {Promise<AudioBuffer>} clip
+	 * @param {AbortController} controller aborted when another utterance is shown meanwhile
 	 * @param {() => number} elapsed
 	 */
-	async play( url, controller, elapsed ) {
+	async play( clip, controller, elapsed ) {
 
-		const response = await fetch( url, { signal: controller.signal } );
-		if ( ! response.ok ) throw new Error( `HTTP ${ response.status }` );
-		const buffer = await this.context.decodeAudioData( await response.arrayBuffer() );
+		const buffer = await clip;
 		if ( controller.signal.aborted ) return;
 		const offset = Math.max( 0, elapsed() );
 		if ( offset >= buffer.duration ) return;
@@ -121,11 +193,87 @@ export class AudioSync {
 		source.connect( this.context.destination );
 		source.start( 0, offset );
 		this.source = source;
+		this.startedAt = this.context.currentTime - offset;
+		source.onended = () => {
+
+			if ( this.source === source ) this.source = null;
+
+		};
 		this.pending = null;
 		this.started ++;
 		this.lastOffset = offset;
 		this.lastError = null;
 
 	}
+
+}
+
+/** Sample decoders of the WAV formats read directly, by format code and bits per sample. */
+const PCM_READERS = {
+	'1/8': ( view, at ) => ( view.getUint8( at ) - 128 ) / 128,
+	'1/16': ( view, at ) => view.getInt16( at, true ) / 32768,
+	'1/24': ( view, at ) => ( ( view.getInt8( at + 2 ) << 16 ) | view.getUint16( at, true ) ) / 8388608,
+	'1/32': ( view, at ) => view.getInt32( at, true ) / 2147483648,
+	'3/32': ( view, at ) => view.getFloat32( at, true ),
+};
+
+/**
+ * An AudioBuffer straight from a PCM or float WAV, or null for any other file.
+ *
+ * decodeAudioData would do the same, but it answers on the page's main thread, which a software
+ * WebGL renderer can keep busy for seconds; reading the samples takes milliseconds.
+ *
+ * @param {BaseAudioContext} context
+ * @param {ArrayBuffer} bytes
+ * @returns {AudioBuffer|null}
+ */
+export function pcmWav( context, bytes ) {
+
+	const view = new DataView( bytes );
+	const tag = ( at ) => String.fromCharCode( ...new Uint8Array( bytes, at, 4 ) );
+	if ( bytes.byteLength < 12 || tag( 0 ) !== 'RIFF' || tag( 8 ) !== 'WAVE' ) return null;
+	let format = null;
+	for ( let at = 12; at + 8 <= bytes.byteLength; ) {
+
+		const id = tag( at );
+		const size = view.getUint32( at + 4, true );
+		const body = at + 8;
+		if ( id === 'fmt ' && size >= 16 ) {
+
+			let code = view.getUint16( body, true );
+			if ( code === 0xfffe && size >= 40 ) code = view.getUint16( body + 24, true ); // extensible
+			format = {
+				code,
+				channels: view.getUint16( body + 2, true ),
+				rate: view.getUint32( body + 4, true ),
+				bits: view.getUint16( body + 14, true ),
+			};
+
+		} else if ( id === 'data' && format ) {
+
+			const read = PCM_READERS[ `${ format.code }/${ format.bits }` ];
+			if ( ! read || format.channels < 1 || format.rate < 3000 || format.rate > 768000 ) return null;
+			const step = format.bits / 8;
+			const frame = step * format.channels;
+			const frames = Math.floor( Math.min( size, bytes.byteLength - body ) / frame );
+			if ( frames < 1 ) return null;
+			const buffer = context.createBuffer( format.channels, frames, format.rate );
+			for ( let c = 0; c < format.channels; c ++ ) {
+
+				const samples = new Float32Array( frames );
+				for ( let i = 0, at = body + c * step; i < frames; i ++, at += frame ) samples[ i ] = read( view, at );
+				buffer.copyToChannel( samples, c );
+
+			}
+
+			return buffer;
+
+		}
+
+		at = body + size + ( size & 1 );
+
+	}
+
+	return null;
 
 }

@@ -5,6 +5,22 @@ import { ModelLoader } from './ModelLoader.js';
 import { Posture } from './Posture.js';
 
 /**
+ * Whether this browser's WebGL is a software rasteriser, read from a throwaway context.
+ *
+ * @returns {boolean}
+ */
+function softwareRenderer() {
+
+	const gl = document.createElement( 'canvas' ).getContext( 'webgl2' );
+	if ( ! gl ) return false;
+	const info = gl.getExtension( 'WEBGL_debug_renderer_info' );
+	const name = info ? gl.getParameter( info.UNMASKED_RENDERER_WEBGL ) : gl.getParameter( gl.RENDERER );
+	gl.getExtension( 'WEBGL_lose_context' )?.loseContext();
+	return /swiftshader|llvmpipe|softpipe|software/i.test( String( name ) );
+
+}
+
+/**
  * The 3-D view: renderer, scene, lights, orbit camera and the loaded glTF model.
  *
  * Lighting is a three-point portrait setup (warm key from the upper left, cool fill from the right,
@@ -24,8 +40,12 @@ export class FaceView {
 		/** @type {HTMLElement} */
 		this.container = container;
 
-		this.renderer = new THREE.WebGLRenderer( { antialias: true } );
-		this.renderer.setPixelRatio( Math.min( window.devicePixelRatio, 2 ) );
+		/** @type {boolean} WebGL runs on the CPU (SwiftShader, llvmpipe): no GPU to spare. */
+		this.software = softwareRenderer();
+		// Multisampling costs a software rasteriser several times the pixels; without it the
+		// page stays responsive (audio fetches, the frame stream) on a machine with no GPU.
+		this.renderer = new THREE.WebGLRenderer( { antialias: ! this.software } );
+		this.renderer.setPixelRatio( this.software ? 1 : Math.min( window.devicePixelRatio, 2 ) );
 		this.renderer.toneMapping = THREE.ACESFilmicToneMapping;
 		this.renderer.toneMappingExposure = 1.0;
 		this.renderer.outputColorSpace = THREE.SRGBColorSpace;

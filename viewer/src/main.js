@@ -82,6 +82,8 @@ let modelReady = false;
 let posed = false;
 /** True while `emomorph.pause()` holds the face still (frames keep arriving and are dropped). */
 let paused = false;
+/** @type {string|null} the utterance the face showed at the last animation frame. */
+let shownUtterance = null;
 let needsRedraw = true;
 /** @type {Float32Array} the weights last written to the model. */
 let shown = new Float32Array( 0 );
@@ -193,6 +195,8 @@ function watch( agentId ) {
 
 		lastSentence = event.detail;
 		hud.setSentence( event.detail );
+		// Announced ahead of the face: have its clip ready when the face gets there.
+		audio.prepare( agent, event.detail.utterance );
 
 	} );
 	stream.connect();
@@ -267,6 +271,20 @@ function onRig( rig ) {
 }
 
 /** Per screen refresh: interpolate, apply, draw. */
+/**
+ * Seconds the face is into an utterance now (by the playout clock), or null if it is not shown.
+ *
+ * @param {string|null} utterance
+ * @returns {number|null}
+ */
+function faceElapsed( utterance ) {
+
+	const start = utterance === null ? undefined : timeline.utteranceStarts.get( utterance );
+	const t = timeline.playoutTime( performance.now() / 1000 );
+	return start === undefined || t === null ? null : t - start;
+
+}
+
 function animate() {
 
 	const started = performance.now();
@@ -302,13 +320,8 @@ function animate() {
 
 		}
 
-		audio.show( agent, utterance, () => {
-
-			const start = timeline.utteranceStarts.get( utterance );
-			const t = timeline.playoutTime( performance.now() / 1000 );
-			return start === undefined || t === null ? 0 : t - start;
-
-		} );
+		shownUtterance = utterance;
+		audio.show( agent, utterance, () => faceElapsed( utterance ) ?? 0 );
 
 	}
 
@@ -682,6 +695,16 @@ window.emomorph = {
 		const position = bone.getWorldPosition( bone.position.clone() );
 		const quaternion = bone.getWorldQuaternion( bone.quaternion.clone() );
 		return { position: position.toArray(), quaternion: quaternion.toArray() };
+
+	},
+	/**
+	 * Where sound and face are in the utterance shown now, read at one instant.
+	 *
+	 * @returns {{utterance: string|null, audio: number|null, face: number|null}} seconds
+	 */
+	sync() {
+
+		return { utterance: shownUtterance, audio: audio.position(), face: faceElapsed( shownUtterance ) };
 
 	},
 	/** @returns {object} counters: frames, drops, connections, audio. */
