@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+from functools import partial
 from pathlib import Path
 from typing import Any
 
+from agent_bridge.commands._output import file_failed, plot_path, write_plot
 from agent_bridge.commands._output import say as _say
 
 NAME = "lipsync"
@@ -140,14 +142,6 @@ def plot_track(samples: Any, weights: Any, out: Path, title: str) -> None:
     plt.close(fig)
 
 
-def plot_path(out: str, index: int, count: int) -> Path:
-    """Where ``--plot OUT`` draws file ``index`` of ``count``: OUT itself for a single file."""
-    path = Path(out)
-    if count == 1:
-        return path
-    return path.with_name(f"{path.stem}-{index + 1}{path.suffix or '.png'}")
-
-
 def run(args: argparse.Namespace) -> int:
     """Viseme tracks of every file; errors are reported per file and make the exit status 1."""
     from predictor import PredictorError
@@ -176,34 +170,19 @@ def run(args: argparse.Namespace) -> int:
     for index, path in enumerate(args.files):
         try:
             audio = decode_audio(Path(path).read_bytes(), name=path)
-        except OSError as exc:
+        except (OSError, PredictorError) as exc:
             status = 1
-            err: dict[str, Any] = {
-                "file": path,
-                "error": {"code": "bad_audio", "message": f"{path}: {exc.strerror}"},
-            }
-        except PredictorError as exc:
-            status = 1
-            err = {"file": path, "error": {"code": exc.code, "message": str(exc)}}
-        else:
-            weights = viseme_track(audio.samples, model)
-            frames = resample_track(weights, args.fps)
-            if args.json:
-                _say(json.dumps(file_result(path, frames, args.fps), separators=(",", ":")))
-            else:
-                _say(_summary(path, frames, args.fps))
-            if args.plot:
-                out = plot_path(args.plot, index, len(args.files))
-                try:
-                    plot_track(audio.samples, weights, out, f"{path} ({model.id})")
-                except OSError as exc:
-                    status = 1
-                    _say(f"{path}: cannot write the plot {out}: {exc.strerror}", err=True)
-                else:
-                    _say(f"{path}: plot written to {out}", err=True)
+            file_failed(path, exc, as_json=args.json)
             continue
+        weights = viseme_track(audio.samples, model)
+        frames = resample_track(weights, args.fps)
         if args.json:
-            _say(json.dumps(err))
+            _say(json.dumps(file_result(path, frames, args.fps), separators=(",", ":")))
         else:
-            _say(f"{path}: error ({err['error']['code']}): {err['error']['message']}", err=True)
+            _say(_summary(path, frames, args.fps))
+        if args.plot:
+            out = plot_path(args.plot, index, len(args.files))
+            draw = partial(plot_track, audio.samples, weights, title=f"{path} ({model.id})")
+            if not write_plot(draw, out, path):
+                status = 1
     return status

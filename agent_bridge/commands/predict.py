@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+from functools import partial
 from pathlib import Path
 from typing import Any
 
+from agent_bridge.commands._output import file_failed, plot_path, write_plot
 from agent_bridge.commands._output import say as _say
 
 NAME = "predict"
@@ -107,14 +109,6 @@ def _table_rows(result: dict[str, Any]) -> list[str]:
     return lines
 
 
-def plot_path(out: str, index: int, count: int) -> Path:
-    """Where ``--plot OUT`` draws file ``index`` of ``count``: OUT itself for a single file."""
-    path = Path(out)
-    if count == 1:
-        return path
-    return path.with_name(f"{path.stem}-{index + 1}{path.suffix or '.png'}")
-
-
 def run(args: argparse.Namespace) -> int:
     """Predict every file; errors are reported per file and make the exit status 1."""
     from predictor import PredictorError, extract_audio, load_model, new_adapter, predict
@@ -158,40 +152,25 @@ def run(args: argparse.Namespace) -> int:
                 model=model,
                 adapter=adapter,
             )
-        except OSError as exc:
+        except (OSError, PredictorError) as exc:
             status = 1
-            err: dict[str, Any] = {
-                "file": path,
-                "error": {"code": "bad_audio", "message": f"{path}: {exc.strerror}"},
-            }
-        except PredictorError as exc:
-            status = 1
-            err = {"file": path, "error": {"code": exc.code, "message": str(exc)}}
-        else:
-            result = file_result(path, analysis)
-            if args.json:
-                _say(json.dumps(result))
-            elif args.xml == "emotionml":
-                doc = EmotionMLDocument(args.speaker, f"file-{index}", analysis.sentences)
-                _say(doc.encode().decode("utf-8"))
-            elif args.xml == "tags":
-                _say(f"<!-- {path} -->\n{paper_tags(analysis.sentences)}")
-            else:
-                _say("\n".join(_table_rows(result)))
-            if plot_profile is not None:
-                from agent_bridge.animation.plot import plot_utterance
-
-                out = plot_path(args.plot, index, len(args.files))
-                try:
-                    plot_utterance(analysis, out, plot_profile)
-                except OSError as exc:
-                    status = 1
-                    _say(f"{path}: cannot write the plot {out}: {exc.strerror}", err=True)
-                else:
-                    _say(f"{path}: plot written to {out}", err=True)
+            file_failed(path, exc, as_json=args.json)
             continue
+        result = file_result(path, analysis)
         if args.json:
-            _say(json.dumps(err))
+            _say(json.dumps(result))
+        elif args.xml == "emotionml":
+            doc = EmotionMLDocument(args.speaker, f"file-{index}", analysis.sentences)
+            _say(doc.encode().decode("utf-8"))
+        elif args.xml == "tags":
+            _say(f"<!-- {path} -->\n{paper_tags(analysis.sentences)}")
         else:
-            _say(f"{path}: error ({err['error']['code']}): {err['error']['message']}", err=True)
+            _say("\n".join(_table_rows(result)))
+        if plot_profile is not None:
+            from agent_bridge.animation.plot import plot_utterance
+
+            out = plot_path(args.plot, index, len(args.files))
+            draw = partial(plot_utterance, analysis, profile=plot_profile)
+            if not write_plot(draw, out, path):
+                status = 1
     return status
