@@ -104,6 +104,8 @@ class JsonMessage:
     VERSION: ClassVar[int] = 1
     FIELDS: ClassVar[tuple[Field, ...]]
     DOC: ClassVar[str] = ""
+    #: Input a producer may send as a bare object: ``type`` and ``version`` are then implied.
+    BARE: ClassVar[bool] = False
 
     @classmethod
     def all_fields(cls) -> tuple[Field, ...]:
@@ -158,6 +160,8 @@ class JsonMessage:
         Raises:
             SchemaError: naming the field at fault.
         """
+        if cls.BARE and isinstance(obj, Mapping) and "type" not in obj:
+            obj = {"type": cls.TYPE, "version": cls.VERSION, **obj}
         return cls._from_fields(decode_fields(cls.all_fields(), obj))
 
     @classmethod
@@ -296,6 +300,7 @@ class UtteranceStart(JsonMessage):
     """Opens a streamed utterance on ``…/{utterance}/start``; raw PCM chunks follow."""
 
     TYPE: ClassVar[str] = "utterance.start"
+    BARE: ClassVar[bool] = True  # producers often send the fields alone
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field(
             "sample_rate",
@@ -325,19 +330,13 @@ class UtteranceStart(JsonMessage):
     text: str | None = None
     sentences: tuple[tuple[float, float], ...] | None = None
 
-    @classmethod
-    def from_json(cls, obj: Any) -> UtteranceStart:
-        # ``type``/``version`` are optional on input: producers often send a bare object.
-        if isinstance(obj, Mapping) and "type" not in obj:
-            obj = {"type": cls.TYPE, "version": cls.VERSION, **obj}
-        return super().from_json(obj)
-
 
 @dataclass(frozen=True)
 class UtteranceEnd(JsonMessage):
     """Closes a streamed utterance; ``chunks`` lets the bridge detect a gap."""
 
     TYPE: ClassVar[str] = "utterance.end"
+    BARE: ClassVar[bool] = True  # producers often send the fields alone
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field(
             "chunks",
@@ -350,18 +349,13 @@ class UtteranceEnd(JsonMessage):
 
     chunks: int
 
-    @classmethod
-    def from_json(cls, obj: Any) -> UtteranceEnd:
-        if isinstance(obj, Mapping) and "type" not in obj:
-            obj = {"type": cls.TYPE, "version": cls.VERSION, **obj}
-        return super().from_json(obj)
-
 
 @dataclass(frozen=True)
 class Playback(JsonMessage):
     """The agent starts playing an utterance's audio now; frames line up with this time."""
 
     TYPE: ClassVar[str] = "utterance.playback"
+    BARE: ClassVar[bool] = True  # producers often send the fields alone
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field(
             "started_at",
@@ -373,12 +367,6 @@ class Playback(JsonMessage):
     )
 
     started_at: float
-
-    @classmethod
-    def from_json(cls, obj: Any) -> Playback:
-        if isinstance(obj, Mapping) and "type" not in obj:
-            obj = {"type": cls.TYPE, "version": cls.VERSION, **obj}
-        return super().from_json(obj)
 
 
 @dataclass(frozen=True)
