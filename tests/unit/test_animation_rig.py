@@ -89,8 +89,12 @@ channels = st.builds(
 def test_builtin_profiles_load_with_their_targets() -> None:
     """emotion, arkit and vrm load from package data with the documented targets."""
     emotion = load_profile("emotion")
-    assert emotion.targets == CHANNELS[:6]  # the paper's meshes: five emotions, mouthOpen
-    np.testing.assert_array_equal(emotion.gains, np.eye(6, len(CHANNELS)))
+    # The paper's meshes (five emotions, mouthOpen) one to one, then the ARKit lids and looks.
+    assert emotion.targets[:6] == CHANNELS[:6]
+    np.testing.assert_array_equal(emotion.gains[:6], np.eye(6, len(CHANNELS)))
+    assert set(emotion.targets[6:]) == {n for n in ARKIT_52 if n.startswith(("eyeBlink", "eyeLook"))}
+    eyes = [CHANNELS.index(c) for c in CHANNELS if c.startswith(("eyeBlink", "eyeLook"))]
+    assert not emotion.gains[6:, : min(eyes)].any()  # no emotion or mouth channel moves an eye
     arkit = load_profile("arkit")
     assert sorted(arkit.targets) == sorted(ARKIT_52)
     assert len(arkit.targets) == 52
