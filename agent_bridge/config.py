@@ -17,6 +17,14 @@ Outputs are open: an output module registers its settings dataclass under its na
 on; ``config.outputs.get(ThatSettings)`` returns the loaded instance. Nothing here names an
 output except the two built in (``websocket``, ``render``).
 
+The animation layers are open the same way: each configurable layer declares its settings type
+in :data:`agent_bridge.animation.layers.LAYER_SETTINGS`, and ``[animation.NAME]`` (e.g.
+``[animation.eyes]``, ``EMOMORPH_ANIMATION_EYES_REST_RATE``, ``--set animation.eyes.rest_rate=12``)
+exists from then on. One agent may differ: ``[animation.agents.AGENT.NAME]`` (TOML) or ``--set
+animation.agents.AGENT.NAME.KEY=VALUE`` overrides some keys of that layer for that agent only,
+over the ``[animation.NAME]`` values from every source. ``config.layers.for_agent(agent)`` is
+what an engine of that agent is given.
+
 Old flat names (TOML ``fps = 30``, ``EMOMORPH_FPS``, a ``[bridge]`` table of flat keys) still
 load, each with a :class:`ConfigDeprecationWarning` naming its new key (:data:`LEGACY_KEYS`).
 
@@ -415,6 +423,85 @@ register_output_settings("websocket", WebSocketSettings)
 register_output_settings("render", RenderSettings)
 
 
+# --- the animation layers' sections -----------------------------------------------------------
+
+#: Where one agent's layer overrides live: ``[animation.agents.AGENT.LAYER]``.
+AGENTS_SECTION = "animation.agents"
+
+
+def registered_layers() -> dict[str, type[object]]:
+    """Every configurable layer's settings type by layer name
+    (:data:`agent_bridge.animation.layers.LAYER_SETTINGS`)."""
+    from agent_bridge.animation.layers import LAYER_SETTINGS
+
+    return dict(LAYER_SETTINGS)
+
+
+@dataclass(frozen=True)
+class LayersConfig:
+    """The ``[animation.NAME]`` sections of the animation layers, and per-agent overrides.
+
+    Attributes:
+        defaults: each registered layer's settings, by layer name.
+        agents: per agent id, per layer name, the keys that agent overrides (validated: each
+            agent's settings were made once when the config was).
+    """
+
+    defaults: Mapping[str, object] = field(
+        default_factory=lambda: types.MappingProxyType(
+            {name: kind() for name, kind in registered_layers().items()}
+        )
+    )
+    agents: Mapping[str, Mapping[str, Mapping[str, object]]] = field(
+        default_factory=lambda: types.MappingProxyType({})
+    )
+
+    def __post_init__(self) -> None:
+        for agent in self.agents:
+            self.for_agent(agent)  # a bad combination fails here, naming the agent's keys
+
+    def for_agent(self, agent: str) -> Mapping[str, object]:
+        """The layer settings an engine of ``agent`` is given (``Engine(settings=...)``).
+
+        Raises:
+            ConfigError: an override of this agent's is invalid.
+        """
+        own = self.agents.get(agent)
+        if not own:
+            return self.defaults
+        merged = dict(self.defaults)
+        for name, values in own.items():
+            current = self.defaults[name]
+            merged[name] = _make_layer(
+                type(current), {**_values(current), **values}, f"{AGENTS_SECTION}.{agent}.{name}"
+            )
+        return types.MappingProxyType(merged)
+
+    def get(self, kind: type[S], agent: str | None = None) -> S:
+        """The settings of type ``kind`` (for ``agent``, its overrides applied).
+
+        Raises:
+            KeyError: ``kind`` is not a registered layer's settings type.
+        """
+        for value in (self.defaults if agent is None else self.for_agent(agent)).values():
+            if type(value) is kind:
+                return value
+        raise KeyError(f"no layer settings of type {kind.__qualname__}")
+
+
+def _make_layer(kind: type[S], values: Mapping[str, object], section: str) -> S:
+    """A layer's settings; its own validation error (the animation package's ConfigError, a
+    ValueError naming ``animation.NAME.KEY``) becomes this package's, naming ``section``."""
+    try:
+        return kind(**values)
+    except ValueError as exc:
+        layer = section.rsplit(".", 1)[-1]
+        text = str(exc).replace(f"animation.{layer}.", f"{section}.")
+        raise ConfigError(text if text.startswith(section) else f"{section}: {text}") from None
+    except TypeError as exc:
+        raise ConfigError(f"{section}: {exc}") from None
+
+
 @dataclass(frozen=True)
 class OutputsConfig:
     """The ``[outputs.*]`` sections: one settings object per registered output.
@@ -465,6 +552,7 @@ class BridgeConfig:
     http: HttpSettings = field(default_factory=HttpSettings)
     log: LogSettings = field(default_factory=LogSettings)
     outputs: OutputsConfig = field(default_factory=OutputsConfig)
+    layers: LayersConfig = field(default_factory=LayersConfig)
 
     @property
     def use_shared_subscription(self) -> bool:
@@ -490,20 +578,30 @@ class BridgeConfig:
         keys = _keys(_output_types(self.outputs))
         grouped: dict[str, dict[str, object]] = {}
         for dotted, value in changes.items():
-            spec = keys.get(dotted)
+            spec = _lookup(keys, dotted)
             if spec is None:
                 raise ConfigError(f"unknown setting {dotted!r}")
             grouped.setdefault(spec.section, {})[spec.name] = _coerce(spec, value, "code")
         sections: dict[str, object] = {name: getattr(self, name) for name in SECTIONS}
         outputs = dict(self.outputs.by_name)
+        layers = dict(self.layers.defaults)
+        agents = {agent: dict(own) for agent, own in self.layers.agents.items()}
         for section, values in grouped.items():
-            if section.startswith("outputs."):
+            if section.startswith(f"{AGENTS_SECTION}."):
+                agent, name = _agent_section(section)
+                mine = agents.setdefault(agent, {})
+                mine[name] = {**mine.get(name, {}), **values}
+            elif section.startswith("outputs."):
                 name = section.removeprefix("outputs.")
                 outputs[name] = _make(type(outputs[name]), {**_values(outputs[name]), **values})
+            elif section.startswith("animation."):
+                name = section.removeprefix("animation.")
+                current = layers[name]
+                layers[name] = _make_layer(type(current), {**_values(current), **values}, section)
             else:
                 current = sections[section]
                 sections[section] = _make(type(current), {**_values(current), **values})
-        return _assemble(sections, outputs)
+        return _assemble(sections, outputs, layers, agents)
 
 
 #: The sections of :class:`BridgeConfig` other than ``outputs``, by name (its field names).
@@ -525,6 +623,9 @@ def _section_name(kind: type[object]) -> str:
     for name, output in _OUTPUT_SETTINGS.items():
         if output is kind:
             return f"outputs.{name}"
+    for name, layer in registered_layers().items():
+        if layer is kind:
+            return f"animation.{name}"
     return kind.__qualname__
 
 
@@ -611,9 +712,40 @@ def _keys(outputs: Mapping[str, type[object]]) -> dict[str, Key]:
     keys: dict[str, Key] = {}
     for section, kind in SECTIONS.items():
         keys.update((k.dotted, k) for k in _section_keys(section, kind))
+        if section == "animation":
+            for name, layer in registered_layers().items():
+                keys.update((k.dotted, k) for k in _section_keys(f"animation.{name}", layer))
     for name, kind in outputs.items():
         keys.update((k.dotted, k) for k in _section_keys(f"outputs.{name}", kind))
     return keys
+
+
+def _agent_section(section: str) -> tuple[str, str]:
+    """``animation.agents.AGENT.LAYER`` as (agent, layer); the agent id may hold dots."""
+    agent, _, layer = section.removeprefix(f"{AGENTS_SECTION}.").rpartition(".")
+    return agent, layer
+
+
+def _lookup(keys: Mapping[str, Key], dotted: str) -> Key | None:
+    """The key named ``dotted``: a fixed one, or one agent's layer override
+    (``animation.agents.AGENT.LAYER.KEY``, the agent id checked here); ``None`` if neither.
+
+    Raises:
+        ConfigError: an override for an agent id that cannot be one.
+    """
+    key = keys.get(dotted)
+    if key is not None or not dotted.startswith(f"{AGENTS_SECTION}."):
+        return key
+    section, _, name = dotted.rpartition(".")
+    agent, layer = _agent_section(section)
+    spec = keys.get(f"animation.{layer}.{name}")
+    if not agent or spec is None:
+        return None
+    try:
+        validate_id(agent)
+    except SchemaError as exc:
+        raise ConfigError(f"{AGENTS_SECTION}.{agent}: not an agent id: {exc}") from None
+    return Key(section, name, spec.hint)
 
 
 def _output_types(outputs: OutputsConfig) -> dict[str, type[object]]:
@@ -850,6 +982,30 @@ def read_toml(path: str | Path, outputs: Mapping[str, type[object]] | None = Non
                 raise unknown(f"[{section}] {key}")
             layer.values[dotted] = value
 
+    layers = registered_layers()
+
+    def agent_tables(agents: Mapping[str, object]) -> None:
+        # [animation.agents.AGENT.LAYER]: some keys of one layer for one agent.
+        known = ", ".join(sorted(layers))
+        for agent, by_layer in agents.items():
+            if not isinstance(by_layer, dict):
+                raise ConfigError(
+                    f"config file {path}: [animation.agents.{agent}] must hold tables "
+                    f"of layers ({known})"
+                )
+            for name, body in by_layer.items():
+                if name.replace("-", "_") not in layers or not isinstance(body, dict):
+                    raise ConfigError(
+                        f"config file {path}: [animation.agents.{agent}.{name}] is not a "
+                        f"layer ({known})"
+                    )
+                for key, value in body.items():
+                    dotted = f"{AGENTS_SECTION}.{agent}.{name.replace('-', '_')}."
+                    dotted += key.replace("-", "_")
+                    if _lookup(keys, dotted) is None:
+                        raise unknown(f"[animation.agents.{agent}.{name}] {key}")
+                    layer.values[dotted] = value
+
     for key, value in data.items():
         name = key.replace("-", "_")
         if name == "outputs" and isinstance(value, dict):
@@ -868,6 +1024,17 @@ def read_toml(path: str | Path, outputs: Mapping[str, type[object]] | None = Non
                     layer.values[f"bridge.{inner_name}"] = inner_value
                 else:
                     legacy(inner_name, inner_value, f"[bridge] {inner}")
+        elif name == "animation" and isinstance(value, dict):
+            own: dict[str, object] = {}
+            for inner, body in value.items():
+                inner_name = inner.replace("-", "_")
+                if inner_name in layers and isinstance(body, dict):
+                    table(f"animation.{inner_name}", body)
+                elif inner_name == "agents" and isinstance(body, dict):
+                    agent_tables(body)
+                else:
+                    own[inner] = body
+            table("animation", own)
         elif name in SECTIONS and isinstance(value, dict):
             table(name, value)
         else:
@@ -937,7 +1104,7 @@ def load_config(
     for name, value in (flags or {}).items():
         if value is None:
             continue
-        if name in keys:
+        if _lookup(keys, name) is not None:
             given.values[name] = value
         elif name in LEGACY_KEYS:
             new = _legacy_spelling(name, keys, lambda k: repr(k.dotted))
@@ -949,23 +1116,48 @@ def load_config(
     grouped: dict[str, dict[str, object]] = {}
     for layer in layers:
         for dotted, value in layer.merged().items():
-            key = keys[dotted]
+            key = _lookup(keys, dotted)
+            assert key is not None  # every source keeps known keys only
             grouped.setdefault(key.section, {})[key.name] = _coerce(key, value, layer.source)
     sections = {name: _make(kind, grouped.get(name, {})) for name, kind in SECTIONS.items()}
     by_name = {
         name: _make(kind, grouped.get(f"outputs.{name}", {})) for name, kind in registry.items()
     }
-    return _assemble(sections, by_name)
+    layer_settings = {
+        name: _make_layer(kind, grouped.get(f"animation.{name}", {}), f"animation.{name}")
+        for name, kind in registered_layers().items()
+    }
+    agents: dict[str, dict[str, Mapping[str, object]]] = {}
+    for section, values in grouped.items():
+        if section.startswith(f"{AGENTS_SECTION}."):
+            agent, name = _agent_section(section)
+            agents.setdefault(agent, {})[name] = values
+    return _assemble(sections, by_name, layer_settings, agents)
 
 
-def _assemble(sections: Mapping[str, object], outputs: Mapping[str, object]) -> BridgeConfig:
+def _assemble(
+    sections: Mapping[str, object],
+    outputs: Mapping[str, object],
+    layers: Mapping[str, object],
+    agents: Mapping[str, Mapping[str, Mapping[str, object]]],
+) -> BridgeConfig:
     """A :class:`BridgeConfig` of section objects by name (their types checked here, once)."""
     for name, kind in SECTIONS.items():
         if type(sections[name]) is not kind:
             raise TypeError(f"section {name} must be {kind.__qualname__}")  # a bug, not input
+    frozen = types.MappingProxyType
     return BridgeConfig(
         **sections,  # type: ignore[arg-type]  # checked just above
-        outputs=OutputsConfig(types.MappingProxyType(dict(outputs))),
+        outputs=OutputsConfig(frozen(dict(outputs))),
+        layers=LayersConfig(
+            frozen(dict(layers)),
+            frozen(
+                {
+                    agent: frozen({name: frozen(dict(v)) for name, v in own.items()})
+                    for agent, own in agents.items()
+                }
+            ),
+        ),
     )
 
 

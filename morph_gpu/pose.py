@@ -12,12 +12,15 @@ eyeballs. Our models are flat meshes without a skeleton, so :func:`rig_for` find
   vertex belongs to the eye on its side of the face.
 
 Order, for every vertex: morph, then the eye turn, then the head turn (so the eyes ride with
-the head). The renderer's vertex shader does the same arithmetic in float32
+the head). A face may also look with shapes (ARKit's ``eyeLook*``, VRM's ``look*`` targets);
+where a pose turns its eyeballs, :func:`gaze_once` leaves those out, so the eyes turn once.
+The renderer's vertex shader does the same arithmetic in float32
 (the ``pose()`` function of :mod:`morph_gpu.render`); ``tests/gl`` compares the two.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +43,7 @@ class PoseRig:
         eyes: centres of the left (+x) and right eyeball, or None when the model has no eyes.
         eye_primitives: for each primitive in model order, whether it is an eyeball.
         mid_x: the face's middle; eye vertices with x above it belong to the left eye.
+        look_targets: indices of the model's targets that turn the eyes by shape.
     """
 
     head_pivot: tuple[float, float, float]
@@ -47,6 +51,7 @@ class PoseRig:
     eyes: tuple[tuple[float, float, float], tuple[float, float, float]] | None
     eye_primitives: tuple[bool, ...]
     mid_x: float
+    look_targets: tuple[int, ...] = ()
 
 
 def rig_for(model: MorphModel) -> PoseRig:
@@ -85,7 +90,31 @@ def rig_for(model: MorphModel) -> PoseRig:
                 (float(centres[0][0]), float(centres[0][1]), float(centres[0][2])),
                 (float(centres[1][0]), float(centres[1][1]), float(centres[1][2])),
             )
-    return PoseRig(pivot, neck, eyes, flags, mid_x)
+    look = tuple(i for i, name in enumerate(model.target_names) if _LOOK_TARGET.match(name))
+    return PoseRig(pivot, neck, eyes, flags, mid_x, look)
+
+
+#: Targets that turn the eyes by shape: ARKit's eyeLook* and VRM's look* presets.
+_LOOK_TARGET = re.compile(r"^(eyeLook(Up|Down|In|Out)(Left|Right)|look(Up|Down|Left|Right))$")
+
+
+def gaze_once(
+    rig: PoseRig, weights: npt.ArrayLike | None, pose: Pose | None
+) -> npt.ArrayLike | None:
+    """``weights`` with the look targets at 0 when ``pose`` turns the eyeballs.
+
+    A frame carries the gaze twice (``pose.eyes`` and the eyeLook channels, for rigs that look
+    with shapes); a face with eyeballs to turn takes the pose, so the eyes do not turn twice.
+    Weights of the wrong shape are returned as given (the renderer reports them).
+    """
+    look = rig.look_targets
+    if weights is None or pose is None or pose.eyes is None or rig.eyes is None or not look:
+        return weights
+    w = np.array(weights, dtype=np.float32)
+    if w.ndim != 1 or w.size <= look[-1]:
+        return weights
+    w[list(look)] = 0.0
+    return w
 
 
 def unit_quat(q: Quat | None) -> npt.NDArray[np.float64]:

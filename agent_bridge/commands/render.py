@@ -85,6 +85,20 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="antialiasing: auto (a post-process edge filter on a software rasteriser such as "
         "llvmpipe, 4x MSAA on a GPU), msaa, fxaa or none",
     )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="the bridge's settings file: its [animation.eyes] and [animation.head] tune the "
+        "living face (docs/BRIDGE.md)",
+    )
+    parser.add_argument(
+        "--agent",
+        default=None,
+        help="animate as this agent: its seed (the blinks and nods the bridge shows it) and "
+        "its [animation.agents.AGENT.*] settings (default: seed 0, no overrides)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -160,14 +174,28 @@ def run(args: argparse.Namespace) -> int:
         AnimationError,
         Engine,
         EngineConfig,
+        agent_seed,
         load_profile,
         retarget,
     )
+    from agent_bridge.config import load_config
+    from agent_bridge.errors import ConfigError
     from morph_gpu import default_face, load
     from morph_gpu.errors import MorphError
+    from morph_gpu.pose import gaze_once
     from morph_gpu.render import Renderer, save_png
-    from schemas import EMOTIONS
+    from schemas import EMOTIONS, validate_id
+    from schemas.errors import SchemaError
 
+    try:
+        # The file alone (not the environment): a render depends on its arguments only.
+        settings = load_config(config_file=args.config, environ={}).layers
+        layers = settings.defaults if args.agent is None else settings.for_agent(args.agent)
+        if args.agent is not None:
+            validate_id(args.agent)
+    except (ConfigError, SchemaError) as exc:
+        _say(f"render: {exc}", err=True)
+        return 2
     try:
         data = args.file.read_bytes()
         model = predictor.load_model(args.model) if args.model else None
@@ -188,7 +216,8 @@ def run(args: argparse.Namespace) -> int:
     if not 1.0 <= fps <= 120.0:
         _say("render: --fps must be within 1..120", err=True)
         return 2
-    engine = Engine(config)
+    seed = 0 if args.agent is None else agent_seed(args.agent)
+    engine = Engine(config, settings=layers, seed=seed)
     engine.feed(analysis, 0.0)
     # Run past the audio until the face has relaxed to neutral.
     duration = float(analysis.duration) + config.relax_s + config.blend_s
@@ -225,8 +254,10 @@ def run(args: argparse.Namespace) -> int:
                 weights[:] = 0.0
                 face_now = engine.channels_at(i / fps)
                 weights[slots] = fitted.rig.weights(face_now)
-                # Head and eye turns, when a layer drives them (morph_gpu.pose).
-                image = renderer.render(weights, face_now.pose)
+                # Head and eye turns, when a layer drives them (morph_gpu.pose); the eyes
+                # turn by the pose or by the look shapes, not both.
+                pose = face_now.pose
+                image = renderer.render(gaze_once(renderer.pose_rig, weights, pose), pose)
                 if proc is not None and proc.stdin is not None:
                     proc.stdin.write(image.tobytes())
                 else:

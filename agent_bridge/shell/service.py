@@ -43,7 +43,7 @@ import math
 import random
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import aiomqtt
@@ -135,13 +135,15 @@ class _Ack:
     mid: int
 
 
-def default_engine(agent: str) -> EngineLike:
+def default_engine(agent: str, settings: Mapping[str, object] | None = None) -> EngineLike:
     """An engine with the default tuning and layers, seeded by the agent's id.
 
-    ``EngineConfig.fps`` is the paper's reference rate for the oscillator step (30 fps), not the
-    tick rate: the engine is sampled at any rate, so the bridge's fps is not passed here.
+    ``settings``: the layers' settings by layer name (``BridgeConfig.layers.for_agent``);
+    ``None``: their defaults. ``EngineConfig.fps`` is the paper's reference rate for the
+    oscillator step (30 fps), not the tick rate: the engine is sampled at any rate, so the
+    bridge's fps is not passed here.
     """
-    return Engine(EngineConfig(), seed=agent_seed(agent))
+    return Engine(EngineConfig(), settings=settings, seed=agent_seed(agent))
 
 
 class Bridge:
@@ -150,7 +152,8 @@ class Bridge:
     Args:
         config: all settings.
         predictor: builds the predictor (:class:`~agent_bridge.analysis.backend.Predictor`).
-        engine_factory: makes each agent's animation engine (the default engine and layers).
+        engine_factory: makes each agent's animation engine (default: :func:`default_engine`
+            with the agent's ``[animation.NAME]`` layer settings, ``config.layers``).
         outputs: the output builders (default: every registered one,
             :data:`agent_bridge.outputs.OUTPUTS`).
 
@@ -163,7 +166,7 @@ class Bridge:
         config: BridgeConfig,
         *,
         predictor: PredictorFactory = ShippedPredictor,
-        engine_factory: Callable[[str], EngineLike] = default_engine,
+        engine_factory: Callable[[str], EngineLike] | None = None,
         outputs: Sequence[OutputBuilder] = OUTPUTS,
     ) -> None:
         self.config = config
@@ -199,6 +202,12 @@ class Bridge:
         context = OutputContext(config, self.rigs)
         built = (make(context) for make in outputs) if self.animates else ()
         self.outputs: list[Output] = [o for o in built if o is not None]
+        if engine_factory is None:
+            layers = config.layers
+
+            def engine_factory(agent: str) -> EngineLike:
+                return default_engine(agent, layers.for_agent(agent))
+
         self.hub = Hub(engine_factory, max_agents=config.animation.max_agents)
         self.frames = FrameFanout(self.hub, self.outputs)
         self.hub.watched = self.frames.watched

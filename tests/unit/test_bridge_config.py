@@ -60,7 +60,8 @@ def test_defaults_are_valid() -> None:
     assert cfg.analysis.worker_count >= 1
     assert cfg.outputs.render.enabled is False
     assert cfg.outputs.websocket == WebSocketSettings()
-    assert set(SECTIONS) == {f.name for f in dataclasses.fields(BridgeConfig)} - {"outputs"}
+    fields = {f.name for f in dataclasses.fields(BridgeConfig)}
+    assert set(SECTIONS) == fields - {"outputs", "layers"}
 
 
 def test_flags_win_over_env_over_file(tmp_path: Path) -> None:
