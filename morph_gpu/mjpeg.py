@@ -2,7 +2,8 @@
 
 OpenGL contexts belong to one thread, so one :class:`RenderWorker` thread owns the EGL context
 and every renderer; other threads (or the asyncio loop, through :meth:`RenderWorker.submit` and
-``asyncio.wrap_future``) hand it weight vectors and get JPEG bytes back.
+``asyncio.wrap_future``) hand it weight vectors (and a head and eye pose,
+:class:`schemas.channels.Pose`) and get JPEG bytes back.
 
 Drop policy: at most ``max_pending`` requests wait. When a new one arrives and the queue is full,
 the OLDEST waiting request is dropped and its future fails with :class:`FrameDropped`; for a live
@@ -33,6 +34,7 @@ import numpy.typing as npt
 
 from morph_gpu.errors import MorphError, RenderError, RenderUnavailable, WeightError
 from morph_gpu.model import MorphModel
+from schemas.channels import Pose
 
 #: Boundary and content type of the multipart stream (RFC 2046 section 5.1, as browsers expect).
 BOUNDARY = "emomorphframe"
@@ -68,7 +70,7 @@ def encode_jpeg(image: npt.NDArray[np.uint8], quality: int = 80) -> bytes:
     return buf.getvalue()
 
 
-_Request = tuple[npt.NDArray[np.float32] | None, tuple[int, int], "Future[bytes]"]
+_Request = tuple[npt.NDArray[np.float32] | None, tuple[int, int], Pose | None, "Future[bytes]"]
 
 
 class RenderWorker:
@@ -152,9 +154,13 @@ class RenderWorker:
         return None if proc is None else int(proc.pid)
 
     def submit(
-        self, weights: npt.ArrayLike | None, size: tuple[int, int] = (320, 320)
+        self,
+        weights: npt.ArrayLike | None,
+        size: tuple[int, int] = (320, 320),
+        pose: Pose | None = None,
     ) -> Future[bytes]:
-        """Queue one frame; the future resolves to JPEG bytes.
+        """Queue one frame, the head and eyes turned by ``pose`` (``None``: the rest pose); the
+        future resolves to JPEG bytes.
 
         Raises:
             RenderError: the worker is not running or the size is out of range.
@@ -169,7 +175,7 @@ class RenderWorker:
         with self._lock:
             while True:
                 try:
-                    self._queue.put_nowait((vec, (w, h), future))
+                    self._queue.put_nowait((vec, (w, h), pose, future))
                     break
                 except queue.Full:
                     try:
@@ -177,7 +183,7 @@ class RenderWorker:
                     except queue.Empty:
                         continue
                     if oldest is not None:
-                        oldest[2].set_exception(FrameDropped("dropped: a newer frame replaced it"))
+                        oldest[3].set_exception(FrameDropped("dropped: a newer frame replaced it"))
         return future
 
     def render_jpeg(
@@ -185,9 +191,10 @@ class RenderWorker:
         weights: npt.ArrayLike | None,
         size: tuple[int, int] = (320, 320),
         timeout: float = 10.0,
+        pose: Pose | None = None,
     ) -> bytes:
         """Render one frame and wait for its JPEG bytes (from any thread but the worker's)."""
-        return self.submit(weights, size).result(timeout=timeout)
+        return self.submit(weights, size, pose).result(timeout=timeout)
 
     def close(self) -> None:
         """Stop the thread after the queued frames; release the GL context."""
@@ -220,11 +227,11 @@ class RenderWorker:
         self._started.set()
         try:
             while (request := self._queue.get()) is not None:
-                weights, size, future = request
+                weights, size, pose, future = request
                 if not future.set_running_or_notify_cancel():
                     continue
                 try:
-                    future.set_result(backend.render(weights, size))
+                    future.set_result(backend.render(weights, size, pose))
                 except MorphError as exc:
                     future.set_exception(exc)
         finally:
@@ -236,7 +243,12 @@ class _Backend(Protocol):
     target_names: tuple[str, ...]
     gl_renderer: str
 
-    def render(self, weights: npt.NDArray[np.float32] | None, size: tuple[int, int]) -> bytes: ...
+    def render(
+        self,
+        weights: npt.NDArray[np.float32] | None,
+        size: tuple[int, int],
+        pose: Pose | None = None,
+    ) -> bytes: ...
 
     def close(self) -> None: ...
 
@@ -266,7 +278,12 @@ class _ThreadBackend:
         self.target_names = model.target_names
         self.renderers: collections.OrderedDict[tuple[int, int], Any] = collections.OrderedDict()
 
-    def render(self, weights: npt.NDArray[np.float32] | None, size: tuple[int, int]) -> bytes:
+    def render(
+        self,
+        weights: npt.NDArray[np.float32] | None,
+        size: tuple[int, int],
+        pose: Pose | None = None,
+    ) -> bytes:
         from morph_gpu.render import Renderer
 
         if size not in self.renderers:
@@ -279,8 +296,12 @@ class _ThreadBackend:
                 samples=self.samples,
                 context=self.ctx,
             )
+        from morph_gpu.pose import gaze_once
+
         self.renderers.move_to_end(size)
-        return encode_jpeg(self.renderers[size].render(weights), self.quality)
+        renderer = self.renderers[size]
+        image = renderer.render(gaze_once(renderer.pose_rig, weights, pose), pose)
+        return encode_jpeg(image, self.quality)
 
     def close(self) -> None:
         for renderer in self.renderers.values():
@@ -289,11 +310,13 @@ class _ThreadBackend:
         self.ctx.release()
 
 
-# The render process's pipe protocol. Requests (parent to child): "<HHI" width, height, weight
-# count, then that many little-endian float32; width 0 asks the child to exit. Replies (child to
-# parent): one kind byte and a "<I" length, then the payload: H hello (JSON: targets, renderer),
-# U unavailable (text), J a JPEG, E an error (JSON: kind, message).
-_REQUEST = struct.Struct("<HHI")
+# The render process's pipe protocol. Requests (parent to child): "<HHIB" width, height, weight
+# count, the pose's parts (bit 1 head, bit 2 eyes), then that many little-endian float32 weights
+# and four float32 (x, y, z, w) per part given, head first; width 0 asks the child to exit.
+# Replies (child to parent): one kind byte and a "<I" length, then the payload: H hello (JSON:
+# targets, renderer), U unavailable (text), J a JPEG, E an error (JSON: kind, message).
+_REQUEST = struct.Struct("<HHIB")
+_HEAD, _EYES = 1, 2
 _REPLY = struct.Struct("<cI")
 #: Longest reply accepted from the child (a JPEG of the largest frame is far smaller).
 _MAX_REPLY_BYTES = 64 << 20
@@ -366,7 +389,12 @@ class _ProcessBackend:
         self.gl_renderer = str(hello["renderer"])
         self.proc = proc
 
-    def render(self, weights: npt.NDArray[np.float32] | None, size: tuple[int, int]) -> bytes:
+    def render(
+        self,
+        weights: npt.NDArray[np.float32] | None,
+        size: tuple[int, int],
+        pose: Pose | None = None,
+    ) -> bytes:
         if self.proc is None or self.proc.poll() is not None:
             self._spawn()
         proc = self.proc
@@ -374,8 +402,11 @@ class _ProcessBackend:
         assert proc.stdin is not None
         assert proc.stdout is not None
         vec = np.zeros(0, "<f4") if weights is None else np.asarray(weights, "<f4").ravel()
+        parts, rotations = _pose_fields(pose)
         try:
-            proc.stdin.write(_REQUEST.pack(size[0], size[1], vec.size) + vec.tobytes())
+            proc.stdin.write(
+                _REQUEST.pack(size[0], size[1], vec.size, parts) + vec.tobytes() + rotations
+            )
             proc.stdin.flush()
             kind, payload = _read_reply(proc.stdout)
         except (EOFError, OSError) as exc:
@@ -392,7 +423,7 @@ class _ProcessBackend:
     def _stop(proc: subprocess.Popen[bytes]) -> None:
         with contextlib.suppress(OSError, ValueError):
             if proc.stdin is not None:
-                proc.stdin.write(_REQUEST.pack(0, 0, 0))
+                proc.stdin.write(_REQUEST.pack(0, 0, 0, 0))
                 proc.stdin.close()
         try:
             proc.wait(timeout=5)
@@ -406,6 +437,33 @@ class _ProcessBackend:
         if self.proc is not None:
             self._stop(self.proc)
             self.proc = None
+
+
+def _pose_fields(pose: Pose | None) -> tuple[int, bytes]:
+    """A pose as the request's part bits and its quaternions' bytes."""
+    if pose is None:
+        return 0, b""
+    parts = 0
+    values: list[float] = []
+    for bit, q in ((_HEAD, pose.head), (_EYES, pose.eyes)):
+        if q is not None:
+            parts |= bit
+            values.extend(q)
+    return parts, np.asarray(values, "<f4").tobytes()
+
+
+def _read_pose(stream: IO[bytes], parts: int) -> Pose | None:
+    """The pose that follows a request's weights (``None`` when no part is given)."""
+    if not parts:
+        return None
+    quats: list[tuple[float, float, float, float] | None] = []
+    for bit in (_HEAD, _EYES):
+        if parts & bit:
+            x, y, z, w = (float(v) for v in np.frombuffer(_read_exact(stream, 16), "<f4"))
+            quats.append((x, y, z, w))
+        else:
+            quats.append(None)
+    return Pose(head=quats[0], eyes=quats[1])
 
 
 def _child(quality: int, samples: int, antialias: str = "auto") -> int:
@@ -425,15 +483,16 @@ def _child(quality: int, samples: int, antialias: str = "auto") -> int:
     try:
         while True:
             try:
-                width, height, count = _REQUEST.unpack(_read_exact(stdin, _REQUEST.size))
+                width, height, count, parts = _REQUEST.unpack(_read_exact(stdin, _REQUEST.size))
             except EOFError:
                 return 0
             if width == 0:
                 return 0
             raw = _read_exact(stdin, 4 * count)
             weights = np.frombuffer(raw, "<f4").astype(np.float32) if count else None
+            pose = _read_pose(stdin, parts)
             try:
-                _write_reply(out, b"J", backend.render(weights, (width, height)))
+                _write_reply(out, b"J", backend.render(weights, (width, height), pose))
             except MorphError as exc:
                 error = {"kind": type(exc).__name__, "message": str(exc)[:500]}
                 _write_reply(out, b"E", json.dumps(error).encode())

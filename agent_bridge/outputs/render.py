@@ -4,14 +4,16 @@ Any ``<img src=".../render/agent.mjpeg">`` shows it; no WebGL is needed in the c
 of the frame stream (:mod:`agent_bridge.outputs.base`): it wants the agents someone watches here.
 
 - Rendering never runs on the event loop: one :class:`morph_gpu.mjpeg.RenderWorker` (a process)
-  owns the GL context; the loop hands it weight vectors and gets JPEG bytes back.
+  owns the GL context; the loop hands it weight vectors and the frame's pose (the head turned by
+  ``pose.head``, the eyeballs by ``pose.eyes``) and gets JPEG bytes back.
 - Once per agent per render frame: of the ticker's frames (``fps``), those that start a new
   ``render_fps`` period are rendered, one JPEG per agent however many clients watch it, and that
   same part goes to every client of the agent. At most one render per agent is in flight; of the
   frames that come meanwhile only the newest waits, and is rendered next (older ones are skipped
   and counted): a slow render makes the stream skip to the current frame, never queue.
-- While the weights do not change (a face at rest) nothing is rendered or sent, except the last
-  part once every :data:`KEEPALIVE_S`, so proxies and clients see a live stream at a trickle.
+- While the weights and the pose do not change (a still face) nothing is rendered or sent,
+  except the last part once every :data:`KEEPALIVE_S`, so proxies and clients see a live
+  stream at a trickle.
 - Latest frame wins per client: a frame is written to a client only while its unsent bytes are
   at most ``viewer_buffer_bytes``; otherwise that client skips the frame (counted). A stalled
   client so holds at most that much plus one frame (and a send buffer bounded by ``SO_SNDBUF``),
@@ -40,6 +42,7 @@ import numpy.typing as npt
 from agent_bridge.config import BridgeConfig
 from agent_bridge.outputs.base import Frame, RigLike
 from schemas import SentenceAnalysis
+from schemas.channels import Pose
 
 if TYPE_CHECKING:
     from agent_bridge.outputs import OutputContext
@@ -115,8 +118,9 @@ class _Channel:
         self.period = -1  # the render_fps period of the last frame taken
         self.rendering = False
         #: The newest frame that came while rendering (rendered next; an older one is skipped).
-        self.waiting: tuple[npt.NDArray[np.float32], float] | None = None
+        self.waiting: tuple[npt.NDArray[np.float32], Pose | None, float] | None = None
         self.last_weights: npt.NDArray[np.float32] | None = None
+        self.last_pose: Pose | None = None
         self.last_part: bytes | None = None
         self.last_sent_t = -math.inf
         self.frames_rendered = 0
@@ -291,9 +295,14 @@ class MjpegStreams:
             if period == channel.period:
                 continue
             channel.period = period
-            weights = self.face_weights(frame)
+            weights, pose = self.face_weights(frame), frame.pose
             last = channel.last_weights
-            if channel.last_part is not None and last is not None and np.array_equal(weights, last):
+            if (
+                channel.last_part is not None
+                and last is not None
+                and np.array_equal(weights, last)
+                and pose == channel.last_pose
+            ):
                 if frame.t - channel.last_sent_t >= KEEPALIVE_S:
                     channel.frames_reused += 1
                     self._send(channel, channel.last_part, frame.t)
@@ -301,14 +310,20 @@ class MjpegStreams:
             if channel.rendering:
                 if channel.waiting is not None:
                     channel.frames_busy += 1  # skipped for a newer one
-                channel.waiting = (weights, frame.t)
+                channel.waiting = (weights, pose, frame.t)
                 continue
-            self._submit(channel, weights, frame.t)
+            self._submit(channel, weights, pose, frame.t)
 
-    def _submit(self, channel: _Channel, weights: npt.NDArray[np.float32], t: float) -> None:
+    def _submit(
+        self,
+        channel: _Channel,
+        weights: npt.NDArray[np.float32],
+        pose: Pose | None,
+        t: float,
+    ) -> None:
         channel.rendering = True
-        future = self.worker.submit(weights, self.size)
-        future.add_done_callback(lambda f: self._from_worker(channel, weights, t, f))
+        future = self.worker.submit(weights, self.size, pose)
+        future.add_done_callback(lambda f: self._from_worker(channel, weights, pose, t, f))
 
     def face_weights(self, frame: Frame) -> npt.NDArray[np.float32]:
         """The frame's weights in the face's target order."""
@@ -321,18 +336,20 @@ class MjpegStreams:
         self,
         channel: _Channel,
         weights: npt.NDArray[np.float32],
+        pose: Pose | None,
         t: float,
         future: concurrent.futures.Future[bytes],
     ) -> None:
         # Called in the worker's thread: the result is handled on the loop.
         if self._loop is not None:
             with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
-                self._loop.call_soon_threadsafe(self._rendered, channel, weights, t, future)
+                self._loop.call_soon_threadsafe(self._rendered, channel, weights, pose, t, future)
 
     def _rendered(
         self,
         channel: _Channel,
         weights: npt.NDArray[np.float32],
+        pose: Pose | None,
         t: float,
         future: concurrent.futures.Future[bytes],
     ) -> None:
@@ -345,7 +362,9 @@ class MjpegStreams:
             del self.channels[channel.agent]
         if self.closing or future.cancelled():
             return
-        if waiting is not None and channel.clients and self.worker is not None:
+        if waiting is not None and future.exception() is None and _same(waiting, weights, pose):
+            channel.frames_busy += 1  # it shows the face just drawn: nothing new to send
+        elif waiting is not None and channel.clients and self.worker is not None:
             self._submit(channel, *waiting)  # the newest frame next, whatever this one gave
         try:
             jpeg = future.result()
@@ -358,7 +377,7 @@ class MjpegStreams:
             return
         assert self._part is not None  # start() ran
         part = self._part(jpeg)
-        channel.last_weights, channel.last_part = weights, part
+        channel.last_weights, channel.last_pose, channel.last_part = weights, pose, part
         channel.frames_rendered += 1
         self._send(channel, part, t)
 
@@ -377,6 +396,14 @@ class MjpegStreams:
         worker, self.worker = self.worker, None
         if worker is not None:
             await asyncio.to_thread(worker.close)
+
+
+def _same(
+    waiting: tuple[npt.NDArray[np.float32], Pose | None, float],
+    weights: npt.NDArray[np.float32],
+    pose: Pose | None,
+) -> bool:
+    return waiting[1] == pose and np.array_equal(waiting[0], weights)
 
 
 def build(context: OutputContext) -> MjpegStreams | None:

@@ -16,8 +16,14 @@ from agent_bridge.pytest_plugin import require
 from morph_gpu import TARGET_NAMES, default_face
 from morph_gpu.errors import RenderError, RenderUnavailable, WeightError
 from morph_gpu.mjpeg import MJPEG_CONTENT_TYPE, FrameDropped, RenderWorker, multipart_part
+from morph_gpu.pose import quat_about
+from schemas.channels import Pose
 
 pytestmark = pytest.mark.gl
+
+
+def decode(jpeg: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(jpeg)).convert("RGB"), float)
 
 
 @pytest.fixture(scope="module")
@@ -127,3 +133,35 @@ def test_antialias_and_samples_reach_the_render_process() -> None:
         assert 0.05 < np.abs(aliased - smooth).mean() < 3.0, key
     with pytest.raises(ValueError, match="antialias"):
         RenderWorker(antialias="smaa")
+
+
+def test_the_pose_reaches_the_render_process(
+    worker: RenderWorker, process_worker: RenderWorker
+) -> None:
+    """A head turn and a gaze sent with the weights turn the face in the child as in the
+    thread; the same weights without a pose draw the rest frame."""
+    turn = Pose(head=quat_about((0.0, 1.0, 0.0), 12.0), eyes=quat_about((0.0, 1.0, 0.0), 10.0))
+    rest = decode(process_worker.render_jpeg(None, (96, 96)))
+    posed = decode(process_worker.render_jpeg(None, (96, 96), pose=turn))
+    in_thread = decode(worker.render_jpeg(None, (96, 96), pose=turn))
+    assert np.abs(posed - in_thread).mean() < 0.5
+    assert np.abs(posed - rest).mean() > 2.0
+    head_only = decode(process_worker.render_jpeg(None, (96, 96), pose=Pose(head=turn.head)))
+    assert 0.0 < np.abs(head_only - posed).mean() < np.abs(posed - rest).mean()
+    assert decode(process_worker.render_jpeg(None, (96, 96), pose=Pose())).tolist() == rest.tolist()
+    with pytest.raises(RenderError, match="quaternion"):
+        process_worker.render_jpeg(None, (64, 64), pose=Pose(head=(0.0, 0.0, 0.0, 0.0)))
+    assert process_worker.render_jpeg(None, (64, 64))[:2] == b"\xff\xd8"
+
+
+def test_the_eyes_turn_once_when_the_pose_turns_them(worker: RenderWorker) -> None:
+    """The eyeLook shapes and pose.eyes carry the same gaze: with both, the worker draws the
+    eyes turned by the pose alone (the shapes left out), not twice as far."""
+    look = np.zeros(len(TARGET_NAMES), np.float32)
+    look[TARGET_NAMES.index("eyeLookOutLeft")] = look[TARGET_NAMES.index("eyeLookInRight")] = 0.4
+    gaze = Pose(eyes=quat_about((0.0, 1.0, 0.0), 12.0))
+    both = decode(worker.render_jpeg(look, (128, 128), pose=gaze))
+    pose_only = decode(worker.render_jpeg(None, (128, 128), pose=gaze))
+    shapes_only = decode(worker.render_jpeg(look, (128, 128)))
+    assert np.abs(both - pose_only).mean() < 1e-9
+    assert np.abs(shapes_only - decode(worker.render_jpeg(None, (128, 128)))).mean() > 0.05

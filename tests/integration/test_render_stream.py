@@ -2,7 +2,8 @@
 (llvmpipe), read by a real HTTP client that splits the multipart stream and decodes the JPEGs.
 
 One bridge (render on, 160 x 128 at 10 fps, a token, at most 4 MJPEG clients) serves the module;
-each test uses its own agent id.
+each test uses its own agent id, but for :data:`STILL`, whose eyes and head are off
+(``[animation.agents.STILL.*]``): a face that does not move at rest.
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ TOKEN = "render-token"
 SIZE = (160, 128)
 FPS = 10.0
 CLIPS = load_clips()
+#: An agent configured without its living layers: nothing moves while it is silent.
+STILL = "still-face"
 #: Where a run may leave the frames it read, to look at (unset: nowhere).
 FRAMES_DIR = os.environ.get("EMOMORPH_RENDER_FRAMES")
 
@@ -146,6 +149,8 @@ async def bridge(broker: Mosquitto) -> AsyncIterator[Bridge]:
             "outputs.render.size": f"{SIZE[0]}x{SIZE[1]}",
             "outputs.render.fps": FPS,
             "outputs.render.max_clients": 4,
+            f"animation.agents.{STILL}.eyes.enabled": False,
+            f"animation.agents.{STILL}.head.enabled": False,
         },
         environ={},
     )
@@ -229,8 +234,10 @@ async def test_speech_animates_the_stream(
         task.cancel()
     for c in clients:
         await c.close()
-    # One render per frame for the agent, whatever the number of clients (+2: frames in flight).
-    assert rendered <= elapsed * FPS + 2
+    # One render per frame for the agent, whatever the number of clients. The living face is
+    # re-rendered at rest too, so at the first count one render may be in flight and one
+    # waiting (+2), and the partial periods at the ends add one.
+    assert rendered <= elapsed * FPS + 3
     assert rendered >= 0.5 * duration * FPS  # and the face really was re-rendered while talking
     images = [(t, decode(p)) for t, p in frames]
     assert all(img.shape == (SIZE[1], SIZE[0], 3) for _, img in images)
@@ -300,10 +307,11 @@ async def test_stalled_client_costs_others_nothing(
 
 
 @pytest.mark.broker
-async def test_a_face_at_rest_is_not_sent_again_each_frame(bridge: Bridge, unique_id: str) -> None:
-    """While nothing changes the stream carries one keepalive part a second, not one a frame."""
-    bridge.hub.agent(unique_id, time.time())
-    reader = await MjpegReader.open(bridge.http_port, path_for(unique_id))
+async def test_a_face_at_rest_is_not_sent_again_each_frame(bridge: Bridge) -> None:
+    """While nothing changes (an agent without eyes and head layers, silent) the stream carries
+    one keepalive part a second, not one a frame."""
+    bridge.hub.agent(STILL, time.time())
+    reader = await MjpegReader.open(bridge.http_port, path_for(STILL))
     try:
         first = await reader.part()
         began, parts = time.monotonic(), []
@@ -315,6 +323,34 @@ async def test_a_face_at_rest_is_not_sent_again_each_frame(bridge: Bridge, uniqu
         assert set(parts) == {first}  # the same rendered face, sent again
     finally:
         await reader.close()
+
+
+@pytest.mark.broker
+async def test_the_stream_turns_the_head_at_rest(bridge: Bridge, unique_id: str) -> None:
+    """A silent agent with the living layers: the rig's weights stay put (the emotion profile has
+    no eye shapes) but the head drifts and the eyes move by the frame's pose, so the stream is
+    re-rendered and the face moves; what moves is the whole head, its top and sides too."""
+    bridge.hub.agent(unique_id, time.time())
+    reader = await MjpegReader.open(bridge.http_port, path_for(unique_id))
+    try:
+        parts = []
+        began = time.monotonic()
+        while time.monotonic() - began < 3.0:
+            part = await reader.part()
+            assert part is not None
+            parts.append(part)
+    finally:
+        await reader.close()
+    assert len(set(parts)) >= 0.5 * 3.0 * FPS  # rendered anew, not keepalives
+    images = [decode(p) for p in parts]
+    first, moved = images[0], max(images, key=lambda img: np.abs(img - images[0]).mean())
+    assert np.abs(moved - first).mean() > 0.3
+    # The crown moves (a head turn): the eye layer alone moves only the eyeballs.
+    crown = slice(0, SIZE[1] // 4)
+    assert np.abs(moved[crown] - first[crown]).mean() > 0.1
+    if FRAMES_DIR:
+        strip = np.concatenate(images[:: max(1, len(images) // 8)][:8], axis=1).astype(np.uint8)
+        Image.fromarray(strip).save(Path(FRAMES_DIR) / "mjpeg_rest_strip.png")
 
 
 @pytest.mark.broker
