@@ -59,3 +59,24 @@ def test_profiles_drive_every_profile_target_on_the_face(profile: str) -> None:
     # The default face has a tongue but no tongueOut shape yet (the arkit visemes drive a little).
     assert set(fitted.missing) <= {"tongueOut"}, fitted.missing
     assert len(fitted.rig.targets) >= 6
+
+
+def test_render_turns_the_head_unless_the_config_says_not(ravdess: Path, tmp_path: Path) -> None:
+    """The rendered head moves by pose.head (the crown of the head changes across frames); with
+    ``[animation.head] enabled = false`` from --config it stays where it was (the eyes still
+    move, the crown does not)."""
+    import numpy as np
+    from PIL import Image
+
+    still = tmp_path / "still.toml"
+    still.write_text("[animation.head]\nenabled = false\n")
+    crowns = {}
+    for name, extra in (("living", []), ("still", ["--config", str(still)])):
+        out = tmp_path / name
+        args = ["render", str(ravdess / CLIP), "--out", str(out), "--size", "64", "--quiet"]
+        assert main([*args, "--agent", "narrator", *extra]) == 0
+        frames = sorted(out.glob("frame_*.png"))
+        crowns[name] = [np.asarray(Image.open(f).convert("RGB"), float)[:8] for f in frames]
+    moved = {n: max(np.abs(c - cs[0]).mean() for c in cs) for n, cs in crowns.items()}
+    assert moved["still"] == 0.0
+    assert moved["living"] > 0.2
