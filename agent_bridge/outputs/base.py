@@ -68,7 +68,10 @@ class Frame:
         cached = self._weights.get(id(rig))
         if cached is not None and cached[0] is rig:
             return cached[1]
-        values = tuple(float(w) for w in rig.weights(self.channels))
+        weights = rig.weights(self.channels)
+        # A numpy array converts to Python floats in one call (a rig's usual answer).
+        tolist = getattr(weights, "tolist", None)
+        values = tuple(tolist()) if tolist is not None else tuple(float(w) for w in weights)
         self._weights[id(rig)] = (rig, values)
         return values
 

@@ -23,8 +23,9 @@ own right, pitch positive looking up, roll positive when the top of the head til
 (:func:`~agent_bridge.outputs.pose.unreal_yaw_pitch_roll`). Eyes are relative to the head; without
 a pose the nine are 0.
 
-Rules this file keeps: the encoder is pure; the header of each agent is built once; a send never
-blocks nor raises (:class:`~agent_bridge.outputs.udp.UdpTarget`).
+Rules this file keeps: the encoder is pure; the header of each agent is built once and a packet
+is one ``struct`` call; a send never blocks nor raises
+(:class:`~agent_bridge.outputs.udp.UdpTarget`).
 """
 
 from __future__ import annotations
@@ -34,19 +35,15 @@ import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, ClassVar
 
 from agent_bridge.config import (
     LIVELINK_PORT,
-    BridgeConfig,
-    check_agents,
-    parse_target,
     register_output_settings,
 )
 from agent_bridge.outputs.base import Frame, RigLike
 from agent_bridge.outputs.pose import unreal_yaw_pitch_roll
-from agent_bridge.outputs.udp import UdpTarget
-from schemas import SentenceAnalysis
+from agent_bridge.outputs.udp import UdpOutput, UdpSettings
 from schemas.channels import Pose
 
 if TYPE_CHECKING:
@@ -82,10 +79,10 @@ MAX_NAME_BYTES = 256
 #: Namespace of the per-agent device ids (uuid5 of the agent id): stable across restarts.
 DEVICE_NAMESPACE = uuid.UUID("5b0e4f0c-3c1e-4c47-9a57-6d6f6d6f7270")
 
-_TIME = struct.Struct(">ifii")
-_VALUES = struct.Struct(f">B{len(CURVES)}f")
+#: After the header: frame number, sub-frame, rate numerator and denominator, count, curves.
+_TIME_AND_VALUES = f"ifiiB{len(CURVES)}f"
 _SECONDS_PER_DAY = 86400
-_NO_ANGLES = [0.0] * len(ANGLE_CURVES)
+_NO_ANGLE = (0.0, 0.0, 0.0)
 
 
 def _string(text: str) -> bytes:
@@ -106,7 +103,7 @@ def device_id(agent: str) -> str:
 
 
 @dataclass(frozen=True)
-class LiveLinkSettings:
+class LiveLinkSettings(UdpSettings):
     """``[outputs.livelink]``: where packets go.
 
     Attributes:
@@ -114,22 +111,8 @@ class LiveLinkSettings:
         agents: agents sent (each as its own subject); empty: every agent.
     """
 
-    targets: tuple[str, ...] = ()
-    agents: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        self.addresses()
-        check_agents(self.agents, "outputs.livelink.agents")
-
-    def addresses(self) -> list[tuple[str, int]]:
-        """``targets`` as (host, port) pairs.
-
-        Raises:
-            ConfigError: a target is malformed.
-        """
-        return [
-            parse_target(t, LIVELINK_PORT, setting="outputs.livelink.targets") for t in self.targets
-        ]
+    SECTION: ClassVar[str] = "outputs.livelink"
+    DEFAULT_PORT: ClassVar[int] = LIVELINK_PORT
 
 
 class LiveLinkEncoder:
@@ -146,9 +129,10 @@ class LiveLinkEncoder:
         self.subject = subject
         self.fps = fps
         self.rate = frame_rate(fps)
-        self._header = (
-            struct.pack(">B", PACKET_VERSION) + _string(device_id(subject)) + _string(subject)
-        )
+        header = struct.pack(">B", PACKET_VERSION) + _string(device_id(subject)) + _string(subject)
+        #: The whole packet in one call: the agent's header, the frame time, the curves.
+        self._packet = struct.Struct(f">{len(header)}s{_TIME_AND_VALUES}")
+        self._header = header
         by_key = {name.lower(): i for i, name in enumerate(ARKIT_CURVES)}
         #: (index into the weights, index into the 52 curves) of each weight that is a curve.
         self._map = tuple(
@@ -161,31 +145,40 @@ class LiveLinkEncoder:
     def encode(self, seq: int, t: float, weights: Sequence[float], pose: Pose | None) -> bytes:
         """The packet of the frame ``seq`` (time ``t``, seconds since the epoch)."""
         if self._in_order:
-            curves = [0.0 if w < 0.0 else 1.0 if w > 1.0 else w for w in weights]
-            curves += _NO_ANGLES
+            curves = weights
+            if not (min(weights) >= 0.0 and max(weights) <= 1.0):
+                curves = [0.0 if w < 0.0 else 1.0 if w > 1.0 else w for w in weights]
         else:
-            curves = [0.0] * len(CURVES)
+            curves = [0.0] * len(ARKIT_CURVES)
             for src, dst in self._map:
                 w = weights[src]
                 curves[dst] = 0.0 if w < 0.0 else 1.0 if w > 1.0 else w
+        head = eyes = _NO_ANGLE
         if pose is not None:
-            base = len(ARKIT_CURVES)
             if pose.head is not None:
-                curves[base : base + 3] = [a / 180.0 for a in unreal_yaw_pitch_roll(pose.head)]
+                yaw, pitch, roll = unreal_yaw_pitch_roll(pose.head)
+                head = (yaw / 180.0, pitch / 180.0, roll / 180.0)
             if pose.eyes is not None:
-                eyes = [a / 180.0 for a in unreal_yaw_pitch_roll(pose.eyes)]
-                curves[base + 3 : base + 9] = eyes + eyes
+                yaw, pitch, roll = unreal_yaw_pitch_roll(pose.eyes)
+                eyes = (yaw / 180.0, pitch / 180.0, roll / 180.0)
         # Timecode-style frame number: frames since midnight UTC, so it fits an int32.
         numerator, denominator = self.rate
         frame = round(t * numerator / denominator) % self._frames_per_day
-        return (
-            self._header
-            + _TIME.pack(frame, 0.0, numerator, denominator)
-            + _VALUES.pack(len(CURVES), *curves)
+        return self._packet.pack(
+            self._header,
+            frame,
+            0.0,
+            numerator,
+            denominator,
+            len(CURVES),
+            *curves,
+            *head,
+            *eyes,
+            *eyes,
         )
 
 
-class LiveLinkOutput:
+class LiveLinkOutput(UdpOutput):
     """Sends each wanted agent's frame as one Live Link Face packet to every target.
 
     Args:
@@ -197,25 +190,11 @@ class LiveLinkOutput:
     name = "livelink"
 
     def __init__(self, settings: LiveLinkSettings, rig: RigLike, fps: float) -> None:
+        super().__init__(settings)
         self.settings = settings
         self.rig = rig
         self.fps = fps
-        self._agents = frozenset(settings.agents) or None
         self._encoders: dict[str, LiveLinkEncoder] = {}
-        self.targets = [
-            UdpTarget(host, port, label=f"livelink {host}:{port}")
-            for host, port in settings.addresses()
-        ]
-        self.packets = 0
-
-    def wants(self, agent: str) -> bool:
-        return self._agents is None or agent in self._agents
-
-    def watchers(self, agent: str) -> int:
-        return 0  # fixed receivers: they keep no idle agent alive
-
-    def sentences(self, agent: str, utterance: str, sentences: Sequence[SentenceAnalysis]) -> None:
-        """Not sent over Live Link."""
 
     def _encoder(self, agent: str) -> LiveLinkEncoder:
         encoder = self._encoders.get(agent)
@@ -228,45 +207,18 @@ class LiveLinkOutput:
         """Drop the agent's cached header (the hub forgot the agent)."""
         self._encoders.pop(agent, None)
 
-    def consume(self, frames: Sequence[Frame]) -> None:
-        """Encode and send this tick's frames; never blocks, never raises for the network."""
-        for frame in frames:
-            if not self.wants(frame.agent):
-                continue
-            packet = self._encoder(frame.agent).encode(
-                frame.seq, frame.t, frame.weights(self.rig), frame.pose
-            )
-            self.packets += 1
-            for target in self.targets:
-                target.send(packet)
-
-    def counters(self) -> dict[str, int]:
-        return {
-            "frames": self.packets,
-            "packets_sent": sum(t.sent for t in self.targets),
-            "send_failures": sum(t.failed for t in self.targets),
-        }
-
-    async def start(self) -> None:
-        for target in self.targets:
-            await target.open()
-
-    async def close(self) -> None:
-        for target in self.targets:
-            target.close()
+    def encode(self, frame: Frame) -> bytes:
+        return self._encoder(frame.agent).encode(
+            frame.seq, frame.t, frame.weights(self.rig), frame.pose
+        )
 
 
 register_output_settings("livelink", LiveLinkSettings)
 
 
-def settings_from(config: BridgeConfig) -> LiveLinkSettings:
-    """The Live Link settings of the bridge's configuration."""
-    return config.outputs.get(LiveLinkSettings)
-
-
 def build(context: OutputContext) -> LiveLinkOutput | None:
     """The Live Link output, when some target is set (``--livelink``, ``[outputs.livelink]``)."""
-    settings = settings_from(context.config)
+    settings = context.config.outputs.get(LiveLinkSettings)
     if not settings.targets:
         return None
     return LiveLinkOutput(settings, context.rigs.rig("arkit"), context.config.animation.fps)

@@ -14,7 +14,7 @@ along +Z), so the character's own left is +X. Two receivers want other frames:
   angles as an ``FRotator``: yaw about +Z (positive turns the face to its own right), pitch about
   +Y (positive looks up), roll about +X (positive tilts the top of the head toward its right
   shoulder). :func:`unreal_yaw_pitch_roll` reads them off the rotated forward, right and up
-  vectors, following ``FRotationMatrix``'s layout.
+  vectors (entries of the rotation matrix), following ``FRotationMatrix``'s layout.
 """
 
 from __future__ import annotations
@@ -51,21 +51,43 @@ def normalised(q: Quat) -> Quat:
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
-def power(q: Quat, s: float) -> Quat:
-    """The rotation ``q`` scaled to the fraction ``s`` of its angle, about the same axis.
-
-    ``power(q, a)`` and ``power(q, b)`` commute and compose to ``power(q, a + b)``, which is how
-    a head rotation is shared between the neck and the head bone.
-    """
+def _axis_half_angle(q: Quat) -> tuple[float, float, float, float, float] | None:
+    """``q`` as (x, y, z, half angle, sine of it) taking the short way round; ``None`` for a
+    rotation too small to have an axis."""
     x, y, z, w = normalised(q)
     if w < 0.0:  # the short way round
         x, y, z, w = -x, -y, -z, -w
     half = math.acos(min(1.0, w))
     sin_half = math.sin(half)
     if sin_half < 1e-9:
+        return None
+    return x, y, z, half, sin_half
+
+
+def power(q: Quat, s: float) -> Quat:
+    """The rotation ``q`` scaled to the fraction ``s`` of its angle, about the same axis.
+
+    ``power(q, a)`` and ``power(q, b)`` commute and compose to ``power(q, a + b)``, which is how
+    a head rotation is shared between the neck and the head bone.
+    """
+    axis = _axis_half_angle(q)
+    if axis is None:
         return IDENTITY
+    x, y, z, half, sin_half = axis
     k = math.sin(half * s) / sin_half
     return (x * k, y * k, z * k, math.cos(half * s))
+
+
+def split(q: Quat, share: float) -> tuple[Quat, Quat]:
+    """``(power(q, share), power(q, 1 - share))``: ``q`` shared between two bones about its
+    axis, computed together (one arc cosine)."""
+    axis = _axis_half_angle(q)
+    if axis is None:
+        return IDENTITY, IDENTITY
+    x, y, z, half, sin_half = axis
+    first, second = half * share, half * (1.0 - share)
+    k1, k2 = math.sin(first) / sin_half, math.sin(second) / sin_half
+    return (x * k1, y * k1, z * k1, math.cos(first)), (x * k2, y * k2, z * k2, math.cos(second))
 
 
 def gltf_to_unity(q: Quat) -> Quat:
@@ -78,11 +100,6 @@ def gltf_to_unity_position(p: Vec3) -> Vec3:
     return (-p[0], p[1], p[2])
 
 
-def _to_unreal(v: Vec3) -> Vec3:
-    # Unreal forward +X = glTF +Z; Unreal right +Y = the character's right = glTF -X; up +Z = +Y.
-    return (v[2], -v[0], v[1])
-
-
 def unreal_yaw_pitch_roll(q: Quat) -> Vec3:
     """The rotation ``q`` (glTF frame) as Unreal ``FRotator`` angles, degrees.
 
@@ -90,14 +107,19 @@ def unreal_yaw_pitch_roll(q: Quat) -> Vec3:
         ``(yaw, pitch, roll)``: yaw positive when the face turns to its own right, pitch positive
         when it looks up, roll positive when the top of the head tilts to its right.
     """
-    q = normalised(q)
-    fx, fy, fz = _to_unreal(rotate(q, (0.0, 0.0, 1.0)))  # forward
-    _rx, _ry, rz = _to_unreal(rotate(q, (-1.0, 0.0, 0.0)))  # the character's right
-    _ux, _uy, uz = _to_unreal(rotate(q, (0.0, 1.0, 0.0)))  # up
+    x, y, z, w = normalised(q)
+    # The rotated forward (glTF +Z), the character's right (glTF -X) and up (glTF +Y) in
+    # Unreal's axes (forward +X = glTF +Z, right +Y = glTF -X, up +Z = glTF +Y), read straight
+    # off the rotation matrix of q: forward = (R22, -R02, R12), right.z = -R10, up.z = R11.
+    forward_x = 1.0 - 2.0 * (x * x + y * y)
+    forward_y = -2.0 * (x * z + y * w)
+    forward_z = 2.0 * (y * z - x * w)
+    right_z = -2.0 * (x * y + z * w)
+    up_z = 1.0 - 2.0 * (x * x + z * z)
     # FRotationMatrix rows: forward = (cP cY, cP sY, sP), right.z = -sR cP, up.z = cR cP.
-    pitch = math.degrees(math.asin(max(-1.0, min(1.0, fz))))
-    yaw = math.degrees(math.atan2(fy, fx))
-    roll = math.degrees(math.atan2(-rz, uz))
+    pitch = math.degrees(math.asin(max(-1.0, min(1.0, forward_z))))
+    yaw = math.degrees(math.atan2(forward_y, forward_x))
+    roll = math.degrees(math.atan2(-right_z, up_z))
     return (yaw, pitch, roll)
 
 

@@ -1,4 +1,9 @@
-"""One UDP target for the datagram outputs (VMC, Live Link): sends that never block nor raise.
+"""What the datagram outputs (VMC, Live Link) share: their settings, the output that sends one
+packet per wanted agent's frame to every target, and the target whose sends never block nor raise.
+
+A new UDP protocol is one module: settings (a subclass of :class:`UdpSettings` naming its section
+and default port), an output (a subclass of :class:`UdpOutput` with a ``name`` and
+:meth:`UdpOutput.encode`) and its ``build``.
 
 Rules this file keeps:
 - a send is one ``send()`` on a non-blocking, connected datagram socket: it copies the packet into
@@ -16,7 +21,13 @@ import asyncio
 import logging
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+from agent_bridge.config import check_agents, parse_target
+from agent_bridge.outputs.base import Frame
+from schemas import SentenceAnalysis
 
 log = logging.getLogger("emomorph.outputs.udp")
 
@@ -110,3 +121,93 @@ class UdpTarget:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
+
+
+@dataclass(frozen=True)
+class UdpSettings:
+    """``[outputs.NAME]`` of a datagram output: where packets go and whose.
+
+    Attributes:
+        targets: receivers, ``HOST[:PORT]`` each (:attr:`DEFAULT_PORT` when left out).
+        agents: agents sent to every target; empty: every agent.
+    """
+
+    #: The settings' section (``outputs.vmc``), named in configuration errors.
+    SECTION: ClassVar[str] = "outputs.udp"
+    #: The port of a target given without one.
+    DEFAULT_PORT: ClassVar[int] = 0
+
+    targets: tuple[str, ...] = ()
+    agents: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        self.addresses()
+        check_agents(self.agents, f"{self.SECTION}.agents")
+
+    def addresses(self) -> list[tuple[str, int]]:
+        """``targets`` as (host, port) pairs.
+
+        Raises:
+            ConfigError: a target is malformed.
+        """
+        setting = f"{self.SECTION}.targets"
+        return [parse_target(t, self.DEFAULT_PORT, setting=setting) for t in self.targets]
+
+
+class UdpOutput:
+    """Sends each wanted agent's frame as one packet (:meth:`encode`) to every target.
+
+    Args:
+        settings: targets and agents.
+    """
+
+    #: The output's name (its settings' key and its counters' in ``/healthz``).
+    name: str = "udp"
+
+    def __init__(self, settings: UdpSettings) -> None:
+        self._agents = frozenset(settings.agents) or None
+        self.targets = [
+            UdpTarget(host, port, label=f"{self.name} {host}:{port}")
+            for host, port in settings.addresses()
+        ]
+        #: Packets encoded (one per agent-frame), since start.
+        self.frames = 0
+
+    def encode(self, frame: Frame) -> bytes:
+        """The packet of one frame (pure)."""
+        raise NotImplementedError
+
+    def wants(self, agent: str) -> bool:
+        return self._agents is None or agent in self._agents
+
+    def watchers(self, agent: str) -> int:
+        return 0  # fixed receivers: they keep no idle agent alive
+
+    def sentences(self, agent: str, utterance: str, sentences: Sequence[SentenceAnalysis]) -> None:
+        """Not sent over UDP."""
+
+    def consume(self, frames: Sequence[Frame]) -> None:
+        """Encode and send this tick's frames; never blocks, never raises for the network."""
+        agents, targets, encode = self._agents, self.targets, self.encode
+        for frame in frames:
+            if agents is not None and frame.agent not in agents:
+                continue
+            packet = encode(frame)
+            self.frames += 1
+            for target in targets:
+                target.send(packet)
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "frames": self.frames,
+            "packets_sent": sum(t.sent for t in self.targets),
+            "send_failures": sum(t.failed for t in self.targets),
+        }
+
+    async def start(self) -> None:
+        for target in self.targets:
+            await target.open()
+
+    async def close(self) -> None:
+        for target in self.targets:
+            target.close()

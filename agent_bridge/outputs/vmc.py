@@ -16,9 +16,10 @@ Neck (:data:`NECK_SHARE`) and Head so the two compose to it. Positions are the l
 :data:`BONE_OFFSETS` (a receiver that applies bone positions places the bones there).
 
 Rules this file keeps:
-- the encoder is pure: python-osc builds each message once (addresses, type tags, names), and a
-  frame only writes its floats into a copy of that template, so the bytes equal python-osc's own
-  bundle for the same content (a test checks) at a fraction of the cost;
+- the encoder is pure: python-osc builds each message once (addresses, type tags, names, bone
+  positions), and a frame only packs its floats between that template's constant bytes in one
+  ``struct`` call, so the bytes equal python-osc's own bundle for the same content (a test
+  checks) at a fraction of the cost;
 - :meth:`VmcOutput.consume` never blocks and never raises for the network: each target is a
   :class:`~agent_bridge.outputs.udp.UdpTarget`.
 """
@@ -26,19 +27,17 @@ Rules this file keeps:
 from __future__ import annotations
 
 import logging
+import operator
 import struct
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, ClassVar
 
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from agent_bridge.config import (
     VMC_PORT,
-    BridgeConfig,
-    check_agents,
     check_profile,
-    parse_target,
     register_output_settings,
 )
 from agent_bridge.outputs.base import Frame, RigLike
@@ -47,10 +46,9 @@ from agent_bridge.outputs.pose import (
     Vec3,
     gltf_to_unity,
     normalised,
-    power,
+    split,
 )
-from agent_bridge.outputs.udp import UdpTarget
-from schemas import SentenceAnalysis
+from agent_bridge.outputs.udp import UdpOutput, UdpSettings
 from schemas.channels import Pose, Quat
 
 if TYPE_CHECKING:
@@ -75,8 +73,6 @@ BONES: tuple[str, ...] = ("Neck", "Head", "LeftEye", "RightEye")
 _DAY_S = 86400.0
 
 _BUNDLE_HEAD = b"#bundle\x00" + struct.pack(">Q", 1)  # time tag 1 = "immediately" (OSC 1.0)
-_F32 = struct.Struct(">f")
-_BONE = struct.Struct(">7f")
 
 
 def _message(address: str, *args: str | float | int) -> bytes:
@@ -88,7 +84,7 @@ def _message(address: str, *args: str | float | int) -> bytes:
 
 
 @dataclass(frozen=True)
-class VmcSettings:
+class VmcSettings(UdpSettings):
     """``[outputs.vmc]``: where bundles go and what they carry.
 
     Attributes:
@@ -99,23 +95,50 @@ class VmcSettings:
         pose: send head and eye bones when the frame has a pose.
     """
 
-    targets: tuple[str, ...] = ()
-    agents: tuple[str, ...] = ()
+    SECTION: ClassVar[str] = "outputs.vmc"
+    DEFAULT_PORT: ClassVar[int] = VMC_PORT
+
     profile: str = "vrm"
     pose: bool = True
 
     def __post_init__(self) -> None:
-        self.addresses()
-        check_agents(self.agents, "outputs.vmc.agents")
+        super().__post_init__()
         check_profile(self.profile, "outputs.vmc.profile")
 
-    def addresses(self) -> list[tuple[str, int]]:
-        """``targets`` as (host, port) pairs.
 
-        Raises:
-            ConfigError: a target is malformed.
-        """
-        return [parse_target(t, VMC_PORT, setting="outputs.vmc.targets") for t in self.targets]
+class _Template:
+    """A bundle whose only variable bytes are float32s: its constant runs and the float slots
+    between them, packed by one ``struct`` call (a frame never rebuilds a message).
+
+    Args:
+        elements: the bundle's messages, floats written as 0.
+        slots: per element, the offsets (within it) of its variable floats.
+    """
+
+    def __init__(self, elements: Sequence[bytes], slots: Sequence[Sequence[int]]) -> None:
+        out = bytearray(_BUNDLE_HEAD)
+        floats: list[int] = []
+        for element, offsets in zip(elements, slots, strict=True):
+            out += struct.pack(">i", len(element))
+            floats += [len(out) + k for k in offsets]
+            out += element
+        chunks, fmt, pos = [], [">"], 0
+        for offset in floats:
+            chunks.append(bytes(out[pos:offset]))
+            fmt.append(f"{offset - pos}sf")
+            pos = offset + 4
+        chunks.append(bytes(out[pos:]))
+        fmt.append(f"{len(out) - pos}s")
+        self.chunks = chunks
+        self.struct = struct.Struct("".join(fmt))
+        self.size = len(out)
+
+    def pack(self, floats: Sequence[float]) -> bytes:
+        """The bundle with ``floats`` in its slots, in order (one per slot)."""
+        args: list[bytes | float] = [b""] * (2 * len(floats) + 1)
+        args[0::2] = self.chunks
+        args[1::2] = floats
+        return self.struct.pack(*args)
 
 
 class VmcEncoder:
@@ -130,22 +153,15 @@ class VmcEncoder:
         elements = [_message("/VMC/Ext/OK", 1), _message("/VMC/Ext/T", 0.0)]
         elements += [_message("/VMC/Ext/Blend/Val", n, 0.0) for n in self.names]
         elements.append(_message("/VMC/Ext/Blend/Apply"))
-        self._plain, offsets = self._layout(elements)
-        self._time_offset = offsets[1] - 4
-        self._value_offsets = [end - 4 for end in offsets[2 : 2 + len(self.names)]]
-        bones = [_message("/VMC/Ext/Bone/Pos", b, *([0.0] * 7)) for b in BONES]
-        self._posed, posed_offsets = self._layout(elements + bones)
-        self._bone_offsets = [end - _BONE.size for end in posed_offsets[-len(BONES) :]]
-
-    @staticmethod
-    def _layout(elements: Iterable[bytes]) -> tuple[bytes, list[int]]:
-        """The bundle of ``elements`` and, per element, the offset just past its end."""
-        out = bytearray(_BUNDLE_HEAD)
-        ends = []
-        for element in elements:
-            out += struct.pack(">i", len(element)) + element
-            ends.append(len(out))
-        return bytes(out), ends
+        # The time and each value are their message's last 4 bytes.
+        slots = [(), (len(elements[1]) - 4,)]
+        slots += [(len(e) - 4,) for e in elements[2:-1]]
+        slots.append(())
+        self._plain = _Template(elements, slots)
+        # A bone's position is constant (BONE_OFFSETS): only its quaternion, the last 16 bytes.
+        bones = [_message("/VMC/Ext/Bone/Pos", b, *BONE_OFFSETS[b], *IDENTITY) for b in BONES]
+        quat = [tuple(len(b) - 16 + 4 * k for k in range(4)) for b in bones]
+        self._posed = _Template(elements + bones, slots + quat)
 
     def encode(self, values: Sequence[float], t: float, pose: Pose | None = None) -> bytes:
         """One bundle: ``values`` (one per name, clipped to 0..1), sender time ``t`` (seconds)
@@ -156,25 +172,22 @@ class VmcEncoder:
         """
         if len(values) != len(self.names):
             raise ValueError(f"{len(self.names)} values expected, got {len(values)}")
-        buf = bytearray(self._plain if pose is None else self._posed)
-        _F32.pack_into(buf, self._time_offset, t % _DAY_S)
-        for offset, value in zip(self._value_offsets, values, strict=True):
-            _F32.pack_into(buf, offset, 0.0 if value < 0.0 else 1.0 if value > 1.0 else value)
-        if pose is not None:
-            for offset, bone, q in zip(
-                self._bone_offsets, BONES, bone_rotations(pose), strict=True
-            ):
-                _BONE.pack_into(buf, offset, *BONE_OFFSETS[bone], *q)
-        return bytes(buf)
+        if values and not (min(values) >= 0.0 and max(values) <= 1.0):
+            values = [0.0 if v < 0.0 else 1.0 if v > 1.0 else v for v in values]
+        floats = [t % _DAY_S, *values]
+        if pose is None:
+            return self._plain.pack(floats)
+        neck, head, eyes, _ = bone_rotations(pose)
+        floats += (*neck, *head, *eyes, *eyes)
+        return self._posed.pack(floats)
 
 
 def bone_rotations(pose: Pose) -> tuple[Quat, Quat, Quat, Quat]:
     """Local rotations of Neck, Head, LeftEye and RightEye in Unity's frame for ``pose``."""
-    head = normalised(pose.head) if pose.head is not None else IDENTITY
+    head = pose.head if pose.head is not None else IDENTITY
     eyes = gltf_to_unity(normalised(pose.eyes)) if pose.eyes is not None else IDENTITY
-    neck = gltf_to_unity(power(head, NECK_SHARE))
-    head_local = gltf_to_unity(power(head, 1.0 - NECK_SHARE))
-    return neck, head_local, eyes, eyes
+    neck, head_local = split(head, NECK_SHARE)
+    return gltf_to_unity(neck), gltf_to_unity(head_local), eyes, eyes
 
 
 def driven_indices(gains: Sequence[Sequence[float]]) -> tuple[int, ...]:
@@ -182,7 +195,7 @@ def driven_indices(gains: Sequence[Sequence[float]]) -> tuple[int, ...]:
     return tuple(j for j, row in enumerate(gains) if any(g != 0.0 for g in row))
 
 
-class VmcOutput:
+class VmcOutput(UdpOutput):
     """Sends each wanted agent's frame as one bundle to every target.
 
     Args:
@@ -197,66 +210,29 @@ class VmcOutput:
     def __init__(
         self, settings: VmcSettings, rig: RigLike, shapes: Sequence[int] | None = None
     ) -> None:
+        super().__init__(settings)
         self.settings = settings
         self.rig = rig
         self._shapes = tuple(range(len(rig.targets))) if shapes is None else tuple(shapes)
         self.encoder = VmcEncoder([rig.targets[j] for j in self._shapes])
-        self._agents = frozenset(settings.agents) or None
-        self.targets = [
-            UdpTarget(host, port, label=f"vmc {host}:{port}") for host, port in settings.addresses()
-        ]
-        self.bundles = 0
+        # The shapes sent, picked from a frame's weights in one call (a tuple for any count).
+        if len(self._shapes) == len(rig.targets):
+            self._pick: Callable[[Sequence[float]], Sequence[float]] = tuple
+        else:
+            pick_items = operator.itemgetter(*self._shapes, 0)
+            self._pick = lambda weights: pick_items(weights)[:-1]
 
-    def wants(self, agent: str) -> bool:
-        return self._agents is None or agent in self._agents
-
-    def watchers(self, agent: str) -> int:
-        return 0  # fixed receivers: they keep no idle agent alive
-
-    def sentences(self, agent: str, utterance: str, sentences: Sequence[SentenceAnalysis]) -> None:
-        """Not sent over VMC."""
-
-    def consume(self, frames: Sequence[Frame]) -> None:
-        """Encode and send this tick's frames; never blocks, never raises for the network."""
-        shapes = self._shapes
-        use_pose = self.settings.pose
-        for frame in frames:
-            if not self.wants(frame.agent):
-                continue
-            weights = frame.weights(self.rig)
-            pose = frame.pose if use_pose else None
-            packet = self.encoder.encode([weights[j] for j in shapes], frame.t, pose)
-            self.bundles += 1
-            for target in self.targets:
-                target.send(packet)
-
-    def counters(self) -> dict[str, int]:
-        return {
-            "frames": self.bundles,
-            "packets_sent": sum(t.sent for t in self.targets),
-            "send_failures": sum(t.failed for t in self.targets),
-        }
-
-    async def start(self) -> None:
-        for target in self.targets:
-            await target.open()
-
-    async def close(self) -> None:
-        for target in self.targets:
-            target.close()
+    def encode(self, frame: Frame) -> bytes:
+        pose = frame.pose if self.settings.pose else None
+        return self.encoder.encode(self._pick(frame.weights(self.rig)), frame.t, pose)
 
 
 register_output_settings("vmc", VmcSettings)
 
 
-def settings_from(config: BridgeConfig) -> VmcSettings:
-    """The VMC settings of the bridge's configuration (``[outputs.vmc]``)."""
-    return config.outputs.get(VmcSettings)
-
-
 def build(context: OutputContext) -> VmcOutput | None:
     """The VMC output, when some target is set (``--vmc``, ``[outputs.vmc] targets``)."""
-    settings = settings_from(context.config)
+    settings = context.config.outputs.get(VmcSettings)
     if not settings.targets:
         return None
     rig = context.rigs.rig(settings.profile)

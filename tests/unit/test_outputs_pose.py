@@ -15,6 +15,7 @@ from agent_bridge.outputs.pose import (
     normalised,
     power,
     rotate,
+    split,
     unreal_yaw_pitch_roll,
 )
 
@@ -89,3 +90,26 @@ def test_power_splits_a_rotation_into_commuting_parts() -> None:
         assert _close(rotate(a, rotate(b, v)), whole, 1e-9)
         assert _close(rotate(b, rotate(a, v)), whole, 1e-9)
     assert power(IDENTITY, 0.5) == IDENTITY
+
+
+def test_split_is_both_powers_at_once() -> None:
+    """``split`` gives exactly the two powers the VMC neck and head bones used to compute."""
+    rng = random.Random(5)
+    for _ in range(50):
+        q, share = _random_quat(rng), rng.random()
+        assert split(q, share) == (power(q, share), power(q, 1.0 - share))
+    assert split(IDENTITY, 0.4) == (IDENTITY, IDENTITY)
+
+
+def test_unreal_angles_read_the_rotated_axes() -> None:
+    """The angles taken from the rotation matrix agree with rotating forward, right and up."""
+    rng = random.Random(7)
+    for _ in range(50):
+        q = _random_quat(rng)
+        yaw, pitch, roll = unreal_yaw_pitch_roll(q)
+        fx, fy, fz = rotate(q, (0.0, 0.0, 1.0))  # glTF forward
+        assert math.degrees(math.asin(fy)) == pytest.approx(pitch, abs=1e-9)
+        assert math.degrees(math.atan2(-fx, fz)) == pytest.approx(yaw, abs=1e-9)
+        right_y = rotate(q, (-1.0, 0.0, 0.0))[1]
+        up_y = rotate(q, (0.0, 1.0, 0.0))[1]
+        assert math.degrees(math.atan2(-right_y, up_y)) == pytest.approx(roll, abs=1e-9)

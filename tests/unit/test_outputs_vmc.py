@@ -23,6 +23,7 @@ from agent_bridge.outputs.vmc import (
     NECK_SHARE,
     VmcEncoder,
     VmcSettings,
+    bone_rotations,
     driven_indices,
 )
 from schemas.channels import Pose
@@ -33,7 +34,9 @@ def _messages(packet: bytes) -> list[OscMessage]:
     return [bundle.content(i) for i in range(bundle.num_contents)]
 
 
-def _python_osc_bundle(names: list[str], values: list[float], t: float) -> bytes:
+def _python_osc_bundle(
+    names: list[str], values: list[float], t: float, pose: Pose | None = None
+) -> bytes:
     builder = osc_bundle_builder.OscBundleBuilder(osc_bundle_builder.IMMEDIATELY)
 
     def add(address: str, *args: tuple[object, str]) -> None:
@@ -47,6 +50,9 @@ def _python_osc_bundle(names: list[str], values: list[float], t: float) -> bytes
     for name, value in zip(names, values, strict=True):
         add("/VMC/Ext/Blend/Val", (name, "s"), (value, "f"))
     add("/VMC/Ext/Blend/Apply")
+    if pose is not None:
+        for bone, q in zip(BONES, bone_rotations(pose), strict=True):
+            add("/VMC/Ext/Bone/Pos", (bone, "s"), *((v, "f") for v in (*BONE_OFFSETS[bone], *q)))
     return bytes(builder.build().dgram)
 
 
@@ -56,6 +62,14 @@ def test_bundle_bytes_equal_python_osc_builder() -> None:
     values = [0.25, 0.5, 1.0]
     ours = VmcEncoder(names).encode(values, 1234.5)
     assert ours == _python_osc_bundle(names, values, 1234.5)
+
+
+def test_posed_bundle_bytes_equal_python_osc_builder() -> None:
+    """With a pose, the four bone messages too are python-osc's own bytes."""
+    names = ["happy", "aa"]
+    pose = Pose(from_axis_angle((0.2, 1.0, 0.1), 25.0), from_axis_angle((1.0, 0.0, 0.0), -8.0))
+    ours = VmcEncoder(names).encode([0.125, 0.75], 86400.0 + 12.5, pose)
+    assert ours == _python_osc_bundle(names, [0.125, 0.75], 12.5, pose)
 
 
 def test_blend_values_then_apply_in_order_and_clipped() -> None:
