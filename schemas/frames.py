@@ -18,9 +18,10 @@ import hashlib
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from schemas import rounding
 from schemas._fields import Field
 from schemas.messages import JsonMessage
-from schemas.ws import MAX_TARGET_NAME, MAX_TARGETS
+from schemas.ws import FRAME_SEQ, FRAME_UTTERANCE, FRAME_WEIGHTS, RIG_FIELDS, TARGET_NAMES
 
 #: Length of a rig id (hex digits of a SHA-256 of the profile and target names).
 RIG_ID_CHARS = 12
@@ -45,19 +46,7 @@ class MqttRig(JsonMessage):
     """The rig of an agent's MQTT frames: target names in weight order (retained)."""
 
     TYPE: ClassVar[str] = "mqtt_rig"
-    FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("agent", "id", "agent id"),
-        Field("profile", "string", "rig profile name", max_length=100),
-        Field("fps", "number", "frame rate, frames per second", minimum=1.0, maximum=240.0),
-        _RIG_FIELD,
-        Field(
-            "targets",
-            "array",
-            "morph-target names, in weight order",
-            items=Field("name", "string", max_length=MAX_TARGET_NAME),
-            max_items=MAX_TARGETS,
-        ),
-    )
+    FIELDS: ClassVar[tuple[Field, ...]] = (*RIG_FIELDS, _RIG_FIELD, TARGET_NAMES)
 
     agent: str
     profile: str
@@ -87,16 +76,10 @@ class MqttFrame(JsonMessage):
     TYPE: ClassVar[str] = "mqtt_frame"
     FIELDS: ClassVar[tuple[Field, ...]] = (
         _RIG_FIELD,
-        Field("seq", "integer", "frame counter, increasing by 1 per frame", minimum=0),
+        FRAME_SEQ,
         Field("t", "number", "frame time, seconds since the epoch on the bridge's clock"),
-        Field("utterance", "id", "utterance being shown, or null when idle", nullable=True),
-        Field(
-            "weights",
-            "array",
-            "weights in rig order, each 0..1",
-            items=Field("w", "number", minimum=0.0, maximum=1.0),
-            max_items=MAX_TARGETS,
-        ),
+        FRAME_UTTERANCE,
+        FRAME_WEIGHTS,
     )
 
     rig: str
@@ -109,7 +92,7 @@ class MqttFrame(JsonMessage):
         return {
             "rig": self.rig,
             "seq": self.seq,
-            "t": round(self.t, 4),
+            "t": rounding.seconds(self.t),
             "utterance": self.utterance,
-            "weights": [round(w, 4) for w in self.weights],
+            "weights": [rounding.weight(w) for w in self.weights],
         }

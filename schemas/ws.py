@@ -29,11 +29,36 @@ MAX_TARGETS = 1024
 MAX_TARGET_NAME = 256
 PROFILES: tuple[str, ...] = ("emotion", "arkit", "vrm", "oculus")
 
-_TARGET_NAMES = Field(
-    "targets",
+
+def _names(name: str, description: str, *, required: bool = True) -> Field:
+    """A list of morph-target names."""
+    return Field(
+        name,
+        "array",
+        description,
+        items=Field("name", "string", max_length=MAX_TARGET_NAME),
+        max_items=MAX_TARGETS,
+        required=required,
+    )
+
+
+# Fields every rig message has (the WebSocket rig, the retained MQTT rig): agent, profile, fps.
+RIG_FIELDS: tuple[Field, ...] = (
+    Field("agent", "id", "agent id"),
+    Field("profile", "string", "rig profile name", max_length=100),
+    Field("fps", "number", "frame rate, frames per second", minimum=1.0, maximum=240.0),
+)
+TARGET_NAMES = _names("targets", "morph-target names, in weight order")
+# Fields of every frame message (WebSocket, MQTT) but its time, whose clock each one states.
+FRAME_SEQ = Field("seq", "integer", "frame counter, increasing by 1 per frame", minimum=0)
+FRAME_UTTERANCE = Field(
+    "utterance", "id", "utterance being shown, or null when idle", nullable=True
+)
+FRAME_WEIGHTS = Field(
+    "weights",
     "array",
-    "morph-target names, in weight order",
-    items=Field("name", "string", max_length=MAX_TARGET_NAME),
+    "weights in rig order, each 0..1",
+    items=Field("w", "number", minimum=0.0, maximum=1.0),
     max_items=MAX_TARGETS,
 )
 
@@ -44,26 +69,10 @@ class RigMessage(JsonMessage):
 
     TYPE: ClassVar[str] = "rig"
     FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("agent", "id", "agent id"),
-        Field("profile", "string", "rig profile name", max_length=100),
-        Field("fps", "number", "frame rate, frames per second", minimum=1.0, maximum=240.0),
-        _TARGET_NAMES,
-        Field(
-            "unmatched",
-            "array",
-            "names from the client's hello this rig cannot drive",
-            items=Field("name", "string", max_length=MAX_TARGET_NAME),
-            max_items=MAX_TARGETS,
-            required=False,
-        ),
-        Field(
-            "missing",
-            "array",
-            "profile targets the client's mesh lacks",
-            items=Field("name", "string", max_length=MAX_TARGET_NAME),
-            max_items=MAX_TARGETS,
-            required=False,
-        ),
+        *RIG_FIELDS,
+        TARGET_NAMES,
+        _names("unmatched", "names from the client's hello this rig cannot drive", required=False),
+        _names("missing", "profile targets the client's mesh lacks", required=False),
     )
 
     agent: str
@@ -106,16 +115,10 @@ class FrameMessage(JsonMessage):
     TYPE: ClassVar[str] = "frame"
     VERSION: ClassVar[int] = 2
     FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("seq", "integer", "frame counter, increasing by 1 per frame", minimum=0),
+        FRAME_SEQ,
         Field("t", "number", "frame time, seconds on the bridge's clock"),
-        Field("utterance", "id", "utterance being shown, or null when idle", nullable=True),
-        Field(
-            "weights",
-            "array",
-            "weights in rig order, each 0..1",
-            items=Field("w", "number", minimum=0.0, maximum=1.0),
-            max_items=MAX_TARGETS,
-        ),
+        FRAME_UTTERANCE,
+        FRAME_WEIGHTS,
         Field(
             "pose",
             "object",
@@ -172,7 +175,7 @@ class HelloMessage(JsonMessage):
     """Client to server: the morph-target names of the viewer's mesh."""
 
     TYPE: ClassVar[str] = "hello"
-    FIELDS: ClassVar[tuple[Field, ...]] = (_TARGET_NAMES,)
+    FIELDS: ClassVar[tuple[Field, ...]] = (TARGET_NAMES,)
 
     targets: tuple[str, ...]
 
