@@ -20,6 +20,8 @@
  * flow again (not on the rig alone: a server that sends a rig and then refuses the client must not
  * be retried at the shortest delay forever).
  */
+import { frameVerdict, parseMessage } from './frameCheck.js';
+
 export class FrameStream extends EventTarget {
 
 	/** Largest message accepted from the server, characters (a rig of 1,024 long names fits). */
@@ -154,19 +156,8 @@ export class FrameStream extends EventTarget {
 
 		}
 
-		let message;
-		try {
-
-			message = JSON.parse( data );
-
-		} catch {
-
-			this.dropped.malformed ++;
-			return;
-
-		}
-
-		if ( message === null || typeof message !== 'object' ) {
+		const message = parseMessage( data );
+		if ( message === null ) {
 
 			this.dropped.malformed ++;
 			return;
@@ -190,18 +181,13 @@ export class FrameStream extends EventTarget {
 				this.dispatchEvent( new CustomEvent( 'rig', { detail: message } ) );
 				return;
 
-			case 'frame':
-				if ( this.rig === null || ! Number.isInteger( message.seq ) || typeof message.t !== 'number'
-					|| ! Array.isArray( message.weights ) || message.weights.length !== this.rig.targets.length ) {
+			case 'frame': {
 
-					this.dropped.malformed ++;
-					return;
+				const verdict = frameVerdict( message, this.rig, this.lastSeq );
+				if ( verdict !== null ) {
 
-				}
-
-				if ( message.seq <= this.lastSeq ) {
-
-					this.dropped.stale ++;
+					// One rig per connection: a frame that does not fit it is malformed here.
+					this.dropped[ verdict === 'stale' ? 'stale' : 'malformed' ] ++;
 					return;
 
 				}
@@ -212,6 +198,8 @@ export class FrameStream extends EventTarget {
 				this.closeReason = null;
 				this.dispatchEvent( new CustomEvent( 'frame', { detail: message } ) );
 				return;
+
+			}
 
 			case 'sentence':
 				if ( message.magnitudes === null || typeof message.magnitudes !== 'object' ) {

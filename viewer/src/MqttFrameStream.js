@@ -15,6 +15,7 @@
  * (1 s period); the last seq starts over with each rig.
  */
 import mqtt from 'mqtt';
+import { frameVerdict, parseMessage } from './frameCheck.js';
 
 export class MqttFrameStream extends EventTarget {
 
@@ -104,20 +105,8 @@ export class MqttFrameStream extends EventTarget {
 	 */
 	receive( topic, payload ) {
 
-		let message;
-		try {
-
-			if ( payload.length > MqttFrameStream.MAX_MESSAGE_CHARS ) throw new Error( 'too large' );
-			message = JSON.parse( new TextDecoder().decode( payload ) );
-
-		} catch {
-
-			this.dropped.malformed ++;
-			return;
-
-		}
-
-		if ( message === null || typeof message !== 'object' ) {
+		const message = payload.length > MqttFrameStream.MAX_MESSAGE_CHARS ? null : parseMessage( new TextDecoder().decode( payload ) );
+		if ( message === null ) {
 
 			this.dropped.malformed ++;
 			return;
@@ -146,23 +135,10 @@ export class MqttFrameStream extends EventTarget {
 
 		if ( topic === this.framesTopic && message.type === 'mqtt_frame' ) {
 
-			if ( ! Number.isInteger( message.seq ) || typeof message.t !== 'number' || ! Array.isArray( message.weights ) ) {
+			const verdict = frameVerdict( message, this.rig, this.lastSeq, message.rig === this.rigId );
+			if ( verdict !== null ) {
 
-				this.dropped.malformed ++;
-				return;
-
-			}
-
-			if ( this.rig === null || message.rig !== this.rigId || message.weights.length !== this.rig.targets.length ) {
-
-				this.dropped.otherRig ++;
-				return;
-
-			}
-
-			if ( message.seq <= this.lastSeq ) {
-
-				this.dropped.stale ++;
+				this.dropped[ verdict ] ++;
 				return;
 
 			}
