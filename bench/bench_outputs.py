@@ -40,7 +40,7 @@ from agent_bridge.outputs.base import Frame, Output
 from agent_bridge.outputs.livelink import LiveLinkOutput, LiveLinkSettings
 from agent_bridge.outputs.mqtt_frames import MqttFramesOutput, MqttFramesSettings
 from agent_bridge.outputs.vmc import VmcOutput, VmcSettings, driven_indices
-from agent_bridge.shell.service import default_engine
+from agent_bridge.shell.service import CATCH_UP_FRAMES, default_engine
 from agent_bridge.testing import Mosquitto
 from bench.bench_animation import _load, _utterance
 from schemas import SentenceAnalysis, Topics
@@ -91,40 +91,89 @@ class _Null:
         return None
 
 
-def _hub(agents: int, now: float, seconds: float, name: str = "a") -> Hub:
-    """Agents that talk 6 s of every 7, their starts staggered so some always talk."""
-    hub = Hub(default_engine, max_agents=agents + 1)
-    for i in range(agents):
-        for k in range(int(seconds / 7) + 3):
-            analysis = dataclasses.replace(
-                _utterance(f"u{k}", 6.0, i * 1000 + k), agent=f"{name}{i}"
-            )
-            hub.feed(analysis, now - 3 + 7.0 * k + i * 0.05, now)
-    return hub
+class _Speakers:
+    """Agents that talk 6 s of every 7, their starts spread evenly over the 7 s, so six in
+    seven always talk and new utterances arrive at an even rate (``agents / 7`` a second).
+
+    As in the bridge, an utterance reaches the hub when it starts playing, between two ticks
+    (:meth:`feed_due`); the engine lays its timeline out at the next tick's ``channels_at``.
+    Each agent's current utterance (begun up to 7 s before the start) is fed at once: the
+    bench's warm-up, reported apart.
+    """
+
+    def __init__(self, agents: int, now: float, seconds: float, name: str = "a") -> None:
+        self.hub = Hub(default_engine, max_agents=agents + 1)
+        self._due: list[tuple[float, str, int]] = []
+        for i in range(agents):
+            begun = now - 7.0 * i / agents
+            for k in range(int(seconds / 7) + 2):
+                self._due.append((begun + 7.0 * k, f"{name}{i}", i * 1000 + k))
+        self._due.sort(reverse=True)
+        self.fed = 0
+        self.feed_due(now)
+
+    def feed_due(self, now: float) -> int:
+        """Feed every utterance whose playback has begun by ``now``; returns how many."""
+        count = 0
+        while self._due and self._due[-1][0] <= now:
+            start, agent, seed = self._due.pop()
+            analysis = dataclasses.replace(_utterance(f"u{seed}", 6.0, seed), agent=agent)
+            self.hub.feed(analysis, start, now)
+            count += 1
+        self.fed += count
+        return count
+
+
+@dataclasses.dataclass
+class _Ticks:
+    """What the ticker measured: per tick run, lateness and work (ms) and the utterances fed
+    just before it; frames skipped as the bridge's ticker skips them."""
+
+    lateness: list[float] = dataclasses.field(default_factory=list)
+    work: list[float] = dataclasses.field(default_factory=list)
+    fed_before: list[int] = dataclasses.field(default_factory=list)
+    skipped: int = 0
+    cpu_s: float = 0.0
+    wall_s: float = 0.0
 
 
 async def _tick_loop(
-    fanout: FrameFanout, seconds: float, work: list[float] | None = None
-) -> tuple[list[float], float, float]:
-    """Runs the ticker for ``seconds``; returns per-tick lateness (ms), CPU s and wall s, and
-    appends each tick's own duration (ms) to ``work``."""
-    lateness: list[float] = []
+    fanout: FrameFanout, seconds: float, speakers: _Speakers | None = None
+) -> _Ticks:
+    """Runs the bridge's ticker (:meth:`agent_bridge.shell.service.Bridge._ticker`: missed frames
+    are sent at once up to ``CATCH_UP_FRAMES`` behind, further behind it skips to now) for
+    ``seconds``; between ticks, ``speakers`` feed what started and the hub prunes once a second
+    (the bridge's janitor)."""
+    ticks = _Ticks()
     seq = math.floor(time.time() * FPS)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     end = time.time() + seconds
+    next_prune = time.time() + 1.0
+    fed = 0
     while time.time() < end:
         seq += 1
         due = seq / FPS
         delay = due - time.time()
+        if delay < -CATCH_UP_FRAMES / FPS:
+            ticks.skipped += math.floor(time.time() * FPS) - seq + 1
+            seq = math.floor(time.time() * FPS)
+            continue
         if delay > 0:
             await asyncio.sleep(delay)
         began = time.perf_counter()
         fanout.tick(seq, due)
-        if work is not None:
-            work.append((time.perf_counter() - began) * 1000.0)
-        lateness.append((time.time() - due) * 1000.0)
+        ticks.work.append((time.perf_counter() - began) * 1000.0)
+        ticks.lateness.append((time.time() - due) * 1000.0)
+        ticks.fed_before.append(fed)
         await asyncio.sleep(0)
-    return lateness, time.process_time() - cpu0, time.perf_counter() - wall0
+        now = time.time()
+        fed = speakers.feed_due(now) if speakers is not None else 0
+        if now >= next_prune:
+            fanout.hub.prune(now)
+            next_prune = now + 1.0
+    ticks.cpu_s = time.process_time() - cpu0
+    ticks.wall_s = time.perf_counter() - wall0
+    return ticks
 
 
 def _receiver() -> tuple[subprocess.Popen[str], int, int]:
@@ -157,23 +206,35 @@ async def _udp_case(
         outputs.append(LiveLinkOutput(link, rigs.rig("arkit"), FPS))
     for output in outputs:
         await output.start()
-    fanout = FrameFanout(_hub(agents, time.time(), seconds), outputs)
-    work: list[float] = []
-    lateness, cpu, wall = await _tick_loop(fanout, seconds, work)
+    speakers = _Speakers(agents, time.time(), seconds)
+    fanout = FrameFanout(speakers.hub, outputs)
+    # Warm-up: every agent's first utterance laid out at once, in the first tick.
+    warm_began, first = time.perf_counter(), math.floor(time.time() * FPS)
+    fanout.tick(first, first / FPS)
+    warm_ms = (time.perf_counter() - warm_began) * 1000.0
+    ticks = await _tick_loop(fanout, seconds, speakers)
     counters = fanout.counters()
     for output in outputs:
         await output.close()
     sent = sum(c.get("packets_sent", 0) for c in counters.values())
     failed = sum(c.get("send_failures", 0) for c in counters.values())
+    after_feed = [w for w, n in zip(ticks.work, ticks.fed_before, strict=True) if n]
+    quiet = [w for w, n in zip(ticks.work, ticks.fed_before, strict=True) if not n]
     stats = {
-        "ticks": len(lateness),
-        "p50": statistics.median(lateness),
-        "p99": _p99(lateness),
-        "max": max(lateness),
-        "work50": statistics.median(work),
-        "work99": _p99(work),
-        "cpu_pct": 100 * cpu / wall,
-        "us_per_agent_frame": 1e6 * cpu / (len(lateness) * agents),
+        "ticks": len(ticks.lateness),
+        "skipped": ticks.skipped,
+        "p50": statistics.median(ticks.lateness),
+        "p99": _p99(ticks.lateness),
+        "max": max(ticks.lateness),
+        "work50": statistics.median(ticks.work),
+        "work99": _p99(ticks.work),
+        "warm_ms": warm_ms,
+        "work_quiet": statistics.median(quiet) if quiet else math.nan,
+        "work_fed": statistics.median(after_feed) if after_feed else math.nan,
+        "fed_ticks": len(after_feed),
+        "fed": speakers.fed - agents,
+        "cpu_pct": 100 * ticks.cpu_s / ticks.wall_s,
+        "us_per_agent_frame": 1e6 * ticks.cpu_s / (len(ticks.lateness) * agents),
         "sent": sent,
         "failed": failed,
     }
@@ -240,6 +301,30 @@ def _per_frame_us(quick: bool) -> list[str]:
     return lines
 
 
+def _layout_line(quick: bool) -> str:
+    """CPU an engine spends in the first ``channels_at`` after a feed (it lays its timeline out
+    then, inside the tick), against a ``channels_at`` with nothing new."""
+    engines = 20 if quick else 100
+    steady, after_feed = [], []
+    for i in range(engines):
+        engine = default_engine(f"a{i}")
+        engine.feed(dataclasses.replace(_utterance("u0", 6.0, i), agent=f"a{i}"), 0.0)
+        engine.channels_at(5.9)
+        began = time.process_time()
+        engine.channels_at(5.9 + 1 / FPS)
+        steady.append(time.process_time() - began)
+        engine.feed(dataclasses.replace(_utterance("u1", 6.0, i + 1), agent=f"a{i}"), 6.0)
+        began = time.process_time()
+        engine.channels_at(6.0)
+        after_feed.append(time.process_time() - began)
+    return (
+        f"Layout inside a tick: the first `channels_at` after a feed costs "
+        f"{1e3 * statistics.median(after_feed):.2f} ms of CPU (median of {engines} engines "
+        f"holding two utterances), one with nothing new {1e3 * statistics.median(steady):.3f} "
+        "ms: each utterance that arrives adds its layout to the next tick's work."
+    )
+
+
 def _udp_section(agents: int, seconds: float) -> list[str]:
     proc, vmc_port, link_port = _receiver()
     rows = []
@@ -252,19 +337,25 @@ def _udp_section(agents: int, seconds: float) -> list[str]:
     received = out.split()
     base = rows[0][1]["us_per_agent_frame"]
     lines = [
-        f"{agents} agents x {FPS:g} fps, {seconds:g} s per row, one process (the ticker, "
-        "engines, outputs); receivers in another process on loopback. Lateness: from a tick's "
-        "due time to its last packet handed to the kernel.",
+        f"{agents} agents x {FPS:g} fps, {seconds:g} s per row, one process (the bridge's "
+        "ticker, engines, outputs); receivers in another process on loopback. Lateness: from a "
+        "tick's due time to its last packet handed to the kernel. Each utterance is fed when it "
+        "starts, between ticks, as the bridge's MQTT handler feeds it; its engine lays it out "
+        "inside the next tick (work after a feed). The warm-up tick, every agent's first "
+        f"utterance laid out at once ({agents} layouts), is before the measured ticks and "
+        "counted in none of the other columns.",
         "",
-        "| outputs | ticks | lateness p50 ms | **p99 ms** | max ms | tick work p50 / p99 ms | "
+        "| outputs | ticks (skipped) | lateness p50 ms | **p99 ms** | max ms | "
+        "tick work p50 / p99 ms | work after a feed / without, p50 ms | warm-up tick ms | "
         "CPU % of a core | us per agent-frame | of which outputs | packets sent | failed |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| --- " + "| ---: " * 12 + "|",
     ]
     for label, s in rows:
         lines.append(
-            f"| {label} | {s['ticks']:.0f} | {s['p50']:.2f} | **{s['p99']:.2f}** | "
-            f"{s['max']:.1f} | {s['work50']:.2f} / {s['work99']:.2f} | {s['cpu_pct']:.0f} | "
-            f"{s['us_per_agent_frame']:.1f} | "
+            f"| {label} | {s['ticks']:.0f} ({s['skipped']:.0f}) | {s['p50']:.2f} | "
+            f"**{s['p99']:.2f}** | {s['max']:.1f} | {s['work50']:.2f} / {s['work99']:.2f} | "
+            f"{s['work_fed']:.2f} / {s['work_quiet']:.2f} | {s['warm_ms']:.0f} | "
+            f"{s['cpu_pct']:.0f} | {s['us_per_agent_frame']:.1f} | "
             f"{s['us_per_agent_frame'] - base:.1f} | {s['sent']:,.0f} | {s['failed']:.0f} |"
         )
     both = rows[-1][1]
@@ -272,9 +363,11 @@ def _udp_section(agents: int, seconds: float) -> list[str]:
     lines += [
         "",
         f"Both outputs at once: p99 tick lateness **{both['p99']:.2f} ms** (target <= "
-        f"{TARGET_LATENESS_MS:g} ms: {verdict} under this load); the tick's own work is "
-        f"{both['work99']:.2f} ms at p99, so the rest of the lateness is time the process waited "
-        f"for a CPU; CPU {both['us_per_agent_frame']:.1f} us per "
+        f"{TARGET_LATENESS_MS:g} ms: {verdict} under this load, {both['skipped']:.0f} frames "
+        f"skipped); the tick's own work is {both['work99']:.2f} ms at p99, so the rest of the "
+        "lateness is time the process waited for a CPU or behind the tick before it; a tick "
+        f"after a feed (one layout or more) took {both['work_fed']:.2f} ms at the median, one "
+        f"without {both['work_quiet']:.2f} ms; CPU {both['us_per_agent_frame']:.1f} us per "
         f"agent-frame in all, {both['us_per_agent_frame'] - base:.1f} us of it VMC and Live "
         f"Link encoding and sending, i.e. {both['cpu_pct'] / agents:.2f} % of a core per agent. "
         f"The receivers counted {received[0] if received else '?'} VMC bundles and "
@@ -326,11 +419,12 @@ async def _mqtt_level(
         lambda: aiomqtt.Client("127.0.0.1", broker.port, max_queued_outgoing_messages=1000),
     )
     await output.start()
-    fanout = FrameFanout(_hub(1, time.time(), seconds + 2, agent), [output])
-    await _tick_loop(fanout, 1.0)  # connect and settle
+    speakers = _Speakers(1, time.time(), seconds + 2, agent)
+    fanout = FrameFanout(speakers.hub, [output])
+    await _tick_loop(fanout, 1.0, speakers)  # connect and settle
     assert broker.process is not None
     broker0 = _proc_cpu_s(broker.process.pid)
-    lateness, cpu, wall = await _tick_loop(fanout, seconds)
+    ticks = await _tick_loop(fanout, seconds, speakers)
     broker_cpu = _proc_cpu_s(broker.process.pid) - broker0
     counters = output.counters()
     await output.close()
@@ -341,9 +435,9 @@ async def _mqtt_level(
         got = out.split()
         received = float(got[-2]) / float(got[-1]) if len(got) >= 2 else 0.0  # frames/s, all
     return {
-        "cpu_pct": 100 * cpu / wall,
-        "broker_pct": 100 * broker_cpu / wall,
-        "p99": _p99(lateness),
+        "cpu_pct": 100 * ticks.cpu_s / ticks.wall_s,
+        "broker_pct": 100 * broker_cpu / ticks.wall_s,
+        "p99": _p99(ticks.lateness),
         "sent": counters["frames_sent"],
         "per_viewer_hz": received / viewers if viewers else 0.0,
     }
@@ -377,6 +471,7 @@ def run(quick: bool) -> str:
     lines = [f"_{load} when it started; the machine is shared, figures are under its load._", ""]
     lines += ["### Cost per agent-frame (encode, send, the frame's weights)", ""]
     lines += _per_frame_us(quick)
+    lines += ["", _layout_line(quick)]
     lines += ["", "### VMC and Live Link, 100 agents from one process", ""]
     lines += _udp_section(agents, seconds)
     lines += ["", "### MQTT frames: viewers behind the broker", ""]
