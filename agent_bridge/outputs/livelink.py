@@ -41,6 +41,7 @@ from agent_bridge.config import (
     LIVELINK_PORT,
     register_output_settings,
 )
+from agent_bridge.core.buffers import BoundedMap
 from agent_bridge.outputs.base import Frame, RigLike
 from agent_bridge.outputs.pose import unreal_yaw_pitch_roll
 from agent_bridge.outputs.udp import UdpOutput, UdpSettings
@@ -76,6 +77,8 @@ ANGLE_CURVES: tuple[str, ...] = (
 CURVES: tuple[str, ...] = ARKIT_CURVES + ANGLE_CURVES
 #: Longest subject name or device id sent: Unreal's receive buffer holds 256 characters of each.
 MAX_NAME_BYTES = 256
+#: Agents whose packet header is kept (built again, the same, for an agent past this many).
+MAX_SUBJECTS = 4096
 #: Namespace of the per-agent device ids (uuid5 of the agent id): stable across restarts.
 DEVICE_NAMESPACE = uuid.UUID("5b0e4f0c-3c1e-4c47-9a57-6d6f6d6f7270")
 
@@ -194,18 +197,19 @@ class LiveLinkOutput(UdpOutput):
         self.settings = settings
         self.rig = rig
         self.fps = fps
-        self._encoders: dict[str, LiveLinkEncoder] = {}
+        # Agents come and go (the hub forgets idle ones): the headers kept are bounded.
+        self._encoders: BoundedMap[str, LiveLinkEncoder] = BoundedMap(MAX_SUBJECTS)
 
     def _encoder(self, agent: str) -> LiveLinkEncoder:
         encoder = self._encoders.get(agent)
         if encoder is None:
             encoder = LiveLinkEncoder(agent, self.fps, self.rig.targets)
-            self._encoders[agent] = encoder
+            self._encoders.put(agent, encoder)
         return encoder
 
     def forget(self, agent: str) -> None:
         """Drop the agent's cached header (the hub forgot the agent)."""
-        self._encoders.pop(agent, None)
+        self._encoders.pop(agent)
 
     def encode(self, frame: Frame) -> bytes:
         return self._encoder(frame.agent).encode(

@@ -102,3 +102,22 @@ def test_values_clipped_and_long_subject_bounded() -> None:
     packet = decode_packet(enc.encode(5, 0.1, [1.5], None))
     assert packet["values"][17] == 1.0
     assert len(packet["subject"]) == 256
+
+
+def test_output_keeps_a_bounded_number_of_agent_headers(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Past MAX_SUBJECTS agents the oldest header is dropped; a returning agent's packet is the
+    same bytes as before."""
+    from agent_bridge.animation import Engine
+    from agent_bridge.outputs import livelink
+    from agent_bridge.outputs.base import Frame
+
+    monkeypatch.setattr(livelink, "MAX_SUBJECTS", 3)
+    out = livelink.LiveLinkOutput(livelink.LiveLinkSettings(), load_profile("arkit").rig(), 30.0)
+    channels = Engine().channels_at(0.0)
+    first = out.encode(Frame("a0", 30, 1.0, channels))
+    for i in range(1, 6):
+        out.encode(Frame(f"a{i}", 30, 1.0, channels))
+    assert len(out._encoders) == 3
+    assert "a0" not in out._encoders
+    assert out.encode(Frame("a0", 30, 1.0, channels)) == first
+    assert decode_packet(first)["subject"] == "a0"
