@@ -92,7 +92,8 @@ def test_builtin_profiles_load_with_their_targets() -> None:
     # The paper's meshes (five emotions, mouthOpen) one to one, then the ARKit lids and looks.
     assert emotion.targets[:6] == CHANNELS[:6]
     np.testing.assert_array_equal(emotion.gains[:6], np.eye(6, len(CHANNELS)))
-    assert set(emotion.targets[6:]) == {n for n in ARKIT_52 if n.startswith(("eyeBlink", "eyeLook"))}
+    lids_and_looks = {n for n in ARKIT_52 if n.startswith(("eyeBlink", "eyeLook"))}
+    assert set(emotion.targets[6:]) == lids_and_looks
     eyes = [CHANNELS.index(c) for c in CHANNELS if c.startswith(("eyeBlink", "eyeLook"))]
     assert not emotion.gains[6:, : min(eyes)].any()  # no emotion or mouth channel moves an eye
     arkit = load_profile("arkit")
