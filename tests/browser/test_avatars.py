@@ -91,7 +91,10 @@ def test_vrm1_meshopt_is_driven_by_expression_presets(
     assert max(peaks.get(name, 0.0) for name in EMOTIONS) > 0.15, peaks
     shapes = ("Fcl_ALL_Joy", "Fcl_ALL_Angry", "Fcl_ALL_Sorrow", "Fcl_ALL_Surprised")
     assert max(peaks.get(name, 0.0) for name in shapes) > 0.1, peaks
-    assert peaks.get("Fcl_MTH_A", 0.0) > 0.05, "the mouth did not move"
+    # The expression may rise before the first open vowel does (frames come in bursts on a
+    # loaded machine): wait for the mouth on its own.
+    peaks = _peaks_after(viewer, ["Fcl_MTH_A"], 0.05, 30)
+    assert peaks.get("Fcl_MTH_A", 0.0) > 0.05, f"the mouth did not move: {peaks}"
     assert viewer.errors == []
 
 

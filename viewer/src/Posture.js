@@ -6,7 +6,10 @@ import * as THREE from 'three';
  *
  * Bones are found through the VRM humanoid when the model is a VRM (its normalized bones, so
  * three-vrm carries the pose to the raw bones and spring bones see it), else by the names
- * Mixamo, Ready Player Me, VRoid, Character Creator and Blender's Rigify/metarig use.
+ * Mixamo, Ready Player Me, VRoid, Character Creator and Blender's Rigify/metarig use. A head with
+ * no skeleton at all (the default face) turns as a whole about where the spine would meet it,
+ * found from its shape as `morph_gpu` finds it (a fifth of a head above the lowest vertex that
+ * any target moves, behind the middle of the face).
  */
 export class Posture {
 
@@ -45,6 +48,10 @@ export class Posture {
 		for ( const bone of Object.values( this.bones ) ) if ( bone ) this.rest.set( bone, bone.quaternion.clone() );
 		/** @type {boolean} the arms were lowered from a T- or A-pose. */
 		this.relaxed = false;
+		/** @type {import('three').Vector3|null} for a head without bones: its pivot, model frame. */
+		this.pivot = ! vrm && ! this.bones.head && ! this.bones.neck ? headPivot( root ) : null;
+		this.restPosition = root.position.clone();
+		this.restQuaternion = root.quaternion.clone();
 
 	}
 
@@ -144,6 +151,14 @@ export class Posture {
 
 				this.setRelative( headBone, q );
 
+			} else if ( this.pivot ) {
+
+				// The whole model turns by q (model frame) about the pivot, which stays put.
+				const p = this.pivot;
+				this.root.quaternion.copy( this.restQuaternion ).multiply( q );
+				const shift = p.clone().sub( p.clone().applyQuaternion( q ) ).multiply( this.root.scale );
+				this.root.position.copy( this.restPosition ).add( shift.applyQuaternion( this.restQuaternion ) );
+
 			}
 
 		}
@@ -212,5 +227,61 @@ function rotateInWorld( object, turn ) {
 	const next = turn.clone().multiply( world );
 	object.quaternion.copy( parentWorld.invert().multiply( next ) );
 	object.updateWorldMatrix( false, true );
+
+}
+
+/**
+ * The head-turn pivot of a model without bones, in its own frame, or null when nothing in it
+ * morphs or it is skinned (a skinned body turned as a whole would be wrong).
+ *
+ * @param {import('three').Object3D} root
+ * @returns {import('three').Vector3|null}
+ */
+function headPivot( root ) {
+
+	let skinned = false;
+	const moving = new THREE.Box3();
+	let top = - Infinity;
+	root.updateWorldMatrix( true, true );
+	const toRoot = root.matrixWorld.clone().invert();
+	const v = new THREE.Vector3();
+	root.traverse( ( object ) => {
+
+		if ( object.isSkinnedMesh ) skinned = true;
+		if ( ! object.isMesh ) return;
+		const geometry = object.geometry;
+		const position = geometry.attributes.position;
+		const toModel = toRoot.clone().multiply( object.matrixWorld );
+		const targets = geometry.morphAttributes.position ?? [];
+		const relative = geometry.morphTargetsRelative;
+		for ( let i = 0; i < position.count; i ++ ) {
+
+			v.fromBufferAttribute( position, i ).applyMatrix4( toModel );
+			top = Math.max( top, v.y );
+			for ( const target of targets ) {
+
+				const dx = target.getX( i ) - ( relative ? 0 : position.getX( i ) );
+				const dy = target.getY( i ) - ( relative ? 0 : position.getY( i ) );
+				const dz = target.getZ( i ) - ( relative ? 0 : position.getZ( i ) );
+				if ( Math.abs( dx ) > 2e-4 || Math.abs( dy ) > 2e-4 || Math.abs( dz ) > 2e-4 ) {
+
+					moving.expandByPoint( v );
+					break;
+
+				}
+
+			}
+
+		}
+
+	} );
+	if ( skinned || moving.isEmpty() ) return null;
+	const chin = moving.min.y;
+	const head = Math.max( top - chin, 1e-6 );
+	return new THREE.Vector3(
+		0.5 * ( moving.min.x + moving.max.x ),
+		chin + 0.2 * head,
+		moving.min.z + 0.35 * ( moving.max.z - moving.min.z ),
+	);
 
 }

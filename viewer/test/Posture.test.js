@@ -90,3 +90,43 @@ test( 'pose.eyes turns the eye bones', () => {
 	assert.ok( forward.y > spineTilt.y + 0.15, 'the eye looks up' );
 
 } );
+
+test( 'a head without bones turns as a whole about its neck, the pivot staying put', () => {
+
+	// A 'head' from y 1.4 to 1.8 on a 'neck' from 1.0: a target moves the head's vertices only.
+	const geometry = new THREE.BoxGeometry( 0.3, 0.8, 0.3, 1, 8, 1 ).translate( 0, 1.4, 0 );
+	const position = geometry.attributes.position;
+	const smile = new Float32Array( position.count * 3 );
+	for ( let i = 0; i < position.count; i ++ ) if ( position.getY( i ) > 1.39 ) smile[ 3 * i + 1 ] = 0.01;
+	geometry.morphAttributes.position = [ new THREE.BufferAttribute( smile, 3 ) ];
+	geometry.morphTargetsRelative = true;
+	const root = new THREE.Group();
+	root.add( new THREE.Mesh( geometry ) );
+	root.position.set( 0.5, - 0.2, 0 );
+	root.scale.setScalar( 2 );
+	const posture = new Posture( root );
+	assert.ok( posture.pivot, 'a morphing head without bones gets a pivot' );
+	assert.ok( Math.abs( posture.pivot.y - ( 1.4 + 0.2 * 0.4 ) ) < 1e-3, `pivot ${ posture.pivot.toArray() }` );
+	const world = ( local ) => root.localToWorld( local.clone() );
+	root.updateWorldMatrix( true, true );
+	const pivot = world( posture.pivot );
+	const crown = world( new THREE.Vector3( 0, 1.8, 0.15 ) );
+	const turn = new THREE.Quaternion().setFromAxisAngle( new THREE.Vector3( 1, 0, 0 ), 0.3 );
+	posture.applyPose( turn.toArray(), null );
+	root.updateWorldMatrix( true, true );
+	assert.ok( world( posture.pivot ).distanceTo( pivot ) < 1e-6, 'the pivot stays put' );
+	assert.ok( world( new THREE.Vector3( 0, 1.8, 0.15 ) ).distanceTo( crown ) > 0.1, 'the crown moves' );
+	posture.applyPose( [ 0, 0, 0, 1 ], null );
+	root.updateWorldMatrix( true, true );
+	assert.ok( world( new THREE.Vector3( 0, 1.8, 0.15 ) ).distanceTo( crown ) < 1e-6, 'identity is the rest pose' );
+
+} );
+
+test( 'a skinned model without a head bone is not turned as a whole', () => {
+
+	const mesh = new THREE.SkinnedMesh( new THREE.BoxGeometry( 1, 1, 1 ) );
+	const root = new THREE.Group();
+	root.add( mesh );
+	assert.equal( new Posture( root ).pivot, null );
+
+} );
