@@ -70,6 +70,14 @@ def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -
     assert viewer.hook("e.bound.length") > 0
     assert viewer.hook("e.message") is None
     assert viewer.page.locator("#hud .agent").input_value() == viewer.hook("e.agent")
+    # The default face has no bones: pose.head turns it whole, and at rest it still moves.
+    assert viewer.hook("e.model().turnsWhole")
+    viewer.page.evaluate("window.__rest = window.emomorph.model().rootQuaternion")
+    viewer.page.wait_for_function(
+        """() => window.emomorph.model().rootQuaternion
+            .some((v, i) => Math.abs(v - window.__rest[i]) > 1e-4)""",
+        timeout=10000,
+    )
     assert viewer.errors == []
 
 

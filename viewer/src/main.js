@@ -674,6 +674,9 @@ window.emomorph = {
 			vrm: vrm ? String( vrm.meta?.metaVersion ?? '' ) : null,
 			relaxed: view?.posture?.relaxed ?? false,
 			head: view?.posture?.headBone?.name ?? null,
+			// A head without bones turns as a whole: its root's rotation.
+			turnsWhole: Boolean( view?.posture?.pivot ),
+			rootQuaternion: view?.model?.quaternion.toArray() ?? null,
 			springs: vrm?.springBoneManager?.joints?.size ?? 0,
 			toon: view?.toon ?? false,
 			maps: baseColorMaps(),
