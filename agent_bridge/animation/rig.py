@@ -10,10 +10,13 @@ target ``j`` is::
 
 which is the paper's ``M = Mn + sum_q w_q (Mt_q - Mn)`` with each emotion spread over the targets
 that express it, plus the mouth-region rule of :mod:`~agent_bridge.animation.channels` (speech
-owns the mouth while talking). Weights are computed in plain Python floats over a precomputed
-sparse table: on arrays this small numpy's per-call overhead dominates, so the float loop is as
-fast as numpy for the 52 ARKit targets and two to three times faster for the 6- and 18-target
-rigs (``bench/bench_animation.py`` measures both).
+owns the mouth while talking). Weights are computed in plain Python floats over precomputed
+sparse columns: on arrays this small numpy's per-call overhead dominates. Targets with the same
+gains (Left/Right pairs) share one sum; each channel holds the sums it adds to, and a channel at 0
+is skipped (most viseme and gaze channels are 0 at any instant, and adding ``g * 0.0`` changes no
+sum), so a frame costs what its nonzero channels drive. Every sum adds its terms in channel order,
+as ``sum over c`` above reads, so the weights do not depend on which channels were skipped.
+``bench/bench_animation.py`` measures it beside :meth:`Rig.weights_numpy`.
 """
 
 from __future__ import annotations
@@ -42,7 +45,19 @@ class Rig:
         ValueError: shapes disagree or a gain is not finite.
     """
 
-    __slots__ = ("_gains", "_mouth_region", "_region_index", "_table", "profile", "targets")
+    __slots__ = (
+        "_capped",
+        "_free",
+        "_gains",
+        "_limited",
+        "_mouth_region",
+        "_n_sums",
+        "_region_index",
+        "_scatter",
+        "_uncapped",
+        "profile",
+        "targets",
+    )
 
     def __init__(
         self,
@@ -73,21 +88,41 @@ class Rig:
             raise ValueError("mouth_region needs one flag per target")
         self._mouth_region = region
         self.profile = profile
-        # Sparse table of the driven targets, one entry per distinct (row, region) so that
-        # Left/Right pairs are computed once: (limited terms, free terms, mouth region, indices).
-        groups: dict[tuple[tuple[float, ...], bool], list[int]] = {}
+        # One sum per distinct (gains row, region), so Left/Right pairs are computed once; the
+        # last sum is the undriven targets' constant 0.
+        rows: dict[tuple[tuple[float, ...], bool], int] = {}
         for j, row in enumerate(matrix.tolist()):
             if any(g != 0.0 for g in row):
-                groups.setdefault((tuple(row), region[j]), []).append(j)
-        self._table = tuple(
-            (
-                tuple((c, g) for c, g in enumerate(row) if g != 0.0 and MOUTH_LIMITED[c]),
-                tuple((c, g) for c, g in enumerate(row) if g != 0.0 and not MOUTH_LIMITED[c]),
-                in_mouth,
-                tuple(indices),
-            )
-            for (row, in_mouth), indices in groups.items()
+                rows.setdefault((tuple(row), region[j]), len(rows))
+        undriven = len(rows)
+        self._n_sums = undriven + 1
+        self._scatter = np.array(
+            [rows.get((tuple(row), region[j]), undriven) for j, row in enumerate(matrix.tolist())],
+            dtype=np.intp,
         )
+        # Per channel, the (sum, gain) pairs it adds to: emotion (which the mouth-region limit
+        # caps), then the rest (which adds on top); each in channel order.
+        columns: list[list[tuple[int, float]]] = [[] for _ in CHANNELS]
+        for (row, _), s in rows.items():
+            for c, g in enumerate(row):
+                if g != 0.0:
+                    columns[c].append((s, g))
+        self._limited = tuple(
+            (c, tuple(col)) for c, col in enumerate(columns) if col and MOUTH_LIMITED[c]
+        )
+        self._free = tuple(
+            (c, tuple(col)) for c, col in enumerate(columns) if col and not MOUTH_LIMITED[c]
+        )
+        # Mouth-region sums with an emotion part are capped at the limit; those without are 0
+        # when capped, which matters only for a limit below 0 (never the engine's).
+        capped: list[int] = []
+        uncapped: list[int] = []
+        for (row, in_mouth), s in rows.items():
+            if in_mouth:
+                emotional = any(g != 0.0 and MOUTH_LIMITED[c] for c, g in enumerate(row))
+                (capped if emotional else uncapped).append(s)
+        self._capped = tuple(capped)
+        self._uncapped = tuple(uncapped)
         self._region_index = np.flatnonzero(np.asarray(region, dtype=bool))
 
     @property
@@ -110,19 +145,25 @@ class Rig:
         """Weights for ``channels`` in :attr:`targets` order: float64, each in [0, 1]."""
         c = channels.values
         limit = channels.mouth_limit
-        out = [0.0] * len(self.targets)
-        for limited, free, in_mouth, indices in self._table:
-            value = 0.0
-            for k, g in limited:
-                value += g * c[k]
-            if in_mouth and value > limit:
-                value = limit
-            for k, g in free:
-                value += g * c[k]
-            value = 1.0 if value > 1.0 else (value if value > 0.0 else 0.0)
-            for j in indices:
-                out[j] = value
-        return np.array(out, dtype=np.float64)
+        sums = [0.0] * self._n_sums
+        for k, column in self._limited:
+            v = c[k]
+            if v:  # a channel at 0 adds nothing (see the module docstring)
+                for s, g in column:
+                    sums[s] += g * v
+        for s in self._capped:
+            if sums[s] > limit:  # noqa: PLR1730 - a compare is cheaper than a call to min
+                sums[s] = limit
+        if limit < 0.0:
+            for s in self._uncapped:
+                sums[s] = limit
+        for k, column in self._free:
+            v = c[k]
+            if v:
+                for s, g in column:
+                    sums[s] += g * v
+        clipped = [1.0 if v > 1.0 else (v if v > 0.0 else 0.0) for v in sums]
+        return np.array(clipped, dtype=np.float64).take(self._scatter)
 
     def weights_numpy(self, channels: Channels) -> npt.NDArray[np.float64]:
         """The same weights computed with numpy matrix products (the benchmark's comparison)."""

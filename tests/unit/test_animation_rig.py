@@ -20,6 +20,7 @@ from agent_bridge.animation import (
     name_key,
     retarget,
 )
+from agent_bridge.animation.channels import MOUTH_LIMITED
 
 #: Apple's ARFaceAnchor.BlendShapeLocation names, written out independently of the profile.
 ARKIT_52 = [
@@ -160,6 +161,44 @@ def test_sparse_and_numpy_weights_agree(ch: Channels, name: str) -> None:
     fast, reference = rig.weights(ch), rig.weights_numpy(ch)
     np.testing.assert_allclose(fast, reference, atol=1e-12)
     assert np.all((fast >= 0) & (fast <= 1))
+
+
+def row_by_row_weights(rig: Rig, ch: Channels) -> list[float]:
+    """The weight rule target by target, every nonzero gain in channel order, nothing skipped."""
+    out = []
+    for row, in_mouth in zip(rig.gains.tolist(), rig.mouth_region, strict=True):
+        value = 0.0
+        for c, g in enumerate(row):
+            if g != 0.0 and MOUTH_LIMITED[c]:
+                value += g * ch.values[c]
+        if in_mouth and value > ch.mouth_limit:
+            value = ch.mouth_limit
+        for c, g in enumerate(row):
+            if g != 0.0 and not MOUTH_LIMITED[c]:
+                value += g * ch.values[c]
+        out.append(1.0 if value > 1.0 else (value if value > 0.0 else 0.0))
+    return out
+
+
+#: Channel values as the engine gives them: most of them exactly 0 at any instant.
+mostly_zero = st.lists(
+    st.one_of(st.just(0.0), st.just(0.0), unit), min_size=len(CHANNELS), max_size=len(CHANNELS)
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    values=mostly_zero,
+    limit=unit,
+    name=st.sampled_from(["emotion", "arkit", "vrm", "oculus"]),
+)
+def test_skipping_zero_channels_gives_the_row_by_row_weights_exactly(
+    values: list[float], limit: float, name: str
+) -> None:
+    """Weights skip channels at 0 and share Left/Right sums, bit for bit the plain rule."""
+    rig = load_profile(name).rig()
+    ch = Channels(values, talking=True, mouth_limit=limit)
+    assert rig.weights(ch).tolist() == row_by_row_weights(rig, ch)
 
 
 @settings(max_examples=100, deadline=None)
