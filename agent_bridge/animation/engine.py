@@ -151,6 +151,7 @@ class Engine:
         self._timeline: Timeline | None = None
         self._rest = -math.inf
         self._forget = -math.inf
+        self._talking: list[tuple[float, float, bool]] = []
         self._limit_span = 1.0 - self.config.mouth_region_limit
 
     @classmethod
@@ -392,15 +393,11 @@ class Engine:
         if k < 0:
             talking, shown = False, None
         else:
-            utt = tl.utts[k]
+            # The gate's window, laid out once (see _talking_window).
+            on, off, still_open = self._talking[k]
             tau = t - tl.starts[k]
-            spans = utt.spans
-            talking = False
-            if spans:
-                # As the gate: on once the first sentence is known, off no earlier than a finish.
-                on = max(spans[0][0], utt.known[0]) if utt.known else spans[0][0]
-                talking = on <= tau and (utt.open or tau < max(spans[-1][1], utt.closed))
-            shown = utt.utterance
+            talking = on <= tau and (still_open or tau < off)
+            shown = tl.utts[k].utterance
         return _channels(face, talking, shown, 1.0 - self._limit_span * face.gate)
 
     def frame_at(self, t: float, rig: Rig) -> npt.NDArray[np.float64]:
@@ -445,6 +442,7 @@ class Engine:
         timeline = Timeline(utts, starts, [*starts[1:], math.inf], waiting, self.seed)
         for layer in self.layers:
             layer.layout(timeline)
+        self._talking = [_talking_window(utt) for utt in utts]
         if not utts:
             self._rest = self._forget = -math.inf
         elif waiting or utts[-1].open:
@@ -475,6 +473,17 @@ class Engine:
         for utt in tl.utts[:count]:
             del self._fed[utt.utterance]
         self._timeline = None
+
+
+def _talking_window(utt: Utterance) -> tuple[float, float, bool]:
+    """When an utterance talks, utterance time: (on, off, open); it talks from ``on`` until
+    ``off``, or on and on while ``open``. Never, without sentences."""
+    spans = utt.spans
+    if not spans:
+        return math.inf, -math.inf, False
+    # As the gate: on once the first sentence is known, off no earlier than a finish.
+    on = max(spans[0][0], utt.known[0]) if utt.known else spans[0][0]
+    return on, max(spans[-1][1], utt.closed), utt.open
 
 
 def _channels(face: FaceDraft, talking: bool, shown: str | None, limit: float) -> Channels:

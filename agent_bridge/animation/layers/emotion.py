@@ -42,7 +42,49 @@ _N_RAMPS = _N + 1
 _GATE = _N
 _ALL_EMOTIONS = tuple(range(_N))
 _SLOTS = tuple(CHANNEL_INDEX[e] for e in EMOTIONS)
+#: The emotion channels are declared in a row: a settled state goes in as one slice.
+_EMOTION_SLICE = slice(_SLOTS[0], _SLOTS[-1] + 1)
+if tuple(range(_EMOTION_SLICE.start, _EMOTION_SLICE.stop)) != _SLOTS:  # pragma: no cover
+    raise RuntimeError("the emotion channels must be declared one after another")
 _NEUTRAL = (0.0,) * _N_RAMPS
+
+
+#: A state's ramps once all have arrived: from when (caller's clock), the five emotion channels'
+#: values then and the gate's (each as :meth:`EmotionLayer.sample` computes it from then on).
+Settled = tuple[float, tuple[float, ...], float]
+
+
+def _clamped(v: float) -> float:
+    return 1.0 if v > 1.0 else (v if v > 0.0 else 0.0)
+
+
+def _arrival(ramp: Ramp) -> float:
+    """The first time ``t`` (a float) at which the ramp's ``(t - t0) * inv >= 1``: it holds its
+    target from then on, since that product never decreases as ``t`` grows. ``-inf`` for a
+    constant (``inv == 0``), whose value never changes; ``inf`` (never) when it is not within a
+    few ulps of ``t0 + 1 / inv``."""
+    t0, _, _, inv = ramp
+    if inv == 0.0:
+        return -math.inf
+    t = t0 + 1.0 / inv
+    for _ in range(64):
+        if not math.isfinite(t):
+            break
+        earlier = math.nextafter(t, -math.inf)
+        if (t - t0) * inv < 1.0:
+            t = math.nextafter(t, math.inf)
+        elif (earlier - t0) * inv >= 1.0:
+            t = earlier
+        else:
+            return t
+    return math.inf
+
+
+def _settle(ramps: tuple[Ramp, ...]) -> Settled:
+    """When all ``ramps`` have arrived, and the values :meth:`EmotionLayer.sample` gives then: a
+    ramp's target, or a constant's value (its ``u`` is 0 at any time)."""
+    values = [_clamped(g if inv > 0.0 else x0 + (g - x0) * 0.0) for _, x0, g, inv in ramps]
+    return max(_arrival(r) for r in ramps), tuple(values[:_GATE]), values[_GATE]
 
 
 def ease(ramp: Ramp, t: float) -> float:
@@ -69,6 +111,8 @@ class EmotionLayer:
         self._initial: tuple[Ramp, ...] = tuple((0.0, 0.0, 0.0, 0.0) for _ in range(_N_RAMPS))
         self._rest = -math.inf
         self._starts: list[float] = []
+        # Per state, the initial one first: when all its ramps have arrived, and the values.
+        self._settled: list[Settled] = [_settle(self._initial)]
 
     def layout(self, timeline: Timeline) -> None:
         cfg = self.config
@@ -77,6 +121,7 @@ class EmotionLayer:
         self._times, self._ramps, self._starts = times, states, timeline.starts
         if not timeline.utts:
             self._initial = tuple((0.0, 0.0, 0.0, 0.0) for _ in range(_N_RAMPS))
+            self._settled = [_settle(self._initial)]
             self._rest = -math.inf
             return
         carried = timeline.utts[0].carried(self.name)
@@ -141,6 +186,7 @@ class EmotionLayer:
                     retarget(when, _NEUTRAL, _ALL_EMOTIONS, cfg.relax_s, cfg.relax_s)
                 times.append(when)
                 states.append(tuple(ramps))
+        self._settled = [_settle(r) for r in (initial, *states)]
         self._rest = max(ends)
 
     def _weight(self, confidence: float | None) -> float:
@@ -152,18 +198,23 @@ class EmotionLayer:
 
     def sample(self, t: float, shown: int, face: FaceDraft) -> None:
         i = bisect_right(self._times, t) - 1
+        arrived, emotions, gate = self._settled[i + 1]
+        if t >= arrived:  # most of the time: every ramp holds its target
+            face.values[_EMOTION_SLICE] = emotions
+            face.gate = gate
+            return
         ramps = self._ramps[i] if i >= 0 else self._initial
         values = face.values
-        for c in range(_N_RAMPS):
-            t0, x0, g, inv = ramps[c]
+        # The five emotions (zip stops after them), then the gate.
+        for slot, (t0, x0, g, inv) in zip(_SLOTS, ramps, strict=False):
             u = (t - t0) * inv
             # Clamped: a smoothstep between values in [0, 1] may still round 1 ulp outside.
             v = g if u >= 1.0 else x0 + (g - x0) * (u * u * (3.0 - 2.0 * u))
-            v = 1.0 if v > 1.0 else (v if v > 0.0 else 0.0)
-            if c == _GATE:
-                face.gate = v
-            else:
-                values[_SLOTS[c]] = v
+            values[slot] = 1.0 if v > 1.0 else (v if v > 0.0 else 0.0)
+        t0, x0, g, inv = ramps[_GATE]
+        u = (t - t0) * inv
+        v = g if u >= 1.0 else x0 + (g - x0) * (u * u * (3.0 - 2.0 * u))
+        face.gate = 1.0 if v > 1.0 else (v if v > 0.0 else 0.0)
 
     def carry(self, index: int) -> object:
         begin = self._starts[index]

@@ -214,11 +214,17 @@ class EyesLayer:
         self._owned: list[tuple[int, int]] = []  # per utterance: counts of it and before it
         self._by_utterance: tuple[list[tuple[float, float, float]], list[Glance]] = ([], [])
         self._blocks: dict[int, tuple[list[float], list[tuple[float, float, float, bool]]]] = {}
+        # Per block: the fixations' onsets, the fixations, and the last of the block before
+        # (asked on every frame; the module's caches are shared by every agent's layer).
+        self._gaze: dict[
+            int, tuple[tuple[float, ...], tuple[_Fixation, ...], _Fixation | None]
+        ] = {}
 
     # layout ---------------------------------------------------------------------------------
     def layout(self, timeline: Timeline) -> None:
         self._timeline = timeline
         self._blocks.clear()
+        self._gaze.clear()
         speech: list[tuple[float, float, float]] = []
         glances: list[Glance] = []
         owned: list[tuple[int, int]] = []
@@ -322,16 +328,19 @@ class EyesLayer:
     # gaze -----------------------------------------------------------------------------------
     def gaze_at(self, t: float, gate: float, sad: float) -> tuple[float, float]:
         """Gaze (degrees): to the face's left, and up, with the talking gate and sadness."""
-        seed = self._timeline.seed
         block = math.floor(t / BLOCK_S)
-        fixes = _fixations(seed, block)
-        j = bisect_right(_fixation_onsets(seed, block), t) - 1
+        fixations = self._gaze.get(block)
+        if fixations is None:
+            fixations = self._fixations(block)
+        onsets, fixes, prior_last = fixations
+        j = bisect_right(onsets, t) - 1
         current = fixes[j]
         if j > 0:
             previous = fixes[j - 1]
+        elif prior_last is not None:
+            previous = prior_last
         else:
-            prior = _fixations(seed, block - 1)
-            previous = prior[-1] if prior else current
+            previous = current
         s = smoothstep((t - current.onset) / SACCADE_S)
         shrink = 1.0 - 0.5 * gate
         yaw = shrink * (previous.yaw + (current.yaw - previous.yaw) * s)
@@ -349,12 +358,28 @@ class EyesLayer:
         scale = self.settings.gaze_scale
         return scale * yaw, scale * pitch
 
+    def _fixations(
+        self, block: int
+    ) -> tuple[tuple[float, ...], tuple[_Fixation, ...], _Fixation | None]:
+        seed = self._timeline.seed
+        prior = _fixations(seed, block - 1)
+        found = (
+            _fixation_onsets(seed, block),
+            _fixations(seed, block),
+            prior[-1] if prior else None,
+        )
+        if len(self._gaze) >= 16:
+            self._gaze.clear()
+        self._gaze[block] = found
+        return found
+
     # sampling -------------------------------------------------------------------------------
     def sample(self, t: float, shown: int, face: FaceDraft) -> None:
         if not self.settings.enabled:
             return
         values = face.values
-        base = min(0.6, 0.25 * values[_SAD] + 0.12 * values[_ANGRY])
+        base = 0.25 * values[_SAD] + 0.12 * values[_ANGRY]
+        base = base if base < 0.6 else 0.6
         lid = base + (1.0 - base) * self.blink_at(t)
         values[_BLINK_L] = values[_BLINK_R] = lid
         yaw, up = self.gaze_at(t, face.gate, values[_SAD])

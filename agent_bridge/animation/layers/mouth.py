@@ -83,7 +83,8 @@ def _track_value(
     track: Sequence[float], n: int, rate: float, tau: float, release_s: float
 ) -> float:
     """The first ``n`` samples of a mouth track at ``tau``: interpolated, then closing."""
-    x = max(0.0, tau * rate)
+    x = tau * rate
+    x = x if x > 0.0 else 0.0
     last = n - 1
     if last < 0:
         return 0.0
@@ -244,7 +245,9 @@ class MouthLayer:
             value = self._base_mouth(mouth, tau)
         if tau < cfg.mouth_release_s:
             value = entry + (value - entry) * _smoothstep(tau / cfg.mouth_release_s)
-        return min(1.0, max(0.0, value))
+        # min(1, max(0, value)), without the calls (sampled on every frame).
+        value = value if value > 0.0 else 0.0
+        return value if value < 1.0 else 1.0
 
     def _view_mouth(
         self, views: list[_View], view_times: list[float], base: _Mouth | None, tau: float

@@ -37,6 +37,10 @@ from schemas.channels import CHANNEL_INDEX
 #: The channels, :data:`schemas.VISEMES` order.
 VISEME_CHANNELS: tuple[str, ...] = tuple(f"viseme_{v}" for v in VISEMES)
 _INDEX = tuple(CHANNEL_INDEX[c] for c in VISEME_CHANNELS)
+#: The channels are declared in a row, so a frame's 15 values go in as one slice.
+_SLICE = slice(_INDEX[0], _INDEX[-1] + 1)
+if tuple(range(_SLICE.start, _SLICE.stop)) != _INDEX:  # pragma: no cover - a declaration mistake
+    raise RuntimeError("the viseme channels must be declared one after another")
 _PP = VISEMES.index("PP")
 #: Width of the coarticulation kernel, seconds (nine 10 ms taps, +-40 ms).
 KERNEL_S = 0.1
@@ -172,14 +176,16 @@ class VisemeLayer:
         return lips
 
     def sample(self, t: float, shown: int, face: FaceDraft) -> None:
-        values = face.values
+        # The draft's viseme channels start at 0 (only this layer writes them), so lips at rest
+        # (no track, or none shown yet) need no writing.
         if shown < 0:
             entry = self._entry[0] if self._entry else _ZERO
-            for index, v in zip(_INDEX, entry, strict=True):
-                values[index] = v
+            if entry is not _ZERO:
+                face.values[_SLICE] = entry
             return
-        for index, v in zip(_INDEX, self._value(shown, t - self._starts[shown]), strict=True):
-            values[index] = 1.0 if v > 1.0 else (v if v > 0.0 else 0.0)
+        value = self._value(shown, t - self._starts[shown])
+        if value is not _ZERO:
+            face.values[_SLICE] = [1.0 if v > 1.0 else (v if v > 0.0 else 0.0) for v in value]
 
     def _value(self, k: int, tau: float) -> tuple[float, ...]:
         release = self.config.mouth_release_s
@@ -187,6 +193,8 @@ class VisemeLayer:
         value = self._track_value(lips, tau)
         if tau < release:
             entry = self._entry[k] if k < len(self._entry) else _ZERO
+            if entry is _ZERO and value is _ZERO:
+                return _ZERO  # 0 + (0 - 0) * s: the blend of rest with rest
             s = _smoothstep(tau / release)
             value = tuple(e + (v - e) * s for e, v in zip(entry, value, strict=True))
         return value

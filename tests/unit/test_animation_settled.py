@@ -1,0 +1,86 @@
+"""The emotion layer's settled shortcut gives exactly what evaluating every ramp gives."""
+
+from __future__ import annotations
+
+import math
+import random
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent_bridge.animation import EngineConfig
+from agent_bridge.animation.layers import EmotionLayer, FaceDraft, Timeline, Utterance
+from agent_bridge.animation.layers.emotion import _arrival
+from schemas.channels import CHANNEL_INDEX, CHANNELS
+from schemas.messages import EMOTIONS
+
+
+def every_ramp(layer: EmotionLayer, t: float) -> tuple[list[float], float]:
+    """The emotion channels and the gate at ``t`` from the ramps alone, no shortcut."""
+    i = sum(1 for when in layer._times if when <= t) - 1
+    ramps = layer._ramps[i] if i >= 0 else layer._initial
+    out = []
+    for t0, x0, g, inv in ramps:
+        u = (t - t0) * inv
+        v = g if u >= 1.0 else x0 + (g - x0) * (u * u * (3.0 - 2.0 * u))
+        out.append(1.0 if v > 1.0 else (v if v > 0.0 else 0.0))
+    return out[: len(EMOTIONS)], out[len(EMOTIONS)]
+
+
+def timeline(seed: int) -> Timeline:
+    rng = random.Random(seed)
+    utts, starts = [], []
+    begin = rng.uniform(-5.0, 5.0)
+    for k in range(rng.randint(1, 3)):
+        spans, mags, at = [], [], rng.uniform(0.0, 0.5)
+        for _ in range(rng.randint(0, 4)):
+            end = at + rng.uniform(0.05, 2.0)
+            spans.append((at, end))
+            mags.append(tuple(rng.choice([0.0, 1.0, rng.random()]) for _ in EMOTIONS))
+            at = end + rng.uniform(0.0, 0.6)
+        confidences = tuple(rng.choice([None, rng.random()]) for _ in spans)
+        utts.append(
+            Utterance(
+                f"u{k}", begin, tuple(spans), tuple(mags), at, (), 100.0, confidences=confidences
+            )  # type: ignore[arg-type]
+        )
+        starts.append(begin)
+        begin += rng.uniform(0.1, at + 1.0)
+    return Timeline(utts, starts, [*starts[1:], math.inf])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    attack=st.sampled_from([0.3, 0.07, 1.0 / 3.0, 0.123456789]),
+    blend=st.sampled_from([0.2, 0.01, 0.7]),
+)
+def test_settled_states_give_every_ramps_values_bit_for_bit(
+    seed: int, attack: float, blend: float
+) -> None:
+    layer = EmotionLayer(EngineConfig(attack_s=attack, blend_s=blend))
+    layer.layout(timeline(seed))
+    rng = random.Random(seed)
+    times = [rng.uniform(-6.0, 20.0) for _ in range(300)]
+    # Right at each ramp's arrival, and one ulp either side of it.
+    for state in (layer._initial, *layer._ramps):
+        for ramp in state:
+            at = _arrival(ramp)
+            if math.isfinite(at):
+                times += [math.nextafter(at, -math.inf), at, math.nextafter(at, math.inf)]
+    slots = [CHANNEL_INDEX[e] for e in EMOTIONS]
+    for t in times:
+        face = FaceDraft(len(CHANNELS))
+        layer.sample(t, 0, face)
+        emotions, gate = every_ramp(layer, t)
+        assert [face.values[s] for s in slots] == emotions
+        assert face.gate == gate
+
+
+def test_arrival_is_the_first_float_at_which_a_ramp_holds() -> None:
+    for t0, duration in [(0.0, 0.3), (12.345, 0.2), (-3.3, 1.0 / 3.0), (1e6, 0.5)]:
+        inv = 1.0 / duration
+        at = _arrival((t0, 0.0, 1.0, inv))
+        assert (at - t0) * inv >= 1.0
+        assert (math.nextafter(at, -math.inf) - t0) * inv < 1.0
+    assert _arrival((5.0, 0.4, 0.4, 0.0)) == -math.inf
