@@ -63,6 +63,7 @@ import hashlib
 import math
 from bisect import bisect_right
 from collections.abc import Mapping, Sequence
+from math import isfinite
 from typing import Protocol
 
 import numpy as np
@@ -376,7 +377,7 @@ class Engine:
         """
         tl = self._timeline or self._get_timeline()
         t = float(t)
-        if not -math.inf < t < math.inf:
+        if not isfinite(t):
             raise ValueError(f"t must be finite, got {t!r}")
         if not tl.utts or t >= self._rest:
             if not self._living:

@@ -385,11 +385,17 @@ class EyesLayer:
         yaw, up = self.gaze_at(t, face.gate, values[_SAD])
         # Gaze stays well inside EYE_LOOK_FULL_DEG (at most about 30 degrees), so one side is
         # 0 and the other below 1; the clamps only guard scaled settings.
+        # The draft's eyeLook channels start at 0 (only this layer writes them): one of each
+        # pair is written, clamped as min(x, 1) is.
         side, lift = yaw * _PER_DEG, up * _PER_DEG
-        values[_LEFT], values[_RIGHT] = (
-            (min(side, 1.0), 0.0) if side > 0 else (0.0, min(-side, 1.0))
-        )
-        values[_UP], values[_DOWN] = (min(lift, 1.0), 0.0) if lift > 0 else (0.0, min(-lift, 1.0))
+        if side > 0:
+            values[_LEFT] = 1.0 if side > 1.0 else side
+        else:
+            values[_RIGHT] = 1.0 if -side > 1.0 else -side
+        if lift > 0:
+            values[_UP] = 1.0 if lift > 1.0 else lift
+        else:
+            values[_DOWN] = 1.0 if -lift > 1.0 else -lift
         if self.settings.pose:
             face.eyes = quat_from_angles(yaw, -up)  # looking up is a negative pitch
 

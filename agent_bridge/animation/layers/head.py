@@ -218,13 +218,17 @@ class HeadLayer:
         """Yaw (to the face's left), pitch (down) and roll (to its right), degrees, at ``t``."""
         cfg = self.settings
         yaw = pitch = roll = 0.0
-        i = bisect_right(self._beat_starts, t)
-        j = i - 1
-        while j >= 0 and t - self._beats[j][0] < BUMP_S:
-            start, prominence, side = self._beats[j]
-            b = _beat(t - start) * prominence
-            pitch += cfg.nod_deg * b
-            yaw += cfg.turn_deg * b * side
+        beats = self._beats
+        nod, turn = cfg.nod_deg, cfg.turn_deg
+        j = bisect_right(self._beat_starts, t) - 1
+        while j >= 0:
+            start, prominence, side = beats[j]
+            dt = t - start
+            if dt >= BUMP_S:
+                break
+            b = _beat(dt) * prominence
+            pitch += nod * b
+            yaw += turn * b * side
             j -= 1
         v = face.values
         posture = cfg.posture_scale

@@ -9,6 +9,7 @@ previous ones moved (q = q_yaw * q_pitch * q_roll).
 from __future__ import annotations
 
 import math
+from math import cos, sin
 
 from schemas.channels import Quat
 
@@ -17,18 +18,22 @@ _HALF_RAD = math.pi / 360.0  # degrees to half-angle radians
 
 def quat_from_angles(yaw_deg: float, pitch_deg: float, roll_deg: float = 0.0) -> Quat:
     """The unit quaternion (x, y, z, w) for yaw, pitch and roll in degrees."""
-    hy, hp, hr = yaw_deg * _HALF_RAD, pitch_deg * _HALF_RAD, roll_deg * _HALF_RAD
-    cy, sy = math.cos(hy), math.sin(hy)
-    cp, sp = math.cos(hp), math.sin(hp)
+    hy = yaw_deg * _HALF_RAD
+    hp = pitch_deg * _HALF_RAD
+    hr = roll_deg * _HALF_RAD
+    cy, sy = cos(hy), sin(hy)
+    cp, sp = cos(hp), sin(hp)
     if hr == 0.0:  # the eyes: no roll
         return (cy * sp, sy * cp, -sy * sp, cy * cp)
-    cr, sr = math.cos(hr), math.sin(hr)
-    # q_y(yaw) * q_x(pitch) * q_z(roll), each (x, y, z, w)
-    x = cy * sp * cr + sy * cp * sr
-    y = sy * cp * cr - cy * sp * sr
-    z = cy * cp * sr - sy * sp * cr
-    w = cy * cp * cr + sy * sp * sr
-    return (x, y, z, w)
+    cr, sr = cos(hr), sin(hr)
+    # q_y(yaw) * q_x(pitch) * q_z(roll), each (x, y, z, w); the four pair products once each
+    cy_sp, sy_cp, cy_cp, sy_sp = cy * sp, sy * cp, cy * cp, sy * sp
+    return (
+        cy_sp * cr + sy_cp * sr,
+        sy_cp * cr - cy_sp * sr,
+        cy_cp * sr - sy_sp * cr,
+        cy_cp * cr + sy_sp * sr,
+    )
 
 
 def forward(q: Quat) -> tuple[float, float, float]:
