@@ -107,21 +107,22 @@ def _grow(stress: _Stress, levels: tuple[float, ...], rate: float, known: float,
     for i in range(len(stress.smooth), max(0, n - width)):
         window = stress.levels[max(0, i - width) : i + width + 1]
         stress.smooth.append(sum(window) / len(window))
-    sm = stress.smooth
+    sm, heard = stress.smooth, stress.levels
+    peak, last_beat = stress.peak, stress.last_beat
     for i in range(max(1, stress.checked), len(sm) - width):
         v = sm[i]
-        stress.peak = max(stress.peak, stress.levels[i])
-        floor = stress.peak - STRESS_RANGE_DB
-        when = i / rate
-        if (
-            v > floor
-            and v >= max(sm[i - 1], *sm[i + 1 : i + width + 1])
-            and when - stress.last_beat >= STRESS_GAP_S
-        ):
-            prominence = min(1.0, (v - floor) / STRESS_RANGE_DB)
-            side = 1.0 if uniforms(seed, "turn", int(when * 1000), 1)[0] < 0.5 else -1.0
-            stress.beats.append((max(when - LEAD_S, known), prominence, side))
-            stress.last_beat = when
+        peak = max(peak, heard[i])
+        floor = peak - STRESS_RANGE_DB
+        # A local maximum: v is at least each neighbour (v itself is in the slice, which does
+        # not change the comparison).
+        if v > floor and v >= max(sm[i - 1 : i + width + 1]):
+            when = i / rate
+            if when - last_beat >= STRESS_GAP_S:
+                prominence = min(1.0, (v - floor) / STRESS_RANGE_DB)
+                side = 1.0 if uniforms(seed, "turn", int(when * 1000), 1)[0] < 0.5 else -1.0
+                stress.beats.append((max(when - LEAD_S, known), prominence, side))
+                last_beat = when
+    stress.peak, stress.last_beat = peak, last_beat
     stress.checked = max(stress.checked, len(sm) - width)
 
 

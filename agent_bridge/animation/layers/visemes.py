@@ -29,6 +29,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from agent_bridge.animation.layers.base import FaceDraft, Timeline, Utterance
 from agent_bridge.animation.tuning import EngineConfig
 from schemas import VISEMES
@@ -69,8 +71,8 @@ def coarticulate(frames: Sequence[Sequence[float]], rate: float) -> list[tuple[f
     n = len(frames)
     if n == 0:
         return []
-    columns = [[float(f[j]) for f in frames] for j in range(len(VISEMES))]
-    pp = columns[_PP]
+    track = np.array(frames, dtype=np.float64)[:, : len(VISEMES)]
+    pp = track[:, _PP].tolist()
     # On top (above a floor, so a silent all-zero frame is no closure) or over half.
     closed = [pp[i] >= 0.5 or (pp[i] > 0.2 and pp[i] >= max(frames[i])) for i in range(n)]
     hold = max(1, round(MIN_CLOSURE_S * rate))
@@ -85,20 +87,19 @@ def coarticulate(frames: Sequence[Sequence[float]], rate: float) -> list[tuple[f
             i = max(j, i + hold)
         else:
             i += 1
+    track[:, _PP] = pp
     taps = _hann(rate)
     half = len(taps) // 2
-    smoothed = []
-    for column in columns:
-        out = []
-        for i in range(n):
-            acc = 0.0
-            for k, w in enumerate(taps):
-                src = i + k - half
-                # Beyond the ends the track is what its edge frames say (no invented silence).
-                acc += w * column[0 if src < 0 else (n - 1 if src >= n else src)]
-            out.append(1.0 if acc > 1.0 else (acc if acc > 0.0 else 0.0))
-        smoothed.append(out)
-    return [tuple(col[i] for col in smoothed) for i in range(n)]
+    # Beyond the ends the track is what its edge frames say (no invented silence): edge padding.
+    # Each frame's value is 0 + w0 * x[i - half] + w1 * x[i - half + 1] + ..., added in that
+    # order, over every frame and channel at once (numpy's elementwise float64 arithmetic is
+    # the same IEEE rounding as Python's floats, so the values are those of a loop over frames).
+    padded = np.pad(track, ((half, len(taps) - 1 - half), (0, 0)), mode="edge")
+    acc = np.zeros_like(track)
+    for k, w in enumerate(taps):
+        acc = acc + w * padded[k : k + n]
+    clamped = np.where(acc > 1.0, 1.0, np.where(acc > 0.0, acc, 0.0))
+    return [tuple(row) for row in clamped.tolist()]
 
 
 @dataclass(eq=False)
