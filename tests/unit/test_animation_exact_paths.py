@@ -1,4 +1,5 @@
-"""The emotion layer's settled shortcut gives exactly what evaluating every ramp gives."""
+"""Shortcuts that must give exactly what the plain computation gives: the emotion layer's
+settled states, and the viseme smoothing done with numpy."""
 
 from __future__ import annotations
 
@@ -11,8 +12,11 @@ from hypothesis import strategies as st
 from agent_bridge.animation import EngineConfig
 from agent_bridge.animation.layers import EmotionLayer, FaceDraft, Timeline, Utterance
 from agent_bridge.animation.layers.emotion import _arrival
+from agent_bridge.animation.layers.visemes import _hann, coarticulate
 from schemas.channels import CHANNEL_INDEX, CHANNELS
-from schemas.messages import EMOTIONS
+from schemas.messages import EMOTIONS, VISEMES
+
+PP = VISEMES.index("PP")
 
 
 def every_ramp(layer: EmotionLayer, t: float) -> tuple[list[float], float]:
@@ -84,3 +88,37 @@ def test_arrival_is_the_first_float_at_which_a_ramp_holds() -> None:
         assert (at - t0) * inv >= 1.0
         assert (math.nextafter(at, -math.inf) - t0) * inv < 1.0
     assert _arrival((5.0, 0.4, 0.4, 0.0)) == -math.inf
+
+
+def smoothed_by_loop(track: list[tuple[float, ...]], rate: float) -> list[tuple[float, ...]]:
+    """The coarticulation kernel frame by frame in plain floats (edges held), clamped."""
+    taps = _hann(rate)
+    half, n = len(taps) // 2, len(track)
+    out = []
+    for i in range(n):
+        frame = []
+        for j in range(len(track[0])):
+            acc = 0.0
+            for k, w in enumerate(taps):
+                acc += w * track[min(n - 1, max(0, i + k - half))][j]
+            frame.append(1.0 if acc > 1.0 else (acc if acc > 0.0 else 0.0))
+        out.append(tuple(frame))
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    n=st.sampled_from([1, 2, 5, 9, 40]),
+    rate=st.sampled_from([100.0, 50.0, 30.0, 10.0, 1.0]),
+)
+def test_numpy_smoothing_is_the_frame_by_frame_loop_bit_for_bit(
+    seed: int, n: int, rate: float
+) -> None:
+    rng = random.Random(seed)
+    # No PP at all, so no closure is made and the smoothing alone is compared.
+    frames = [
+        tuple(0.0 if j == PP else rng.choice([0.0, rng.randint(0, 255) / 255]) for j in range(15))
+        for _ in range(n)
+    ]
+    assert coarticulate(frames, rate) == smoothed_by_loop(frames, rate)
