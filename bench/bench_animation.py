@@ -2,7 +2,8 @@
 
 Target: one frame of a 52-target ARKit rig with every layer on (emotion, mouth, eyes, head) in at
 most 20 us on one core, so one process can animate thousands of agents at 30 fps. Rows for the
-speech layers alone (the paper's face) stand beside it. Run: ``python -m bench animation``.
+speech layers alone (the paper's face) stand beside it; so does the first layout of a fed 6 s
+utterance (it runs inside the next frame tick). Run: ``python -m bench animation``.
 """
 
 from __future__ import annotations
@@ -10,20 +11,22 @@ from __future__ import annotations
 import math
 import os
 import statistics
+import time
 import timeit
 from collections.abc import Callable
 
 import numpy as np
 
 from agent_bridge.animation import Engine, EngineConfig, load_profile
-from schemas import Analysis, Magnitudes, SentenceAnalysis
+from schemas import VISEMES, Analysis, Magnitudes, SentenceAnalysis, VisemeTrack
 
 TITLE = "Animation engine: one frame"
 TARGET_US = 20.0
 
 
-def _utterance(utterance: str, duration: float, seed: int) -> Analysis:
-    """A speech-like utterance: three sentences and a 4 Hz syllable envelope at 100 Hz."""
+def _utterance(utterance: str, duration: float, seed: int, visemes: bool = False) -> Analysis:
+    """A speech-like utterance: three sentences and a 4 Hz syllable envelope at 100 Hz (and,
+    with ``visemes``, a 100 Hz viseme track of a few active visemes per frame)."""
     rng = np.random.default_rng(seed)
     t = np.arange(math.ceil(duration * 100)) / 100
     env = -50 + 25 * np.sin(2 * np.pi * 4 * t) + rng.normal(0, 2, len(t))
@@ -34,6 +37,10 @@ def _utterance(utterance: str, duration: float, seed: int) -> Analysis:
         )
         for i in range(3)
     )
+    track = None
+    if visemes:
+        frames = rng.uniform(0, 1, (len(t), len(VISEMES))) * (rng.uniform(0, 1, (len(t), 15)) < 0.2)
+        track = VisemeTrack.from_weights(frames.tolist(), 100.0)
     return Analysis(
         "bench",
         utterance,
@@ -42,7 +49,21 @@ def _utterance(utterance: str, duration: float, seed: int) -> Analysis:
         100.0,
         tuple(float(v) for v in np.clip(env, -100, 0)),
         "bench",
+        visemes=track,
     )
+
+
+def _first_layout_us(analysis: Analysis, runs: int) -> tuple[float, float]:
+    """(best, median) microseconds of the first ``channels_at`` after ``feed`` on a fresh engine
+    with every layer: the layout of the fed utterance (each layer derives its data once)."""
+    took = []
+    for _ in range(runs):
+        engine = Engine(seed=1)
+        engine.feed(analysis, 0.0)
+        start = time.perf_counter()
+        engine.channels_at(0.5)
+        took.append(time.perf_counter() - start)
+    return min(took) * 1e6, statistics.median(took) * 1e6
 
 
 def _per_call_us(fn: Callable[[], object], number: int, repeat: int) -> tuple[float, float]:
@@ -109,7 +130,7 @@ def run(quick: bool) -> str:
         sparse = _per_call_us(lambda r=rig: r.weights(channels), number, repeat)
         dense = _per_call_us(lambda r=rig: r.weights_numpy(channels), number, repeat)
         lines.append(
-            _row(f"`rig.weights(ch)`, floats over a sparse table, {name}", str(len(rig)), sparse)
+            _row(f"`rig.weights(ch)`, floats over sparse columns, {name}", str(len(rig)), sparse)
         )
         lines.append(
             _row(f"`rig.weights_numpy(ch)`, numpy matrix product, {name}", str(len(rig)), dense)
@@ -136,6 +157,12 @@ def run(quick: bool) -> str:
         f"| `engine.feed(analysis, start)`, 60 s utterance (6,000 envelope points) | - | "
         f"{feed[0]:,.0f} | {feed[1]:,.0f} |"
     )
+    for label, spoken in (("with visemes", True), ("no viseme track", False)):
+        layout = _first_layout_us(_utterance("six", 6.0, 4, visemes=spoken), 5 if quick else 30)
+        lines.append(
+            f"| first layout after `feed`, 6 s utterance {label}, every layer | - | "
+            f"{layout[0]:,.0f} | {layout[1]:,.0f} |"
+        )
     best = frame[0]
     lines += [
         "",
@@ -144,6 +171,8 @@ def run(quick: bool) -> str:
         f"{'met' if best <= TARGET_US else 'NOT met'}; speech layers alone {paper[0]:.1f} us); "
         f"about {1e6 / best / 30:,.0f} agents at 30 fps per core. `Rig.weights` uses the float "
         "loop; the numpy path is the reference it is tested against. `feed` runs once per "
-        "utterance (envelope smoothing and the timeline), not per frame.",
+        "utterance (envelope smoothing and the timeline), not per frame; the first layout after "
+        "it runs in the next frame tick (visemes coarticulated, syllables found: once per "
+        "utterance).",
     ]
     return "\n".join(lines)

@@ -487,8 +487,14 @@ def _talking_window(utt: Utterance) -> tuple[float, float, bool]:
     return on, max(spans[-1][1], utt.closed), utt.open
 
 
+#: Builds a Pose from its two parts without the named tuple's Python-level ``__new__`` (once per
+#: frame; the same tuple).
+_new_pose = tuple.__new__
+
+
 def _channels(face: FaceDraft, talking: bool, shown: str | None, limit: float) -> Channels:
-    pose = None if face.head is None and face.eyes is None else Pose(face.head, face.eyes)
+    head, eyes = face.head, face.eyes
+    pose = None if head is None and eyes is None else _new_pose(Pose, (head, eyes))
     return Channels.built(tuple(face.values), talking, shown, limit, pose)
 
 
