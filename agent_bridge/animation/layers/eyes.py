@@ -301,11 +301,15 @@ class EyesLayer:
     def blink_at(self, t: float) -> float:
         """The blink's lid value at ``t`` (0 open, 1 closed), before the emotional lids."""
         block = math.floor(t / BLOCK_S)
-        onsets, events = self._lid_events(block)
+        cached = self._blocks.get(block)
+        onsets, events = cached if cached is not None else self._lid_events(block)
         i = bisect_right(onsets, t) - 1
-        near = events[max(0, i - 1) : i + 1] if i >= 0 else []
-        if i < 1:  # a blink of the block before may still be closing
-            near = self._lid_events(block - 1)[1][-1:] + near
+        # The two latest blinks begun by t; with fewer in this block, the block before's last
+        # (it may still be closing).
+        if i >= 1:
+            near = events[i - 1 : i + 1]
+        else:
+            near = self._lid_events(block - 1)[1][-1:] + events[: i + 1]
         value = 0.0
         for onset, end, scale, double in near:
             if t < end:
