@@ -149,7 +149,7 @@ class VisemeLayer:
         entry = carried if isinstance(carried, tuple) else _ZERO
         for k in range(len(timeline.utts)):
             if k > 0:
-                entry = self._value(k - 1, timeline.starts[k] - timeline.starts[k - 1])
+                entry = tuple(self._value(k - 1, timeline.starts[k] - timeline.starts[k - 1]))
             self._entry.append(entry)
         last = len(timeline.utts) - 1
         release = self.config.mouth_release_s
@@ -188,7 +188,8 @@ class VisemeLayer:
         if value is not _ZERO:
             face.values[_SLICE] = [1.0 if v > 1.0 else (v if v > 0.0 else 0.0) for v in value]
 
-    def _value(self, k: int, tau: float) -> tuple[float, ...]:
+    def _value(self, k: int, tau: float) -> Sequence[float]:
+        # Lists, not tuples, per frame (a list comprehension is cheaper than tuple(generator)).
         release = self.config.mouth_release_s
         lips = self._lips[k]
         value = self._track_value(lips, tau)
@@ -197,10 +198,10 @@ class VisemeLayer:
             if entry is _ZERO and value is _ZERO:
                 return _ZERO  # 0 + (0 - 0) * s: the blend of rest with rest
             s = _smoothstep(tau / release)
-            value = tuple(e + (v - e) * s for e, v in zip(entry, value, strict=True))
+            value = [e + (v - e) * s for e, v in zip(entry, value, strict=True)]
         return value
 
-    def _track_value(self, lips: _Lips, tau: float) -> tuple[float, ...]:
+    def _track_value(self, lips: _Lips, tau: float) -> Sequence[float]:
         track = lips.track
         if not track or tau < lips.shown_from:
             return _ZERO
@@ -211,13 +212,13 @@ class VisemeLayer:
             i = int(x)
             u = x - i
             a, b = track[i], track[i + 1]
-            value = tuple(p + (q - p) * u for p, q in zip(a, b, strict=True))
+            value = [p + (q - p) * u for p, q in zip(a, b, strict=True)]
         else:
             fade = 1.0 - _smoothstep((x - last) / lips.rate / release)
-            value = tuple(p * fade for p in track[last])
+            value = [p * fade for p in track[last]]
         if tau - lips.shown_from < release:
             gain = _smoothstep((tau - lips.shown_from) / release)
-            value = tuple(v * gain for v in value)
+            value = [v * gain for v in value]
         return value
 
     def carry(self, index: int) -> object:
