@@ -214,11 +214,17 @@ class EyesLayer:
         self._owned: list[tuple[int, int]] = []  # per utterance: counts of it and before it
         self._by_utterance: tuple[list[tuple[float, float, float]], list[Glance]] = ([], [])
         self._blocks: dict[int, tuple[list[float], list[tuple[float, float, float, bool]]]] = {}
+        # Per block: the fixations' onsets, the fixations, and the last of the block before
+        # (asked on every frame; the module's caches are shared by every agent's layer).
+        self._gaze: dict[
+            int, tuple[tuple[float, ...], tuple[_Fixation, ...], _Fixation | None]
+        ] = {}
 
     # layout ---------------------------------------------------------------------------------
     def layout(self, timeline: Timeline) -> None:
         self._timeline = timeline
         self._blocks.clear()
+        self._gaze.clear()
         speech: list[tuple[float, float, float]] = []
         glances: list[Glance] = []
         owned: list[tuple[int, int]] = []
@@ -295,11 +301,15 @@ class EyesLayer:
     def blink_at(self, t: float) -> float:
         """The blink's lid value at ``t`` (0 open, 1 closed), before the emotional lids."""
         block = math.floor(t / BLOCK_S)
-        onsets, events = self._lid_events(block)
+        cached = self._blocks.get(block)
+        onsets, events = cached if cached is not None else self._lid_events(block)
         i = bisect_right(onsets, t) - 1
-        near = events[max(0, i - 1) : i + 1] if i >= 0 else []
-        if i < 1:  # a blink of the block before may still be closing
-            near = self._lid_events(block - 1)[1][-1:] + near
+        # The two latest blinks begun by t; with fewer in this block, the block before's last
+        # (it may still be closing).
+        if i >= 1:
+            near = events[i - 1 : i + 1]
+        else:
+            near = self._lid_events(block - 1)[1][-1:] + events[: i + 1]
         value = 0.0
         for onset, end, scale, double in near:
             if t < end:
@@ -322,16 +332,19 @@ class EyesLayer:
     # gaze -----------------------------------------------------------------------------------
     def gaze_at(self, t: float, gate: float, sad: float) -> tuple[float, float]:
         """Gaze (degrees): to the face's left, and up, with the talking gate and sadness."""
-        seed = self._timeline.seed
         block = math.floor(t / BLOCK_S)
-        fixes = _fixations(seed, block)
-        j = bisect_right(_fixation_onsets(seed, block), t) - 1
+        fixations = self._gaze.get(block)
+        if fixations is None:
+            fixations = self._fixations(block)
+        onsets, fixes, prior_last = fixations
+        j = bisect_right(onsets, t) - 1
         current = fixes[j]
         if j > 0:
             previous = fixes[j - 1]
+        elif prior_last is not None:
+            previous = prior_last
         else:
-            prior = _fixations(seed, block - 1)
-            previous = prior[-1] if prior else current
+            previous = current
         s = smoothstep((t - current.onset) / SACCADE_S)
         shrink = 1.0 - 0.5 * gate
         yaw = shrink * (previous.yaw + (current.yaw - previous.yaw) * s)
@@ -349,22 +362,44 @@ class EyesLayer:
         scale = self.settings.gaze_scale
         return scale * yaw, scale * pitch
 
+    def _fixations(
+        self, block: int
+    ) -> tuple[tuple[float, ...], tuple[_Fixation, ...], _Fixation | None]:
+        seed = self._timeline.seed
+        prior = _fixations(seed, block - 1)
+        found = (
+            _fixation_onsets(seed, block),
+            _fixations(seed, block),
+            prior[-1] if prior else None,
+        )
+        if len(self._gaze) >= 16:
+            self._gaze.clear()
+        self._gaze[block] = found
+        return found
+
     # sampling -------------------------------------------------------------------------------
     def sample(self, t: float, shown: int, face: FaceDraft) -> None:
         if not self.settings.enabled:
             return
         values = face.values
-        base = min(0.6, 0.25 * values[_SAD] + 0.12 * values[_ANGRY])
+        base = 0.25 * values[_SAD] + 0.12 * values[_ANGRY]
+        base = base if base < 0.6 else 0.6
         lid = base + (1.0 - base) * self.blink_at(t)
         values[_BLINK_L] = values[_BLINK_R] = lid
         yaw, up = self.gaze_at(t, face.gate, values[_SAD])
         # Gaze stays well inside EYE_LOOK_FULL_DEG (at most about 30 degrees), so one side is
         # 0 and the other below 1; the clamps only guard scaled settings.
+        # The draft's eyeLook channels start at 0 (only this layer writes them): one of each
+        # pair is written, clamped as min(x, 1) is.
         side, lift = yaw * _PER_DEG, up * _PER_DEG
-        values[_LEFT], values[_RIGHT] = (
-            (min(side, 1.0), 0.0) if side > 0 else (0.0, min(-side, 1.0))
-        )
-        values[_UP], values[_DOWN] = (min(lift, 1.0), 0.0) if lift > 0 else (0.0, min(-lift, 1.0))
+        if side > 0:
+            values[_LEFT] = 1.0 if side > 1.0 else side
+        else:
+            values[_RIGHT] = 1.0 if -side > 1.0 else -side
+        if lift > 0:
+            values[_UP] = 1.0 if lift > 1.0 else lift
+        else:
+            values[_DOWN] = 1.0 if -lift > 1.0 else -lift
         if self.settings.pose:
             face.eyes = quat_from_angles(yaw, -up)  # looking up is a negative pitch
 

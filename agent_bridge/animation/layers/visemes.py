@@ -29,6 +29,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from agent_bridge.animation.layers.base import FaceDraft, Timeline, Utterance
 from agent_bridge.animation.tuning import EngineConfig
 from schemas import VISEMES
@@ -37,6 +39,10 @@ from schemas.channels import CHANNEL_INDEX
 #: The channels, :data:`schemas.VISEMES` order.
 VISEME_CHANNELS: tuple[str, ...] = tuple(f"viseme_{v}" for v in VISEMES)
 _INDEX = tuple(CHANNEL_INDEX[c] for c in VISEME_CHANNELS)
+#: The channels are declared in a row, so a frame's 15 values go in as one slice.
+_SLICE = slice(_INDEX[0], _INDEX[-1] + 1)
+if tuple(range(_SLICE.start, _SLICE.stop)) != _INDEX:  # pragma: no cover - a declaration mistake
+    raise RuntimeError("the viseme channels must be declared one after another")
 _PP = VISEMES.index("PP")
 #: Width of the coarticulation kernel, seconds (nine 10 ms taps, +-40 ms).
 KERNEL_S = 0.1
@@ -65,8 +71,8 @@ def coarticulate(frames: Sequence[Sequence[float]], rate: float) -> list[tuple[f
     n = len(frames)
     if n == 0:
         return []
-    columns = [[float(f[j]) for f in frames] for j in range(len(VISEMES))]
-    pp = columns[_PP]
+    track = np.array(frames, dtype=np.float64)[:, : len(VISEMES)]
+    pp = track[:, _PP].tolist()
     # On top (above a floor, so a silent all-zero frame is no closure) or over half.
     closed = [pp[i] >= 0.5 or (pp[i] > 0.2 and pp[i] >= max(frames[i])) for i in range(n)]
     hold = max(1, round(MIN_CLOSURE_S * rate))
@@ -81,20 +87,19 @@ def coarticulate(frames: Sequence[Sequence[float]], rate: float) -> list[tuple[f
             i = max(j, i + hold)
         else:
             i += 1
+    track[:, _PP] = pp
     taps = _hann(rate)
     half = len(taps) // 2
-    smoothed = []
-    for column in columns:
-        out = []
-        for i in range(n):
-            acc = 0.0
-            for k, w in enumerate(taps):
-                src = i + k - half
-                # Beyond the ends the track is what its edge frames say (no invented silence).
-                acc += w * column[0 if src < 0 else (n - 1 if src >= n else src)]
-            out.append(1.0 if acc > 1.0 else (acc if acc > 0.0 else 0.0))
-        smoothed.append(out)
-    return [tuple(col[i] for col in smoothed) for i in range(n)]
+    # Beyond the ends the track is what its edge frames say (no invented silence): edge padding.
+    # Each frame's value is 0 + w0 * x[i - half] + w1 * x[i - half + 1] + ..., added in that
+    # order, over every frame and channel at once (numpy's elementwise float64 arithmetic is
+    # the same IEEE rounding as Python's floats, so the values are those of a loop over frames).
+    padded = np.pad(track, ((half, len(taps) - 1 - half), (0, 0)), mode="edge")
+    acc = np.zeros_like(track)
+    for k, w in enumerate(taps):
+        acc = acc + w * padded[k : k + n]
+    clamped = np.where(acc > 1.0, 1.0, np.where(acc > 0.0, acc, 0.0))
+    return [tuple(row) for row in clamped.tolist()]
 
 
 @dataclass(eq=False)
@@ -144,7 +149,7 @@ class VisemeLayer:
         entry = carried if isinstance(carried, tuple) else _ZERO
         for k in range(len(timeline.utts)):
             if k > 0:
-                entry = self._value(k - 1, timeline.starts[k] - timeline.starts[k - 1])
+                entry = tuple(self._value(k - 1, timeline.starts[k] - timeline.starts[k - 1]))
             self._entry.append(entry)
         last = len(timeline.utts) - 1
         release = self.config.mouth_release_s
@@ -172,26 +177,31 @@ class VisemeLayer:
         return lips
 
     def sample(self, t: float, shown: int, face: FaceDraft) -> None:
-        values = face.values
+        # The draft's viseme channels start at 0 (only this layer writes them), so lips at rest
+        # (no track, or none shown yet) need no writing.
         if shown < 0:
             entry = self._entry[0] if self._entry else _ZERO
-            for index, v in zip(_INDEX, entry, strict=True):
-                values[index] = v
+            if entry is not _ZERO:
+                face.values[_SLICE] = entry
             return
-        for index, v in zip(_INDEX, self._value(shown, t - self._starts[shown]), strict=True):
-            values[index] = 1.0 if v > 1.0 else (v if v > 0.0 else 0.0)
+        value = self._value(shown, t - self._starts[shown])
+        if value is not _ZERO:
+            face.values[_SLICE] = [1.0 if v > 1.0 else (v if v > 0.0 else 0.0) for v in value]
 
-    def _value(self, k: int, tau: float) -> tuple[float, ...]:
+    def _value(self, k: int, tau: float) -> Sequence[float]:
+        # Lists, not tuples, per frame (a list comprehension is cheaper than tuple(generator)).
         release = self.config.mouth_release_s
         lips = self._lips[k]
         value = self._track_value(lips, tau)
         if tau < release:
             entry = self._entry[k] if k < len(self._entry) else _ZERO
+            if entry is _ZERO and value is _ZERO:
+                return _ZERO  # 0 + (0 - 0) * s: the blend of rest with rest
             s = _smoothstep(tau / release)
-            value = tuple(e + (v - e) * s for e, v in zip(entry, value, strict=True))
+            value = [e + (v - e) * s for e, v in zip(entry, value, strict=True)]
         return value
 
-    def _track_value(self, lips: _Lips, tau: float) -> tuple[float, ...]:
+    def _track_value(self, lips: _Lips, tau: float) -> Sequence[float]:
         track = lips.track
         if not track or tau < lips.shown_from:
             return _ZERO
@@ -202,13 +212,13 @@ class VisemeLayer:
             i = int(x)
             u = x - i
             a, b = track[i], track[i + 1]
-            value = tuple(p + (q - p) * u for p, q in zip(a, b, strict=True))
+            value = [p + (q - p) * u for p, q in zip(a, b, strict=True)]
         else:
             fade = 1.0 - _smoothstep((x - last) / lips.rate / release)
-            value = tuple(p * fade for p in track[last])
+            value = [p * fade for p in track[last]]
         if tau - lips.shown_from < release:
             gain = _smoothstep((tau - lips.shown_from) / release)
-            value = tuple(v * gain for v in value)
+            value = [v * gain for v in value]
         return value
 
     def carry(self, index: int) -> object:
