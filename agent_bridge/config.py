@@ -200,14 +200,19 @@ class AnalysisSettings:
     """Utterances of one agent waiting or in analysis; one more is rejected as ``overloaded``."""
     max_queue_total: int = 64
     timeout_s: float = 30.0
-    """Longest analysis of one utterance before it is reported as ``timeout``."""
+    """Longest analysis of one utterance, from the moment a worker takes it, before it is
+    reported as ``timeout`` (and its worker replaced)."""
+    max_wait_s: float = 30.0
+    """Longest wait for a worker: an utterance expected to wait longer (the jobs ahead per
+    worker times the recent mean analysis time) is refused at once as ``overloaded``, and one
+    still waiting after it is refused then."""
     adapt: bool = True
     """Per-agent speaker adaptation of the predictor."""
 
     def __post_init__(self) -> None:
         if self.workers < 0:
             raise ConfigError("analysis.workers must be >= 0 (0 = one per core)")
-        _positive(self, "max_queue_per_agent", "max_queue_total", "timeout_s")
+        _positive(self, "max_queue_per_agent", "max_queue_total", "timeout_s", "max_wait_s")
 
     @property
     def worker_count(self) -> int:

@@ -1,35 +1,47 @@
-"""The analysis executor: audio work in a process pool, never on the event loop.
+"""The analysis executor: audio work in worker processes, never on the event loop.
 
 Decoding, segmentation, Praat features and the envelope (``predictor.extract_*``) are C-heavy and
-run in a :class:`~concurrent.futures.ProcessPoolExecutor` of ``forkserver`` processes (not
-``fork``: the bridge's own threads and sockets must not be copied into workers), one per core by
-default. The cheap SVR prediction and the per-agent speaker adaptation run in the main process,
-because the adapter is per-agent state.
+run in ``forkserver`` processes (not ``fork``: the bridge's own threads and sockets must not be
+copied into workers), one per core by default. Each worker is its own one-process
+:class:`~concurrent.futures.ProcessPoolExecutor` (a *slot*), so one worker can be stopped and
+replaced without touching the others. The cheap SVR prediction and the per-agent speaker
+adaptation run in the main process, because the adapter is per-agent state.
 
 Bounds and policies:
 
 - admission (:class:`~agent_bridge.core.buffers.AdmissionCounter`): at most ``max_queue_per_agent``
   utterances of one agent and ``max_queue_total`` in all are waiting or in analysis; one more is
   refused with an ``overloaded`` error event, never dropped silently;
-- a worker that dies (segfault, OOM kill) breaks the pool, and every job in flight in it fails;
-  a fresh pool replaces it. Only the culprit gets a ``worker_crashed`` event: a job that was
-  alone in the broken pool is the culprit; the others are *suspects* and run once more, one
-  suspect at a time, so a suspect in flight at the next crash is the culprit too, and a suspect
-  that finishes was innocent. No job runs more than twice;
-- an analysis running past ``analysis_timeout_s`` gets a ``timeout`` event;
+- the queue is served within a bound: an utterance is refused at the door (``overloaded``) when
+  the queue ahead of it would take longer than ``max_wait_s`` to reach a worker (the jobs ahead
+  per worker times the recent mean analysis time), and one that still waits ``max_wait_s`` for
+  a worker is refused then, without running;
+- jobs wait here, not in a pool: a job goes to a worker only when that worker is idle, so the
+  ``timeout_s`` clock starts when a worker takes the job and measures the analysis alone. A job
+  running past it gets a ``timeout`` event and its worker is killed and replaced (its result
+  would come too late for anyone), so a slow analysis does not hold the worker for the jobs
+  behind it;
+- a worker that dies (segfault, OOM kill, killed from outside) fails only the job it held; a
+  fresh worker replaces it. A job that was alone in analysis is the culprit and gets a
+  ``worker_crashed`` event; one that ran beside others is a *suspect* and runs once more, one
+  suspect at a time, so a suspect that crashes again is the culprit, and one that finishes was
+  innocent. No job runs more than twice;
 - on shutdown, utterances in flight get ``shutdown`` events and the workers are terminated.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import math
 import multiprocessing
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TypeVar
 
 from agent_bridge.analysis import worker
@@ -46,8 +58,10 @@ log = logging.getLogger("emomorph.executor")
 
 Job = AnalyzeWav | AnalyzeSamples
 T = TypeVar("T")
-#: Broken pools whose in-flight count is remembered (their jobs are still being told apart).
-BROKEN_POOLS_REMEMBERED = 16
+#: Weight of the newest analysis in the mean analysis time that admission estimates waits with.
+MEAN_WEIGHT = 0.3
+#: Pause between tries to start a replacement worker that failed to start.
+RESTART_PAUSE_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -63,6 +77,17 @@ class Outcome:
     analysis_ms: float
 
 
+@dataclass(eq=False)
+class _Slot:
+    """One worker: a one-process pool, replaced whole when its worker must go."""
+
+    pool: ProcessPoolExecutor
+    renewals: int = field(default=0)
+
+    def processes(self) -> list[multiprocessing.process.BaseProcess]:
+        return list((getattr(self.pool, "_processes", None) or {}).values())
+
+
 class AnalysisExecutor:
     """Runs analyses; call :meth:`start` before :meth:`analyze`, :meth:`close` at the end.
 
@@ -70,7 +95,9 @@ class AnalysisExecutor:
         workers: worker processes.
         max_per_agent: admitted utterances per agent.
         max_total: admitted utterances in all.
-        timeout_s: longest analysis.
+        timeout_s: longest analysis, counted from the moment a worker takes it.
+        max_wait_s: longest wait for a worker; a job expected to wait longer is refused at
+            :meth:`admit`.
         adapt: keep a speaker adapter per agent.
         predictor: builds the predictor, once in this process and once in each worker.
     """
@@ -82,24 +109,29 @@ class AnalysisExecutor:
         max_per_agent: int,
         max_total: int,
         timeout_s: float,
+        max_wait_s: float = math.inf,
         adapt: bool = True,
         predictor: PredictorFactory = ShippedPredictor,
     ) -> None:
         self.workers = workers
         self.timeout_s = timeout_s
+        self.max_wait_s = max_wait_s
         self.adapt = adapt
         self.predictor_factory = predictor
         self.admission = AdmissionCounter(per_agent=max_per_agent, total=max_total)
-        self._pool: ProcessPoolExecutor | None = None
-        self._generation = 0
-        # Every submission in flight and the pool generation it runs in; when a pool breaks,
-        # the submissions in flight in it are remembered, to tell a lone culprit from suspects.
-        self._inflight: dict[object, int] = {}  # futures of any result type
-        self._broken_with: dict[int, int] = {}
+        self._slots: list[_Slot] = []
+        self._idle: deque[_Slot] = deque()
+        # Jobs waiting for a worker, oldest first; each is handed a slot (or None: closing).
+        self._waiters: deque[asyncio.Future[_Slot | None]] = deque()
+        self._running = 0  # jobs in a worker now (tells a lone culprit from suspects)
+        self._restarts: set[asyncio.Task[None]] = set()
         self._suspects = asyncio.Lock()
         self._predictor: Predictor | None = None
         self._adapters: dict[str, SpeakerAdapter] = {}
+        self.mean_analysis_s: float | None = None
         self.crashes = 0
+        self.timeouts = 0
+        self.refused_waits = 0
         self.closing = False
 
     @property
@@ -109,7 +141,7 @@ class AnalysisExecutor:
     def _new_pool(self) -> ProcessPoolExecutor:
         ctx = multiprocessing.get_context("forkserver")
         return ProcessPoolExecutor(
-            self.workers,
+            1,
             mp_context=ctx,
             initializer=worker.init_worker,
             initargs=(self.predictor_factory,),
@@ -121,30 +153,92 @@ class AnalysisExecutor:
         # Reading the model file is blocking I/O: keep it off the event loop.
         await asyncio.to_thread(backend.load)
         self._predictor = backend
-        self._pool = self._new_pool()
-        await self._warm(self._pool)
-
-    async def _warm(self, pool: ProcessPoolExecutor) -> None:
-        # One call per worker makes the pool start every process (and import the predictor)
-        # now rather than on the first utterance.
+        self._slots = [_Slot(self._new_pool()) for _ in range(self.workers)]
+        # One call per worker starts its process (and imports the predictor) now rather than
+        # on the first utterance.
         loop = asyncio.get_running_loop()
         await asyncio.gather(
-            *(loop.run_in_executor(pool, worker.ping) for _ in range(self.workers))
+            *(loop.run_in_executor(slot.pool, worker.ping) for slot in self._slots)
+        )
+        self._idle.extend(self._slots)
+
+    # workers ------------------------------------------------------------------------------------
+    def _replace(self, slot: _Slot, why: str) -> None:
+        """Kill ``slot``'s worker, give the slot a fresh one, and hand it out once it is warm."""
+        old, procs = slot.pool, slot.processes()
+        old.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            if proc.is_alive():
+                proc.kill()
+        if self.closing:
+            return
+        slot.pool = self._new_pool()
+        slot.renewals += 1
+        log.warning("analysis worker replaced (%s)", why)
+        task = asyncio.get_running_loop().create_task(self._warm(slot), name="worker-restart")
+        self._restarts.add(task)
+        task.add_done_callback(self._restarts.discard)
+
+    async def _warm(self, slot: _Slot) -> None:
+        loop = asyncio.get_running_loop()
+        while not self.closing:
+            try:
+                await loop.run_in_executor(slot.pool, worker.ping)
+            except BrokenProcessPool:
+                log.warning("a replacement analysis worker died while starting; trying again")
+                await asyncio.sleep(RESTART_PAUSE_S)
+                if not self.closing:
+                    slot.pool.shutdown(wait=False, cancel_futures=True)
+                    slot.pool = self._new_pool()
+                continue
+            except RuntimeError:  # the pool was shut down under us: closing
+                return
+            self._release(slot)
+            return
+
+    async def _acquire(self) -> _Slot | None:
+        """An idle worker, in arrival order; ``None`` when the executor closes meanwhile."""
+        if self._idle and not self._waiters:
+            return self._idle.popleft()
+        waiter: asyncio.Future[_Slot | None] = asyncio.get_running_loop().create_future()
+        self._waiters.append(waiter)
+        try:
+            return await waiter
+        except asyncio.CancelledError:
+            if waiter.done() and not waiter.cancelled():
+                handed = waiter.result()  # handed a worker as it was cancelled: pass it on
+                if handed is not None:
+                    self._release(handed)
+            else:
+                with contextlib.suppress(ValueError):
+                    self._waiters.remove(waiter)
+            raise
+
+    def _release(self, slot: _Slot) -> None:
+        if self.closing:
+            return
+        while self._waiters:
+            waiter = self._waiters.popleft()
+            if not waiter.done():
+                waiter.set_result(slot)
+                return
+        self._idle.append(slot)
+
+    def expected_wait_s(self) -> float:
+        """How long one more job would wait for a worker: the admitted jobs ahead of it, per
+        worker, times the recent mean analysis time (0 until one analysis has been timed)."""
+        mean = self.mean_analysis_s
+        if mean is None or self.admission.total < self.workers:
+            return 0.0
+        return (self.admission.total // max(1, self.workers)) * mean
+
+    def _timed(self, seconds: float) -> None:
+        mean = self.mean_analysis_s
+        self.mean_analysis_s = (
+            seconds if mean is None else MEAN_WEIGHT * seconds + (1 - MEAN_WEIGHT) * mean
         )
 
-    def _replace_pool(self, generation: int) -> None:
-        if generation != self._generation or self.closing:
-            return  # another caller already replaced it
-        self.crashes += 1
-        old = self._pool
-        self._broken_with[generation] = sum(1 for g in self._inflight.values() if g == generation)
-        self._broken_with.pop(generation - BROKEN_POOLS_REMEMBERED, None)
-        self._generation += 1
-        self._pool = self._new_pool()
-        log.warning("analysis worker died; pool replaced (%d crashes so far)", self.crashes)
-        if old is not None:
-            old.shutdown(wait=False, cancel_futures=True)
-
+    # admission ----------------------------------------------------------------------------------
     def adapter_for(self, agent: str) -> SpeakerAdapter | None:
         """The agent's speaker adapter (created on first use), or ``None`` without adaptation."""
         if not self.adapt or self._predictor is None:
@@ -159,21 +253,39 @@ class AnalysisExecutor:
         """Reserve room for ``job``.
 
         Raises:
-            InputRejected: ``overloaded`` (the queue of its agent or the total is full) or
-                ``shutdown``.
+            InputRejected: ``overloaded`` (the queue of its agent or the total is full, or it
+                would wait longer than ``max_wait_s`` for a worker) or ``shutdown``.
         """
         if self.closing:
             raise InputRejected("shutdown", job.agent, job.utterance, "the bridge is stopping")
+        wait = self.expected_wait_s()
+        if wait > self.max_wait_s:
+            self.refused_waits += 1
+            raise InputRejected(
+                "overloaded",
+                job.agent,
+                job.utterance,
+                f"analysis queue would take about {wait:.0f} s to reach a worker"
+                f" (limit {self.max_wait_s:g} s)",
+            )
         refused = self.admission.try_admit(job.agent)
         if refused is not None:
             raise InputRejected("overloaded", job.agent, job.utterance, refused)
 
+    def try_admit(self, agent: str) -> bool:
+        """Reserve room for optional work of ``agent`` (a look); ``False`` when full or when it
+        would wait longer than ``max_wait_s``."""
+        if self.closing or self.expected_wait_s() > self.max_wait_s:
+            return False
+        return self.admission.try_admit(agent) is None
+
+    # work ---------------------------------------------------------------------------------------
     async def analyze(self, job: Job) -> Outcome:
         """Analyse an admitted job (see :meth:`admit`); releases its admission when done.
 
         Raises:
-            InputRejected: the audio is bad, a worker crashed, it timed out, or the bridge is
-                shutting down.
+            InputRejected: the audio is bad, a worker crashed, it timed out, it waited too long
+                for a worker, or the bridge is shutting down.
         """
         try:
             return await self._analyze(job)
@@ -222,10 +334,6 @@ class AnalysisExecutor:
         finally:
             self.admission.release(look.agent)
 
-    def try_admit(self, agent: str) -> bool:
-        """Reserve room for optional work of ``agent`` (a look); ``False`` when full."""
-        return not self.closing and self.admission.try_admit(agent) is None
-
     def predict_sentences(
         self, extraction: Extraction, agent: str, utterance: str
     ) -> tuple[SentenceAnalysis, ...]:
@@ -256,10 +364,11 @@ class AnalysisExecutor:
     async def _call(
         self, agent: str, utterance: str, fn: Callable[..., T | Failed], *args: object
     ) -> T:
-        """Run ``fn(*args)`` in the pool and return its value.
+        """Run ``fn(*args)`` in a worker and return its value.
 
         Raises:
-            InputRejected: the worker reported bad input, crashed on it, or took too long.
+            InputRejected: the worker reported bad input, crashed on it, or took too long, or
+                no worker was free within ``max_wait_s``.
         """
         suspect = False
         while True:
@@ -277,53 +386,75 @@ class AnalysisExecutor:
                     utterance,
                     "an analysis worker died while analysing this utterance",
                 )
-            suspect = True  # in flight beside others: run once more to find out
+            suspect = True  # in analysis beside others: run once more to find out
         if isinstance(result, Failed):
             code = result.code if result.code in ERROR_CODES else "bad_audio"
             raise InputRejected(code, agent, utterance, result.message)
         if result is None:
-            raise RuntimeError("a pool submission ended with no result")  # a bug
+            raise RuntimeError("a worker call ended with no result")  # a bug
         return result
+
+    def _shutdown(self, agent: str, utterance: str) -> InputRejected:
+        return InputRejected(
+            "shutdown", agent, utterance, "the bridge stopped before this utterance was analysed"
+        )
+
+    async def _take_worker(self, agent: str, utterance: str) -> _Slot:
+        bound = self.max_wait_s if math.isfinite(self.max_wait_s) else None
+        try:
+            async with asyncio.timeout(bound):
+                slot = await self._acquire()
+        except TimeoutError:
+            self.refused_waits += 1
+            raise InputRejected(
+                "overloaded",
+                agent,
+                utterance,
+                f"no analysis worker was free within {self.max_wait_s:g} s",
+            ) from None
+        if slot is None:
+            raise self._shutdown(agent, utterance)
+        return slot
 
     async def _submit(
         self, agent: str, utterance: str, fn: Callable[..., T | Failed], args: tuple[object, ...]
     ) -> tuple[int, T | Failed | None]:
-        """One submission: ``(0, result)``, or ``(n, None)`` when the pool broke with ``n``
-        submissions in flight."""
-        if self._pool is None:
-            if self.closing:
-                raise InputRejected(
-                    "shutdown", agent, utterance, "the bridge stopped before this was analysed"
-                )
+        """One run on an idle worker: ``(0, result)``, or ``(n, None)`` when the worker died with
+        ``n`` jobs in analysis (its own included)."""
+        if self.closing:
+            raise self._shutdown(agent, utterance)
+        if not self._slots:
             raise RuntimeError("AnalysisExecutor.start() was not called")  # a bug
-        generation = self._generation
-        try:
-            fut: Future[T | Failed] = self._pool.submit(fn, *args)
-        except BrokenProcessPool:
-            # A worker died while it held nothing of ours (killed from outside while idle):
-            # the pool refuses new work until it is replaced; nothing was lost, so submit again.
-            if self.closing:
-                raise InputRejected(
-                    "shutdown", agent, utterance, "the bridge stopped before this was analysed"
-                ) from None
-            self._replace_pool(generation)
-            assert self._pool is not None  # just replaced
-            generation = self._generation
-            fut = self._pool.submit(fn, *args)
-        self._inflight[fut] = generation
+        while True:
+            slot = await self._take_worker(agent, utterance)
+            try:
+                fut: Future[T | Failed] = slot.pool.submit(fn, *args)
+            except BrokenProcessPool:
+                # Its worker died while it held nothing (killed from outside while idle): nothing
+                # was lost; replace it and take the next free worker.
+                self.crashes += 1
+                self._replace(slot, f"found dead while idle; {self.crashes} crashes so far")
+                continue
+            except RuntimeError:  # shut down under us
+                raise self._shutdown(agent, utterance) from None
+            break
+        # The worker was idle, so it takes the job now: the clock measures the analysis alone.
+        self._running += 1
+        started = time.perf_counter()
         try:
             result = await asyncio.wait_for(asyncio.wrap_future(fut), self.timeout_s)
         except BrokenProcessPool:
             if self.closing:
-                raise InputRejected(
-                    "shutdown",
-                    agent,
-                    utterance,
-                    "the bridge stopped before this utterance was analysed",
-                ) from None
-            self._replace_pool(generation)
-            return max(1, self._broken_with.get(generation, 1)), None
+                raise self._shutdown(agent, utterance) from None
+            beside = self._running  # this job and any still in analysis elsewhere
+            self.crashes += 1
+            self._replace(slot, f"died in analysis; {self.crashes} crashes so far")
+            return beside, None
         except TimeoutError:
+            self.timeouts += 1
+            self._timed(time.perf_counter() - started)
+            # Its result would come too late for anyone: free the worker for the jobs behind.
+            self._replace(slot, f"analysis of {agent}/{utterance} ran past {self.timeout_s:g} s")
             raise InputRejected(
                 "timeout",
                 agent,
@@ -331,28 +462,53 @@ class AnalysisExecutor:
                 f"analysis took longer than {self.timeout_s:g} s",
             ) from None
         except asyncio.CancelledError:
-            fut.cancel()
+            # Nobody wants the result (shutdown, or a stream look that was overtaken): the
+            # worker finishes it and is handed out again then (killing it would cost a restart).
+            if not fut.cancel():
+                loop = asyncio.get_running_loop()
+                fut.add_done_callback(lambda done: self._call_soon(loop, slot, done))
+            else:
+                self._release(slot)
             raise
         finally:
-            self._inflight.pop(fut, None)
+            self._running -= 1
+        self._timed(time.perf_counter() - started)
+        self._release(slot)
         return 0, result
+
+    def _call_soon(self, loop: asyncio.AbstractEventLoop, slot: _Slot, done: Future[T]) -> None:
+        # In the pool's thread: hand over to the loop (gone if the bridge already stopped).
+        with contextlib.suppress(RuntimeError):
+            loop.call_soon_threadsafe(self._finished, slot, done)
+
+    def _finished(self, slot: _Slot, done: Future[T]) -> None:
+        """A cancelled job's worker is done with it: idle again, or dead and replaced."""
+        if self.closing:
+            return
+        if isinstance(done.exception(), BrokenProcessPool):
+            self.crashes += 1
+            self._replace(slot, f"died in a cancelled analysis; {self.crashes} crashes so far")
+        else:
+            self._release(slot)
 
     def worker_pids(self) -> list[int]:
         """Pids of the live worker processes (for health reports, tests and memory figures)."""
-        pool = self._pool
-        if pool is None:
-            return []
-        procs = getattr(pool, "_processes", None) or {}
-        return [p.pid for p in procs.values() if p.pid is not None]
+        return [p.pid for slot in self._slots for p in slot.processes() if p.pid is not None]
 
     def close(self) -> None:
-        """Stop the workers now: queued work is cancelled, running work is terminated."""
+        """Stop the workers now: waiting work is refused, running work is terminated."""
         self.closing = True
-        pool, self._pool = self._pool, None
-        if pool is None:
-            return
-        procs = list((getattr(pool, "_processes", None) or {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
+        for task in self._restarts:
+            task.cancel()
+        while self._waiters:
+            waiter = self._waiters.popleft()
+            if not waiter.done():
+                waiter.set_result(None)
+        self._idle.clear()
+        slots, self._slots = self._slots, []
+        procs = [proc for slot in slots for proc in slot.processes()]
+        for slot in slots:
+            slot.pool.shutdown(wait=False, cancel_futures=True)
         for proc in procs:
             if proc.is_alive():
                 proc.terminate()

@@ -189,6 +189,7 @@ class Bridge:
                 max_per_agent=config.analysis.max_queue_per_agent,
                 max_total=config.analysis.max_queue_total,
                 timeout_s=config.analysis.timeout_s,
+                max_wait_s=config.analysis.max_wait_s,
                 adapt=config.analysis.adapt,
                 predictor=predictor,
             )
@@ -241,6 +242,9 @@ class Bridge:
             "playbacks": 0,
         }
         self.started = time.time()
+        # Shutdown steps and when each ended, seconds after stop() (in the "stopped" log line).
+        self._stop_at: float | None = None
+        self._stop_steps: list[tuple[str, float]] = []
 
     # wiring -------------------------------------------------------------------------------------
     @staticmethod
@@ -262,7 +266,13 @@ class Bridge:
 
     def stop(self) -> None:
         """Ask :meth:`run` to shut down gracefully (safe from a signal handler)."""
+        if self._stop_at is None:
+            self._stop_at = time.monotonic()
         self._stop.set()
+
+    def _stop_step(self, name: str) -> None:
+        if self._stop_at is not None:
+            self._stop_steps.append((name, time.monotonic() - self._stop_at))
 
     # run ----------------------------------------------------------------------------------------
     async def run(self) -> None:
@@ -306,14 +316,20 @@ class Bridge:
                 tg.create_task(self._janitor(), name="janitor")
                 await self._stop.wait()
                 await mqtt_task
+                self._stop_step("mqtt")
                 await self.server.close(1001, "bridge shutting down")
+                self._stop_step("viewers")
         finally:
+            self._stop_step("tasks")
             if self.executor is not None:
                 self.executor.close()
+                self._stop_step("workers")
             await self._close_outputs(started)
             if self.server is not None:
                 await self.server.close(1001, "bridge shutting down")
-            log.info("bridge stopped")
+            self._stop_step("outputs")
+            steps = ", ".join(f"{name} {at:.2f}" for name, at in self._stop_steps)
+            log.info("bridge stopped (seconds after the stop signal: %s)", steps or "none")
 
     @staticmethod
     async def _close_outputs(outputs: Sequence[Output]) -> None:
@@ -386,14 +402,17 @@ class Bridge:
                     self.ready.set()
                     await self._serve_connection(client)
                     await self._goodbye(client)
+                    self._stop_step("goodbye")
                     if cfg.use_shared_subscription:
                         await _end_session(client)
-                    return
             except aiomqtt.MqttError as exc:
                 if self.connected:
                     log.warning("broker connection lost: %s", exc)
                 else:
                     log.warning("cannot reach broker %s: %s", cfg.mqtt.broker_url, exc)
+            else:
+                self._stop_step("disconnect")
+                return
             finally:
                 self.connected = False
             if self._stop.is_set():
@@ -910,6 +929,9 @@ class Bridge:
             },
             "workers": len(ex.worker_pids()) if ex else 0,
             "worker_crashes": ex.crashes if ex else 0,
+            "worker_timeouts": ex.timeouts if ex else 0,
+            "analysis_refused_waits": ex.refused_waits if ex else 0,
+            "analysis_expected_wait_s": round(ex.expected_wait_s(), 2) if ex else 0.0,
             "model": ex.model_id if ex else None,
             "counts": dict(self.counts),
             "frame_interval_error_p99_ms": None if p99 is None else round(p99, 2),

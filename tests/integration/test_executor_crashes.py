@@ -1,5 +1,6 @@
-"""The analysis pool with real worker processes: crash attribution (workers that really die)
-and the queue places of stream looks."""
+"""The analysis pool with real worker processes: crash attribution (workers that really die),
+timeouts that measure the analysis and not the queue, the bound on the wait for a worker, and
+the queue places of stream looks."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import asyncio
 import io
 import os
 import signal
+import time
 
 import numpy as np
 import psutil
@@ -18,7 +20,7 @@ from agent_bridge.errors import InputRejected
 from agent_bridge.inputs.incremental import StreamProgress
 from agent_bridge.inputs.mqtt import AnalyzeWav
 from agent_bridge.shell.demo import load_clips
-from tests.integration.crashing_backend import CrashingPredictor
+from tests.integration.crashing_backend import STUCK_S, CrashingPredictor
 
 pytestmark = pytest.mark.asyncio
 
@@ -142,8 +144,8 @@ async def test_a_worker_killed_while_idle_costs_nothing() -> None:
     ex = executor()
     await ex.start()
     try:
-        pool = ex._pool
         victim = psutil.Process(ex.worker_pids()[0])
+        pool = next(s.pool for s in ex._slots if victim.pid in [p.pid for p in s.processes()])
         victim.kill()
         await asyncio.to_thread(victim.wait, 30)
         # The pool's own thread marks it broken once it sees the dead process.
@@ -156,5 +158,99 @@ async def test_a_worker_killed_while_idle_costs_nothing() -> None:
         assert outcome.analysis.utterance == "after-idle-kill"
         assert ex.crashes == 1
         assert len(ex.worker_pids()) >= 1
+    finally:
+        ex.close()
+
+
+async def test_a_stuck_analysis_times_out_alone_and_frees_its_worker() -> None:
+    """One worker; an analysis that never ends is in front of a good one. The stuck one gets
+    ``timeout`` after ``timeout_s`` of analysis and its worker is replaced; the good one, which
+    waited that long in the queue, is then analysed (before, its timeout clock ran while it
+    waited, and the stuck worker held the pool: it timed out too, the cascade of the soak)."""
+    ex = AnalysisExecutor(
+        workers=1,
+        max_per_agent=8,
+        max_total=8,
+        timeout_s=8.0,
+        adapt=False,
+        predictor=CrashingPredictor,
+    )
+    await ex.start()
+    try:
+        first_pid = ex.worker_pids()[0]
+        stuck, good = job("stuck"), job("good")
+        ex.admit(stuck)
+        ex.admit(good)
+        t0 = time.monotonic()
+        results = await asyncio.gather(ex.analyze(stuck), ex.analyze(good), return_exceptions=True)
+        elapsed = time.monotonic() - t0
+        assert isinstance(results[0], InputRejected), results[0]
+        assert results[0].code == "timeout"
+        assert isinstance(results[1], Outcome), results[1]
+        assert results[1].analysis.utterance == "good"
+        assert ex.timeouts == 1
+        assert ex.crashes == 0
+        assert elapsed < STUCK_S / 2  # the stuck worker was not waited for
+        assert not psutil.pid_exists(first_pid) or psutil.Process(first_pid).status() == "zombie"
+        assert ex.worker_pids() and ex.worker_pids()[0] != first_pid
+        assert ex.admission.total == 0
+        print(f"stuck then good, timeout 8 s: both answered in {elapsed:.1f} s")
+    finally:
+        ex.close()
+
+
+async def test_a_queue_that_cannot_be_served_in_time_refuses_at_the_door() -> None:
+    """Once an analysis has been timed, a job whose queue ahead would take longer than
+    ``max_wait_s`` to reach a worker is refused at :meth:`admit` with ``overloaded``; a job
+    admitted while the queue looked short but still waiting after ``max_wait_s`` (its worker
+    stuck) is refused then, without running."""
+    ex = AnalysisExecutor(
+        workers=1,
+        max_per_agent=8,
+        max_total=8,
+        timeout_s=60.0,
+        max_wait_s=60.0,
+        adapt=False,
+        predictor=CrashingPredictor,
+    )
+    await ex.start()
+    try:
+        warm = job("warm")
+        ex.admit(warm)
+        await ex.analyze(warm)
+        assert ex.mean_analysis_s is not None
+        mean = ex.mean_analysis_s
+        ex.max_wait_s = 1.5 * mean  # room for one job ahead per worker, not two
+        first, second = job("first"), job("second")
+        ex.admit(first)  # a worker is free
+        ex.admit(second)  # one ahead: about one mean
+        with pytest.raises(InputRejected) as refused:
+            ex.admit(job("third"))  # two ahead: about two means
+        assert refused.value.code == "overloaded"
+        assert "reach a worker" in refused.value.reason
+        assert ex.admission.total == 2
+        done = await asyncio.gather(ex.analyze(first), ex.analyze(second))
+        assert [o.analysis.utterance for o in done] == ["first", "second"]
+
+        # The door's estimate can be wrong (a stuck worker): the wait itself is bounded too.
+        ex.max_wait_s = 2.0
+        ex.mean_analysis_s = None  # no estimate: everything passes the door
+        stuck, late = job("stuck"), job("late")
+        ex.admit(stuck)
+        ex.admit(late)
+        running = asyncio.create_task(ex.analyze(stuck))
+        async with asyncio.timeout(30):
+            while ex._running == 0:  # noqa: ASYNC110 - until the stuck one holds the worker
+                await asyncio.sleep(0.01)
+        t0 = time.monotonic()
+        with pytest.raises(InputRejected) as waited:
+            await ex.analyze(late)
+        assert waited.value.code == "overloaded"
+        assert 1.9 <= time.monotonic() - t0 < 10.0
+        assert ex.refused_waits == 2
+        running.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await running
+        assert ex.admission.total == 0
     finally:
         ex.close()

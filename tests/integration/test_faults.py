@@ -36,10 +36,12 @@ pytestmark = [pytest.mark.broker]
 
 CLIPS: list[Clip] = load_clips()
 #: Queue limits raised for these tests: a backlog of queued utterances arrives at once after a
-#: restart, and the admission limit (tested elsewhere) must not be what these tests measure.
+#: restart, and the admission limits and the wait bound (tested elsewhere) must not be what these
+#: tests measure.
 QUEUE_ENV = {
     "EMOMORPH_ANALYSIS_MAX_QUEUE_PER_AGENT": "64",
     "EMOMORPH_ANALYSIS_MAX_QUEUE_TOTAL": "128",
+    "EMOMORPH_ANALYSIS_MAX_WAIT_S": "600",
 }
 
 
