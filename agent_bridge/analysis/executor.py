@@ -62,6 +62,8 @@ T = TypeVar("T")
 MEAN_WEIGHT = 0.3
 #: Pause between tries to start a replacement worker that failed to start.
 RESTART_PAUSE_S = 1.0
+#: Longest wait at close for terminated workers to exit (all together) before they are killed.
+CLOSE_WAIT_S = 0.3
 
 
 @dataclass(frozen=True)
@@ -512,5 +514,11 @@ class AnalysisExecutor:
         for proc in procs:
             if proc.is_alive():
                 proc.terminate()
+        # Bounded as a whole, so shutdown does not wait on a starved worker's exit.
+        deadline = time.monotonic() + CLOSE_WAIT_S
         for proc in procs:
-            proc.join(timeout=2.0)
+            proc.join(timeout=max(0.0, deadline - time.monotonic()))
+        for proc in procs:
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=0.1)

@@ -50,6 +50,7 @@ import aiomqtt
 from paho.mqtt import client as mqtt
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
+from paho.mqtt.reasoncodes import ReasonCode
 
 from agent_bridge import __version__
 from agent_bridge.analysis.backend import PredictorFactory, ShippedPredictor
@@ -114,6 +115,14 @@ CATCH_UP_FRAMES = 5
 INTERVALS_KEPT = 1000
 #: Longest wait for the broker's UNSUBACK when a shared member leaves, seconds.
 UNSUBSCRIBE_TIMEOUT_S = 2.0
+#: Shutdown bounds, so SIGTERM ends the process within about a second whatever the broker and
+#: viewers do: the last messages (shutdown events, ``offline``) are written within
+#: SHUTDOWN_FLUSH_S, and the DISCONNECT may take SHUTDOWN_DISCONNECT_S more.
+SHUTDOWN_FLUSH_S = 0.5
+SHUTDOWN_DISCONNECT_S = 0.5
+#: MQTT 5 DISCONNECT reason "Disconnect with Will Message": the broker publishes our will
+#: (``offline``) although we leave on purpose, used when the flush did not get it out.
+DISCONNECT_WITH_WILL = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -401,10 +410,14 @@ class Bridge:
                     )
                     self.ready.set()
                     await self._serve_connection(client)
-                    await self._goodbye(client)
+                    flushed = await self._goodbye(client)
                     self._stop_step("goodbye")
+                    # aiomqtt waits up to its timeout (10 s) for the DISCONNECT to complete.
+                    client.timeout = SHUTDOWN_DISCONNECT_S
                     if cfg.use_shared_subscription:
-                        await _end_session(client)
+                        await _end_session(client, with_will=not flushed)
+                    elif not flushed and cfg.mqtt.protocol == "5":
+                        await _disconnect(client, with_will=True)
             except aiomqtt.MqttError as exc:
                 if self.connected:
                     log.warning("broker connection lost: %s", exc)
@@ -496,8 +509,9 @@ class Bridge:
             self._outbox_event.clear()
             await self._outbox_event.wait()
 
-    async def _goodbye(self, client: aiomqtt.Client) -> None:
-        """On shutdown, while still connected: report abandoned work, say offline, flush."""
+    async def _goodbye(self, client: aiomqtt.Client) -> bool:
+        """On shutdown, while still connected: report abandoned work, say offline, flush
+        (within SHUTDOWN_FLUSH_S); whether all of it was written."""
         self._abandon_jobs()
         for key in self.assembler.abandon_all():
             self._reject(
@@ -507,12 +521,14 @@ class Bridge:
             )
         self._publish(self.status_topic, Status("offline").encode(), retain=True)
         try:
-            async with asyncio.timeout(3.0):
+            async with asyncio.timeout(SHUTDOWN_FLUSH_S):
                 while self._outbox:
                     await self._send(client, self._outbox[0])
                     self._outbox.popleft()
         except (TimeoutError, aiomqtt.MqttError) as exc:
             log.warning("could not flush %d messages on shutdown: %r", len(self._outbox), exc)
+            return False
+        return True
 
     def _publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
         self._enqueue(_Outgoing(topic, payload, retain))
@@ -958,16 +974,27 @@ def _paho(client: aiomqtt.Client) -> mqtt.Client:
     return client._client
 
 
-async def _end_session(client: aiomqtt.Client) -> None:
+async def _end_session(client: aiomqtt.Client, *, with_will: bool = False) -> None:
     """DISCONNECT with session expiry 0 (MQTT 5, section 3.14.2.2.2): the broker drops this
     session now, so a shared group stops giving it a share."""
     props = Properties(PacketTypes.DISCONNECT)  # type: ignore[no-untyped-call]
     props.SessionExpiryInterval = 0
+    await _disconnect(client, with_will=with_will, properties=props)
+
+
+async def _disconnect(
+    client: aiomqtt.Client, *, with_will: bool, properties: Properties | None = None
+) -> None:
+    """DISCONNECT now, waiting at most SHUTDOWN_DISCONNECT_S; ``with_will`` asks the broker to
+    publish the will (``offline``) anyway, for when the flush did not get it out."""
+    reason = (
+        ReasonCode(PacketTypes.DISCONNECT, identifier=DISCONNECT_WITH_WILL) if with_will else None
+    )
     paho = _paho(client)
-    if paho.disconnect(properties=props) != mqtt.MQTT_ERR_SUCCESS:
+    if paho.disconnect(reasoncode=reason, properties=properties) != mqtt.MQTT_ERR_SUCCESS:
         return
     with contextlib.suppress(TimeoutError):
-        await asyncio.wait_for(asyncio.shield(client._disconnected), 2.0)
+        await asyncio.wait_for(asyncio.shield(client._disconnected), SHUTDOWN_DISCONNECT_S)
 
 
 @dataclasses.dataclass(eq=False)

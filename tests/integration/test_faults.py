@@ -315,8 +315,12 @@ async def _sigterm_nothing_lost(unique_id: str, before: int, during: int, after:
                 assert await retained(broker, status_topic) == b"online"
                 # Utterances arrive every 0.2 s; the bridge is told to stop part way through.
                 await speak(range(before))
+                t0 = time.monotonic()
                 code = await asyncio.to_thread(bridge.stop, 10.0)
+                stop_s = time.monotonic() - t0
                 assert code == 0, bridge.log_text()[-3000:]
+                stopped = [ln for ln in bridge.log_text().splitlines() if "bridge stopped" in ln]
+                print(f"SIGTERM mid-traffic to exit: {stop_s:.2f} s; {stopped}")
                 assert await retained(broker, status_topic) == b"offline"
                 # While it is down, the dialogue system keeps talking.
                 await speak(range(before, before + during))
@@ -344,17 +348,40 @@ async def _sigterm_nothing_lost(unique_id: str, before: int, during: int, after:
     assert_no_tracebacks(bridge)
 
 
-@pytest.mark.xfail(
-    reason=(
-        "known issue: shutdown mid-traffic can exceed the 10 s stop budget (killed, exit -9)"
-        " since the delivery hand-back; open"
-    ),
-    strict=False,
-)
 async def test_sigterm_while_utterances_arrive_loses_nothing(unique_id: str) -> None:
     """SIGTERM mid-traffic: exit 0, retained status ``offline``; after the restart every
     utterance published meanwhile is analysed (persistent session, QoS 1), none twice."""
     await _sigterm_nothing_lost(unique_id, before=4, during=5, after=2)
+
+
+async def test_a_disconnect_with_will_still_says_offline(unique_id: str) -> None:
+    """When the shutdown flush could not write ``offline`` in time, the bridge leaves with the
+    DISCONNECT reason "with will message" (MQTT 5): the broker publishes the will, so the
+    retained status is ``offline`` although the bridge left on purpose."""
+    from agent_bridge.shell.service import _disconnect
+
+    topic = f"eca/_bridge/{unique_id}/status"
+    with broker_with_persistence() as broker:
+        async with aiomqtt.Client(
+            "127.0.0.1",
+            broker.port,
+            identifier=unique_id,
+            protocol=aiomqtt.ProtocolVersion.V5,
+            will=aiomqtt.Will(topic, b"offline", 1, True),
+        ) as client:
+            await client.publish(topic, b"online", qos=1, retain=True)
+            await _disconnect(client, with_will=True)
+        assert await retained(broker, topic) == b"offline"
+        async with aiomqtt.Client(
+            "127.0.0.1",
+            broker.port,
+            identifier=unique_id,
+            protocol=aiomqtt.ProtocolVersion.V5,
+            will=aiomqtt.Will(topic, b"offline", 1, True),
+        ) as client:
+            await client.publish(topic, b"online", qos=1, retain=True)
+            await _disconnect(client, with_will=False)
+        assert await retained(broker, topic) == b"online"  # a plain DISCONNECT drops the will
 
 
 @pytest.mark.slow
