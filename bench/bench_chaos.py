@@ -11,7 +11,8 @@ What runs, all at once:
   through one publisher connection that reconnects and re-sends what it could not send);
 - the publisher behaves as docs/RELIABILITY.md tells a sender of shared roles to: an utterance
   that got neither an analysis nor an error within ``RETRY_AFTER_S``, or got an error, is sent
-  again with the same id (at most ``MAX_ATTEMPTS`` times);
+  again with the same id (at most ``MAX_ATTEMPTS`` times; after ``overloaded``, once
+  ``OVERLOADED_RETRY_S`` have passed);
 - chaos: the broker is stopped (SIGTERM; it saves its database) and started again every 20 to
   60 s, down for 0.5 to 3 s; an analysis worker of either analyze bridge is SIGKILLed every 40
   to 80 s; the second analyze bridge is SIGKILLed every 60 to 120 s and started again 2 to 5 s
@@ -66,6 +67,8 @@ VIEWERS = 8
 #: that holds the utterance answers (analysis, or a ``timeout`` event) before it is sent again.
 RETRY_AFTER_S = float(os.environ.get("EMOMORPH_CHAOS_RETRY_AFTER_S", "45"))
 MAX_ATTEMPTS = 5
+#: A sender's pause before sending again an utterance refused as ``overloaded``.
+OVERLOADED_RETRY_S = 10.0
 SAMPLE_EVERY_S = 5.0
 WARMUP_S = 20.0
 QUIET_S = 90.0
@@ -208,7 +211,14 @@ async def _counter(broker: Mosquitto, tally: Tally, ready: asyncio.Event) -> Non
                         if utt is not None:
                             utt.errors.append(event.code)
                             if not utt.payloads and utt.attempts < MAX_ATTEMPTS:
-                                tally.send(utt)  # an error is final for that attempt: retry
+                                if event.code == "overloaded":
+                                    # Refused at the door: try again after a pause, not at
+                                    # once into the same queue (the retrier sends it then).
+                                    utt.last_sent = (
+                                        time.monotonic() - RETRY_AFTER_S + OVERLOADED_RETRY_S
+                                    )
+                                else:
+                                    tally.send(utt)  # an error is final for that attempt: retry
         except aiomqtt.MqttError:
             await asyncio.sleep(0.2)
 

@@ -504,10 +504,24 @@ class Bridge:
     async def _write(self, client: aiomqtt.Client) -> None:
         while True:
             while self._outbox:
-                await self._send(client, self._outbox[0])
-                self._outbox.popleft()
+                await self._send_first(client)
             self._outbox_event.clear()
             await self._outbox_event.wait()
+
+    async def _send_first(self, client: aiomqtt.Client) -> None:
+        """Send the outbox's first item and drop it. A message is handed to the connection
+        before the wait for its PUBACK, so one whose wait is cancelled (shutdown) counts as
+        sent: sending it again would publish it twice. One whose connection failed stays, to go
+        out again on the next connection."""
+        item = self._outbox[0]
+        try:
+            await self._send(client, item)
+        except asyncio.CancelledError:
+            if self._outbox and self._outbox[0] is item:
+                self._outbox.popleft()
+            raise
+        if self._outbox and self._outbox[0] is item:
+            self._outbox.popleft()
 
     async def _goodbye(self, client: aiomqtt.Client) -> bool:
         """On shutdown, while still connected: report abandoned work, say offline, flush
@@ -523,8 +537,7 @@ class Bridge:
         try:
             async with asyncio.timeout(SHUTDOWN_FLUSH_S):
                 while self._outbox:
-                    await self._send(client, self._outbox[0])
-                    self._outbox.popleft()
+                    await self._send_first(client)
         except (TimeoutError, aiomqtt.MqttError) as exc:
             log.warning("could not flush %d messages on shutdown: %r", len(self._outbox), exc)
             return False
