@@ -487,7 +487,7 @@ class AnalysisExecutor:
         """A cancelled job's worker is done with it: idle again, or dead and replaced."""
         if self.closing:
             return
-        if isinstance(done.exception(), BrokenProcessPool):
+        if not done.cancelled() and isinstance(done.exception(), BrokenProcessPool):
             self.crashes += 1
             self._replace(slot, f"died in a cancelled analysis; {self.crashes} crashes so far")
         else:

@@ -348,6 +348,9 @@ async def _sigterm_nothing_lost(unique_id: str, before: int, during: int, after:
     assert_no_tracebacks(bridge)
 
 
+# Two bridge starts and 11 analyses on one worker: 57 to 116 s at load 6 to 9 on 2 cores, too
+# close to the default 120 s limit; what this test bounds is the stop (10 s), asserted above.
+@pytest.mark.timeout(300)
 async def test_sigterm_while_utterances_arrive_loses_nothing(unique_id: str) -> None:
     """SIGTERM mid-traffic: exit 0, retained status ``offline``; after the restart every
     utterance published meanwhile is analysed (persistent session, QoS 1), none twice."""
