@@ -510,14 +510,15 @@ class Bridge:
 
     async def _send_first(self, client: aiomqtt.Client) -> None:
         """Send the outbox's first item and drop it. A message is handed to the connection
-        before the wait for its PUBACK, so one whose wait is cancelled (shutdown) counts as
-        sent: sending it again would publish it twice. One whose connection failed stays, to go
-        out again on the next connection."""
+        before the wait for its PUBACK, so one whose wait is cancelled by shutdown counts as
+        sent (the connection stays up for the goodbye and writes it): sending it again would
+        publish it twice. One whose connection failed, or whose wait was cancelled because the
+        connection failed, stays, to go out again on the next connection."""
         item = self._outbox[0]
         try:
             await self._send(client, item)
         except asyncio.CancelledError:
-            if self._outbox and self._outbox[0] is item:
+            if self._stop.is_set() and self._outbox and self._outbox[0] is item:
                 self._outbox.popleft()
             raise
         if self._outbox and self._outbox[0] is item:
