@@ -50,6 +50,7 @@ import aiomqtt
 from paho.mqtt import client as mqtt
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
+from paho.mqtt.reasoncodes import ReasonCode
 
 from agent_bridge import __version__
 from agent_bridge.analysis.backend import PredictorFactory, ShippedPredictor
@@ -114,6 +115,14 @@ CATCH_UP_FRAMES = 5
 INTERVALS_KEPT = 1000
 #: Longest wait for the broker's UNSUBACK when a shared member leaves, seconds.
 UNSUBSCRIBE_TIMEOUT_S = 2.0
+#: Shutdown bounds, so SIGTERM ends the process within about a second whatever the broker and
+#: viewers do: the last messages (shutdown events, ``offline``) are written within
+#: SHUTDOWN_FLUSH_S, and the DISCONNECT may take SHUTDOWN_DISCONNECT_S more.
+SHUTDOWN_FLUSH_S = 0.5
+SHUTDOWN_DISCONNECT_S = 0.5
+#: MQTT 5 DISCONNECT reason "Disconnect with Will Message": the broker publishes our will
+#: (``offline``) although we leave on purpose, used when the flush did not get it out.
+DISCONNECT_WITH_WILL = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,6 +201,7 @@ class Bridge:
                 max_per_agent=config.analysis.max_queue_per_agent,
                 max_total=config.analysis.max_queue_total,
                 timeout_s=config.analysis.timeout_s,
+                max_wait_s=config.analysis.max_wait_s,
                 adapt=config.analysis.adapt,
                 predictor=predictor,
             )
@@ -250,6 +260,9 @@ class Bridge:
             "playbacks": 0,
         }
         self.started = time.time()
+        # Shutdown steps and when each ended, seconds after stop() (in the "stopped" log line).
+        self._stop_at: float | None = None
+        self._stop_steps: list[tuple[str, float]] = []
 
     # wiring -------------------------------------------------------------------------------------
     @staticmethod
@@ -271,7 +284,13 @@ class Bridge:
 
     def stop(self) -> None:
         """Ask :meth:`run` to shut down gracefully (safe from a signal handler)."""
+        if self._stop_at is None:
+            self._stop_at = time.monotonic()
         self._stop.set()
+
+    def _stop_step(self, name: str) -> None:
+        if self._stop_at is not None:
+            self._stop_steps.append((name, time.monotonic() - self._stop_at))
 
     # run ----------------------------------------------------------------------------------------
     async def run(self) -> None:
@@ -315,14 +334,20 @@ class Bridge:
                 tg.create_task(self._janitor(), name="janitor")
                 await self._stop.wait()
                 await mqtt_task
+                self._stop_step("mqtt")
                 await self.server.close(1001, "bridge shutting down")
+                self._stop_step("viewers")
         finally:
+            self._stop_step("tasks")
             if self.executor is not None:
                 self.executor.close()
+                self._stop_step("workers")
             await self._close_outputs(started)
             if self.server is not None:
                 await self.server.close(1001, "bridge shutting down")
-            log.info("bridge stopped")
+            self._stop_step("outputs")
+            steps = ", ".join(f"{name} {at:.2f}" for name, at in self._stop_steps)
+            log.info("bridge stopped (seconds after the stop signal: %s)", steps or "none")
 
     @staticmethod
     async def _close_outputs(outputs: Sequence[Output]) -> None:
@@ -394,15 +419,22 @@ class Bridge:
                     )
                     self.ready.set()
                     await self._serve_connection(client)
-                    await self._goodbye(client)
+                    flushed = await self._goodbye(client)
+                    self._stop_step("goodbye")
+                    # aiomqtt waits up to its timeout (10 s) for the DISCONNECT to complete.
+                    client.timeout = SHUTDOWN_DISCONNECT_S
                     if cfg.use_shared_subscription:
-                        await _end_session(client)
-                    return
+                        await _end_session(client, with_will=not flushed)
+                    elif not flushed and cfg.mqtt.protocol == "5":
+                        await _disconnect(client, with_will=True)
             except aiomqtt.MqttError as exc:
                 if self.connected:
                     log.warning("broker connection lost: %s", exc)
                 else:
                     log.warning("cannot reach broker %s: %s", cfg.mqtt.broker_url, exc)
+            else:
+                self._stop_step("disconnect")
+                return
             finally:
                 self.connected = False
             if self._stop.is_set():
@@ -481,13 +513,29 @@ class Bridge:
     async def _write(self, client: aiomqtt.Client) -> None:
         while True:
             while self._outbox:
-                await self._send(client, self._outbox[0])
-                self._outbox.popleft()
+                await self._send_first(client)
             self._outbox_event.clear()
             await self._outbox_event.wait()
 
-    async def _goodbye(self, client: aiomqtt.Client) -> None:
-        """On shutdown, while still connected: report abandoned work, say offline, flush."""
+    async def _send_first(self, client: aiomqtt.Client) -> None:
+        """Send the outbox's first item and drop it. A message is handed to the connection
+        before the wait for its PUBACK, so one whose wait is cancelled by shutdown counts as
+        sent (the connection stays up for the goodbye and writes it): sending it again would
+        publish it twice. One whose connection failed, or whose wait was cancelled because the
+        connection failed, stays, to go out again on the next connection."""
+        item = self._outbox[0]
+        try:
+            await self._send(client, item)
+        except asyncio.CancelledError:
+            if self._stop.is_set() and self._outbox and self._outbox[0] is item:
+                self._outbox.popleft()
+            raise
+        if self._outbox and self._outbox[0] is item:
+            self._outbox.popleft()
+
+    async def _goodbye(self, client: aiomqtt.Client) -> bool:
+        """On shutdown, while still connected: report abandoned work, say offline, flush
+        (within SHUTDOWN_FLUSH_S); whether all of it was written."""
         self._abandon_jobs()
         for key in self.assembler.abandon_all():
             self._reject(
@@ -497,12 +545,13 @@ class Bridge:
             )
         self._publish(self.status_topic, Status("offline").encode(), retain=True)
         try:
-            async with asyncio.timeout(3.0):
+            async with asyncio.timeout(SHUTDOWN_FLUSH_S):
                 while self._outbox:
-                    await self._send(client, self._outbox[0])
-                    self._outbox.popleft()
+                    await self._send_first(client)
         except (TimeoutError, aiomqtt.MqttError) as exc:
             log.warning("could not flush %d messages on shutdown: %r", len(self._outbox), exc)
+            return False
+        return True
 
     def _publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
         self._enqueue(_Outgoing(topic, payload, retain))
@@ -919,6 +968,9 @@ class Bridge:
             },
             "workers": len(ex.worker_pids()) if ex else 0,
             "worker_crashes": ex.crashes if ex else 0,
+            "worker_timeouts": ex.timeouts if ex else 0,
+            "analysis_refused_waits": ex.refused_waits if ex else 0,
+            "analysis_expected_wait_s": round(ex.expected_wait_s(), 2) if ex else 0.0,
             "model": ex.model_id if ex else None,
             "counts": dict(self.counts),
             "frame_interval_error_p99_ms": None if p99 is None else round(p99, 2),
@@ -945,16 +997,27 @@ def _paho(client: aiomqtt.Client) -> mqtt.Client:
     return client._client
 
 
-async def _end_session(client: aiomqtt.Client) -> None:
+async def _end_session(client: aiomqtt.Client, *, with_will: bool = False) -> None:
     """DISCONNECT with session expiry 0 (MQTT 5, section 3.14.2.2.2): the broker drops this
     session now, so a shared group stops giving it a share."""
     props = Properties(PacketTypes.DISCONNECT)  # type: ignore[no-untyped-call]
     props.SessionExpiryInterval = 0
+    await _disconnect(client, with_will=with_will, properties=props)
+
+
+async def _disconnect(
+    client: aiomqtt.Client, *, with_will: bool, properties: Properties | None = None
+) -> None:
+    """DISCONNECT now, waiting at most SHUTDOWN_DISCONNECT_S; ``with_will`` asks the broker to
+    publish the will (``offline``) anyway, for when the flush did not get it out."""
+    reason = (
+        ReasonCode(PacketTypes.DISCONNECT, identifier=DISCONNECT_WITH_WILL) if with_will else None
+    )
     paho = _paho(client)
-    if paho.disconnect(properties=props) != mqtt.MQTT_ERR_SUCCESS:
+    if paho.disconnect(reasoncode=reason, properties=properties) != mqtt.MQTT_ERR_SUCCESS:
         return
     with contextlib.suppress(TimeoutError):
-        await asyncio.wait_for(asyncio.shield(client._disconnected), 2.0)
+        await asyncio.wait_for(asyncio.shield(client._disconnected), SHUTDOWN_DISCONNECT_S)
 
 
 @dataclasses.dataclass(eq=False)
