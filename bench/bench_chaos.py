@@ -63,9 +63,11 @@ TITLE = "Chaos soak: broker restarts, killed workers and bridges, viewer churn"
 AGENTS = int(os.environ.get("EMOMORPH_CHAOS_AGENTS", "3"))
 PERIOD_S = float(os.environ.get("EMOMORPH_CHAOS_PERIOD_S", "12.0"))
 VIEWERS = 8
-#: The sender's retry bound: longer than the bridges' ``analysis_timeout_s`` (30 s), so a bridge
-#: that holds the utterance answers (analysis, or a ``timeout`` event) before it is sent again.
-RETRY_AFTER_S = float(os.environ.get("EMOMORPH_CHAOS_RETRY_AFTER_S", "45"))
+#: The sender's retry bound: longer than the most a bridge that holds the utterance takes to
+#: answer (``analysis.max_wait_s`` in the queue plus ``analysis.timeout_s`` in a worker, 30 + 30 s
+#: by default: an analysis, or an ``overloaded`` or ``timeout`` event), so it is not sent again
+#: while an answer is still coming.
+RETRY_AFTER_S = float(os.environ.get("EMOMORPH_CHAOS_RETRY_AFTER_S", "75"))
 MAX_ATTEMPTS = 5
 #: A sender's pause before sending again an utterance refused as ``overloaded``.
 OVERLOADED_RETRY_S = 10.0
