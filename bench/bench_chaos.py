@@ -359,26 +359,32 @@ async def _bridge_chaos(victim: BridgeProcess, tally: Tally, until: float) -> No
 
 
 # --- the run ----------------------------------------------------------------------------------
-def _viewer_back_times(tally: Tally) -> list[float]:
+def _viewer_back_times(tally: Tally) -> tuple[list[float], list[float]]:
     """Per broker restart and viewer connected across it: seconds until its first sentence of an
-    utterance first published after the restart."""
+    utterance first published after the restart, from the restart (which includes waiting for
+    the agent's next utterance, up to PERIOD_S) and from that utterance's publication (what the
+    restart costs: the bridges' reconnection, the analysis, the start delay)."""
     first_sent = {u.uid: u.first_sent for u in tally.utterances.values()}
     backs: list[float] = []
+    from_publish: list[float] = []
     for started in tally.restarts:
         for index, spans in tally.connected.items():
             span = next((s for s in spans if s[0] <= started - 0.5 and s[1] >= started), None)
             if span is None:
                 continue
             seen = [
-                t
+                (t, first_sent.get(uid) or 0.0)
                 for i, t, _, uid in tally.sentences
                 if i == index and t > started and (first_sent.get(uid) or 0.0) > started
             ]
-            if seen and min(seen) <= span[1]:
-                backs.append(min(seen) - started)
+            if seen and min(seen)[0] <= span[1]:
+                at, sent = min(seen)
+                backs.append(at - started)
+                from_publish.append(at - sent)
             elif span[1] - started > 15.0:
                 backs.append(float("inf"))  # watched 15 s more and saw nothing new
-    return backs
+                from_publish.append(float("inf"))
+    return backs, from_publish
 
 
 async def _chaos(duration_s: float) -> dict[str, Any]:
@@ -478,7 +484,7 @@ async def _chaos(duration_s: float) -> dict[str, Any]:
     for u in utts:
         for code in u.errors:
             errors[code] = errors.get(code, 0) + 1
-    backs = _viewer_back_times(tally)
+    backs, from_publish = _viewer_back_times(tally)
     reconnect_all = [max(r.values()) for r in tally.reconnects if r]
     return {
         "duration_s": duration_s,
@@ -502,6 +508,13 @@ async def _chaos(duration_s: float) -> dict[str, Any]:
         "viewer_back_median_s": statistics.median(backs) if backs else None,
         "viewer_back_n": len(backs),
         "viewer_back_over_target": sum(1 for b in backs if b > VIEWER_BACK_TARGET_S),
+        "viewer_back_from_publish_max_s": max(from_publish, default=None),
+        "viewer_back_from_publish_median_s": (
+            statistics.median(from_publish) if from_publish else None
+        ),
+        "viewer_back_from_publish_over_target": sum(
+            1 for b in from_publish if b > VIEWER_BACK_TARGET_S
+        ),
         "frame_gap_max_s": max(tally.frame_gaps_s, default=None),
         "frame_gaps_over_1s": sum(1 for g in tally.frame_gaps_s if g > 1.0),
         "frames": len(tally.frame_gaps_s),
@@ -627,7 +640,13 @@ def report(r: dict[str, Any]) -> str:
         f"| viewer back (first sentence of a new utterance after a restart): median / max "
         f"({r['viewer_back_n']} viewer-restarts) | {_fmt(r['viewer_back_median_s'])} / "
         f"{_fmt(r['viewer_back_max_s'])} s, {r['viewer_back_over_target']} over "
-        f"{VIEWER_BACK_TARGET_S:g} s | <= {VIEWER_BACK_TARGET_S:g} s |",
+        f"{VIEWER_BACK_TARGET_S:g} s (this counts the wait for the agent's next utterance, "
+        f"one every {PERIOD_S:g} s) | |",
+        f"| the same, from that utterance's publication: median / max | "
+        f"{_fmt(r['viewer_back_from_publish_median_s'])} / "
+        f"{_fmt(r['viewer_back_from_publish_max_s'])} s, "
+        f"{r['viewer_back_from_publish_over_target']} over {VIEWER_BACK_TARGET_S:g} s | "
+        f"<= {VIEWER_BACK_TARGET_S:g} s |",
         f"| longest frame gap on a connected viewer | {_fmt(r['frame_gap_max_s'], 2)} s "
         f"({r['frame_gaps_over_1s']} gaps over 1 s in {r['frames']} frames) | |",
     ]
