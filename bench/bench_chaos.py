@@ -364,7 +364,8 @@ def _viewer_back_times(tally: Tally) -> tuple[list[float], list[float]]:
     utterance first published after the restart, from the restart (which includes waiting for
     the agent's next utterance, up to PERIOD_S) and from that utterance's publication (what the
     restart costs: the bridges' reconnection, the analysis, the start delay)."""
-    first_sent = {u.uid: u.first_sent for u in tally.utterances.values()}
+    # By agent and id: every agent numbers its utterances alike.
+    first_sent = {(u.agent, u.uid): u.first_sent for u in tally.utterances.values()}
     backs: list[float] = []
     from_publish: list[float] = []
     for started in tally.restarts:
@@ -373,9 +374,9 @@ def _viewer_back_times(tally: Tally) -> tuple[list[float], list[float]]:
             if span is None:
                 continue
             seen = [
-                (t, first_sent.get(uid) or 0.0)
-                for i, t, _, uid in tally.sentences
-                if i == index and t > started and (first_sent.get(uid) or 0.0) > started
+                (t, first_sent.get((agent, uid)) or 0.0)
+                for i, t, agent, uid in tally.sentences
+                if i == index and t > started and (first_sent.get((agent, uid)) or 0.0) > started
             ]
             if seen and min(seen)[0] <= span[1]:
                 at, sent = min(seen)

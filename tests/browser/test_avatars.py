@@ -129,7 +129,7 @@ def test_compressed_glb_is_driven(
 ) -> None:
     """A Ready Player Me-style full body (ARKit and Oculus names), meshopt- or
     Draco-compressed, loads without console errors, is framed on its head with arms down,
-    and an angry clip moves its ARKit targets."""
+    and an angry clip moves its ARKit targets and turns its head bone."""
     viewer = open_viewer(f"?agent={unique_id}&model=/test-models/{name}")
     viewer.wait_live(timeout_ms=120000)
     assert viewer.hook("e.profile") == "arkit"
@@ -140,6 +140,13 @@ def test_compressed_glb_is_driven(
     moving = ["browDownLeft", "jawOpen", "eyeWideLeft", "mouthFrownLeft"]
     peaks = _peaks_after(viewer, moving, 0.1, 60)
     assert max(peaks.get(n, 0.0) for n in moving) > 0.1, peaks
+    # pose.head turns its head bone (nods on the stressed syllables, drift at rest).
+    viewer.page.evaluate("window.__head = window.emomorph.bone('head').quaternion")
+    viewer.page.wait_for_function(
+        """() => window.emomorph.bone('head').quaternion
+            .some((v, i) => Math.abs(v - window.__head[i]) > 1e-3)""",
+        timeout=15000,
+    )
     assert viewer.errors == []
 
 
