@@ -87,7 +87,7 @@ def test_face_moves_from_mqtt_frames(
         frames_bridge.publish_wav(unique_id, "u1", clip.wav)
         viewer.wait_live(timeout_ms=120000)
         frames_bridge.publish_wav(unique_id, "u2", clip.wav)
-        assert viewer.hook("e.rig.targets") == [
+        assert viewer.hook("e.rig.targets")[:6] == [
             "happy",
             "sad",
             "angry",

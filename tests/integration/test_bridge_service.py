@@ -169,7 +169,9 @@ async def test_whole_wav_end_to_end(bridge: Bridge, broker: Mosquitto, unique_id
     async with Listener(broker, unique_id) as out, websockets.connect(url) as ws:
         rig = json.loads(await ws.recv())
         assert rig["type"] == "rig"
-        assert rig["targets"] == ["happy", "sad", "angry", "afraid", "surprised", "mouthOpen"]
+        # The paper's six targets first, then the lids and looks of the living eyes.
+        assert rig["targets"][:6] == ["happy", "sad", "angry", "afraid", "surprised", "mouthOpen"]
+        assert all(name.startswith(("eyeBlink", "eyeLook")) for name in rig["targets"][6:])
         await asyncio.to_thread(
             mosquitto_pub, broker, f"eca/{unique_id}/utterance/u1/wav", clip.wav
         )
@@ -198,7 +200,7 @@ async def test_whole_wav_end_to_end(bridge: Bridge, broker: Mosquitto, unique_id
         assert [s["sentence"] for s in sentences] == [s.index for s in analysis.sentences]
         assert len(talking) >= clip.duration * bridge.config.animation.fps * 0.9
         weights = np.array([f["weights"] for f in talking])
-        assert weights.shape[1] == 6
+        assert weights.shape[1] == len(rig["targets"])
         assert weights[:, 5].max() > 0.2  # the mouth talks
         assert weights[:, :5].max() > 0.05  # and the face shows some emotion
         seqs = [f["seq"] for f in talking]

@@ -22,7 +22,7 @@ from agent_bridge.shell.service import Bridge
 from agent_bridge.testing import Mosquitto, bridge_in_process
 from predictor import extract_audio
 from predictor.audio import read_audio
-from schemas import Analysis, ErrorEvent, SentenceEmotion
+from schemas import EMOTIONS, Analysis, ErrorEvent, SentenceEmotion
 from tests.integration.test_bridge_service import Listener
 
 pytestmark = [pytest.mark.broker, pytest.mark.data, pytest.mark.asyncio(loop_scope="module")]
@@ -265,6 +265,6 @@ async def test_the_face_talks_and_emotes_while_the_stream_arrives(
     for (_, a), (_, b) in itertools.pairwise(frames):
         steps = int(b["seq"]) - int(a["seq"])
         for i, name in enumerate(targets):
-            if name != "mouthOpen":
+            if name in EMOTIONS:  # (the mouth and the lids move faster by design)
                 change = abs(float(b["weights"][i]) - float(a["weights"][i]))
                 assert change <= rate * steps / fps + 2e-3, (name, change, steps)

@@ -18,6 +18,9 @@ from schemas.frames import MqttFrame, MqttRig
 
 pytestmark = [pytest.mark.broker, pytest.mark.asyncio]
 
+#: mouthOpen's place in the emotion profile's targets (the living eyes' follow it).
+MOUTH = 5
+
 
 async def test_rig_retained_and_frames_each_tick(module_mosquitto: Mosquitto) -> None:
     """A subscriber that comes after the agent spoke gets the retained rig at once, then frames
@@ -56,13 +59,13 @@ async def test_rig_retained_and_frames_each_tick(module_mosquitto: Mosquitto) ->
                         rig = MqttRig.decode(payload)
                     else:
                         frames.append((time.monotonic(), MqttFrame.decode(payload)))
-                    mouth = [f.weights[-1] for _, f in frames if f.utterance == "u1"]
+                    mouth = [f.weights[MOUTH] for _, f in frames if f.utterance == "u1"]
                     if len(frames) > 200 and mouth and max(mouth) > 0.3:
                         break
         counts = bridge.health()["outputs"]["mqtt"]
         late = bridge.health()["frames_late"]
     assert rig is not None
-    assert rig.targets == ("happy", "sad", "angry", "afraid", "surprised", "mouthOpen")
+    assert rig.targets[: MOUTH + 1] == ("happy", "sad", "angry", "afraid", "surprised", "mouthOpen")
     assert {f.rig for _, f in frames} == {rig.rig}
     seqs = [f.seq for _, f in frames]
     assert seqs == sorted(set(seqs))

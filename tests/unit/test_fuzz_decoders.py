@@ -48,6 +48,7 @@ from agent_bridge.inputs.mqtt import (
     Duplicate,
     InputRouter,
     PlaybackAt,
+    StreamGrew,
 )
 from agent_bridge.inputs.streams import StreamAssembler
 from agent_bridge.shell.demo import load_clips
@@ -196,7 +197,7 @@ def _check_rejection(router: InputRouter, exc: InputRejected) -> None:
 
 def _check_action(action: object) -> None:
     assert isinstance(
-        action, AnalyzeWav | AnalyzeSamples | PlaybackAt | AnalysisArrived | Duplicate
+        action, AnalyzeWav | AnalyzeSamples | PlaybackAt | AnalysisArrived | Duplicate | StreamGrew
     )
     if isinstance(action, AnalysisArrived):
         validate_id(action.analysis.agent)
