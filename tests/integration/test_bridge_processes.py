@@ -255,7 +255,13 @@ def test_demo_runs_and_stops_on_ctrl_c() -> None:
         assert agents, "the demo agent never spoke"
         assert agents[0]["agent"] == "demo"
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=15)
+        try:
+            out, _ = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+            tail = out.decode(errors="replace")[-3000:]
+            raise AssertionError(f"the demo did not stop within 15 s of SIGINT:\n{tail}") from None
         text = out.decode(errors="replace")
         assert proc.returncode == 0, text[-3000:]
         assert f"http://127.0.0.1:{port}/" in text
