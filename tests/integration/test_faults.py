@@ -365,26 +365,18 @@ async def test_a_disconnect_with_will_still_says_offline(unique_id: str) -> None
 
     topic = f"eca/_bridge/{unique_id}/status"
     with broker_with_persistence() as broker:
-        async with aiomqtt.Client(
-            "127.0.0.1",
-            broker.port,
-            identifier=unique_id,
-            protocol=aiomqtt.ProtocolVersion.V5,
-            will=aiomqtt.Will(topic, b"offline", 1, True),
-        ) as client:
-            await client.publish(topic, b"online", qos=1, retain=True)
-            await _disconnect(client, with_will=True)
-        assert await retained(broker, topic) == b"offline"
-        async with aiomqtt.Client(
-            "127.0.0.1",
-            broker.port,
-            identifier=unique_id,
-            protocol=aiomqtt.ProtocolVersion.V5,
-            will=aiomqtt.Will(topic, b"offline", 1, True),
-        ) as client:
-            await client.publish(topic, b"online", qos=1, retain=True)
-            await _disconnect(client, with_will=False)
-        assert await retained(broker, topic) == b"online"  # a plain DISCONNECT drops the will
+        # A plain DISCONNECT drops the will.
+        for with_will, left in ((True, b"offline"), (False, b"online")):
+            async with aiomqtt.Client(
+                "127.0.0.1",
+                broker.port,
+                identifier=unique_id,
+                protocol=aiomqtt.ProtocolVersion.V5,
+                will=aiomqtt.Will(topic, b"offline", 1, True),
+            ) as client:
+                await client.publish(topic, b"online", qos=1, retain=True)
+                await _disconnect(client, with_will=with_will)
+            assert await retained(broker, topic) == left, with_will
 
 
 @pytest.mark.slow
