@@ -3,12 +3,13 @@
 Real pieces: a Mosquitto broker, ``emomorph serve``, Debian's Chromium on SwiftShader, the Ready
 Player Me-style test avatar of tests/browser/avatars/ (ARKit blendshapes, Mixamo-named bones) and
 the default face, and a real RAVDESS clip (happy, strong, actor 1; needs ../shared/data or
-EMOMORPH_DATA). Both models are driven through the ``arkit`` profile (the default face's own
-profile, ``emotion``, has no lid or gaze shapes).
+EMOMORPH_DATA). Both models are driven through the ``arkit`` profile (for the default face that
+adds the ARKit lip shapes; its own ``emotion`` profile shapes the mouth with mouthOpen alone).
 
 For each model one sheet of 16 frames of agent ``demo`` as the page shows it, each labelled
-with its time since the first frame, the eyeBlinkLeft influence and the head bone's yaw and
-pitch (degrees, from ``window.emomorph.bone``; "-" where the model has no head bone):
+with its time since the first frame, the eyeBlinkLeft influence and the head's yaw and pitch
+(degrees: the head bone's from ``window.emomorph.bone``, or for a model without one, which turns
+whole, its root's from ``window.emomorph.model``):
 
 * the first row at rest: frames at least 0.9 s apart (more where SwiftShader draws slowly), the
   last one caught mid-blink (the page paused while eyeBlinkLeft is above 0.6);
@@ -61,7 +62,10 @@ PAUSE_IN_A_BLINK = """() => {
 STATE = """() => {
     const e = window.emomorph;
     const head = e.bone("head");
-    return {lid: e.influences()["eyeBlinkLeft"] ?? 0, head: head ? head.quaternion : null};
+    const model = e.model();
+    // A model without a head bone turns whole: its root's rotation is the head's.
+    const turn = head ? head.quaternion : (model.turnsWhole ? model.rootQuaternion : null);
+    return {lid: e.influences()["eyeBlinkLeft"] ?? 0, head: turn};
 }"""
 
 
