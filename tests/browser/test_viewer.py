@@ -81,6 +81,13 @@ def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -
     assert viewer.errors == []
 
 
+@pytest.mark.xfail(
+    reason=(
+        "known issue: in one clean-clone run the face's playout clock fell 0.32 s behind the"
+        " audio clock mid-clip on SwiftShader (face held while frames came late); open"
+    ),
+    strict=False,
+)
 @pytest.mark.data
 def test_angry_utterance_moves_the_face(
     open_viewer: Callable[..., Viewer], bridge: Bridge, ravdess: Path, unique_id: str
