@@ -10,6 +10,7 @@ speaker of its own screened worse; docs/PREDICTOR.md).
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -71,11 +72,18 @@ def change_gender(
     samples: FloatArray, sample_rate: int, formant_factor: float, pitch_factor: float
 ) -> FloatArray:
     """Praat ``Change gender`` (pitch 75-600 Hz; duration and pitch range kept): formants scaled
-    by ``formant_factor``, the pitch median by ``pitch_factor``."""
-    import parselmouth
-    from parselmouth.praat import call
+    by ``formant_factor``, the pitch median by ``pitch_factor``.
 
-    sound = parselmouth.Sound(np.asarray(samples, np.float64), sampling_frequency=sample_rate)
+    The same input always gives the same copy: Praat's overlap-add draws random numbers (for the
+    unvoiced stretches), so its generator is seeded from the samples and factors first. Unseeded,
+    one file's voiced F3 ratio for a 0.9 copy ranged from 0.97 to 1.00 between runs.
+    """
+    import parselmouth
+    from parselmouth.praat import call, run
+
+    x = np.ascontiguousarray(samples, np.float64)
+    sound = parselmouth.Sound(x, sampling_frequency=sample_rate)
+    run(f"random_initializeWithSeedUnsafelyButPredictably ({_seed(x, formant_factor, pitch_factor)})")
     median = 0.0
     if pitch_factor != 1.0:
         pitch = sound.to_pitch(time_step=0.01, pitch_floor=75.0, pitch_ceiling=600.0)
@@ -84,6 +92,13 @@ def change_gender(
     out = call(sound, "Change gender", 75.0, 600.0, formant_factor, median, 1.0, 1.0)
     y = np.asarray(out.values[0], np.float64)
     return y[: len(samples)] if len(y) > len(samples) else y
+
+
+def _seed(x: FloatArray, *factors: float) -> int:
+    """A seed for Praat's generator that depends only on ``x`` and ``factors``."""
+    digest = hashlib.blake2b(x.tobytes(), digest_size=8)
+    digest.update(np.asarray(factors, np.float64).tobytes())
+    return int.from_bytes(digest.digest(), "little") % (2**31 - 1) + 1
 
 
 def augment(samples: FloatArray, sample_rate: int, aug: Augmentation) -> FloatArray:

@@ -178,29 +178,68 @@ def test_predict_xml_outputs(ravdess: Path, capsys: pytest.CaptureFixture[str]) 
     assert '<emotion sent="1" happy="' in capsys.readouterr().out
 
 
+#: Six actors, three men and three women, each in a different emotion.
+SHIFTED_VOICES = (
+    "Actor_01/03-01-01-01-01-01-01.flac",
+    "Actor_02/03-01-05-01-02-01-02.flac",
+    "Actor_07/03-01-03-02-01-02-07.flac",
+    "Actor_12/03-01-04-01-02-02-12.flac",
+    "Actor_15/03-01-02-01-01-01-15.flac",
+    "Actor_20/03-01-06-02-02-01-20.flac",
+)
+
+
 def test_augmented_copies_shift_the_voice(ravdess: Path) -> None:
-    """On real speech: Change gender copies (formants and pitch x1.1 / x0.9) move the F0 mean by
-    about 10 %, the spectral centroid and voiced-frame F3 the same way, and keep the duration;
-    the speed x1.1 copy is about 1/1.1 as long and 10 % higher."""
+    """On real speech: Change gender copies (formants and pitch x1.1 / x0.9) move the spectral
+    centroid of every file by about 10 % and keep its duration; the speed x1.1 copy is about
+    1/1.1 as long and 10 % higher. F0 and voiced-frame F3 move the same way in the median over
+    the files (per file they do not always: an octave error, or the tracker taking F4 for F3)."""
     from predictor.augment import Augmentation
     from predictor.corpus import file_features
     from predictor.features import EXTENDED_FEATURES
 
     col = {name: i for i, name in enumerate(EXTENDED_FEATURES)}
-    path = ravdess / "Actor_01" / "03-01-01-01-01-01-01.flac"
-    original = file_features(path, "extended")
-    up = file_features(path, "extended", Augmentation("gender", 1.1, 1.1))
-    down = file_features(path, "extended", Augmentation("gender", 0.9, 0.9))
-    speed = file_features(path, "extended", Augmentation("speed", 1.1))
+    copies = {
+        "up": Augmentation("gender", 1.1, 1.1),
+        "down": Augmentation("gender", 0.9, 0.9),
+        "speed": Augmentation("speed", 1.1),
+    }
+    ratios: dict[str, list[dict[str, float]]] = {name: [] for name in copies}
+    for file in SHIFTED_VOICES:
+        original = file_features(ravdess / file, "extended")
+        for name, aug in copies.items():
+            row = file_features(ravdess / file, "extended", aug)
+            assert np.isfinite(row).all()
+            ratios[name].append({k: float(row[i] / original[i]) for k, i in col.items()})
 
-    def ratio(row: np.ndarray, name: str) -> float:
-        return float(row[col[name]] / original[col[name]])
+    def each(name: str, feature: str) -> list[float]:
+        return [r[feature] for r in ratios[name]]
 
-    for row, factor in ((up, 1.1), (down, 0.9), (speed, 1.1)):
-        assert np.isfinite(row).all()
-        assert ratio(row, "f0_mean_hz") == pytest.approx(factor, abs=0.03)
-    for name in ("spectral_centroid_hz", "f3_voiced_mean_hz"):
-        assert ratio(down, name) < 0.98 and ratio(up, name) > 1.02 and ratio(speed, name) > 1.02
-    for row in (up, down):
-        assert ratio(row, "duration_s") == pytest.approx(1.0, abs=0.03)
-    assert ratio(speed, "duration_s") == pytest.approx(1 / 1.1, abs=0.03)
+    def median(name: str, feature: str) -> float:
+        return float(np.median(each(name, feature)))
+
+    assert max(each("down", "spectral_centroid_hz")) < 0.93
+    assert min(each("up", "spectral_centroid_hz")) > 1.03
+    assert min(each("speed", "spectral_centroid_hz")) > 1.07
+    for name, factor in (("up", 1.1), ("down", 0.9), ("speed", 1.1)):
+        assert median(name, "f0_mean_hz") == pytest.approx(factor, abs=0.03)
+    assert median("down", "f3_voiced_mean_hz") < 0.99
+    assert median("up", "f3_voiced_mean_hz") > 1.01
+    assert median("speed", "f3_voiced_mean_hz") > 1.01
+    for name in ("up", "down"):
+        assert each(name, "duration_s") == pytest.approx([1.0] * len(SHIFTED_VOICES), abs=0.04)
+    assert each("speed", "duration_s") == pytest.approx([1 / 1.1] * len(SHIFTED_VOICES), abs=0.03)
+
+
+def test_gender_copies_are_reproducible(ravdess: Path) -> None:
+    """The same file gives the same Change gender copy every time, though Praat's overlap-add
+    draws random numbers (models trained with copies can be rebuilt exactly)."""
+    from predictor.audio import read_audio
+    from predictor.augment import change_gender
+
+    audio = read_audio(ravdess / SHIFTED_VOICES[0])
+    first = change_gender(audio.samples, audio.sample_rate, 0.9, 0.9)
+    again = change_gender(audio.samples, audio.sample_rate, 0.9, 0.9)
+    np.testing.assert_array_equal(again, first)
+    other = change_gender(audio.samples, audio.sample_rate, 0.9, 0.92)
+    assert not np.array_equal(other[: len(first)], first[: len(other)])
