@@ -83,7 +83,8 @@ def change_gender(
 
     x = np.ascontiguousarray(samples, np.float64)
     sound = parselmouth.Sound(x, sampling_frequency=sample_rate)
-    run(f"random_initializeWithSeedUnsafelyButPredictably ({_seed(x, formant_factor, pitch_factor)})")
+    seed = _seed(x, formant_factor, pitch_factor)
+    run(f"random_initializeWithSeedUnsafelyButPredictably ({seed})")
     median = 0.0
     if pitch_factor != 1.0:
         pitch = sound.to_pitch(time_step=0.01, pitch_floor=75.0, pitch_ceiling=600.0)
