@@ -81,13 +81,6 @@ def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -
     assert viewer.errors == []
 
 
-@pytest.mark.xfail(
-    reason=(
-        "known issue: in one clean-clone run the face's playout clock fell 0.32 s behind the"
-        " audio clock mid-clip on SwiftShader (face held while frames came late); open"
-    ),
-    strict=False,
-)
 @pytest.mark.data
 def test_angry_utterance_moves_the_face(
     open_viewer: Callable[..., Viewer], bridge: Bridge, ravdess: Path, unique_id: str
@@ -103,8 +96,9 @@ def test_angry_utterance_moves_the_face(
 
     bridge.publish_wav(unique_id, f"{unique_id}-angry", ravdess_wav(ravdess, "angry"))
     # Sound and face stay together: the clip starts where the face is (what a slow machine
-    # spent fetching it is skipped, not added) and both clocks then run at one pace. A screenshot
-    # holds the page's main thread, so this is checked before any.
+    # spent fetching it is skipped, not added) and then follows the face's clock, which moves
+    # back when frames start coming later. A screenshot holds the page's main thread, so this is
+    # checked before any.
     viewer.page.wait_for_function("() => window.emomorph.stats().audioStarted > 0", timeout=30000)
     stats = viewer.hook("e.stats()")
     assert stats["audioError"] is None
@@ -114,7 +108,7 @@ def test_angry_utterance_moves_the_face(
     for sync in (first, second):
         assert sync["utterance"] == f"{unique_id}-angry"
         assert sync["audio"] is not None, (first, second, stats)
-        assert abs(sync["audio"] - sync["face"]) < 0.1, (first, second)
+        assert abs(sync["audio"] - sync["face"]) < 0.1, (first, second, viewer.hook("e.stats()"))
     assert second["audio"] - first["audio"] > 0.3, (first, second)
     # How much of the clip's start the fetch cost; a fraction of a second on an idle machine.
     assert 0.0 <= stats["audioOffset"] < 2.0, stats

@@ -11,12 +11,43 @@
  * second to seconds on a slow machine, and started only when the face shows it they would cut
  * that much from the clip's start.
  *
+ * While a clip plays the face's playout clock stays the master: it is what the jitter buffer
+ * moves when frames start coming later (a starved bridge, a busy page), and the sound follows it
+ * (`follow()`, the rule in `driftCorrection`), so lips and sound stay together either way.
+ *
  * Browsers start audio only after a user gesture (Chrome's autoplay policy), so `enable()` must be
  * called from a click or key handler. Only one utterance plays at a time; a newer one stops it.
  */
 
 /** Clips fetched ahead and kept decoded (the oldest is dropped, its fetch aborted). */
 const PREPARED_MAX = 4;
+
+/** Sound and face closer than this (seconds) are left alone. */
+export const DRIFT_DEADBAND_S = 0.02;
+/** A drift this large (seconds) is cut at once by restarting the clip where the face is: sound
+ * trailing the picture by about 125 ms is where viewers notice it (ITU-R BT.1359). */
+export const DRIFT_SEEK_S = 0.125;
+/** Below that, the playback rate moves by at most this fraction, `DRIFT_GAIN` per second of
+ * drift: a 50 ms drift closes in about a second and the voice's pitch moves under a semitone. */
+export const DRIFT_MAX_RATE = 0.05;
+const DRIFT_GAIN = 1.0;
+
+/**
+ * How to bring the sound back to the face: restart it at the face's position (`seek`), or play
+ * at `rate` until they meet.
+ *
+ * @param {number} drift audio position minus face position, seconds (positive: sound ahead).
+ * @returns {{seek: boolean, rate: number}}
+ */
+export function driftCorrection( drift ) {
+
+	if ( ! Number.isFinite( drift ) ) return { seek: false, rate: 1 };
+	if ( Math.abs( drift ) >= DRIFT_SEEK_S ) return { seek: true, rate: 1 };
+	if ( Math.abs( drift ) <= DRIFT_DEADBAND_S ) return { seek: false, rate: 1 };
+	const change = Math.min( Math.max( drift * DRIFT_GAIN, - DRIFT_MAX_RATE ), DRIFT_MAX_RATE );
+	return { seek: false, rate: 1 - change };
+
+}
 export class AudioSync {
 
 	/**
@@ -47,8 +78,17 @@ export class AudioSync {
 		this.lastOffset = null;
 		/** @type {string|null} why the last utterance could not play. */
 		this.lastError = null;
-		/** @type {number} audio-clock time at which the playing clip's start would have been. */
-		this.startedAt = 0;
+		/** @type {number} audio-clock time of the last change of position or rate. */
+		this.anchorTime = 0;
+		/** @type {number} seconds into the clip at `anchorTime`. */
+		this.anchorPosition = 0;
+		/** @type {number} playback rate since `anchorTime`. */
+		this.rate = 1;
+		/** @type {AudioBuffer|null} the playing clip. */
+		this.buffer = null;
+		/** @type {number} times the sound was restarted where the face was (drift over
+		 * `DRIFT_SEEK_S`), for tests and the HUD. */
+		this.resyncs = 0;
 
 	}
 
@@ -149,7 +189,35 @@ export class AudioSync {
 	 */
 	position() {
 
-		return this.source && this.context ? this.context.currentTime - this.startedAt : null;
+		if ( ! this.source || ! this.context ) return null;
+		return this.anchorPosition + ( this.context.currentTime - this.anchorTime ) * this.rate;
+
+	}
+
+	/**
+	 * Keeps the playing clip with the face; call on every displayed frame.
+	 *
+	 * @param {string|null} utterance shown now.
+	 * @param {number|null} faceElapsed seconds the face is into it (null: not known).
+	 */
+	follow( utterance, faceElapsed ) {
+
+		const audio = this.position();
+		if ( audio === null || utterance !== this.current || faceElapsed === null ) return;
+		const { seek, rate } = driftCorrection( audio - faceElapsed );
+		if ( seek ) {
+
+			this.resyncs ++;
+			this.startAt( Math.max( 0, faceElapsed ) );
+
+		} else if ( rate !== this.rate ) {
+
+			this.anchorPosition = audio;
+			this.anchorTime = this.context.currentTime;
+			this.rate = rate;
+			this.source.playbackRate.value = rate;
+
+		}
 
 	}
 
@@ -188,21 +256,45 @@ export class AudioSync {
 		if ( controller.signal.aborted ) return;
 		const offset = Math.max( 0, elapsed() );
 		if ( offset >= buffer.duration ) return;
+		this.buffer = buffer;
+		this.startAt( offset );
+		this.pending = null;
+		this.started ++;
+		this.lastOffset = offset;
+		this.lastError = null;
+
+	}
+
+	/**
+	 * (Re)starts the current clip `offset` seconds in, at rate 1.
+	 *
+	 * @private
+	 * @param {number} offset
+	 */
+	startAt( offset ) {
+
+		if ( this.source ) {
+
+			this.source.onended = null;
+			this.source.stop();
+			this.source = null;
+
+		}
+
+		if ( ! this.buffer || offset >= this.buffer.duration ) return;
 		const source = this.context.createBufferSource();
-		source.buffer = buffer;
+		source.buffer = this.buffer;
 		source.connect( this.context.destination );
 		source.start( 0, offset );
 		this.source = source;
-		this.startedAt = this.context.currentTime - offset;
+		this.anchorTime = this.context.currentTime;
+		this.anchorPosition = offset;
+		this.rate = 1;
 		source.onended = () => {
 
 			if ( this.source === source ) this.source = null;
 
 		};
-		this.pending = null;
-		this.started ++;
-		this.lastOffset = offset;
-		this.lastError = null;
 
 	}
 

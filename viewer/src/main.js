@@ -322,6 +322,7 @@ function animate() {
 
 		shownUtterance = utterance;
 		audio.show( agent, utterance, () => faceElapsed( utterance ) ?? 0 );
+		audio.follow( utterance, faceElapsed( utterance ) );
 
 	}
 
@@ -723,6 +724,7 @@ window.emomorph = {
 			audioStarted: audio.started,
 			audioOffset: audio.lastOffset,
 			audioError: audio.lastError,
+			audioResyncs: audio.resyncs,
 			animationFrames: cost.frames,
 			drawnFrames: cost.drawn,
 			animationMs: cost.ms,

@@ -1,7 +1,10 @@
-// Unit tests of reading WAV samples for playback without decodeAudioData.
+// Unit tests of reading WAV samples for playback without decodeAudioData, and of keeping the
+// sound with the face.
 import assert from 'node:assert/strict';
 import { test } from 'node:test';
-import { pcmWav } from '../src/AudioSync.js';
+import {
+	AudioSync, DRIFT_DEADBAND_S, DRIFT_MAX_RATE, DRIFT_SEEK_S, driftCorrection, pcmWav,
+} from '../src/AudioSync.js';
 
 /** The part of an AudioContext that pcmWav uses: buffers of Float32 channels. */
 const context = {
@@ -83,5 +86,77 @@ test( 'anything else is left to decodeAudioData', () => {
 	assert.equal( pcmWav( context, new ArrayBuffer( 4 ) ), null );
 	const truncated = wav( 1, 16, 1, VALUES ).slice( 0, 50 ); // no data chunk left
 	assert.equal( pcmWav( context, truncated ), null );
+
+} );
+
+test( 'small drifts are left alone, larger ones slow or speed the sound, large ones restart it', () => {
+
+	assert.deepEqual( driftCorrection( 0 ), { seek: false, rate: 1 } );
+	assert.deepEqual( driftCorrection( DRIFT_DEADBAND_S / 2 ), { seek: false, rate: 1 } );
+	const ahead = driftCorrection( 0.04 );
+	const behind = driftCorrection( - 0.04 );
+	assert.equal( ahead.seek, false );
+	assert.ok( ahead.rate < 1 && ahead.rate >= 1 - DRIFT_MAX_RATE, `sound ahead plays slower: ${ ahead.rate }` );
+	assert.ok( behind.rate > 1 && behind.rate <= 1 + DRIFT_MAX_RATE, `sound behind plays faster: ${ behind.rate }` );
+	assert.deepEqual( driftCorrection( DRIFT_SEEK_S ), { seek: true, rate: 1 } );
+	assert.deepEqual( driftCorrection( - 0.32 ), { seek: true, rate: 1 } );
+	assert.deepEqual( driftCorrection( NaN ), { seek: false, rate: 1 } );
+
+} );
+
+/** The part of an AudioContext that AudioSync plays through, on a clock the test moves. */
+function playingContext() {
+
+	const sources = [];
+	return {
+		currentTime: 0,
+		destination: {},
+		sources,
+		createBufferSource() {
+
+			const source = {
+				playbackRate: { value: 1 }, started: null, stopped: false,
+				connect() {}, start( when, offset ) { this.started = offset; }, stop() { this.stopped = true; },
+			};
+			sources.push( source );
+			return source;
+
+		},
+	};
+
+}
+
+test( 'a clip follows the face: rate nudged while close, restarted where the face is when far', () => {
+
+	const context = playingContext();
+	const sync = new AudioSync();
+	sync.context = context;
+	sync.enabled = true;
+	sync.current = 'u1';
+	sync.buffer = { duration: 3 };
+	sync.startAt( 0.5 );
+	context.currentTime = 1;
+	assert.equal( sync.position(), 1.5 );
+
+	// The face fell 50 ms behind: the sound slows, and its position counts the slower rate.
+	sync.follow( 'u1', 1.45 );
+	assert.ok( sync.rate < 1 );
+	assert.equal( context.sources[ 0 ].playbackRate.value, sync.rate );
+	context.currentTime = 2;
+	assert.ok( Math.abs( sync.position() - ( 1.5 + sync.rate ) ) < 1e-12 );
+
+	// The face's clock jumped 0.32 s back (its jitter buffer grew): restart the sound there.
+	const face = sync.position() - 0.32;
+	sync.follow( 'u1', face );
+	assert.equal( sync.resyncs, 1 );
+	assert.ok( context.sources[ 0 ].stopped );
+	assert.equal( context.sources[ 1 ].started, face );
+	assert.equal( sync.position(), face );
+	assert.equal( sync.rate, 1 );
+
+	// Another utterance shown, or the face not known: nothing changes.
+	sync.follow( 'u2', 0 );
+	sync.follow( 'u1', null );
+	assert.equal( context.sources.length, 2 );
 
 } );
