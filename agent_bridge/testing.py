@@ -124,7 +124,8 @@ class BridgeProcess:
         raise RuntimeError(f"bridge did not start:\n{self.log_text()[-4000:]}")
 
     def stop(self, timeout: float = 10.0) -> int:
-        """SIGTERM, then wait; returns the exit status (SIGKILL after ``timeout``)."""
+        """SIGTERM, then wait; returns the exit status (SIGKILL after ``timeout``, once the
+        bridge has written its threads' stacks to its log with SIGUSR1)."""
         if self.process is None:
             return 0
         proc, self.process = self.process, None
@@ -133,6 +134,9 @@ class BridgeProcess:
             try:
                 return proc.wait(timeout)
             except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGUSR1)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(1.0)
                 proc.kill()
                 proc.wait()
                 return -9

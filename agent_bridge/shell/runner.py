@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import faulthandler
 import logging
 import signal
 import sys
@@ -36,8 +37,14 @@ async def serve_until_signal(
 
 
 def run_bridge(config: BridgeConfig) -> int:
-    """Run the bridge in this process until SIGTERM/SIGINT; returns the exit status."""
+    """Run the bridge in this process until SIGTERM/SIGINT; returns the exit status.
+
+    SIGUSR1 writes every thread's stack to stderr and goes on: how to see where a bridge that
+    does not stop (or does not answer) is waiting.
+    """
     setup_logging(json_lines=config.log.json, level=config.log.level)
+    if hasattr(signal, "SIGUSR1"):
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     bridge = Bridge(config)
     return run_reporting_os_errors(serve_until_signal(bridge), "emomorph serve")
 

@@ -282,6 +282,26 @@ async def test_plugin_bridge_fixture(emomorph_bridge: BridgeProcess, unique_id: 
 
 
 @pytest.mark.asyncio
+async def test_sigusr1_writes_the_stacks_and_goes_on(
+    emomorph_bridge: BridgeProcess, unique_id: str
+) -> None:
+    """SIGUSR1 writes every thread's stack to the bridge's stderr (what a bridge that does not
+    stop is waiting on), and the bridge goes on serving."""
+    assert emomorph_bridge.process is not None
+    before = emomorph_bridge.log_text().count("most recent call first")
+    os.kill(emomorph_bridge.process.pid, signal.SIGUSR1)
+    deadline = time.monotonic() + 10
+    while emomorph_bridge.log_text().count("most recent call first") == before:  # noqa: ASYNC110 - polls a file
+        assert time.monotonic() < deadline, emomorph_bridge.log_text()[-2000:]
+        await asyncio.sleep(0.05)
+    assert "_run_once" in emomorph_bridge.log_text()  # the event loop's thread is among them
+    async with BridgeClient(emomorph_bridge.broker_url, unique_id) as client:
+        speech = await client.speak(CLIPS[4].wav)
+    assert len(speech.magnitudes) >= 1
+    assert emomorph_bridge.process.poll() is None
+
+
+@pytest.mark.asyncio
 async def test_utterances_sent_while_down_are_analysed_after_restart(
     mosquitto_broker: Mosquitto, unique_id: str
 ) -> None:

@@ -425,7 +425,8 @@ async def test_worker_killed_mid_analysis(unique_id: str) -> None:
             (replacement,) = analysis_workers(bridge.process.pid)
             assert replacement.pid != worker.pid
             code = await asyncio.to_thread(bridge.stop)
-        assert code == 0
+        # On a timeout the log ends with every thread's stack (SIGUSR1 before the kill).
+        assert code == 0, bridge.log_text()[-6000:]
     assert "Traceback" not in bridge.log_text()
 
 
