@@ -291,7 +291,7 @@ async def test_sigusr1_writes_the_stacks_and_goes_on(
     before = emomorph_bridge.log_text().count("most recent call first")
     os.kill(emomorph_bridge.process.pid, signal.SIGUSR1)
     deadline = time.monotonic() + 10
-    while emomorph_bridge.log_text().count("most recent call first") == before:  # noqa: ASYNC110 - polls a file
+    while emomorph_bridge.log_text().count("most recent call first") == before:
         assert time.monotonic() < deadline, emomorph_bridge.log_text()[-2000:]
         await asyncio.sleep(0.05)
     assert "_run_once" in emomorph_bridge.log_text()  # the event loop's thread is among them
