@@ -353,10 +353,15 @@ class StreamCore:
 
     def look_failed(self, look_id: int, error: InputRejected) -> list[StreamAction]:
         """Look ``look_id`` (or the prediction on it) rejected the audio: the stream fails with
-        ``error``, and its remaining chunks are dropped quietly."""
+        ``error``, and its remaining chunks are dropped quietly. A look at a stream still
+        growing that found no worker free in time (``overloaded``) is only skipped: looks are
+        optional, and its audio waits for a later look or the final one."""
         s = self._look_done(look_id)
         if s is None:
             return []
+        if s.job is None and error.code == "overloaded":
+            s.progress.look_failed()
+            return self._take(s)
         return self._fail(s, error)
 
     def look_crashed(self, look_id: int, kind: str) -> list[StreamAction]:

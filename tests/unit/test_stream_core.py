@@ -233,6 +233,27 @@ def test_a_failed_look_sends_one_error_and_drops_the_rest() -> None:
     assert "ZeroDivisionError" in reject.error.reason
 
 
+def test_a_look_that_waited_too_long_is_skipped_and_the_stream_goes_on() -> None:
+    """A look at a growing stream refused as overloaded (no worker free within the wait bound)
+    sends no error: a later chunk looks again, and the end is analysed; the final look refused
+    the same way fails the stream."""
+    h = Harness()
+    h.start("u")
+    (look,) = of(RunLook, [a for _ in range(5) for a in h.chunk("u")])
+    busy = InputRejected("overloaded", "a", "u", "no analysis worker was free within 30 s")
+    h.places.release()
+    assert of(Reject, h.core.look_failed(look.look_id, busy)) == []
+    again = [a for _ in range(10) for a in h.chunk("u")]
+    assert of(Reject, again) == []
+    (retry,) = of(RunLook, again)
+    h.places.release()
+    h.core.looked(retry.look_id, FakeScan(0.4), [], "m")
+    (final,) = of(RunLook, h.end("u"))
+    h.places.release()
+    (reject,) = of(Reject, h.core.look_failed(final.look_id, busy))
+    assert reject.error is busy
+
+
 def test_an_end_refused_by_a_full_queue_fails_the_stream() -> None:
     """With the queue full at the end, the stream gets one overloaded error, no audio kept,
     and its face relaxes."""
