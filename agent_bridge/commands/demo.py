@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from agent_bridge.errors import ConfigError
     from agent_bridge.logs import setup_logging
     from agent_bridge.shell.demo import run_demo
-    from agent_bridge.shell.runner import run_reporting_os_errors
+    from agent_bridge.shell.runner import leave_when_threads_end, run_reporting_os_errors
 
     try:
         config = load_config(flags_from(args), config_file=args.config)
@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"emomorph demo: {exc}\n")
         return 2
     setup_logging(json_lines=config.log.json, level=config.log.level)
-    return reporting_broker_missing(
+    status = reporting_broker_missing(
         lambda: reporting_render_unavailable(
             lambda: run_reporting_os_errors(
                 run_demo(config, loop_clips=not args.no_samples), "emomorph demo"
@@ -45,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
             "emomorph demo",
         )
     )
+    leave_when_threads_end(status)
+    return status
 
 
 def reporting_broker_missing(main: Callable[[], int]) -> int:

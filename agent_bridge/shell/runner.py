@@ -5,8 +5,11 @@ from __future__ import annotations
 import asyncio
 import faulthandler
 import logging
+import os
 import signal
 import sys
+import threading
+import time
 from collections.abc import Awaitable, Callable, Coroutine
 from typing import Any
 
@@ -15,6 +18,11 @@ from agent_bridge.logs import setup_logging
 from agent_bridge.shell.service import Bridge
 
 log = logging.getLogger("emomorph")
+
+#: Longest wait, once the bridge has stopped, for the threads it started (a worker pool's
+#: manager, a queue's feeder) before the process leaves without them: shutdown stays bounded
+#: even when one is stuck on a killed worker's pipe.
+EXIT_WAIT_S = 2.0
 
 
 async def serve_until_signal(
@@ -46,7 +54,37 @@ def run_bridge(config: BridgeConfig) -> int:
     if hasattr(signal, "SIGUSR1"):
         faulthandler.register(signal.SIGUSR1, all_threads=True)
     bridge = Bridge(config)
-    return run_reporting_os_errors(serve_until_signal(bridge), "emomorph serve")
+    status = run_reporting_os_errors(serve_until_signal(bridge), "emomorph serve")
+    leave_when_threads_end(status)
+    return status
+
+
+def leave_when_threads_end(status: int, wait_s: float = EXIT_WAIT_S) -> None:
+    """Wait up to ``wait_s`` for this process's other non-daemon threads; if some are still
+    running then, log which (and every thread's stack) and exit with ``status`` at once, rather
+    than let the interpreter wait on them for ever. Call it from a process's entry point only."""
+    deadline = time.monotonic() + wait_s
+    for thread in threading.enumerate():
+        if thread is not threading.current_thread() and not thread.daemon:
+            thread.join(max(0.0, deadline - time.monotonic()))
+    stuck = [
+        t.name
+        for t in threading.enumerate()
+        if t is not threading.current_thread() and not t.daemon and t.is_alive()
+    ]
+    if not stuck:
+        return
+    log.warning(
+        "leaving with %d thread(s) still running after %.1f s: %s; their stacks follow",
+        len(stuck),
+        wait_s,
+        ", ".join(stuck),
+    )
+    faulthandler.dump_traceback(all_threads=True)
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 def run_reporting_os_errors(main: Coroutine[Any, Any, None], prog: str) -> int:
