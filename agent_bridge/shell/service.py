@@ -2,7 +2,8 @@
 
 One :class:`asyncio.TaskGroup` owns the named tasks::
 
-    mqtt      connect (jittered exponential backoff), subscribe, read inputs, publish outputs
+    mqtt      the broker link (:class:`~agent_bridge.shell.mqtt_link.MqttLink`): connect,
+              subscribe, read inputs, write the outbox, say goodbye
     ticker    one frame for every watched agent every 1/fps s, on the epoch clock
     janitor   once a second: idle streams time out, engines prune, idle agents are forgotten
     analyze … one task per admitted utterance, awaiting the process pool
@@ -19,8 +20,9 @@ Time: frames are computed at ``t = seq / fps`` seconds since the epoch, and ever
 stream the moment its first chunk arrived; both plus ``start_delay_s``), so every
 bridge that animates an agent computes the same frame for the same ``seq``.
 
-Outbound MQTT messages go through a bounded outbox (:data:`OUTBOX_LIMIT` messages; when full the
-oldest is dropped and counted), so a broker outage never blocks analysis or frames.
+Outbound MQTT messages go through the link's bounded outbox
+(:data:`~agent_bridge.shell.mqtt_link.OUTBOX_LIMIT` messages; when full the oldest is dropped and
+counted), so a broker outage never blocks analysis or frames.
 
 Delivery (docs/RELIABILITY.md): a whole-utterance WAV is acknowledged to the broker (QoS 1
 PUBACK) only once its outcome, analysis or error event, has been written to the connection,
@@ -40,17 +42,10 @@ import contextlib
 import dataclasses
 import logging
 import math
-import random
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
-
-import aiomqtt
-from paho.mqtt import client as mqtt
-from paho.mqtt.packettypes import PacketTypes
-from paho.mqtt.properties import Properties
-from paho.mqtt.reasoncodes import ReasonCode
 
 from agent_bridge import __version__
 from agent_bridge.analysis.backend import PredictorFactory, ShippedPredictor
@@ -95,53 +90,22 @@ from agent_bridge.outputs.base import Output
 from agent_bridge.outputs.render import MjpegStreams
 from agent_bridge.outputs.viewers import VIEWER_COUNTERS, ViewerFanout
 from agent_bridge.outputs.websocket import ViewerServer
+from agent_bridge.shell.mqtt_link import Ack, MqttLink
 from schemas import (
     Analysis,
     EmotionMLDocument,
     SentenceAnalysis,
     SentenceEmotion,
-    Status,
     Topics,
 )
 
 log = logging.getLogger("emomorph.bridge")
 
-#: Outbound messages held while the broker is unreachable; the oldest is dropped past this.
-OUTBOX_LIMIT = 10_000
 #: A ticker less than this many frames late sends the missed frames (each carries its own
 #: time, so a viewer's playout buffer can still use them); further behind, it skips to now.
 CATCH_UP_FRAMES = 5
 #: Frame intervals remembered for the health report (about 30 s at 30 fps).
 INTERVALS_KEPT = 1000
-#: Longest wait for the broker's UNSUBACK when a shared member leaves, seconds.
-UNSUBSCRIBE_TIMEOUT_S = 2.0
-#: Shutdown bounds, so SIGTERM ends the process within about a second whatever the broker and
-#: viewers do: the last messages (shutdown events, ``offline``) are written within
-#: SHUTDOWN_FLUSH_S, and the DISCONNECT may take SHUTDOWN_DISCONNECT_S more.
-SHUTDOWN_FLUSH_S = 0.5
-SHUTDOWN_DISCONNECT_S = 0.5
-#: MQTT 5 DISCONNECT reason "Disconnect with Will Message": the broker publishes our will
-#: (``offline``) although we leave on purpose, used when the flush did not get it out.
-DISCONNECT_WITH_WILL = 4
-
-
-@dataclasses.dataclass(frozen=True)
-class _Outgoing:
-    """A message for the broker (QoS 1)."""
-
-    topic: str
-    payload: bytes
-    retain: bool = False
-
-
-@dataclasses.dataclass(frozen=True)
-class _Ack:
-    """A PUBACK owed for message ``mid`` received on connection ``connection``; written in
-    order with the outbox, so it follows the outcome it confirms. Stale after a reconnect
-    (the broker sends the message again with a new id)."""
-
-    connection: int
-    mid: int
 
 
 def default_engine(agent: str, settings: Mapping[str, object] | None = None) -> EngineLike:
@@ -227,14 +191,19 @@ class Bridge:
         )
         self.server: ViewerServer | None = None
         self.status_topic = self.topics.status(config.mqtt.client_id)
-        self.connected = False
-        self.ready = asyncio.Event()
         self._stop = asyncio.Event()
-        self._outbox: deque[_Outgoing | _Ack] = deque()
-        self._connection = 0  # counts connections; an _Ack names the one it belongs to
-        self._held: dict[UtteranceKey, _Ack] = {}  # PUBACKs owed once the outcome is out
-        self._outbox_event = asyncio.Event()
-        self.outbox_dropped = 0
+        self.link = MqttLink(
+            config,
+            status_topic=self.status_topic,
+            filters=self._filters(),
+            on_message=self._on_message,
+            stop=self._stop,
+            held_work=self._held_work,
+            abandon=self._abandon,
+            step=self._stop_step,
+        )
+        self.ready = self.link.ready
+        self._held: dict[UtteranceKey, Ack] = {}  # PUBACKs owed once the outcome is out
         self._jobs: dict[asyncio.Task[None], Job] = {}
         self.streams = (
             StreamCore(
@@ -328,7 +297,7 @@ class Bridge:
             await self.server.start()
             async with asyncio.TaskGroup() as tg:
                 self._tg = tg
-                mqtt_task = tg.create_task(self._mqtt_loop(), name="mqtt")
+                mqtt_task = tg.create_task(self.link.run(), name="mqtt")
                 if self.animates:
                     tg.create_task(self._ticker(), name="ticker")
                 tg.create_task(self._janitor(), name="janitor")
@@ -358,36 +327,6 @@ class Bridge:
                 log.exception("closing output %s failed", output.name)
 
     # MQTT ---------------------------------------------------------------------------------------
-    def _client(self) -> aiomqtt.Client:
-        cfg = self.config
-        addr = cfg.mqtt.broker
-        kwargs: dict[str, Any] = {
-            "hostname": addr.host,
-            "port": addr.port,
-            "username": cfg.mqtt.username or addr.username,
-            "password": cfg.mqtt.password or addr.password,
-            "identifier": cfg.mqtt.client_id,
-            "will": aiomqtt.Will(self.status_topic, Status("offline").encode(), 1, True),
-            "keepalive": cfg.mqtt.keepalive_s,
-            "max_queued_incoming_messages": cfg.mqtt.queue,
-            "timeout": 10,
-        }
-        if cfg.mqtt.protocol == "5":
-            props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
-            props.SessionExpiryInterval = cfg.effective_session_expiry_s
-            kwargs.update(protocol=aiomqtt.ProtocolVersion.V5, clean_start=False, properties=props)
-        else:
-            kwargs.update(protocol=aiomqtt.ProtocolVersion.V311, clean_session=False)
-        if addr.tls:
-            kwargs["tls_params"] = aiomqtt.TLSParameters(
-                ca_certs=cfg.mqtt.ca_file, certfile=cfg.mqtt.cert_file, keyfile=cfg.mqtt.key_file
-            )
-            kwargs["tls_insecure"] = cfg.mqtt.tls_insecure
-        client = aiomqtt.Client(**kwargs)
-        # aiomqtt 2.5 has no public switch for manual acknowledgement; its paho client does.
-        _paho(client).manual_ack_set(True)
-        return client
-
     def _filters(self) -> list[str]:
         filters = [self.topics.playback_filter()]
         if self.analyzes:
@@ -396,146 +335,12 @@ class Bridge:
             filters.append(self.topics.analysis_filter())
         return filters
 
-    async def _mqtt_loop(self) -> None:
-        cfg = self.config
-        delay = cfg.mqtt.reconnect_min_s
-        while not self._stop.is_set():
-            try:
-                async with self._client() as client:
-                    self._connection += 1
-                    delay = cfg.mqtt.reconnect_min_s
-                    await client.publish(
-                        self.status_topic, Status("online").encode(), qos=1, retain=True
-                    )
-                    for topic_filter in self._filters():
-                        await client.subscribe(topic_filter, qos=1)
-                    self.connected = True
-                    log.info(
-                        "connected to %s as %s (MQTT %s, role %s)",
-                        cfg.mqtt.broker_url,
-                        cfg.mqtt.client_id,
-                        cfg.mqtt.protocol,
-                        cfg.bridge.role,
-                    )
-                    self.ready.set()
-                    await self._serve_connection(client)
-                    flushed = await self._goodbye(client)
-                    self._stop_step("goodbye")
-                    # aiomqtt waits up to its timeout (10 s) for the DISCONNECT to complete.
-                    client.timeout = SHUTDOWN_DISCONNECT_S
-                    if cfg.use_shared_subscription:
-                        await _end_session(client, with_will=not flushed)
-                    elif not flushed and cfg.mqtt.protocol == "5":
-                        await _disconnect(client, with_will=True)
-            except aiomqtt.MqttError as exc:
-                if self.connected:
-                    log.warning("broker connection lost: %s", exc)
-                else:
-                    log.warning("cannot reach broker %s: %s", cfg.mqtt.broker_url, exc)
-            else:
-                self._stop_step("disconnect")
-                return
-            finally:
-                self.connected = False
-            if self._stop.is_set():
-                break
-            # Full jitter on an exponential schedule, so many bridges do not reconnect in step.
-            wait = delay / 2 + random.uniform(0, delay / 2)  # noqa: S311 - not crypto
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._stop.wait(), wait)
-            delay = min(delay * 2, cfg.mqtt.reconnect_max_s)
-        self._abandon_jobs()
-        if self._outbox:
-            log.warning(
-                "stopping while disconnected: %d outbound messages not sent", len(self._outbox)
-            )
+    def _held_work(self) -> set[asyncio.Task[None]]:
+        """What a leaving shared member finishes first: its analyses and looks."""
+        return set(self._jobs) | {look.task for look in self._looks.values()}
 
-    async def _serve_connection(self, client: aiomqtt.Client) -> None:
-        reader: asyncio.Task[Any] = asyncio.create_task(self._read(client), name="mqtt-read")
-        writer: asyncio.Task[Any] = asyncio.create_task(self._write(client), name="mqtt-write")
-        stopper: asyncio.Task[Any] = asyncio.create_task(self._stop.wait(), name="mqtt-stop")
-        try:
-            done, _ = await asyncio.wait(
-                {reader, writer, stopper}, return_when=asyncio.FIRST_COMPLETED
-            )
-            if done == {stopper} and self.config.use_shared_subscription:
-                reader.cancel()
-                await asyncio.gather(reader, return_exceptions=True)
-                await self._leave_group(client)  # the writer still runs
-        finally:
-            for task in (reader, writer, stopper):
-                task.cancel()
-            await asyncio.gather(reader, writer, stopper, return_exceptions=True)
-        for task in done:
-            if task is not stopper and task.exception() is not None:
-                raise task.exception()  # type: ignore[misc]
-
-    async def _read(self, client: aiomqtt.Client) -> None:
-        async for message in client.messages:
-            self._take(message)
-
-    def _take(self, message: aiomqtt.Message) -> None:
-        payload = message.payload
-        data = (
-            payload
-            if isinstance(payload, bytes | bytearray)
-            else str(payload if payload is not None else "").encode()
-        )
-        ack = _Ack(self._connection, message.mid) if message.qos > 0 else None
-        try:
-            self._on_message(str(message.topic), bytes(data), ack)
-        except Exception:
-            # A bug in handling one message must not take the bridge down.
-            log.exception("handling a message on %r failed", str(message.topic)[:200])
-
-    async def _leave_group(self, client: aiomqtt.Client) -> None:
-        """A shared member stops: no new share, then finish what it holds (bounded)."""
-        filters = self.topics.audio_filters(shared=True)
-        try:
-            await client.unsubscribe(filters, timeout=UNSUBSCRIBE_TIMEOUT_S)
-        except aiomqtt.MqttError as exc:
-            log.warning("could not unsubscribe on shutdown: %s", exc)
-        # Messages the broker sent before the UNSUBACK are ours to finish.
-        while len(client.messages):
-            self._take(await anext(aiter(client.messages)))
-        work = set(self._jobs) | {look.task for look in self._looks.values()}
-        if work:
-            log.info("finishing %d utterances before leaving the group", len(work))
-            await asyncio.wait(work, timeout=self.config.mqtt.shutdown_drain_s)
-
-    async def _send(self, client: aiomqtt.Client, item: _Outgoing | _Ack) -> None:
-        if isinstance(item, _Ack):
-            if item.connection == self._connection:
-                _paho(client).ack(item.mid, 1)
-            return
-        await client.publish(item.topic, item.payload, qos=1, retain=item.retain)
-
-    async def _write(self, client: aiomqtt.Client) -> None:
-        while True:
-            while self._outbox:
-                await self._send_first(client)
-            self._outbox_event.clear()
-            await self._outbox_event.wait()
-
-    async def _send_first(self, client: aiomqtt.Client) -> None:
-        """Send the outbox's first item and drop it. A message is handed to the connection
-        before the wait for its PUBACK, so one whose wait is cancelled by shutdown counts as
-        sent (the connection stays up for the goodbye and writes it): sending it again would
-        publish it twice. One whose connection failed, or whose wait was cancelled because the
-        connection failed, stays, to go out again on the next connection."""
-        item = self._outbox[0]
-        try:
-            await self._send(client, item)
-        except asyncio.CancelledError:
-            if self._stop.is_set() and self._outbox and self._outbox[0] is item:
-                self._outbox.popleft()
-            raise
-        if self._outbox and self._outbox[0] is item:
-            self._outbox.popleft()
-
-    async def _goodbye(self, client: aiomqtt.Client) -> bool:
-        """On shutdown, while still connected: report abandoned work, say offline, flush
-        (within SHUTDOWN_FLUSH_S); whether all of it was written."""
+    def _abandon(self) -> None:
+        """On stop: report what will not be finished (ahead of ``offline`` in the outbox)."""
         self._abandon_jobs()
         for key in self.assembler.abandon_all():
             self._reject(
@@ -543,28 +348,14 @@ class Bridge:
                     "shutdown", key[0], key[1], "the bridge stopped before this stream ended"
                 )
             )
-        self._publish(self.status_topic, Status("offline").encode(), retain=True)
-        try:
-            async with asyncio.timeout(SHUTDOWN_FLUSH_S):
-                while self._outbox:
-                    await self._send_first(client)
-        except (TimeoutError, aiomqtt.MqttError) as exc:
-            log.warning("could not flush %d messages on shutdown: %r", len(self._outbox), exc)
-            return False
-        return True
+
+    @property
+    def connected(self) -> bool:
+        """Whether the MQTT link is connected now."""
+        return self.link.connected
 
     def _publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
-        self._enqueue(_Outgoing(topic, payload, retain))
-
-    def _enqueue(self, item: _Outgoing | _Ack) -> None:
-        if len(self._outbox) >= OUTBOX_LIMIT:
-            # A dropped _Ack only means the broker delivers that message again (a duplicate).
-            self._outbox.popleft()
-            self.outbox_dropped += 1
-            if self.outbox_dropped % 100 == 1:
-                log.warning("outbox full: dropped %d oldest messages", self.outbox_dropped)
-        self._outbox.append(item)
-        self._outbox_event.set()
+        self.link.publish(topic, payload, retain=retain)
 
     def _settle(self, agent: str | None, utterance: str | None, *, analysed: bool) -> None:
         """An utterance's outcome is in the outbox: owe its PUBACK after it, and remember the
@@ -578,7 +369,7 @@ class Bridge:
             self.router.recent.release(key)
         ack = self._held.pop(key, None)
         if ack is not None:
-            self._enqueue(ack)
+            self.link.enqueue(ack)
 
     def _reject(self, exc: InputRejected) -> None:
         self.counts["rejected"] += 1
@@ -603,7 +394,7 @@ class Bridge:
         self._settle(exc.agent, exc.utterance, analysed=False)
 
     # inputs -------------------------------------------------------------------------------------
-    def _on_message(self, topic: str, payload: bytes, ack: _Ack | None = None) -> None:
+    def _on_message(self, topic: str, payload: bytes, ack: Ack | None = None) -> None:
         """Handle one message; ``ack`` is the PUBACK it is owed (QoS 1), sent once handled
         (a WAV: once its outcome is out)."""
         loop_now = asyncio.get_running_loop().time()
@@ -623,7 +414,7 @@ class Bridge:
                 # this delivery's; the old one belonged to a connection that is gone.
                 self._held[(action.agent, action.utterance)] = ack
             else:
-                self._enqueue(ack)
+                self.link.enqueue(ack)
         if action is None:
             return
         if isinstance(action, Duplicate):
@@ -963,8 +754,8 @@ class Bridge:
                 "analysis_limit_total": self.config.analysis.max_queue_total,
                 "analysis_limit_per_agent": self.config.analysis.max_queue_per_agent,
                 "streams_open": len(self.assembler),
-                "outbox": len(self._outbox),
-                "outbox_dropped": self.outbox_dropped,
+                "outbox": len(self.link.outbox),
+                "outbox_dropped": self.link.dropped,
             },
             "workers": len(ex.worker_pids()) if ex else 0,
             "worker_crashes": ex.crashes if ex else 0,
@@ -989,35 +780,6 @@ class Bridge:
                 counts = output.counters()
                 return {k: counts[k] for k in VIEWER_COUNTERS}
         return dict.fromkeys(VIEWER_COUNTERS, 0)
-
-
-def _paho(client: aiomqtt.Client) -> mqtt.Client:
-    """The paho client inside an aiomqtt one: aiomqtt 2.5 exposes neither manual PUBACKs nor
-    DISCONNECT properties, which the delivery rules above need."""
-    return client._client
-
-
-async def _end_session(client: aiomqtt.Client, *, with_will: bool = False) -> None:
-    """DISCONNECT with session expiry 0 (MQTT 5, section 3.14.2.2.2): the broker drops this
-    session now, so a shared group stops giving it a share."""
-    props = Properties(PacketTypes.DISCONNECT)  # type: ignore[no-untyped-call]
-    props.SessionExpiryInterval = 0
-    await _disconnect(client, with_will=with_will, properties=props)
-
-
-async def _disconnect(
-    client: aiomqtt.Client, *, with_will: bool, properties: Properties | None = None
-) -> None:
-    """DISCONNECT now, waiting at most SHUTDOWN_DISCONNECT_S; ``with_will`` asks the broker to
-    publish the will (``offline``) anyway, for when the flush did not get it out."""
-    reason = (
-        ReasonCode(PacketTypes.DISCONNECT, identifier=DISCONNECT_WITH_WILL) if with_will else None
-    )
-    paho = _paho(client)
-    if paho.disconnect(reasoncode=reason, properties=properties) != mqtt.MQTT_ERR_SUCCESS:
-        return
-    with contextlib.suppress(TimeoutError):
-        await asyncio.wait_for(asyncio.shield(client._disconnected), SHUTDOWN_DISCONNECT_S)
 
 
 @dataclasses.dataclass(eq=False)

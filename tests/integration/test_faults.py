@@ -361,7 +361,7 @@ async def test_a_disconnect_with_will_still_says_offline(unique_id: str) -> None
     """When the shutdown flush could not write ``offline`` in time, the bridge leaves with the
     DISCONNECT reason "with will message" (MQTT 5): the broker publishes the will, so the
     retained status is ``offline`` although the bridge left on purpose."""
-    from agent_bridge.shell.service import _disconnect
+    from agent_bridge.shell.mqtt_link import disconnect
 
     topic = f"eca/_bridge/{unique_id}/status"
     with broker_with_persistence() as broker:
@@ -375,7 +375,7 @@ async def test_a_disconnect_with_will_still_says_offline(unique_id: str) -> None
                 will=aiomqtt.Will(topic, b"offline", 1, True),
             ) as client:
                 await client.publish(topic, b"online", qos=1, retain=True)
-                await _disconnect(client, with_will=with_will)
+                await disconnect(client, with_will=with_will)
             assert await retained(broker, topic) == left, with_will
 
 
