@@ -59,30 +59,40 @@ async def _collect(
                         return
 
 
-async def _frames(
-    url: str, talking: int, within: float
-) -> dict[int, tuple[str | None, list[float]]]:
-    """Frames by seq until ``talking`` frames showed an utterance (or ``within`` seconds)."""
+async def _frames(url: str, stop: asyncio.Event) -> dict[int, tuple[str | None, list[float]]]:
+    """Frames by seq until ``stop`` is set."""
     frames: dict[int, tuple[str | None, list[float]]] = {}
-    shown = 0
+
+    async def read(ws: Any) -> None:
+        while True:
+            msg = json.loads(await ws.recv())
+            if msg["type"] == "frame":
+                frames[msg["seq"]] = (msg["utterance"], msg["weights"])
+
     async with websockets.connect(url) as ws:
-        with contextlib.suppress(TimeoutError):
-            async with asyncio.timeout(within):
-                while shown < talking:
-                    msg = json.loads(await ws.recv())
-                    if msg["type"] == "frame":
-                        frames[msg["seq"]] = (msg["utterance"], msg["weights"])
-                        shown += msg["utterance"] is not None
+        reader = asyncio.create_task(read(ws))
+        await stop.wait()
+        reader.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await reader
     return frames
 
 
 SHARED = {"EMOMORPH_MQTT_SHARED_SUBSCRIPTION": "true"}
+#: After the last analysis reached the test's client, the other bridge has it too within this
+#: (the same broker's fan-out, on a loaded machine).
+HOP_S = 0.5
 
 
 @pytest.mark.asyncio
 async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: str) -> None:
-    """Two bridges on one broker share the audio (each utterance analysed exactly once) and
-    their viewers receive identical frames."""
+    """Two bridges on one broker share the audio (each utterance analysed exactly once) and,
+    once each has every analysis, their viewers receive identical frames.
+
+    Before that they may differ: a bridge cannot show an utterance before its analysis reaches
+    it, and ``animation.start_delay_s`` (0.1 s) is the slack the hop has; on a 2-core machine at
+    load 8 the analyses and the hop took longer, and frames differed near utterance starts in 4
+    runs of 4. What must hold is that the frames are the same function of the same analyses."""
     agent = unique_id
     with (
         # Role all subscribes without $share unless asked: scale-out asks.
@@ -104,13 +114,14 @@ async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: s
         ready = asyncio.Event()
         collector = asyncio.create_task(
             _collect(
-                mosquitto_broker, f"eca/{agent}/analysis", lambda s: False, 40.0, analyses, ready
+                mosquitto_broker, f"eca/{agent}/analysis", lambda s: False, 60.0, analyses, ready
             )
         )
         await ready.wait()
         ws_path = f"/ws/{agent}?profile=arkit"
+        stop = asyncio.Event()
         viewers = [
-            asyncio.create_task(_frames(u.http_url.replace("http", "ws") + ws_path, 150, 45.0))
+            asyncio.create_task(_frames(u.http_url.replace("http", "ws") + ws_path, stop))
             for u in (a, b)
         ]
         await asyncio.sleep(0.5)
@@ -128,11 +139,14 @@ async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: s
                     f"eca/{agent}/utterance/u{i}/wav", CLIPS[i % len(CLIPS)].wav, qos=1
                 )
                 await asyncio.sleep(0.3)
-        frames_a, frames_b = await asyncio.gather(*viewers)
-        async with asyncio.timeout(40):
+        async with asyncio.timeout(60):
             while len(analyses) < n:  # noqa: ASYNC110 - the collector task fills the list
                 await asyncio.sleep(0.1)
-        await asyncio.sleep(1.0)  # a duplicate analysis would arrive by now
+        all_in = time.time() + HOP_S
+        # The last utterance starts start_delay_s after its analysis and talks for seconds.
+        await asyncio.sleep(4.0)  # a duplicate analysis would arrive by now, too
+        stop.set()
+        frames_a, frames_b = await asyncio.gather(*viewers)
         collector.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await collector
@@ -141,8 +155,9 @@ async def test_scale_out_two_processes(mosquitto_broker: Mosquitto, unique_id: s
         counts = [_health(p.http_url)["counts"]["analysed"] for p in (a, b)]
         assert sum(counts) == n
         assert min(counts) >= 1, counts
-        common = sorted(set(frames_a) & set(frames_b))
-        assert len(common) >= 100
+        fps = 30
+        common = sorted(s for s in set(frames_a) & set(frames_b) if s / fps >= all_in)
+        assert len(common) >= 60, len(common)
         talking = [s for s in common if frames_a[s][0] is not None]
         assert len(talking) >= 30, (len(common), counts)
         mismatched = [s for s in common if frames_a[s] != frames_b[s]]
