@@ -98,7 +98,12 @@ VRM_TARGETS: tuple[str, ...] = (
     "lookLeft",
     "lookRight",
 )
-TARGET_NAMES: tuple[str, ...] = ARKIT_TARGETS + EMOTION_TARGETS + VRM_TARGETS
+#: The 15 Oculus / Ready Player Me visemes (``schemas.VISEMES`` order), for the ``oculus`` profile.
+VISEME_TARGETS: tuple[str, ...] = tuple(
+    f"viseme_{v}"
+    for v in ("sil", "PP", "FF", "TH", "DD", "kk", "CH", "SS", "nn", "RR", "aa", "E", "I", "O", "U")
+)
+TARGET_NAMES: tuple[str, ...] = ARKIT_TARGETS + EMOTION_TARGETS + VRM_TARGETS + VISEME_TARGETS
 
 #: Composed targets (emotions, VRM visemes) as weighted sums of the AU-style fields.
 RECIPES: dict[str, dict[str, float]] = {
@@ -177,6 +182,85 @@ RECIPES: dict[str, dict[str, float]] = {
     "lookDown": {"eyeLookDownLeft": 1.0, "eyeLookDownRight": 1.0},
     "lookLeft": {"eyeLookOutLeft": 1.0, "eyeLookInRight": 1.0},
     "lookRight": {"eyeLookInLeft": 1.0, "eyeLookOutRight": 1.0},
+    # The Oculus visemes as whole mouth poses (jaw included), after Meta's reference shapes:
+    # a rig blends them by weight, as OVRLipSync does. sil is the rest pose itself.
+    "viseme_sil": {},
+    # p b m: lips shut, pressed and a little rolled in, the jaw at rest.
+    "viseme_PP": {
+        "mouthPressLeft": 0.8,
+        "mouthPressRight": 0.8,
+        "mouthRollLower": 0.25,
+        "mouthRollUpper": 0.25,
+        "_chinRaise": 0.4,
+    },
+    # f v: the lower lip tucked under the upper teeth, the upper lip lifted off them.
+    "viseme_FF": {
+        "jawOpen": 0.12,
+        "mouthRollLower": 0.9,
+        "mouthUpperUpLeft": 0.5,
+        "mouthUpperUpRight": 0.5,
+    },
+    # th: the jaw a little down, lips parted (the tongue tip stays behind the teeth here).
+    "viseme_TH": {"jawOpen": 0.25, "mouthLowerDownLeft": 0.4, "mouthLowerDownRight": 0.4},
+    # t d, k g, n: small openings, slightly spread.
+    "viseme_DD": {
+        "jawOpen": 0.25,
+        "mouthStretchLeft": 0.25,
+        "mouthStretchRight": 0.25,
+        "mouthLowerDownLeft": 0.3,
+        "mouthLowerDownRight": 0.3,
+    },
+    "viseme_kk": {"jawOpen": 0.32, "mouthStretchLeft": 0.3, "mouthStretchRight": 0.3},
+    "viseme_nn": {
+        "jawOpen": 0.18,
+        "mouthStretchLeft": 0.15,
+        "mouthStretchRight": 0.15,
+        "mouthLowerDownLeft": 0.2,
+        "mouthLowerDownRight": 0.2,
+    },
+    # ch j sh: lips pushed forward and flared, teeth showing.
+    "viseme_CH": {
+        "jawOpen": 0.15,
+        "mouthFunnel": 0.6,
+        "mouthPucker": 0.3,
+        "mouthUpperUpLeft": 0.4,
+        "mouthUpperUpRight": 0.4,
+        "mouthLowerDownLeft": 0.4,
+        "mouthLowerDownRight": 0.4,
+    },
+    # s z: teeth together, lips spread and parted over them.
+    "viseme_SS": {
+        "jawOpen": 0.06,
+        "mouthStretchLeft": 0.6,
+        "mouthStretchRight": 0.6,
+        "mouthUpperUpLeft": 0.4,
+        "mouthUpperUpRight": 0.4,
+        "mouthLowerDownLeft": 0.4,
+        "mouthLowerDownRight": 0.4,
+    },
+    # r: rounded a little, the jaw a little down.
+    "viseme_RR": {"jawOpen": 0.2, "mouthPucker": 0.5, "mouthFunnel": 0.35},
+    # The vowels: aa open, E and I spread (I more, with the jaw closer), O and U rounded (O a
+    # funnel over an open jaw, U a tight pucker over a nearly closed one).
+    "viseme_aa": {"jawOpen": 0.75, "_upperLipRaise": 0.4},
+    "viseme_E": {
+        "jawOpen": 0.35,
+        "mouthStretchLeft": 0.6,
+        "mouthStretchRight": 0.6,
+        "mouthUpperUpLeft": 0.3,
+        "mouthUpperUpRight": 0.3,
+    },
+    "viseme_I": {
+        "jawOpen": 0.18,
+        "mouthStretchLeft": 0.9,
+        "mouthStretchRight": 0.9,
+        "mouthUpperUpLeft": 0.4,
+        "mouthUpperUpRight": 0.4,
+        "mouthLowerDownLeft": 0.3,
+        "mouthLowerDownRight": 0.3,
+    },
+    "viseme_O": {"jawOpen": 0.32, "mouthFunnel": 1.0, "mouthPucker": 0.3},
+    "viseme_U": {"jawOpen": 0.12, "mouthPucker": 1.0, "mouthFunnel": 0.45},
 }
 
 # --- landmarks (metres) --------------------------------------------------------------------------
@@ -873,6 +957,18 @@ def _rotate_x(p: F64, pivot: F64, angle: F64) -> F64:
     return out
 
 
+def _lip_region(p: F64) -> F64:
+    """1 over the lips out to a little past the corners, falling off over the skin around them
+    (about 1.3 cm above and 1.6 cm below the lip line, 1.4 cm beyond a corner); 0 off the face's
+    front. The lip shapes of the visemes (rounding, funnel, spread) act through it."""
+    ax = np.abs(p[:, 0])
+    across = np.exp(-((np.maximum(ax - 0.018, 0.0) / 0.014) ** 2))
+    dy = p[:, 1] - _LIP_Y
+    up_down = np.exp(-((dy / np.where(dy > 0, 0.013, 0.016)) ** 2))
+    forward = np.clip((p[:, 2] - 0.055) / 0.02, 0.0, 1.0)
+    return np.asarray(across * up_down * forward)
+
+
 def _mouth_side(p: F64, side: float) -> F64:
     """Smooth selector of the character's left (side=1) or right (-1) half of the mouth."""
     return np.asarray(1.0 / (1.0 + np.exp(-side * p[:, 0] / 0.004)))
@@ -889,6 +985,7 @@ def _fields(part: _Part) -> dict[str, F64]:
     lower = part.jaw
     upper = 1.0 - lower
     corner_y = _LIP_Y - 0.001
+    lips = _lip_region(p) * front
 
     def vec(dx: float | F64, dy: float | F64, dz: float | F64) -> F64:
         return np.stack(np.broadcast_arrays(np.asarray(dx, float) * np.ones(n), dy, dz), axis=1)
@@ -923,17 +1020,34 @@ def _fields(part: _Part) -> dict[str, F64]:
         )
         g = _bump(p, corner, (0.013, 0.014, 0.05)) * front
         out[f"mouthFrown{suffix}"] = vec(side * 0.0008 * g, -0.0100 * g, -0.001 * g)
-        g = _bump(p, corner, (0.018, 0.016, 0.05)) * front
-        out[f"mouthStretch{suffix}"] = vec(side * 0.0090 * g, -0.0030 * g, -0.0035 * g)
+        # AU20: the lips drawn sideways to the ear over their whole length (not only the corner),
+        # thinned as they stretch and pressed back onto the teeth; the cheek beside the corner
+        # follows, less the farther out it is.
+        half = lips * _mouth_side(p, side)
+        out[f"mouthStretch{suffix}"] = vec(
+            side * (0.40 * np.abs(p[:, 0]) + 0.0015) * half,
+            (-0.28 * (p[:, 1] - _LIP_Y) - 0.0012 * np.abs(p[:, 0]) / _MOUTH_HALF_WIDTH) * half,
+            -0.0030 * half,
+        )
         g = _bump(p, (0.0, _LIP_Y, 0.085), (0.030, 0.011, 0.03)) * front * _mouth_side(p, side)
         # Roll the vermilion inward toward the lip line: thin, tight lips (AU24).
         out[f"mouthPress{suffix}"] = vec(0.0, -(p[:, 1] - _LIP_Y) * 0.55 * g, -0.0025 * g)
         g = _bump(p, (side * 0.012, -0.019, 0.09), (0.010, 0.012, 0.04)) * front
         gl = _bump(p, (side * 0.010, -0.036, 0.09), (0.010, 0.008, 0.04)) * front
         out[f"noseSneer{suffix}"] = vec(0.0, 0.0030 * g + 0.0015 * gl, 0.0006 * g)
-    g = _bump(p, (0.0, _LIP_Y, 0.085), (0.032, 0.014, 0.04)) * front
-    out["mouthPucker"] = vec(-0.40 * p[:, 0] * g, -0.0004 * g, 0.0075 * g)
-    out["mouthFunnel"] = vec(-0.25 * p[:, 0] * g, (0.0035 * upper - 0.0045 * lower) * g, 0.0055 * g)
+    # Rounding (AU18, lip pucker): the corners drawn in toward the middle, the lips pushed
+    # forward and thickened (their vermilion turned out), the lip line kept shut. Over the lips
+    # the pull is proportional to x, so the mouth narrows as a whole (about 45 % of its width at
+    # weight 1) instead of the corners bunching.
+    ahead = np.exp(-((p[:, 0] / 0.020) ** 2)) * lips
+    dy = p[:, 1] - _LIP_Y
+    out["mouthPucker"] = vec(-0.46 * p[:, 0] * lips, 0.40 * dy * lips, 0.0100 * ahead)
+    # Funnel (AU22): rounded less, flared forward, and opened in the middle as an oval (the
+    # upper lip up, the lower lip down, nothing at the corners), so an /o/ shows a hole.
+    opening = np.clip(1.0 - (p[:, 0] / (_MOUTH_HALF_WIDTH * 0.9)) ** 2, 0.0, 1.0) ** 1.5
+    lip_lower = np.maximum(np.clip((_LIP_Y - p[:, 1]) / 0.002, 0.0, 1.0), lower)
+    gap = np.where(lip_lower > 0.5, -0.0042, 0.0030) * opening * lips
+    out["mouthFunnel"] = vec(-0.30 * p[:, 0] * lips, 0.30 * dy * lips + gap, 0.0080 * ahead)
     # Lips rolled in (AU28): the vermilion of one lip turns toward the lip line and back.
     g = _bump(p, (0.0, _LIP_Y, 0.085), (0.030, 0.012, 0.03)) * front
     lower_side = np.maximum(np.clip((_LIP_Y - p[:, 1]) / 0.002, 0.0, 1.0), lower)

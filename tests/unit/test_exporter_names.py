@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
-from agent_bridge.animation.profiles import retarget
+from agent_bridge.animation.profiles import load_profile, retarget
+from morph_gpu.face import EMOTION_TARGETS, TARGET_NAMES, VRM_TARGETS
+from schemas import VISEMES
+from schemas.channels import CHANNEL_INDEX
 
 #: VRoid Studio's raw shape keys (a VRoid GLB without its VRM extension) -> VRM presets.
 VROID = {
@@ -83,3 +87,84 @@ def test_oculus_visemes_open_the_mouth_without_arkit() -> None:
         assert "viseme_aa" in retarget(profile, oculus).rig.targets, profile
     both = retarget("arkit", ["jawOpen", "mouthSmileLeft", *oculus])
     assert "viseme_aa" in both.unmatched
+
+
+#: Other exporters' viseme names -> the oculus profile's viseme_* targets.
+OCULUS_ALIASES = {
+    "vrchat": {
+        "vrc.v_sil": "viseme_sil", "vrc.v_pp": "viseme_PP", "vrc.v_ff": "viseme_FF",
+        "vrc.v_th": "viseme_TH", "vrc.v_dd": "viseme_DD", "vrc.v_kk": "viseme_kk",
+        "vrc.v_ch": "viseme_CH", "vrc.v_ss": "viseme_SS", "vrc.v_nn": "viseme_nn",
+        "vrc.v_rr": "viseme_RR", "vrc.v_aa": "viseme_aa", "vrc.v_e": "viseme_E",
+        "vrc.v_ih": "viseme_I", "vrc.v_oh": "viseme_O", "vrc.v_ou": "viseme_U",
+    },
+    "vroid": {
+        "Fcl_MTH_A": "viseme_aa", "Fcl_MTH_I": "viseme_I", "Fcl_MTH_U": "viseme_U",
+        "Fcl_MTH_E": "viseme_E", "Fcl_MTH_O": "viseme_O",
+    },
+    "vrm1": {
+        "aa": "viseme_aa", "ih": "viseme_I", "ou": "viseme_U", "ee": "viseme_E", "oh": "viseme_O",
+    },
+    "vrm0": {"A": "viseme_aa", "I": "viseme_I", "U": "viseme_U", "E": "viseme_E", "O": "viseme_O"},
+    "preston-blair": {
+        "MBP": "viseme_PP", "FV": "viseme_FF", "WQ": "viseme_U", "AI": "viseme_aa",
+        "rest": "viseme_sil",
+    },
+    "character-creator": {
+        "B_M_P": "viseme_PP", "F_V": "viseme_FF", "Th": "viseme_TH", "T_L_D_N": "viseme_DD",
+        "K_G_H_NG": "viseme_kk", "Ch_J": "viseme_CH", "S_Z": "viseme_SS", "Er": "viseme_RR",
+        "Ah": "viseme_aa", "EE": "viseme_E", "Ih": "viseme_I", "Oh": "viseme_O",
+        "W_OO": "viseme_U",
+    },
+    "character-creator-extended": {
+        "V_Explosive": "viseme_PP", "V_Dental_Lip": "viseme_FF", "V_Affricate": "viseme_CH",
+        "V_Open": "viseme_aa", "V_Wide": "viseme_I", "V_Tight_O": "viseme_U",
+    },
+    "prefixed": {
+        "V_PP": "viseme_PP", "BS_viseme_O": "viseme_O", "Head.viseme_U": "viseme_U",
+        "VISEME_AA": "viseme_aa",
+    },
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("names", OCULUS_ALIASES.values(), ids=OCULUS_ALIASES.keys())
+def test_oculus_profile_takes_other_exporters_viseme_names(names: dict[str, str]) -> None:
+    """Each exporter's viseme names reach the oculus target of the same viseme, and each such
+    mesh name gets exactly that viseme's gains (its own channel at 1)."""
+    fitted = retarget("oculus", list(names))
+    assert dict(fitted.matches) == names
+    assert fitted.unmatched == ()
+    rig = fitted.rig
+    direct = retarget("oculus", sorted(set(names.values()))).rig
+    for name, target in names.items():
+        row = rig.gains[rig.targets.index(name)]
+        np.testing.assert_array_equal(row, direct.gains[direct.targets.index(target)])
+
+
+def test_oculus_alias_is_not_used_beside_the_viseme_name() -> None:
+    """A mesh with both viseme_aa and the VRM aa (the default face has both) is driven through
+    viseme_aa only; aa is reported as unmatched, so the open mouth is not added twice."""
+    fitted = retarget("oculus", ["viseme_aa", "aa", "Fcl_MTH_O", "viseme_O", "ih"])
+    assert fitted.rig.targets == ("viseme_aa", "viseme_O", "ih")
+    assert fitted.unmatched == ("aa", "Fcl_MTH_O")
+
+
+def test_oculus_covers_the_default_face() -> None:
+    """On the default face's names the oculus profile finds every target it drives (the 15
+    viseme_* and the ARKit shapes); only the paper's emotion meshes and the VRM presets are
+    left, which it does not drive."""
+    fitted = retarget("oculus", TARGET_NAMES)
+    assert fitted.missing == ()
+    assert all(f"viseme_{v}" in fitted.rig.targets for v in VISEMES)
+    assert set(fitted.unmatched) == set(EMOTION_TARGETS) | set(VRM_TARGETS)
+
+
+def test_oculus_bilabial_takes_the_loudness_jaw_back() -> None:
+    """PP (p b m) lowers jawOpen by as much as full loudness raises it, so a closure shuts the
+    lips over a loud voice; the other visemes leave jawOpen alone."""
+    rig = load_profile("oculus").rig()
+    jaw = rig.gains[rig.targets.index("jawOpen")]
+    assert jaw[CHANNEL_INDEX["mouthOpen"]] == pytest.approx(0.3)
+    assert jaw[CHANNEL_INDEX["viseme_PP"]] == pytest.approx(-0.3)
+    others = [CHANNEL_INDEX[f"viseme_{v}"] for v in VISEMES if v != "PP"]
+    assert not jaw[others].any()

@@ -8,23 +8,29 @@ import numpy as np
 import pytest
 
 from morph_gpu import TARGET_NAMES, default_face, default_face_glb, read_glb_or_gltf, to_glb
-from morph_gpu.face import ARKIT_TARGETS, EMOTION_TARGETS, VRM_TARGETS, build_face
+from morph_gpu.face import ARKIT_TARGETS, EMOTION_TARGETS, VISEME_TARGETS, VRM_TARGETS, build_face
 
 
 def test_face_has_enough_vertices_and_all_targets() -> None:
-    """At least 5,000 vertices; every ARKit, emotion and VRM target named in order."""
+    """At least 5,000 vertices; every ARKit, emotion, VRM and Oculus viseme target named in
+    order."""
     model = default_face()
     assert model.vertex_count >= 5000
-    assert model.target_names == TARGET_NAMES == ARKIT_TARGETS + EMOTION_TARGETS + VRM_TARGETS
+    names = ARKIT_TARGETS + EMOTION_TARGETS + VRM_TARGETS + VISEME_TARGETS
+    assert model.target_names == TARGET_NAMES == names
     for name in ("browInnerUp", "jawOpen", "mouthPucker", "happy", "mouthOpen"):
         assert name in model.target_names
 
 
 def test_every_target_moves_the_face() -> None:
-    """Each target displaces some vertex (skin, lids, eyes, teeth) by at least a millimetre."""
+    """Each target displaces some vertex (skin, lids, eyes, teeth) by at least a millimetre,
+    except viseme_sil, which is the rest pose (Oculus' silence) and moves nothing."""
     prims = default_face().meshes[0].primitives
     moved = np.max([np.abs(p.target_positions).max(axis=(1, 2)) for p in prims], axis=0)
-    assert np.all(moved > 1e-3), [n for n, m in zip(TARGET_NAMES, moved, strict=True) if m <= 1e-3]
+    sil = TARGET_NAMES.index("viseme_sil")
+    assert moved[sil] == 0.0
+    moving = [(n, m) for n, m in zip(TARGET_NAMES, moved, strict=True) if n != "viseme_sil"]
+    assert all(m > 1e-3 for _, m in moving), [n for n, m in moving if m <= 1e-3]
 
 
 def _part(name: str, nth: int = 0) -> int:
@@ -159,3 +165,53 @@ def test_build_is_deterministic() -> None:
         np.testing.assert_array_equal(p.target_positions, q.target_positions)
         np.testing.assert_allclose(p.normals, q.normals, atol=1e-6)
         np.testing.assert_allclose(p.target_normals, q.target_normals, atol=2.5e-3)
+
+
+def _lip_pairs() -> np.ndarray:
+    """The doubled lip-line vertices as (upper copy, lower copy) index pairs, ordered by x: at
+    rest each pair shares one position (the mouth is shut), and the pairs span the slit from
+    corner to corner."""
+    p = default_face().meshes[0].primitives[0].positions
+    front = np.flatnonzero((p[:, 2] > 0.06) & (np.abs(p[:, 1] + 0.047) < 0.01))
+    _, inverse, counts = np.unique(p[front], axis=0, return_inverse=True, return_counts=True)
+    pairs = []
+    for k in np.flatnonzero(counts == 2):
+        a, b = front[np.flatnonzero(inverse.ravel() == k)]
+        pairs.append((a, b) if a < b else (b, a))  # the lower copies come after the grid
+    out = np.array(pairs)
+    return out[np.argsort(p[out[:, 0], 0])]
+
+
+def _mouth_width(delta: np.ndarray) -> float:
+    """Distance between the slit's two end pairs (the mouth corners) after adding ``delta``."""
+    p = default_face().meshes[0].primitives[0].positions + delta
+    pairs = _lip_pairs()
+    return float(np.linalg.norm(p[pairs[-1, 0]] - p[pairs[0, 0]]))
+
+
+def _lip_gap(delta: np.ndarray) -> float:
+    """Largest vertical opening between the upper and lower lip line after ``delta``."""
+    p = default_face().meshes[0].primitives[0].positions + delta
+    pairs = _lip_pairs()
+    return float(np.max(p[pairs[:, 0], 1] - p[pairs[:, 1], 1]))
+
+
+def test_viseme_lip_shapes_round_spread_and_close() -> None:
+    """At weight 1 the rounded visemes narrow the mouth (U to under 55 % of its width, O under
+    70 %), the spread ones widen it (I by 30 %, E by 20 %), PP keeps the lips shut (gap under
+    0.1 mm), and aa and O open them (over 15 mm and 10 mm between the lips)."""
+    skin = default_face().meshes[0].primitives[0]
+
+    def delta(name: str) -> np.ndarray:
+        return np.asarray(skin.target_positions[TARGET_NAMES.index(name)], dtype=np.float64)
+
+    rest = _mouth_width(np.zeros_like(delta("viseme_U")))
+    assert len(_lip_pairs()) >= 20
+    assert 0.04 < rest < 0.055
+    assert _mouth_width(delta("viseme_U")) < 0.55 * rest
+    assert _mouth_width(delta("viseme_O")) < 0.70 * rest
+    assert _mouth_width(delta("viseme_I")) > 1.30 * rest
+    assert _mouth_width(delta("viseme_E")) > 1.20 * rest
+    assert _lip_gap(delta("viseme_PP")) < 1e-4
+    assert _lip_gap(delta("viseme_aa")) > 15e-3
+    assert _lip_gap(delta("viseme_O")) > 10e-3
