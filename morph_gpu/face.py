@@ -242,7 +242,7 @@ RECIPES: dict[str, dict[str, float]] = {
     "viseme_RR": {"jawOpen": 0.2, "mouthPucker": 0.5, "mouthFunnel": 0.35},
     # The vowels: aa open, E and I spread (I more, with the jaw closer), O and U rounded (O a
     # funnel over an open jaw, U a tight pucker over a nearly closed one).
-    "viseme_aa": {"jawOpen": 0.75, "_upperLipRaise": 0.4},
+    "viseme_aa": {"jawOpen": 0.6, "_upperLipRaise": 0.4},
     "viseme_E": {
         "jawOpen": 0.35,
         "mouthStretchLeft": 0.6,

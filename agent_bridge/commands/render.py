@@ -170,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     import predictor
+    from agent_bridge.analysis.backend import ShippedPredictor
     from agent_bridge.animation import (
         AnimationError,
         Engine,
@@ -199,7 +200,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         data = args.file.read_bytes()
         model = predictor.load_model(args.model) if args.model else None
-        extraction = predictor.extract_audio(data, name=args.file.name)
+        # As the bridge extracts it: the sentences' features and the viseme track for the lips.
+        extraction = ShippedPredictor().extract_audio(data, name=args.file.name)
         analysis = predictor.predict(
             extraction, agent="render", utterance=args.file.stem, model=model
         )

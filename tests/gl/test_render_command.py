@@ -49,9 +49,10 @@ def test_render_rejects_bad_audio(tmp_path: Path) -> None:
     assert main(["render", str(bad), "--out", str(tmp_path / "x"), "--quiet"]) == 1
 
 
-@pytest.mark.parametrize("profile", ["emotion", "arkit", "vrm"])
+@pytest.mark.parametrize("profile", ["emotion", "arkit", "vrm", "oculus"])
 def test_profiles_drive_every_profile_target_on_the_face(profile: str) -> None:
-    """The emotion, arkit and vrm rigs find every target they drive on the default face."""
+    """The emotion, arkit, vrm and oculus rigs find every target they drive on the default
+    face."""
     from agent_bridge.animation import retarget
     from morph_gpu import TARGET_NAMES
 
