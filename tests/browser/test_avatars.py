@@ -5,11 +5,14 @@ files dropped on the page."""
 from __future__ import annotations
 
 import base64
+import io
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
+import soundfile
 
 from tests.browser.conftest import AVATARS
 from tests.browser.harness import Bridge, Viewer, ravdess_wav
@@ -197,3 +200,78 @@ def test_dropped_files_load_locally_or_say_why_not(open_viewer: Callable[..., Vi
     assert viewer.hook("e.model().vrm") == "1", "the shown model was replaced"
     errors = [e for e in viewer.errors if "broken.glb" not in e]
     assert errors == []
+
+
+#: Records, at every animation frame, where the face is in the utterance shown and the head
+#: mesh's own viseme_PP and viseme_aa influences (three.js morphTargetInfluences).
+TRACK_LIPS = """() => {
+    window.__lips = [];
+    const step = () => {
+        const sync = window.emomorph.sync();
+        if (sync.utterance && sync.face !== null) {
+            // influences(): each mesh's morphTargetInfluences read through its dictionary.
+            const w = window.emomorph.influences();
+            window.__lips.push([sync.utterance, sync.face, w.viseme_PP ?? 0, w.viseme_aa ?? 0]);
+        }
+        requestAnimationFrame(step);
+    };
+    step();
+}"""
+#: RAVDESS actor 1, happy, strong: "Kids are talking by the door" (a demo clip).
+DEMO_CLIP = Path(__file__).parents[2] / "agent_bridge/demo_clips/03-01-03-02-01-01-01.flac"
+
+
+def _closure_of_by() -> float:
+    """When the bridge's engine shuts the lips for "by" in the demo clip (seconds into the
+    utterance): the strongest viseme_PP in the second half of its sentence."""
+    import predictor
+    from agent_bridge.analysis.backend import ShippedPredictor
+    from agent_bridge.animation import Engine
+
+    extraction = ShippedPredictor().extract_audio(DEMO_CLIP.read_bytes(), name=DEMO_CLIP.name)
+    analysis = predictor.predict(extraction, agent="a", utterance="u")
+    engine = Engine()
+    engine.feed(analysis, 0.0)
+    sentence = analysis.sentences[-1]
+    start = sentence.start + 0.5 * (sentence.end - sentence.start)
+    times = [start + i / 100 for i in range(round((sentence.end - start) * 100))]
+    return max(times, key=lambda t: engine.channels_at(t)["viseme_PP"])
+
+
+def test_viseme_avatar_shuts_its_lips_on_by(
+    open_viewer: Callable[..., Viewer], bridge: Bridge, unique_id: str
+) -> None:
+    """A Ready Player Me-style head under the oculus profile: the demo clip drives its own
+    viseme_* morph targets, viseme_PP over 0.5 on the mesh within 0.15 s of the closure of "by"
+    (the page draws 10-30 frames a second on SwiftShader, so the clip is played up to three
+    times until a drawn frame falls on the closure), and at most 0.2 on the median drawn frame
+    (the lips are not shut throughout)."""
+    viewer = open_viewer(f"?agent={unique_id}&model=/test-models/rpm_meshopt.glb&profile=oculus")
+    viewer.page.set_viewport_size({"width": 360, "height": 270})  # more frames drawn a second
+    viewer.wait_live(timeout_ms=120000)
+    rig = viewer.hook("e.rig")
+    assert rig["profile"] == "oculus"
+    assert {"viseme_PP", "viseme_aa", "viseme_O", "jawOpen"} <= set(rig["targets"])
+    viewer.page.evaluate(TRACK_LIPS)
+    samples, rate = soundfile.read(DEMO_CLIP, dtype="int16")
+    wav = io.BytesIO()
+    soundfile.write(wav, samples, rate, format="WAV", subtype="PCM_16")
+    by = _closure_of_by()
+    closed: list[float] = []
+    drawn: list[tuple[float, float]] = []
+    for play in range(3):
+        utterance = f"{unique_id}-by-{play}"
+        bridge.publish_wav(unique_id, utterance, wav.getvalue())
+        viewer.page.wait_for_function(
+            f"""() => window.__lips.some(([u, t]) => u === {utterance!r} && t > {by + 0.6})""",
+            timeout=90000,
+        )
+        lips = [(t, pp) for u, t, pp, _ in viewer.page.evaluate("window.__lips") if u == utterance]
+        drawn += lips
+        closed = [pp for t, pp in lips if abs(t - by) <= 0.15]
+        if closed and max(closed) > 0.5:
+            break
+    trace = [(round(t, 2), round(pp, 2)) for t, pp in drawn]
+    assert closed and max(closed) > 0.5, (by, trace)
+    assert float(np.median([pp for _, pp in drawn])) <= 0.2, trace
+    assert viewer.errors == []
