@@ -2,7 +2,7 @@
 
 Writes ``grid.png`` (the paper's Figure 2), ``emotions.png`` and ``emotion_<name>.png`` (each
 emotion target at weight 1), ``arkit.png`` and ``vrm.png`` (every ARKit target and VRM preset
-at weight 1), ``mouth.png`` (the mouth shapes visemes drive, alone and as viseme-like mixes),
+at weight 1), ``mouth.png`` (the mouth shapes visemes drive and the Oculus viseme targets),
 ``eyes.png`` (lids and gaze), ``pose.png`` (head and eye turns through the renderer's pose), as
 palette PNGs so each stays small. ``--compare OLD.glb`` also writes ``compare.png``: that face
 above the default one at the same weights and views.
@@ -24,8 +24,9 @@ from schemas.channels import Pose
 #: A labelled frame: weights by target name and a pose (None: rest).
 Shot = tuple[str, dict[str, float], Pose | None]
 
-#: ARKit's mouth shapes one at a time (mouthClose with the jaw it closes against), then mixes a
-#: viseme mouth layer could use, labelled with the Oculus viseme and an example word.
+#: ARKit's mouth shapes one at a time (mouthClose with the jaw it closes against), then the
+#: Oculus viseme targets (whole mouth poses, labelled with an example word), and a smile while
+#: talking.
 MOUTH_SHOTS: list[Shot] = [
     ("rest", {}, None),
     *[
@@ -38,40 +39,19 @@ MOUTH_SHOTS: list[Shot] = [
         )
     ],
     ("jawOpen .5 + mouthClose .5", {"jawOpen": 0.5, "mouthClose": 0.5}, None),
-    (
-        "PP: 'by' (closed)",
-        {"jawOpen": 0.25, "mouthClose": 0.25, "mouthPressLeft": 0.5, "mouthPressRight": 0.5},
-        None,
-    ),
-    (
-        "O: 'door' (rounded)",
-        {"jawOpen": 0.3, "mouthFunnel": 0.9, "mouthPucker": 0.5},
-        None,
-    ),
-    (
-        "U: 'you'",
-        {"jawOpen": 0.1, "mouthPucker": 1.0, "mouthFunnel": 0.3},
-        None,
-    ),
-    (
-        "aa: 'talking'",
-        {"jawOpen": 0.6, "mouthLowerDownLeft": 0.3, "mouthLowerDownRight": 0.3},
-        None,
-    ),
-    (
-        "E / I: 'kids'",
-        {"jawOpen": 0.2, "mouthStretchLeft": 0.7, "mouthStretchRight": 0.7,
-         "mouthUpperUpLeft": 0.3, "mouthUpperUpRight": 0.3},
-        None,
-    ),
-    (
-        "FF: 'for'",
-        {"jawOpen": 0.1, "mouthRollLower": 0.8, "mouthUpperUpLeft": 0.4, "mouthUpperUpRight": 0.4},
-        None,
-    ),
+    *[
+        (f"{name[7:]}: {word}", {name: 1.0}, None)
+        for name, word in (
+            ("viseme_PP", "'by'"), ("viseme_FF", "'for'"), ("viseme_TH", "'the'"),
+            ("viseme_DD", "'door'"), ("viseme_kk", "'kids'"), ("viseme_CH", "'chair'"),
+            ("viseme_SS", "'sitting'"), ("viseme_nn", "'no'"), ("viseme_RR", "'red'"),
+            ("viseme_aa", "'talking'"), ("viseme_E", "'bed'"), ("viseme_I", "'kids'"),
+            ("viseme_O", "'door'"), ("viseme_U", "'you'"),
+        )
+    ],
     (
         "smile while talking",
-        {"jawOpen": 0.35, "mouthSmileLeft": 0.7, "mouthSmileRight": 0.7},
+        {"viseme_E": 0.6, "mouthSmileLeft": 0.7, "mouthSmileRight": 0.7},
         None,
     ),
 ]  # fmt: skip
