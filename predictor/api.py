@@ -155,6 +155,11 @@ def predict(
 def quantised_visemes(weights: npt.NDArray[np.float64]) -> VisemeTrack:
     """The 100 Hz viseme weights ``(frames, 15)`` as the analysis message carries them (one
     byte per weight); a track longer than the message allows keeps its first frames."""
-    frames = np.nan_to_num(np.asarray(weights, np.float64)[:MAX_VISEME_FRAMES])
-    data = np.rint(np.clip(frames, 0.0, 1.0) * 255.0).astype(np.uint8).tobytes()
-    return VisemeTrack(VISEME_RATE_HZ, data)
+    return VisemeTrack(VISEME_RATE_HZ, quantised_viseme_bytes(weights[:MAX_VISEME_FRAMES]))
+
+
+def quantised_viseme_bytes(weights: npt.ArrayLike) -> bytes:
+    """Viseme weight frames ``(frames, 15)`` as bytes, ``round(255 * w)`` each (clipped to 0..1,
+    NaN as 0): the quantisation of :class:`schemas.VisemeTrack`, also for streamed frames."""
+    frames = np.nan_to_num(np.asarray(weights, np.float64))
+    return np.rint(np.clip(frames, 0.0, 1.0) * 255.0).astype(np.uint8).tobytes()

@@ -134,6 +134,11 @@ def _decode_soundfile(
     return np.asarray(x, dtype=np.float64), rate
 
 
+#: Window of the low-pass filter :func:`resample` designs (``scipy.signal.resample_poly``'s
+#: default, so :class:`StreamResampler` uses the same taps).
+RESAMPLE_WINDOW = ("kaiser", 5.0)
+
+
 def resample(
     samples: npt.NDArray[np.float64], source_rate: int, target_rate: int = ANALYSIS_RATE
 ) -> npt.NDArray[np.float64]:
@@ -143,7 +148,104 @@ def resample(
     from scipy.signal import resample_poly
 
     g = math.gcd(source_rate, target_rate)
-    return np.asarray(resample_poly(samples, target_rate // g, source_rate // g), np.float64)
+    up, down = target_rate // g, source_rate // g
+    return np.asarray(resample_poly(samples, up, down, window=RESAMPLE_WINDOW), np.float64)
+
+
+class StreamResampler:
+    """:func:`resample` of audio that arrives in pieces: the same samples, within float rounding.
+
+    ``resample_poly`` upsamples by ``up``, filters with a centred low-pass of ``2 * half + 1``
+    taps (``half = 10 * max(up, down)``, zeros outside the audio) and keeps every ``down``-th
+    sample; output sample ``m`` is ``sum_n x[n] * h[m * down + half - n * up]``. This computes
+    that sum as soon as every input sample it reads has arrived (``half / up`` input samples
+    after it: 0.6 ms from 22.05-48 kHz, 1.25 ms from 8 kHz), keeping only the inputs later
+    outputs read. Pure numpy (the taps come from ``scipy.signal.firwin``, once).
+
+    After the last :meth:`feed`, :meth:`finish` gives the outputs that read past the end (as
+    zeros); ``ceil(n * up / down)`` samples in all, as :func:`resample` gives.
+    """
+
+    #: Outputs computed per block (bounds the gather arrays on a long catch-up).
+    BLOCK = 4096
+
+    def __init__(self, source_rate: int, target_rate: int = ANALYSIS_RATE) -> None:
+        g = math.gcd(source_rate, target_rate)
+        self.up, self.down = target_rate // g, source_rate // g
+        self._received = 0
+        self._emitted = 0
+        self._buf = np.zeros(0)  # input samples from self._buf_start on
+        self._buf_start = 0
+        self._closed = False
+        if self.up == self.down == 1:
+            self._half, self._phases = 0, np.ones((1, 1))
+            return
+        from scipy.signal import firwin
+
+        max_rate = max(self.up, self.down)
+        self._half = 10 * max_rate
+        h = np.asarray(firwin(2 * self._half + 1, 1.0 / max_rate, window=RESAMPLE_WINDOW))
+        h = h * self.up
+        taps = -(-len(h) // self.up)
+        padded = np.concatenate((h, np.zeros(taps * self.up - len(h))))
+        # phases[p, j] = h[p + j * up]: the taps that meet input n0 - j for phase p.
+        self._phases = padded.reshape(taps, self.up).T.copy()
+
+    @property
+    def received(self) -> int:
+        """Input samples fed so far."""
+        return self._received
+
+    def feed(self, samples: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Add input samples; returns the output samples now final."""
+        if self._closed:
+            raise ValueError("the resampler is finished")
+        x = np.asarray(samples, np.float64).reshape(-1)
+        if x.size:
+            self._buf = np.concatenate((self._buf, x))
+            self._received += x.size
+        # Output m reads inputs up to (m * down + half) // up.
+        last = self._received * self.up - 1 - self._half
+        return self._emit(last // self.down + 1 if last >= 0 else 0)
+
+    def finish(self) -> npt.NDArray[np.float64]:
+        """The outputs that read past the end of the audio; closes the resampler."""
+        if self._closed:
+            raise ValueError("the resampler is finished")
+        self._closed = True
+        return self._emit(-(-self._received * self.up // self.down))
+
+    def _emit(self, upto: int) -> npt.NDArray[np.float64]:
+        if upto <= self._emitted:
+            return np.zeros(0)
+        if self.up == self.down == 1:
+            out = self._buf[self._emitted - self._buf_start : upto - self._buf_start].copy()
+        else:
+            out = np.concatenate(
+                [
+                    self._block(m, min(upto, m + self.BLOCK))
+                    for m in range(self._emitted, upto, self.BLOCK)
+                ]
+            )
+        self._emitted = upto
+        # Keep the inputs the next output reads: from (m * down - half) / up, rounded up.
+        keep = max(0, -(-(upto * self.down - self._half) // self.up))
+        if keep > self._buf_start:
+            self._buf = self._buf[keep - self._buf_start :]
+            self._buf_start = keep
+        return out
+
+    def _block(self, first: int, stop: int) -> npt.NDArray[np.float64]:
+        pos = np.arange(first, stop) * self.down + self._half
+        newest = pos // self.up  # the latest input each output reads
+        taps = self._phases.shape[1]
+        idx = newest[:, None] - np.arange(taps)[None, :] - self._buf_start
+        pad = taps  # zeros before and after what is held (before 0, after the end)
+        buf = np.concatenate((np.zeros(pad), self._buf, np.zeros(pad)))
+        gathered = buf[np.clip(idx + pad, 0, len(buf) - 1)]
+        weights = self._phases[pos - newest * self.up]
+        out: npt.NDArray[np.float64] = (gathered * weights).sum(axis=1)
+        return out
 
 
 def prepare_samples(

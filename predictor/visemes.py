@@ -28,8 +28,9 @@ Rules this file keeps:
   against :data:`STREAM_TOLERANCE`).
 - Lookahead: a frame reads audio up to :data:`LOOKAHEAD_S` after its centre (12.5 ms of window
   plus :data:`LOOKAHEAD_FRAMES` frames of context); the smoother reads none.
-- Audio comes in at :data:`predictor.audio.ANALYSIS_RATE`; callers resample (the stream of the
-  bridge is resampled before it is fed).
+- Audio comes in at :data:`predictor.audio.ANALYSIS_RATE`, or at the rate a
+  :class:`VisemeStream` is given: then it resamples piece by piece, exactly as
+  :func:`predictor.audio.resample` does the whole audio (within float rounding).
 
 Model file (format ``emomorph-visemes``), no pickle: ``NAME.npz`` (float64 arrays of
 :data:`ARRAYS`, loaded with ``allow_pickle=False``) and ``NAME.json`` (``format``,
@@ -53,7 +54,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from predictor.audio import ANALYSIS_RATE
+from predictor.audio import ANALYSIS_RATE, StreamResampler
 from predictor.errors import ModelFileError
 
 FloatArray = npt.NDArray[np.float64]
@@ -413,14 +414,22 @@ def utterance_rows(samples: npt.ArrayLike, cmn_prior: FloatArray) -> FloatArray:
 class VisemeStream:
     """Viseme weights of one utterance as its audio arrives; pure, no clock.
 
-    Feed mono float samples at :data:`ANALYSIS_RATE` with :meth:`feed`; each call returns the
-    frames that became final (``(k, 15)``, frame numbers continuing from the last call). After
-    the last chunk call :meth:`finish` for the frames that wait for audio past the end; the
-    stream is then closed.
+    Feed mono float samples at ``sample_rate`` with :meth:`feed`; each call returns the frames
+    that became final (``(k, 15)``, frame numbers continuing from the last call). After the last
+    chunk call :meth:`finish` for the frames that wait for audio past the end; the stream is
+    then closed.
+
+    Args:
+        model: the viseme model.
+        sample_rate: Hz of the samples fed. Other than :data:`ANALYSIS_RATE`, they are resampled
+            piece by piece (:class:`predictor.audio.StreamResampler`: the samples
+            :func:`predictor.audio.resample` gives the whole audio, within float rounding), which
+            adds its filter's half-length (under 1.3 ms) to the lookahead.
     """
 
-    def __init__(self, model: VisemeModel) -> None:
+    def __init__(self, model: VisemeModel, sample_rate: int = ANALYSIS_RATE) -> None:
         self._model = model
+        self._resampler = None if sample_rate == ANALYSIS_RATE else StreamResampler(sample_rate)
         self._features = FeatureStream(model.arrays["cmn_prior"])
         self._rows = np.zeros((0, ROW))  # rows from self._rows_start on
         self._rows_start = 0
@@ -440,13 +449,18 @@ class VisemeStream:
         """Add samples; returns the frames now final, ``(k, 15)``."""
         if self._closed:
             raise ValueError("the stream is finished")
+        if self._resampler is not None:
+            samples = self._resampler.feed(samples)
         self._add(self._features.feed(samples))
         return self._emit(self._n_rows - LOOKAHEAD_FRAMES, final=False)
 
     def finish(self) -> FloatArray:
-        """The remaining frames, ``ceil(samples / HOP)`` in all; closes the stream."""
+        """The remaining frames, ``ceil(samples / HOP)`` in all (of the resampled audio); closes
+        the stream."""
         if self._closed:
             raise ValueError("the stream is finished")
+        if self._resampler is not None:
+            self._add(self._features.feed(self._resampler.finish()))
         self._add(self._features.finish())
         self._closed = True
         return self._emit(self._n_rows, final=True)
