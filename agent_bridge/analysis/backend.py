@@ -30,7 +30,7 @@ import predictor
 from predictor import Ahead, Extraction, Model, SpeakerAdapter, StreamScan
 from predictor.audio import DEFAULT_LIMITS, decode_audio, prepare_samples
 from predictor.extract import extract
-from predictor.visemes import viseme_track
+from predictor.visemes import VisemeStream, load_default_viseme_model, viseme_track
 from schemas import Analysis
 
 Spans = Sequence[tuple[float, float]]
@@ -196,3 +196,10 @@ class ShippedPredictor:
         return predictor.predict(
             extraction, agent=agent, utterance=utterance, model=self._loaded(), adapter=adapter
         )
+
+
+def shipped_viseme_stream(sample_rate: int) -> VisemeStream:
+    """A streamed utterance's viseme state with the shipped viseme model, at the stream's rate
+    (a :data:`agent_bridge.core.stream.VisemeFactory`; it runs in the bridge's process, the
+    model read on the first call)."""
+    return VisemeStream(load_default_viseme_model(), sample_rate)

@@ -31,18 +31,20 @@ of the face. The engine computes ``mouth_limit`` from the emotion layer's talkin
 apply it (:meth:`Rig.weights <agent_bridge.animation.rig.Rig.weights>`).
 
 Streams. An utterance may also be fed while it arrives: ``begin(id, start)`` at its playback start,
-``extend(id, at, sentences=..., envelope_db=...)`` as sentences close and envelope samples are
-computed, ``finish(analysis, at)`` with the final analysis (or ``abandon(id, at)`` when the stream
-failed). ``at`` is when the caller learnt the news; the engine stores it relative to the
-utterance's start, so nothing fed at ``at`` changes any answer for a time before ``at`` and the
-face never jumps. A sentence event fires at ``max(sentence start, known)``; the talking gate's off
-and the end event of a stream fire at ``max(nominal time, finish)``; while the utterance is open it
-has neither (the face holds its last expression) and it is never at rest. With ``"queue"`` an
-utterance fed after an open one waits, unlaid, until that one finishes, and then starts no earlier
-than the finish. Everything fed before it is needed (sentences before their start, samples before
-their time, the finish before the last sentence's end) gives exactly the emotions and gate of
-``feed(final, start)``; the mouth equals it from ``mouth_release_s`` after the finish on (see
-:mod:`~.layers.mouth` for what it shows before).
+``extend(id, at, sentences=..., envelope_db=..., visemes=...)`` as sentences close and envelope
+samples and viseme frames are computed, ``finish(analysis, at)`` with the final analysis (or
+``abandon(id, at)`` when the stream failed). ``at`` is when the caller learnt the news; the
+engine stores it relative to the utterance's start, so nothing fed at ``at`` changes any answer
+for a time before ``at`` and the face never jumps. A sentence event fires at
+``max(sentence start, known)``; the talking gate's off and the end event of a stream fire at
+``max(nominal time, finish)``; while the utterance is open it has neither (the face holds its
+last expression) and it is never at rest. With ``"queue"`` an utterance fed after an open one
+waits, unlaid, until that one finishes, and then starts no earlier than the finish. Everything
+fed before it is needed (sentences before their start, samples and frames before their time, the
+finish before the last sentence's end) gives exactly the emotions and gate of
+``feed(final, start)``, and the lips of its viseme track when the streamed frames are the
+track's (see :mod:`~.layers.visemes`); the mouth equals it from ``mouth_release_s`` after the
+finish on (see :mod:`~.layers.mouth` for what it shows before).
 
 Rest. When the last utterance's layers are finished (:meth:`Engine.rest_time`) every channel the
 utterance layers write is exactly 0 and ``utterance`` is ``None``; layers that live on their own
@@ -81,8 +83,9 @@ from agent_bridge.animation.layers.base import (
 )
 from agent_bridge.animation.rig import Rig
 from agent_bridge.animation.tuning import EngineConfig
-from schemas import ENVELOPE_RATE_HZ, Analysis, SentenceAnalysis
+from schemas import ENVELOPE_RATE_HZ, VISEMES, Analysis, SentenceAnalysis
 from schemas.channels import CHANNEL_INDEX, Pose
+from schemas.messages import VISEME_RATE_HZ
 
 __all__ = ["Engine", "EngineConfig", "LayerFactory", "agent_seed"]
 
@@ -201,23 +204,31 @@ class Engine:
     # Streams (see "Streams" in the module header)
 
     def begin(
-        self, utterance_id: str, start: float, *, envelope_rate: float = ENVELOPE_RATE_HZ
+        self,
+        utterance_id: str,
+        start: float,
+        *,
+        envelope_rate: float = ENVELOPE_RATE_HZ,
+        viseme_rate: float = VISEME_RATE_HZ,
     ) -> None:
         """Open a streamed utterance playing from ``start``, with nothing known of it yet.
 
-        After calling this, call :meth:`extend` as sentences and envelope samples become known,
-        then :meth:`finish` with the final analysis, or :meth:`abandon`. Beginning an id that is
-        held replaces it, as :meth:`feed` does.
+        After calling this, call :meth:`extend` as sentences, envelope samples and viseme frames
+        become known, then :meth:`finish` with the final analysis, or :meth:`abandon`.
+        Beginning an id that is held replaces it, as :meth:`feed` does.
 
         Raises:
-            ValueError: ``start`` or ``envelope_rate`` is not finite, or the rate is not > 0.
+            ValueError: ``start`` or a rate is not finite, or a rate is not > 0.
         """
         start = _finite(start, "start")
         rate = _finite(envelope_rate, "envelope_rate")
-        if rate <= 0.0:
-            raise ValueError(f"envelope_rate must be > 0, got {envelope_rate!r}")
-        utt = Utterance(str(utterance_id), start, (), (), 0.0, (), rate, open=True)
-        utt.streamed = Streamed(rate)
+        lips = _finite(viseme_rate, "viseme_rate")
+        if rate <= 0.0 or lips <= 0.0:
+            raise ValueError(f"rates must be > 0, got {envelope_rate!r} and {viseme_rate!r}")
+        utt = Utterance(
+            str(utterance_id), start, (), (), 0.0, (), rate, open=True, viseme_rate=lips
+        )
+        utt.streamed = Streamed(rate, viseme_rate=lips)
         self._hold(utt)
 
     def extend(
@@ -227,18 +238,21 @@ class Engine:
         *,
         sentences: Sequence[SentenceAnalysis] = (),
         envelope_db: Sequence[float] = (),
+        visemes: Sequence[Sequence[float]] = (),
     ) -> bool:
         """Add what became known of an open stream at ``at`` (the caller's clock).
 
         ``sentences`` are appended (closed sentences, in time order); ``envelope_db`` continues
-        the stream's envelope (dB, at the rate given to :meth:`begin`). Answers for times before
-        ``at`` are unchanged.
+        the stream's envelope (dB, at the rate given to :meth:`begin`); ``visemes`` continues its
+        viseme track (frames of 15 weights in 0..1, :data:`schemas.VISEMES` order, at the
+        ``viseme_rate`` given to :meth:`begin`). Answers for times before ``at`` are unchanged.
 
         Returns:
             False when no open stream with that id is held (never begun, finished, dropped).
 
         Raises:
-            ValueError: ``at`` or an envelope sample is not finite.
+            ValueError: ``at``, an envelope sample or a viseme weight is not finite, or a
+                viseme frame does not have 15 weights.
         """
         at = _finite(at, "at")
         utt = self._fed.get(utterance_id)
@@ -259,6 +273,12 @@ class Engine:
             stream.last_known = known
             stream.count += len(levels)
             utt.end = max(utt.end, stream.count / stream.rate)
+        frames = tuple(_viseme_frame(f) for f in visemes)
+        if frames:
+            stream.viseme_steps.append((known, frames))
+            stream.last_known = known
+            stream.viseme_count += len(frames)
+            utt.end = max(utt.end, stream.viseme_count / stream.viseme_rate)
         self._timeline = None
         return True
 
@@ -515,6 +535,12 @@ def _record(analysis: Analysis, start: float) -> Utterance:
         viseme_rate=100.0 if track is None else float(track.rate),
         confidences=tuple(s.confidence for s in ordered),
     )
+
+
+def _viseme_frame(frame: Sequence[float]) -> tuple[float, ...]:
+    if len(frame) != len(VISEMES):
+        raise ValueError(f"a viseme frame has {len(VISEMES)} weights, got {len(frame)}")
+    return tuple(min(1.0, max(0.0, _finite(w, "viseme weight"))) for w in frame)
 
 
 def _finite(value: float, name: str) -> float:

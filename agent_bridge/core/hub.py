@@ -16,7 +16,8 @@ from typing import Protocol
 
 from agent_bridge.animation import Channels
 from agent_bridge.core.buffers import BoundedMap
-from schemas import Analysis, SentenceAnalysis
+from schemas import Analysis, SentenceAnalysis, VisemeTrack
+from schemas.messages import VISEME_RATE_HZ
 
 log = logging.getLogger("emomorph.hub")
 
@@ -47,6 +48,7 @@ class EngineLike(Protocol):
         *,
         sentences: Sequence[SentenceAnalysis] = ...,
         envelope_db: Sequence[float] = ...,
+        visemes: Sequence[Sequence[float]] = ...,
     ) -> bool: ...
 
     def finish(self, analysis: Analysis, at: float) -> bool: ...
@@ -156,16 +158,26 @@ class Hub:
         *,
         sentences: Sequence[SentenceAnalysis] = (),
         envelope_db: Sequence[float] = (),
+        visemes: bytes = b"",
     ) -> bool:
         """Give a begun stream's engine what is known of it at ``now``: closed sentences (as
-        published: rounded like the analysis codec, so the final analysis matches them) and
-        envelope samples. False when the stream is no longer animated (a later one replaced it)."""
+        published: rounded like the analysis codec, so the final analysis matches them),
+        envelope samples and viseme frames (15 bytes each, decoded as the analysis message's
+        track is, so the final track matches them). False when the stream is no longer animated
+        (a later one replaced it).
+
+        Raises:
+            SchemaError: ``visemes`` is not a whole number of 15-byte frames.
+        """
         state = self.agents.get(agent)
         if state is None:
             return False
         published = [s.published() for s in sentences]
+        frames = VisemeTrack(VISEME_RATE_HZ, visemes).weights() if visemes else []
         return bool(
-            state.engine.extend(utterance, now, sentences=published, envelope_db=envelope_db)
+            state.engine.extend(
+                utterance, now, sentences=published, envelope_db=envelope_db, visemes=frames
+            )
         )
 
     def finish(self, analysis: Analysis, now: float) -> bool:

@@ -32,13 +32,21 @@ Rules this file keeps:
 - at most one envelope step per stream is in flight, and it covers all settled audio not given
   to the face yet; so if steps are slow, they grow, they do not queue. The shell runs them at
   once (:func:`envelope_levels` is the work); their results reach the face in audio order;
+- with a viseme state factory, a begun face also gets viseme frames as audio arrives: at most
+  one viseme step per stream is in flight, feeding the stream's own
+  :class:`~predictor.visemes.VisemeStream` every sample heard since the last step (the end's
+  step also finishes it); the shell runs it off the event loop (:func:`viseme_frames` is the
+  work) and the frames reach the face in audio order, quantised as the analysis message
+  quantises them (15 bytes a frame), at most :data:`~schemas.messages.MAX_VISEME_FRAMES`; a step
+  that fails ends the stream's streamed lips (its state is spent) and the final analysis still
+  brings the whole track;
 - a new stream with the id of one still finishing is a new stream.
 """
 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal, Protocol
 
@@ -49,8 +57,10 @@ from agent_bridge.errors import InputRejected
 from agent_bridge.inputs.incremental import Look, StreamProgress
 from agent_bridge.inputs.mqtt import AnalyzeSamples
 from agent_bridge.inputs.streams import StreamAssembler, s16le_to_mono
+from predictor.api import quantised_viseme_bytes
 from predictor.envelope import envelope_db_between, settled_count, window_first_frame
-from schemas import Analysis, SentenceAnalysis, rounding
+from schemas import VISEMES, Analysis, SentenceAnalysis, rounding
+from schemas.messages import MAX_VISEME_FRAMES
 
 if TYPE_CHECKING:
     from predictor import StreamScan
@@ -105,6 +115,56 @@ def envelope_levels(job: EnvelopeJob) -> tuple[float, ...]:
     return tuple(rounding.level_db(v) for v in levels)
 
 
+class VisemeState(Protocol):
+    """One stream's incremental viseme estimator (:class:`predictor.visemes.VisemeStream`)."""
+
+    @property
+    def emitted(self) -> int:
+        """Frames returned so far."""
+
+    def feed(self, samples: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Add mono samples at the stream's rate; the frames now final, ``(k, 15)``."""
+
+    def finish(self) -> npt.NDArray[np.float64]:
+        """The remaining frames; closes the state."""
+
+
+#: Makes the viseme state of a stream at the given sample rate (Hz).
+VisemeFactory = Callable[[int], VisemeState]
+
+
+@dataclass(frozen=True)
+class VisemeJob:
+    """Feed a stream's viseme state the audio heard since its last step.
+
+    Attributes:
+        state: the stream's viseme state; only the one step in flight touches it.
+        audio: interleaved s16le bytes (a copy, so it may go to another thread), or mono float
+            samples.
+        channels: channels of ``audio`` when it is bytes.
+        final: the stream ended: finish the state after ``audio``.
+        first_frame: the stream's first viseme frame this step can give (frames so far).
+    """
+
+    state: VisemeState
+    audio: bytes | npt.NDArray[np.float32]
+    channels: int
+    final: bool
+    first_frame: int
+
+
+def viseme_frames(job: VisemeJob) -> bytes:
+    """Feed ``job`` to its state: the frames now final, 15 bytes each (``round(255 * w)``,
+    :data:`schemas.VISEMES` order; what the analysis message carries). Pure numpy; mutates
+    the state, so run one per stream at a time."""
+    audio = job.audio
+    samples = s16le_to_mono(audio, job.channels) if isinstance(audio, bytes) else audio
+    frames = job.state.feed(samples)
+    if job.final:
+        frames = np.concatenate((frames, job.state.finish()))
+    return quantised_viseme_bytes(frames)
+
+
 # actions -----------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class BeginFace:
@@ -119,12 +179,15 @@ class BeginFace:
 
 @dataclass(frozen=True)
 class ExtendFace:
-    """Give the begun face what became known: closed sentences and envelope samples (dB)."""
+    """Give the begun face what became known: closed sentences, envelope samples (dB) and
+    viseme frames (15 bytes each, ``round(255 * w)`` in :data:`schemas.VISEMES` order, 100 Hz,
+    continuing the stream's frames: the analysis message's quantisation)."""
 
     agent: str
     utterance: str
     sentences: tuple[SentenceAnalysis, ...] = ()
     envelope_db: tuple[float, ...] = ()
+    visemes: bytes = b""
 
 
 @dataclass(frozen=True)
@@ -157,6 +220,15 @@ class RunEnvelope:
 
     stream: StreamId
     job: EnvelopeJob
+
+
+@dataclass(frozen=True)
+class RunVisemes:
+    """Compute :func:`viseme_frames` of ``job`` off the event loop, then report
+    :meth:`StreamCore.visemed` (with ``None`` if it raised)."""
+
+    stream: StreamId
+    job: VisemeJob
 
 
 @dataclass(frozen=True)
@@ -213,6 +285,7 @@ StreamAction = (
     | RunLook
     | CancelLook
     | RunEnvelope
+    | RunVisemes
     | Announce
     | Reject
     | KeepAudio
@@ -232,6 +305,9 @@ class _Stream:
     announced: int = 0  # sentences announced before the end
     envelope_busy: bool = False
     envelope_done: int = 0  # envelope samples given to the face
+    visemes: VisemeState | None = None  # while more viseme steps may come
+    visemes_busy: bool = False
+    visemes_fed: int = 0  # audio frames given to the viseme state
     actions: list[StreamAction] = field(default_factory=list)
 
     @property
@@ -251,6 +327,8 @@ class StreamCore:
         admission: places in the analysis queue.
         animates: whether streams get a face while they arrive.
         start_delay_s: a face plays this long after the first chunk arrives.
+        visemes: makes a begun face's viseme state (``None``: the lips of a stream come only
+            with its final analysis).
     """
 
     def __init__(
@@ -260,11 +338,13 @@ class StreamCore:
         *,
         animates: bool,
         start_delay_s: float,
+        visemes: VisemeFactory | None = None,
     ) -> None:
         self.assembler = assembler
         self.admission = admission
         self.animates = animates
         self.start_delay_s = start_delay_s
+        self.visemes = visemes
         self._streams: dict[StreamId, _Stream] = {}
         self._growing: dict[tuple[str, str], StreamId] = {}
         self._looks: dict[int, StreamId] = {}
@@ -285,6 +365,7 @@ class StreamCore:
         if stream is None:
             return []
         self._envelope(stream)
+        self._visemes(stream)
         self._maybe_look(stream)
         return self._take(stream)
 
@@ -314,6 +395,7 @@ class StreamCore:
         # cancelled one's point later, so a burst of audio is not looked at twice in a row.
         self._run_look(s, s.progress.final_look(job.samples))
         self._envelope(s)
+        self._visemes(s)
         return self._take(s)
 
     def rejected(self, agent: str, utterance: str) -> list[StreamAction]:
@@ -383,6 +465,22 @@ class StreamCore:
             self._envelope(s)  # audio that came during the step
         return self._take(s)
 
+    def visemed(self, stream: StreamId, job: VisemeJob, frames: bytes | None) -> list[StreamAction]:
+        """The viseme step of ``job`` is done: ``frames`` (15 bytes each; ``None`` when it
+        failed: the stream's streamed lips end there)."""
+        s = self._streams.get(stream)
+        if s is None or not s.visemes_busy:
+            return []
+        s.visemes_busy = False
+        if frames is None:
+            s.visemes = None
+        else:
+            room = max(0, MAX_VISEME_FRAMES - job.first_frame) * len(VISEMES)
+            if frames[:room]:
+                s.actions.append(ExtendFace(s.agent, s.utterance, visemes=frames[:room]))
+            self._visemes(s)  # audio that came during the step
+        return self._take(s)
+
     def shutdown(self) -> list[StreamAction]:
         """The bridge stops: open streams are abandoned quietly (the assembler reports them),
         ended ones get a ``shutdown`` error."""
@@ -413,6 +511,8 @@ class StreamCore:
             # from the moment it is ready), unless a playback event says otherwise.
             s.start = now + self.start_delay_s
             s.actions.append(BeginFace(s.id, agent, utterance, s.start))
+            if self.visemes is not None:
+                s.visemes = self.visemes(start.sample_rate)
         return s
 
     def _new(self, progress: StreamProgress, channels: int) -> _Stream:
@@ -476,6 +576,30 @@ class StreamCore:
         s.envelope_busy = True
         job = EnvelopeJob(audio, s.channels, rate, offset, s.envelope_done, stop)
         s.actions.append(RunEnvelope(s.id, job))
+
+    def _visemes(self, s: _Stream) -> None:
+        state = s.visemes
+        if state is None or s.visemes_busy or s.start is None:
+            return
+        if state.emitted >= MAX_VISEME_FRAMES:
+            s.visemes = None  # the analysis message's bound: no more frames to give
+            return
+        audio: bytes | npt.NDArray[np.float32]
+        if s.job is not None:
+            audio, final = s.job.samples[s.visemes_fed :], True
+            s.visemes = None  # the end's step is the last
+            s.visemes_fed = len(s.job.samples)
+        elif self.assembler.state(s.agent, s.utterance) == "open":
+            audio, first = self.assembler.pcm_from(s.agent, s.utterance, s.visemes_fed)
+            if not audio:
+                return
+            final = False
+            s.visemes_fed = first + len(audio) // (2 * s.channels)
+        else:
+            return
+        s.visemes_busy = True
+        job = VisemeJob(state, audio, s.channels, final, state.emitted)
+        s.actions.append(RunVisemes(s.id, job))
 
     def _fail(self, s: _Stream, error: InputRejected) -> list[StreamAction]:
         self.assembler.drop(s.agent, s.utterance)

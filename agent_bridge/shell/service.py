@@ -8,6 +8,9 @@ One :class:`asyncio.TaskGroup` owns the named tasks::
     analyze … one task per admitted utterance, awaiting the process pool
     look …    one task per look at a stream, as the stream core asks for it
 
+Beside them one helper thread runs the streams' viseme steps (numpy, off the event loop; at most
+one step per stream at a time, so the thread's queue holds at most one per open stream).
+
 Pure parts it drives: :class:`~agent_bridge.inputs.mqtt.InputRouter` (topics and payloads to
 actions), :class:`~agent_bridge.core.stream.StreamCore` (what a streamed utterance does when; the
 shell performs its actions), :class:`~agent_bridge.core.hub.Hub` (engines and viewers), the
@@ -38,12 +41,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import functools
 import logging
 import math
 import random
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import aiomqtt
@@ -53,7 +58,11 @@ from paho.mqtt.properties import Properties
 from paho.mqtt.reasoncodes import ReasonCode
 
 from agent_bridge import __version__
-from agent_bridge.analysis.backend import PredictorFactory, ShippedPredictor
+from agent_bridge.analysis.backend import (
+    PredictorFactory,
+    ShippedPredictor,
+    shipped_viseme_stream,
+)
 from agent_bridge.analysis.executor import AnalysisExecutor, Job
 from agent_bridge.animation import Engine, EngineConfig, agent_seed
 from agent_bridge.config import BridgeConfig
@@ -73,9 +82,12 @@ from agent_bridge.core.stream import (
     Reject,
     RunEnvelope,
     RunLook,
+    RunVisemes,
     StreamAction,
     StreamCore,
+    VisemeFactory,
     envelope_levels,
+    viseme_frames,
 )
 from agent_bridge.errors import InputRejected
 from agent_bridge.inputs.mqtt import (
@@ -165,6 +177,9 @@ class Bridge:
             with the agent's ``[animation.NAME]`` layer settings, ``config.layers``).
         outputs: the output builders (default: every registered one,
             :data:`agent_bridge.outputs.OUTPUTS`).
+        visemes: makes a stream's viseme state, so a streamed utterance's lips move as its
+            audio arrives (default: the shipped viseme model); ``None``: a stream's lips come
+            with its final analysis only.
 
     Call :meth:`run` (it returns after :meth:`stop`); :attr:`ready` is set once the HTTP port is
     bound and the first MQTT connection is subscribed.
@@ -177,6 +192,7 @@ class Bridge:
         predictor: PredictorFactory = ShippedPredictor,
         engine_factory: Callable[[str], EngineLike] | None = None,
         outputs: Sequence[OutputBuilder] = OUTPUTS,
+        visemes: VisemeFactory | None = shipped_viseme_stream,
     ) -> None:
         self.config = config
         self.topics = Topics(config.mqtt.prefix)
@@ -242,10 +258,13 @@ class Bridge:
                 self.executor,
                 animates=self.animates,
                 start_delay_s=config.animation.start_delay_s,
+                visemes=visemes,
             )
             if self.executor is not None
             else None
         )
+        self._viseme_factory = visemes if self.animates else None
+        self._viseme_pool: ThreadPoolExecutor | None = None
         self._looks: dict[int, _Look] = {}
         self._tg: asyncio.TaskGroup | None = None
         self._own: BoundedMap[tuple[str, str, float], None] = BoundedMap(4096)
@@ -298,6 +317,10 @@ class Bridge:
         ``shutdown`` events, publish ``offline``, close viewers with 1001 and return."""
         if self.executor is not None:
             await self.executor.start()
+        if self.streams is not None and self._viseme_factory is not None:
+            # Read the viseme model now, not on the event loop at the first stream.
+            await asyncio.to_thread(self._viseme_factory, 16_000)
+            self._viseme_pool = ThreadPoolExecutor(1, thread_name_prefix="emomorph-visemes")
         started: list[Output] = []
         try:
             for output in self.outputs:
@@ -339,6 +362,8 @@ class Bridge:
                 self._stop_step("viewers")
         finally:
             self._stop_step("tasks")
+            if self._viseme_pool is not None:
+                self._viseme_pool.shutdown(wait=False, cancel_futures=True)
             if self.executor is not None:
                 self.executor.close()
                 self._stop_step("workers")
@@ -790,6 +815,7 @@ class Bridge:
                         now,
                         sentences=action.sentences,
                         envelope_db=action.envelope_db,
+                        visemes=action.visemes,
                     )
                 case AbandonFace():
                     self.hub.abandon(action.agent, action.utterance, now)
@@ -804,6 +830,8 @@ class Bridge:
                     # arrives, and a hop to a thread and back cost it that time under load.
                     levels = envelope_levels(action.job)
                     self._perform(self.streams.enveloped(action.stream, action.job, levels))
+                case RunVisemes():
+                    self._run_visemes(action)
                 case Announce():
                     self._announce(action.agent, action.utterance, action.sentences, action.model)
                 case Reject():
@@ -820,6 +848,32 @@ class Bridge:
                     )
                 case Closed():
                     pass  # the core forgot the stream; the shell holds nothing of it
+
+    def _run_visemes(self, action: RunVisemes) -> None:
+        """Hand a viseme step to the helper thread; its frames come back to the loop.
+
+        Off the loop, unlike the envelope: a step costs a few hundred microseconds of numpy per
+        chunk, and at real-time pace a frame is due 47.5 ms after it can be computed (the start
+        delay less the estimator's lookahead), slack enough for the hop.
+        """
+        if self._viseme_pool is None:
+            return
+        future = asyncio.get_running_loop().run_in_executor(
+            self._viseme_pool, viseme_frames, action.job
+        )
+        future.add_done_callback(functools.partial(self._visemed, action))
+
+    def _visemed(self, action: RunVisemes, future: asyncio.Future[bytes]) -> None:
+        if future.cancelled() or self.streams is None:
+            return
+        error = future.exception()
+        if error is not None:  # a bug: that stream's streamed lips end, the rest goes on
+            log.error("viseme step of stream %d failed", action.stream, exc_info=error)
+        frames = None if error is not None else future.result()
+        try:
+            self._perform(self.streams.visemed(action.stream, action.job, frames))
+        except Exception:
+            log.exception("animating the visemes of stream %d failed", action.stream)
 
     def _run_look(self, action: RunLook) -> None:
         if self._tg is None:

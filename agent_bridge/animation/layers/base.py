@@ -42,11 +42,18 @@ class Streamed:
         finished_at: when the final analysis became known (``None`` until then or when it
             was abandoned instead).
         cache: per layer name, what that layer derived from the steps so far (append-only).
+        viseme_rate: viseme frames per second.
+        viseme_steps: per extension that carried viseme frames: (known, those frames, each 15
+            weights in :data:`schemas.VISEMES` order).
+        viseme_count: viseme frames received.
     """
 
     rate: float
     steps: list[tuple[float, tuple[float, ...]]] = field(default_factory=list)
     count: int = 0
+    viseme_rate: float = 100.0
+    viseme_steps: list[tuple[float, tuple[tuple[float, ...], ...]]] = field(default_factory=list)
+    viseme_count: int = 0
     last_known: float = -math.inf
     finished_at: float | None = None
     cache: dict[str, object] = field(default_factory=dict)
