@@ -23,15 +23,19 @@ from agent_bridge.core.stream import (
     Reject,
     RunEnvelope,
     RunLook,
+    RunVisemes,
     StreamAction,
     StreamCore,
     envelope_levels,
+    viseme_frames,
 )
 from agent_bridge.errors import InputRejected
 from agent_bridge.inputs.incremental import MIN_LOOK_S
 from agent_bridge.inputs.mqtt import AnalyzeSamples, InputRouter, StreamGrew
 from agent_bridge.inputs.streams import StreamAssembler
+from predictor.api import quantised_viseme_bytes
 from predictor.envelope import voice_envelope_db
+from predictor.visemes import VisemeStream, load_default_viseme_model, viseme_track
 from schemas import Magnitudes, SentenceAnalysis, Topics
 
 RATE = 16_000
@@ -84,12 +88,21 @@ class Places:
 class Harness:
     """A router, an assembler and a core, driven by topics as the shell drives them."""
 
-    def __init__(self, places: Places | None = None, *, animates: bool = True) -> None:
+    def __init__(
+        self, places: Places | None = None, *, animates: bool = True, visemes: bool = False
+    ) -> None:
         self.topics = Topics()
         self.assembler = StreamAssembler(max_bytes=1 << 22, max_per_agent=4, max_total=8)
         self.router = InputRouter(self.topics, self.assembler, max_wav_bytes=1 << 22)
         self.places = places or Places()
-        self.core = StreamCore(self.assembler, self.places, animates=animates, start_delay_s=0.5)
+        model = load_default_viseme_model() if visemes else None
+        self.core = StreamCore(
+            self.assembler,
+            self.places,
+            animates=animates,
+            start_delay_s=0.5,
+            visemes=None if model is None else (lambda rate: VisemeStream(model, rate)),
+        )
         self.seq: dict[str, int] = {}
         self.rng = np.random.default_rng(0)
 
@@ -291,12 +304,73 @@ def test_envelope_steps_run_one_at_a_time_and_match_the_whole_audio() -> None:
 
 
 def test_without_animation_no_face_and_no_envelope() -> None:
-    """A bridge that analyses but does not animate begins no face and computes no envelope."""
-    h = Harness(animates=False)
+    """A bridge that analyses but does not animate begins no face and computes no envelope
+    and no visemes, even with a viseme factory."""
+    h = Harness(animates=False, visemes=True)
     h.start("u")
     actions = [a for _ in range(5) for a in h.chunk("u")]
-    assert of(BeginFace, actions) == of(RunEnvelope, actions) == []
+    assert of(BeginFace, actions) == of(RunEnvelope, actions) == of(RunVisemes, actions) == []
     assert len(of(RunLook, actions)) == 1
+
+
+def test_viseme_steps_run_one_at_a_time_in_audio_order_and_give_the_whole_track() -> None:
+    """With a viseme factory, the first chunk asks for a viseme step; chunks during it wait and
+    the next step takes all of them; the end's step finishes the stream's state; the frames
+    extend the face in audio order and are the whole audio's quantised track."""
+    h = Harness(visemes=True)
+    h.start("u")
+    first = h.chunk("u")
+    assert [type(a) for a in first] == [BeginFace, RunEnvelope, RunVisemes]
+    pending = of(RunVisemes, first)
+    for _ in range(3):  # three chunks arrive while the first step runs
+        assert of(RunVisemes, h.chunk("u")) == []
+    streamed = b""
+    steps: list[RunVisemes] = []
+    ending: list[StreamAction] = []
+    while pending:
+        (step,) = pending
+        steps.append(step)
+        assert step.job.first_frame * 15 == len(streamed)
+        if len(steps) == 2:  # the end arrives during the second step
+            h.places.release()
+            ending = h.end("u")
+            assert of(RunVisemes, ending) == []
+        pending = []
+        for action in h.core.visemed(step.stream, step.job, viseme_frames(step.job)):
+            if isinstance(action, ExtendFace):
+                assert action.sentences == () and action.envelope_db == ()
+                streamed += action.visemes
+            elif isinstance(action, RunVisemes):
+                pending.append(action)
+    assert [s.job.final for s in steps] == [False, False, True]
+    assert len(steps[0].job.audio) == CHUNK * 2  # s16le bytes of the first chunk
+    assert len(steps[1].job.audio) == 3 * CHUNK * 2  # the three that waited
+    assert len(steps[2].job.audio) == 0  # nothing new: the end only finishes the state
+    samples = of(RunLook, ending)[0].look.samples
+    whole = np.frombuffer(quantised_viseme_bytes(viseme_track(samples)), np.uint8).astype(int)
+    mine = np.frombuffer(streamed, np.uint8).astype(int)
+    assert len(mine) == len(whole) == 4 * CHUNK // 160 * 15
+    assert np.max(np.abs(mine - whole)) <= 1  # a rounding tie at most
+    assert h.core.visemed(steps[-1].stream, steps[-1].job, b"") == []  # nothing more
+
+
+def test_a_failed_viseme_step_ends_the_streamed_lips_only() -> None:
+    """A viseme step that raised (reported as None) ends that stream's viseme steps; its
+    envelope and looks go on and it still finishes."""
+    h = Harness(visemes=True)
+    h.start("u")
+    (step,) = of(RunVisemes, h.chunk("u"))
+    assert h.core.visemed(step.stream, step.job, None) == []
+    later = [a for _ in range(4) for a in h.chunk("u")]
+    assert of(RunVisemes, later) == []
+    assert of(RunLook, later)
+    h.places.release()
+    ending = h.end("u")
+    assert of(RunVisemes, ending) == []
+    final = of(RunLook, ending)[0]
+    h.places.release()
+    done = h.core.looked(final.look_id, FakeScan(1.0), [], "m")
+    assert [type(a) for a in done] == [Finish, Closed]
 
 
 # any interleaving ------------------------------------------------------------------------------
@@ -315,6 +389,8 @@ WEIGHTS = {
     "look_crash": 1,
     "env_ok": 3,
     "env_fail": 1,
+    "vis_ok": 3,
+    "vis_fail": 1,
     "full": 1,
 }
 ops = st.lists(
@@ -333,9 +409,11 @@ class Model:
     checks every batch of actions against the rules of the core."""
 
     def __init__(self) -> None:
-        self.h = Harness(Places(limit=3))
+        self.h = Harness(Places(limit=3), visemes=True)
         self.looks: dict[int, tuple[int, RunLook]] = {}  # look id -> stream id, action
         self.envelopes: dict[int, RunEnvelope] = {}  # stream id -> step in flight
+        self.viseme_steps: dict[int, RunVisemes] = {}  # stream id -> viseme step in flight
+        self.viseme_frames: dict[int, int] = {}  # stream id -> frames given to its face
         self.live: dict[str, int] = {}  # utterance -> its growing stream id
         self.ending: set[int] = set()
         self.closed: dict[int, str] = {}
@@ -363,6 +441,15 @@ class Model:
                 assert action.stream not in self.envelopes, "two envelope steps at once"
                 assert action.job.first == self.envelope_at.get(action.stream, 0), "a hole"
                 self.envelopes[action.stream] = action
+            elif isinstance(action, RunVisemes):
+                assert action.stream not in self.viseme_steps, "two viseme steps at once"
+                assert action.job.first_frame == self.viseme_frames.get(action.stream, 0)
+                self.viseme_steps[action.stream] = action
+            elif isinstance(action, ExtendFace) and action.visemes:
+                assert len(action.visemes) % 15 == 0
+                self.viseme_frames[stream] = (
+                    self.viseme_frames.get(stream, 0) + len(action.visemes) // 15
+                )
             elif isinstance(action, KeepAudio):
                 self.ending.add(stream)
             elif isinstance(action, Closed):
@@ -412,6 +499,11 @@ class Model:
             if levels is not None:
                 self.envelope_at[stream] = step.job.stop
             self.attribute(stream, h.core.enveloped(stream, step.job, levels))
+        elif op.startswith("vis") and self.viseme_steps:
+            stream = sorted(self.viseme_steps)[arg % len(self.viseme_steps)]
+            vstep = self.viseme_steps.pop(stream)
+            frames = viseme_frames(vstep.job) if op == "vis_ok" else None
+            self.attribute(stream, h.core.visemed(stream, vstep.job, frames))
         elif op == "full":
             h.places.limit = arg % 4
 
@@ -429,6 +521,8 @@ class Model:
             assert self.h.core.looked(look_id, FakeScan(1.0), [], "m") == []
         for stream, step in self.envelopes.items():
             assert self.h.core.enveloped(stream, step.job, envelope_levels(step.job)) == []
+        for stream, vstep in self.viseme_steps.items():
+            assert self.h.core.visemed(stream, vstep.job, b"") == []
 
 
 @settings(max_examples=300, deadline=None)

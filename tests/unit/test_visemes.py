@@ -7,6 +7,8 @@ import json
 import numpy as np
 import pytest
 
+from predictor.api import quantised_viseme_bytes
+from predictor.audio import StreamResampler, prepare_samples, resample
 from predictor.errors import ModelFileError
 from predictor.visemes import (
     FRAME_RATE_HZ,
@@ -167,6 +169,63 @@ def test_stream_emits_a_frame_once_its_lookahead_arrived() -> None:
     assert 1 + len(rest) + len(tail) == -(-len(x) // HOP)
     with pytest.raises(ValueError, match="finished"):
         stream.feed(x[:10])
+
+
+@pytest.mark.parametrize("rate", [8_000, 11_025, 22_050, 24_000, 44_100, 48_000])
+def test_stream_resampler_gives_the_whole_resampling(rate: int) -> None:
+    """Fed in random chunks (1 sample to 0.2 s), the resampler gives the samples
+    ``resample`` gives the whole audio (resample_poly), within float rounding."""
+    rng = np.random.default_rng(rate)
+    x = rng.normal(0.0, 0.3, 2 * rate + 37)
+    whole = resample(x, rate)
+    for _ in range(2):
+        r = StreamResampler(rate)
+        parts, pos = [], 0
+        while pos < len(x):
+            n = int(rng.integers(1, rate // 5))
+            parts.append(r.feed(x[pos : pos + n]))
+            pos += n
+        parts.append(r.finish())
+        streamed = np.concatenate(parts)
+        assert streamed.shape == whole.shape
+        assert np.max(np.abs(streamed - whole)) <= 1e-12
+    with pytest.raises(ValueError, match="finished"):
+        r.feed(x[:10])
+
+
+def test_stream_resampler_reads_only_arrived_samples() -> None:
+    """An output comes once every input it reads has arrived: changing later samples never
+    changes an output already given (48 kHz: 30 input samples, 0.6 ms, of lookahead)."""
+    rng = np.random.default_rng(9)
+    x = rng.normal(0.0, 0.3, 4800)
+    first = StreamResampler(48_000).feed(x[:2400])
+    y = x.copy()
+    y[2400:] = rng.normal(0.0, 0.3, 2400)
+    again = StreamResampler(48_000).feed(y)
+    assert np.array_equal(first, again[: len(first)])
+    assert len(first) == (2400 - 1 - 30) // 3 + 1
+
+
+@pytest.mark.parametrize("rate", [48_000, 22_050, 16_000])
+def test_stream_at_the_wire_rate_equals_the_whole_track(rate: int) -> None:
+    """A VisemeStream fed s16-valued float32 samples at the stream's own rate in 20 ms chunks
+    gives the track the analysis computes from the whole audio (prepare_samples, then
+    viseme_track) within STREAM_TOLERANCE, and the same bytes once quantised, but for
+    rounding ties (at most one step, in under 0.1 % of the weights)."""
+    x16 = _speechlike(2.0, 7)
+    wire = resample(x16, RATE, rate)  # the audio as a sender at ``rate`` would have it
+    wire32 = (np.round(np.clip(wire, -1, 1) * 32767) / 32768.0).astype(np.float32)
+    whole = viseme_track(prepare_samples(wire32, rate).samples)
+    stream = VisemeStream(load_default_viseme_model(), rate)
+    step = rate // 50
+    parts = [stream.feed(wire32[i : i + step]) for i in range(0, len(wire32), step)]
+    streamed = np.concatenate([*parts, stream.finish()])
+    assert streamed.shape == whole.shape
+    assert np.max(np.abs(streamed - whole)) <= STREAM_TOLERANCE
+    a = np.frombuffer(quantised_viseme_bytes(whole), np.uint8).astype(int)
+    b = np.frombuffer(quantised_viseme_bytes(streamed), np.uint8).astype(int)
+    assert np.max(np.abs(a - b)) <= 1
+    assert np.count_nonzero(a != b) <= len(a) // 1000
 
 
 def test_resample_track_keeps_time() -> None:
