@@ -173,3 +173,128 @@ def test_oculus_profile_drives_viseme_targets_one_to_one() -> None:
     w = dict(zip(rig.targets, rig.weights(ch), strict=True))
     assert w["viseme_PP"] == pytest.approx(ch["viseme_PP"])
     assert 0.0 < w["mouthSmileLeft"] <= ch.mouth_limit + 1e-12
+
+
+# streams fed frames as they are computed -------------------------------------------------------
+#: Streamed lips fed before they are needed equal the whole feed's within this (measured: 0,
+#: the same arithmetic frame by frame).
+PIECES_TOLERANCE = 1e-12
+
+
+def lips(engine: Engine, t: float) -> list[float]:
+    ch = engine.channels_at(t)
+    return [ch[c] for c in VISEME_CHANNELS]
+
+
+def streamed(
+    frames: list[list[float]], known: list[float], seed: int = 0
+) -> tuple[Engine, list[float]]:
+    """An engine given ``frames`` in random pieces of 1-12 frames (as the analysis message
+    would carry them), each piece at the ``known`` time of its first frame; and those times."""
+    weights = VisemeTrack.from_weights(frames, 100.0).weights()
+    rng = random.Random(seed)
+    engine = Engine()
+    engine.begin("u1", 0.0)
+    ats = []
+    i = 0
+    while i < len(frames):
+        j = min(len(frames), i + rng.randint(1, 12))
+        ats.append(known[i])
+        assert engine.extend("u1", known[i], visemes=weights[i:j])
+        i = j
+    return engine, ats
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_stream_fed_in_pieces_before_needed_equals_the_whole_feed(seed: int) -> None:
+    """Frames given in random pieces before their time (each piece 60 ms before its first
+    frame, the kernel's reach ahead included), then the final analysis: the lips equal a plain
+    feed of the analysis at every 1/600 s, within PIECES_TOLERANCE."""
+    frames, _ = speech_with_closures(seed)
+    final = analysis(frames)
+    fed = Engine()
+    fed.feed(final, start=0.0)
+    n = len(frames)
+    engine, _ = streamed(frames, [i / 100 - 0.06 for i in range(n)], seed)
+    assert engine.finish(final, (n - 12) / 100)
+    for k in range(int((n / 100 + 0.3) * 600)):
+        a, b = lips(engine, k / 600), lips(fed, k / 600)
+        assert max(abs(x - y) for x, y in zip(a, b, strict=True)) <= PIECES_TOLERANCE, k
+
+
+@pytest.mark.parametrize("late_s", [0.0, 0.03, 0.1])
+def test_streamed_lips_keep_the_past_and_never_jump_at_a_seam(late_s: float) -> None:
+    """Frames that come late (``late_s`` after their time): no extension changes the lips
+    before its ``at``, and between two samples 1/600 s apart the lips move no more than a whole
+    track's do plus the seam's easing (0.04; a jump would be 0.2 or more)."""
+    frames, _ = speech_with_closures(4)
+    n = len(frames)
+    known = [i / 100 + late_s for i in range(n)]
+    weights = VisemeTrack.from_weights(frames, 100.0).weights()
+    engine = Engine()
+    engine.begin("u1", 0.0)
+    rng = random.Random(3)
+    i = 0
+    while i < n:
+        j = min(n, i + rng.randint(1, 12))
+        at = known[j - 1]
+        times = [at - d for d in (0.0001, 0.003, 0.02, 0.05)]
+        before = [lips(engine, t) for t in times]
+        engine.extend("u1", at, visemes=weights[i:j])
+        assert [lips(engine, t) for t in times] == before
+        i = j
+    fed = Engine()
+    fed.feed(analysis(frames), start=0.0)
+    steps, whole_steps = [], []
+    previous = lips(engine, 0.0)
+    previous_fed = lips(fed, 0.0)
+    for k in range(1, int((n / 100 + 0.3) * 600)):
+        now, now_fed = lips(engine, k / 600), lips(fed, k / 600)
+        steps.append(max(abs(a - b) for a, b in zip(now, previous, strict=True)))
+        whole_steps.append(max(abs(a - b) for a, b in zip(now_fed, previous_fed, strict=True)))
+        previous, previous_fed = now, now_fed
+    assert max(steps) <= 0.04, (max(steps), max(whole_steps))
+    assert max(whole_steps) <= 0.04
+
+
+def test_streamed_lips_move_before_the_finish_and_the_final_track_joins_them() -> None:
+    """A stream fed its frames shows closures before its finish (viseme_PP over 0.5 during a
+    run); a final track one quantisation step off the streamed one moves the lips by no more
+    than that step (1/255) while the track lasts; a release after the finish they are the
+    final track's as a plain feed shows it."""
+    frames, runs = speech_with_closures(5)
+    n = len(frames)
+    # Known early (the engine keeps "known" monotonic, so a finish at 1.0 s must come after
+    # every piece for the join to be in the middle of the track).
+    engine, _ = streamed(frames, [min(i / 100 - 0.06, 0.9) for i in range(n)])
+    only_streamed = [lips(engine, k / 100) for k in range(n)]
+    closed = [only_streamed[r.start + 1][PP] for r in runs]
+    assert min(closed) >= 0.5
+    # The final analysis's bytes differ by one step where a rounding tie fell the other way.
+    data = bytearray(VisemeTrack.from_weights(frames, 100.0).data)
+    for k in range(7, len(data), 37):
+        data[k] = data[k] + 1 if data[k] < 128 else data[k] - 1
+    final = Analysis(**{**analysis(frames).__dict__, "visemes": VisemeTrack(100.0, bytes(data))})
+    finish_at = 1.0
+    assert engine.finish(final, finish_at)
+    for k in range(n):
+        now = lips(engine, k / 100)
+        if k / 100 < finish_at:
+            assert now == only_streamed[k]
+        assert max(abs(a - b) for a, b in zip(now, only_streamed[k], strict=True)) <= 1 / 255
+    fed = Engine()
+    fed.feed(final, start=0.0)
+    release = EngineConfig().mouth_release_s
+    for k in range(int((finish_at + release) * 100) + 1, n + 30):
+        assert lips(engine, k / 100) == pytest.approx(lips(fed, k / 100), abs=1e-12)
+
+
+def test_extend_checks_viseme_frames() -> None:
+    """A frame without 15 weights, or with a NaN, is a ValueError; weights are clamped."""
+    engine = Engine()
+    engine.begin("u1", 0.0)
+    with pytest.raises(ValueError, match="15 weights"):
+        engine.extend("u1", 0.0, visemes=[[0.5] * 14])
+    with pytest.raises(ValueError, match="finite"):
+        engine.extend("u1", 0.0, visemes=[[math.nan] * 15])
+    assert not engine.extend("other", 0.0, visemes=[[0.0] * 15])

@@ -328,7 +328,7 @@ class VisemeLayer:
                 state.view_times.pop()
                 before = self._view_value(state.views, state.view_times, known)
             view = _View(known, rate, state.final, n_final, tail, None, STREAM_HOLD_S)
-            if known > 0 and state.views:  # known before playback: nothing shown to join
+            if known > 0:  # known before playback: nothing was shown that it must join
                 after = _view_track(view, known, release)
                 view.offset = [b - a for b, a in zip(before, after, strict=True)]
             state.views.append(view)
