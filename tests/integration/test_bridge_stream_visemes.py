@@ -51,11 +51,15 @@ async def _stream(broker: Mosquitto, agent: str, utterance: str, pcm: bytes) -> 
     return sent
 
 
-async def _frames(url: str, utterance: str, out: list[tuple[float, list[float]]]) -> None:
-    """Collect ``(t, weights)`` of the frames showing ``utterance``; the rig first."""
+async def _frames(
+    url: str, utterance: str, out: list[tuple[float, list[float]]], ready: asyncio.Event
+) -> None:
+    """Collect ``(t, weights)`` of the frames showing ``utterance``; the rig's targets first
+    (then ``ready`` is set)."""
     async with websockets.connect(url) as ws:
         rig = json.loads(await ws.recv())
         out.append((-1.0, rig["targets"]))
+        ready.set()
         async for raw in ws:
             msg = json.loads(raw)
             if msg["type"] == "frame" and msg["utterance"] == utterance:
@@ -96,13 +100,13 @@ async def test_a_streamed_utterance_moves_the_lips_before_its_end(
 
         bridge.hub.extend = spy  # type: ignore[method-assign]
         base = f"ws://127.0.0.1:{bridge.http_port}/ws/{unique_id}"
+        ready = [asyncio.Event(), asyncio.Event()]
         watchers = [
-            asyncio.create_task(_frames(f"{base}?profile=oculus", "u", oculus)),
-            asyncio.create_task(_frames(f"{base}?profile=arkit", "u", arkit)),
+            asyncio.create_task(_frames(f"{base}?profile=oculus", "u", oculus, ready[0])),
+            asyncio.create_task(_frames(f"{base}?profile=arkit", "u", arkit, ready[1])),
         ]
         async with asyncio.timeout(10):
-            while not (oculus and arkit):
-                await asyncio.sleep(0.05)
+            await asyncio.gather(*(r.wait() for r in ready))
         sent = await _stream(module_mosquitto, unique_id, "u", pcm)
         analysis = Analysis.decode((await out.wait_for("analysis"))[0])
         await asyncio.sleep(0.3)
