@@ -54,6 +54,7 @@ class Rig:
         "_n_sums",
         "_region_index",
         "_scatter",
+        "_sum_gains",
         "_uncapped",
         "profile",
         "targets",
@@ -123,6 +124,12 @@ class Rig:
                 (capped if emotional else uncapped).append(s)
         self._capped = tuple(capped)
         self._uncapped = tuple(uncapped)
+        # The distinct rows as columns over the sums (the undriven sum's row stays 0), for
+        # weights_batch: channel c adds sum_gains[c] * value_c to every sum at once.
+        sum_gains = np.zeros((len(CHANNELS), self._n_sums), dtype=np.float64)
+        for (row, _), s in rows.items():
+            sum_gains[:, s] = row
+        self._sum_gains = sum_gains
         self._region_index = np.flatnonzero(np.asarray(region, dtype=bool))
 
     @property
@@ -164,6 +171,45 @@ class Rig:
                     sums[s] += g * v
         clipped = [1.0 if v > 1.0 else (v if v > 0.0 else 0.0) for v in sums]
         return np.array(clipped, dtype=np.float64).take(self._scatter)
+
+    def weights_batch(
+        self, values: npt.NDArray[np.float64], limits: npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float64]:
+        """:meth:`weights` of many frames at once, bit for bit: row ``i`` is the weights of
+        ``Channels(values[i], mouth_limit=limits[i])``.
+
+        The same sums in the same channel order, one numpy operation per driven channel over
+        every frame: a channel at 0, or a gain of 0, adds a signed zero, which changes no sum
+        (a sum is never -0.0), so the frames' skipped terms are no different from
+        :meth:`weights`' skipped ones.
+
+        Args:
+            values: ``frames x len(CHANNELS)`` channel values (:attr:`Channels.values` rows).
+            limits: per frame, :attr:`Channels.mouth_limit`.
+
+        Returns:
+            ``frames x len(targets)`` float64, each in [0, 1].
+        """
+        n = values.shape[0]
+        sums = np.zeros((n, self._n_sums), dtype=np.float64)
+        gains = self._sum_gains
+        for k, _ in self._limited:
+            sums += values[:, k, None] * gains[k]
+        if self._capped:
+            capped = list(self._capped)
+            sums[:, capped] = np.where(
+                sums[:, capped] > limits[:, None], limits[:, None], sums[:, capped]
+            )
+        if self._uncapped:
+            below = limits < 0.0
+            if below.any():
+                for s in self._uncapped:
+                    sums[below, s] = limits[below]
+        for k, _ in self._free:
+            sums += values[:, k, None] * gains[k]
+        # As weights(): above 1 -> 1, above 0 -> itself, else (0, -0.0, NaN) -> 0.
+        clipped = np.where(sums > 1.0, 1.0, np.where(sums > 0.0, sums, 0.0))
+        return clipped.take(self._scatter, axis=1)
 
     def weights_numpy(self, channels: Channels) -> npt.NDArray[np.float64]:
         """The same weights computed with numpy matrix products (the benchmark's comparison)."""

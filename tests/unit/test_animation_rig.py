@@ -420,3 +420,21 @@ def test_side_fallback_is_not_used_beside_the_sided_targets() -> None:
     assert result.unmatched == ("mouthSmile",)
     alone = retarget("arkit", ["mouthSmile"])
     assert alone.rig.targets == ("mouthSmile",)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    frames=st.lists(st.tuples(mostly_zero, st.floats(-0.5, 1.0)), min_size=1, max_size=12),
+    name=st.sampled_from(["emotion", "arkit", "vrm", "oculus"]),
+)
+def test_batch_weights_are_the_frame_weights_bit_for_bit(
+    frames: list[tuple[list[float], float]], name: str
+) -> None:
+    """weights_batch over many frames gives each frame's weights() exactly (limits below 0 too)."""
+    rig = load_profile(name).rig()
+    values = np.array([v for v, _ in frames], dtype=np.float64)
+    limits = np.array([limit for _, limit in frames], dtype=np.float64)
+    batch = rig.weights_batch(values, limits)
+    assert batch.shape == (len(frames), len(rig.targets))
+    for row, (v, limit) in zip(batch.tolist(), frames, strict=True):
+        assert row == rig.weights(Channels(v, mouth_limit=limit)).tolist()
