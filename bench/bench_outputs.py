@@ -9,8 +9,10 @@ Targets (issue 15):
 
 How: the bridge's own parts (:class:`~agent_bridge.core.hub.Hub`, real engines each fed a 6 s
 speech-like utterance that repeats, :class:`~agent_bridge.core.frames.FrameFanout`, the real
-outputs) run on an asyncio ticker like the bridge's (epoch clock, ``t = seq / fps``). Lateness is
-the time from a tick's due time to the moment its last packet was handed to the kernel. The UDP
+outputs) run on the bridge's own ticker (:class:`~agent_bridge.shell.ticker.Ticker`: epoch clock,
+``t = seq / fps``, each tick built ahead of its due time in slices and sent at it). Utterances
+are fed by a task of their own as they start, as the bridge's MQTT handler feeds them. Lateness
+is the time from a tick's due time to the moment its last packet was handed to the kernel. The UDP
 receivers and the MQTT viewers run in a separate process (``python -m bench.bench_outputs
 receive|subscribe``), so their cost is not the publisher's. Run: ``python -m bench outputs``.
 """
@@ -18,6 +20,7 @@ receive|subscribe``), so their cost is not the publisher's. Run: ``python -m ben
 from __future__ import annotations
 
 import asyncio
+import bisect
 import dataclasses
 import itertools
 import math
@@ -36,11 +39,12 @@ from agent_bridge.animation import Engine
 from agent_bridge.core.frames import FrameFanout
 from agent_bridge.core.hub import Hub
 from agent_bridge.core.rigs import RigProvider
-from agent_bridge.outputs.base import Frame, Output
+from agent_bridge.outputs.base import Frame, FrameBatch, Output, batch_weights
 from agent_bridge.outputs.livelink import LiveLinkOutput, LiveLinkSettings
 from agent_bridge.outputs.mqtt_frames import MqttFramesOutput, MqttFramesSettings
 from agent_bridge.outputs.vmc import VmcOutput, VmcSettings, driven_indices
-from agent_bridge.shell.service import CATCH_UP_FRAMES, default_engine
+from agent_bridge.shell.service import default_engine
+from agent_bridge.shell.ticker import Ticker, TickTimes
 from agent_bridge.testing import Mosquitto
 from bench.bench_animation import _load, _utterance
 from schemas import SentenceAnalysis, Topics
@@ -48,6 +52,8 @@ from schemas import SentenceAnalysis, Topics
 TITLE = "Outputs for avatar engines: VMC, Live Link, MQTT frames"
 FPS = 30.0
 TARGET_LATENESS_MS = 5.0
+#: Agents in one tick of the per-frame cost table (the issue's 100).
+TICK_AGENTS = 100
 READING = (
     "How to read these tables. The CPU microseconds per agent-frame (best of N, CPU time) are "
     "the cost least disturbed by other processes. Tick lateness and tick work are wall-clock "
@@ -61,7 +67,8 @@ READING = (
 
 
 class _Null:
-    """An output that wants every agent and only takes its weights (the frames' own cost)."""
+    """An output that wants every agent and only takes its weights, a tick at once as the UDP
+    outputs take theirs (the frames' own cost)."""
 
     name = "null"
 
@@ -74,9 +81,8 @@ class _Null:
     def watchers(self, agent: str) -> int:
         return 0
 
-    def consume(self, frames: Sequence[object]) -> None:
-        for frame in frames:
-            frame.weights(self.rig)  # type: ignore[attr-defined]
+    def consume(self, frames: Sequence[Frame]) -> None:
+        batch_weights(frames, self.rig)  # type: ignore[arg-type]
 
     def sentences(self, agent: str, utterance: str, sentences: Sequence[SentenceAnalysis]) -> None:
         return None
@@ -126,13 +132,18 @@ class _Speakers:
 
 @dataclasses.dataclass
 class _Ticks:
-    """What the ticker measured: per tick run, lateness and work (ms) and the utterances fed
-    just before it; frames skipped as the bridge's ticker skips them."""
+    """What the ticker measured: per tick, lateness (due time to last packet sent), build time
+    (its slices and staging, wall clock, yields included), lead (build start to due time) and
+    the longest hold of the event loop, all ms; per tick, the utterances fed since the tick
+    before it began; frames skipped as the bridge's ticker skips them."""
 
     lateness: list[float] = dataclasses.field(default_factory=list)
     work: list[float] = dataclasses.field(default_factory=list)
+    lead: list[float] = dataclasses.field(default_factory=list)
+    hold: list[float] = dataclasses.field(default_factory=list)
     fed_before: list[int] = dataclasses.field(default_factory=list)
     skipped: int = 0
+    late: int = 0
     cpu_s: float = 0.0
     wall_s: float = 0.0
 
@@ -140,39 +151,45 @@ class _Ticks:
 async def _tick_loop(
     fanout: FrameFanout, seconds: float, speakers: _Speakers | None = None
 ) -> _Ticks:
-    """Runs the bridge's ticker (:meth:`agent_bridge.shell.service.Bridge._ticker`: missed frames
-    are sent at once up to ``CATCH_UP_FRAMES`` behind, further behind it skips to now) for
-    ``seconds``; between ticks, ``speakers`` feed what started and the hub prunes once a second
-    (the bridge's janitor)."""
+    """Runs the bridge's ticker (:class:`~agent_bridge.shell.ticker.Ticker`) for ``seconds``;
+    beside it, a task feeds ``speakers``' utterances as they start (every 5 ms) and the hub
+    prunes once a second (the bridge's janitor)."""
     ticks = _Ticks()
-    seq = math.floor(time.time() * FPS)
+    times: list[TickTimes] = []
+    fed_at: list[float] = []
+    stop = asyncio.Event()
+    ticker = Ticker(fanout, FPS, on_tick=times.append)
+
+    async def feeder() -> None:
+        next_prune = time.time() + 1.0
+        while not stop.is_set():
+            await asyncio.sleep(0.005)
+            now = time.time()
+            if speakers is not None:
+                fed_at.extend([now] * speakers.feed_due(now))
+            if now >= next_prune:
+                fanout.hub.prune(now)
+                next_prune = now + 1.0
+
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    end = time.time() + seconds
-    next_prune = time.time() + 1.0
-    fed = 0
-    while time.time() < end:
-        seq += 1
-        due = seq / FPS
-        delay = due - time.time()
-        if delay < -CATCH_UP_FRAMES / FPS:
-            ticks.skipped += math.floor(time.time() * FPS) - seq + 1
-            seq = math.floor(time.time() * FPS)
-            continue
-        if delay > 0:
-            await asyncio.sleep(delay)
-        began = time.perf_counter()
-        fanout.tick(seq, due)
-        ticks.work.append((time.perf_counter() - began) * 1000.0)
-        ticks.lateness.append((time.time() - due) * 1000.0)
-        ticks.fed_before.append(fed)
-        await asyncio.sleep(0)
-        now = time.time()
-        fed = speakers.feed_due(now) if speakers is not None else 0
-        if now >= next_prune:
-            fanout.hub.prune(now)
-            next_prune = now + 1.0
+    async with asyncio.TaskGroup() as tg:
+        tg.create_task(ticker.run(stop))
+        tg.create_task(feeder())
+        await asyncio.sleep(seconds)
+        stop.set()
     ticks.cpu_s = time.process_time() - cpu0
     ticks.wall_s = time.perf_counter() - wall0
+    previous = -math.inf
+    for tt in times:
+        ticks.lateness.append((tt.sent - tt.due) * 1000.0)
+        ticks.work.append((tt.built - tt.began) * 1000.0)
+        ticks.lead.append((tt.due - tt.began) * 1000.0)
+        ticks.hold.append(tt.longest * 1000.0)
+        ticks.fed_before.append(
+            bisect.bisect_right(fed_at, tt.began) - bisect.bisect_right(fed_at, previous)
+        )
+        previous = tt.began
+    ticks.skipped, ticks.late = ticker.skipped, ticker.frames_late
     return ticks
 
 
@@ -229,6 +246,11 @@ async def _udp_case(
         "work50": statistics.median(ticks.work),
         "work99": _p99(ticks.work),
         "warm_ms": warm_ms,
+        "lead50": statistics.median(ticks.lead),
+        "lead99": _p99(ticks.lead),
+        "hold99": _p99(ticks.hold),
+        "hold_max": max(ticks.hold),
+        "late": ticks.late,
         "work_quiet": statistics.median(quiet) if quiet else math.nan,
         "work_fed": statistics.median(after_feed) if after_feed else math.nan,
         "fed_ticks": len(after_feed),
@@ -242,8 +264,9 @@ async def _udp_case(
 
 
 def _per_frame_us(quick: bool) -> list[str]:
-    """Best-of-N microseconds per agent-frame of each output's consume (encode and send), the
-    frame's weights included: the figure a shared machine disturbs least (timeit's advice)."""
+    """Best-of-N microseconds per agent-frame of each output's consume of a whole tick of
+    :data:`TICK_AGENTS` agents' frames (weights, encode and send), divided by the agents: the
+    figure a shared machine disturbs least (timeit's advice)."""
     import timeit
 
     from agent_bridge.animation import EngineConfig
@@ -252,6 +275,7 @@ def _per_frame_us(quick: bool) -> list[str]:
     engine = Engine(EngineConfig())
     engine.feed(dataclasses.replace(_utterance("u1", 6.0, 1), agent="a0"), 0.0)
     channels = engine.channels_at(3.0)
+    agents = [f"a{i}" for i in range(TICK_AGENTS)]
     proc, vmc_port, link_port = _receiver()
     vrm = rigs.rig("vrm")
     cases: list[tuple[str, Output]] = [
@@ -270,10 +294,10 @@ def _per_frame_us(quick: bool) -> list[str]:
             ),
         ),
     ]
-    number, repeat = (500, 3) if quick else (5000, 7)
+    number, repeat = (10, 3) if quick else (100, 7)
     lines = [
-        "| output | CPU us per agent-frame (best of "
-        f"{repeat} x {number:,}) | median | agents at {FPS:g} fps per core (best) |",
+        f"| output | CPU us per agent-frame, ticks of {TICK_AGENTS} agents (best of "
+        f"{repeat} x {number:,} ticks) | median | agents at {FPS:g} fps per core (best) |",
         "| --- | ---: | ---: | ---: |",
     ]
 
@@ -285,11 +309,12 @@ def _per_frame_us(quick: bool) -> list[str]:
 
             def one(o: Output = output, seq: Iterator[int] = counter) -> None:
                 n = next(seq)
-                o.consume([Frame("a0", n, n / FPS, channels)])
+                o.consume(FrameBatch([Frame(a, n, n / FPS, channels) for a in agents]))
 
             # CPU time, not wall time: on a shared machine the wall clock counts the waits.
             runs = timeit.repeat(one, number=number, repeat=repeat, timer=time.process_time)
-            best, median = min(runs) / number * 1e6, statistics.median(runs) / number * 1e6
+            per = number * TICK_AGENTS
+            best, median = min(runs) / per * 1e6, statistics.median(runs) / per * 1e6
             lines.append(f"| {label} | {best:.1f} | {median:.1f} | {1e6 / (best * FPS):,.0f} |")
             await output.close()
 
@@ -339,23 +364,32 @@ def _udp_section(agents: int, seconds: float) -> list[str]:
     lines = [
         f"{agents} agents x {FPS:g} fps, {seconds:g} s per row, one process (the bridge's "
         "ticker, engines, outputs); receivers in another process on loopback. Lateness: from a "
-        "tick's due time to its last packet handed to the kernel. Each utterance is fed when it "
-        "starts, between ticks, as the bridge's MQTT handler feeds it; its engine lays it out "
-        "inside the next tick (work after a feed). The warm-up tick, every agent's first "
-        f"utterance laid out at once ({agents} layouts), is before the measured ticks and "
-        "counted in none of the other columns.",
+        "tick's due time to its last packet handed to the kernel. The ticker builds each tick "
+        "ahead of its due time (the lead: the slowest of the last 60 builds x 1.5 + 2 ms, at "
+        "least 3 ms, at most a frame), 25 agents per slice with the event loop free between "
+        "slices, the outputs encode it then, and at the due time only the sends are left. "
+        "Build: from its start to the packets staged, wall clock (slices, the waits between "
+        "them, staging). Longest hold: the longest the tick kept the event loop at once (one "
+        "slice, the staging or the sends). Each utterance is fed when it starts, by a task of "
+        "its own, as the bridge's MQTT handler feeds it; its engine lays it out inside the next "
+        "build (build after a feed). The warm-up tick, every agent's first utterance laid out "
+        f"at once ({agents} layouts), is before the measured ticks and counted in none of the "
+        "other columns.",
         "",
-        "| outputs | ticks (skipped) | lateness p50 ms | **p99 ms** | max ms | "
-        "tick work p50 / p99 ms | work after a feed / without, p50 ms | warm-up tick ms | "
-        "CPU % of a core | us per agent-frame | of which outputs | packets sent | failed |",
-        "| --- " + "| ---: " * 12 + "|",
+        "| outputs | ticks (skipped, late) | lateness p50 ms | **p99 ms** | max ms | "
+        "build p50 / p99 ms | build after a feed / without, p50 ms | lead p50 / p99 ms | "
+        "longest hold p99 / max ms | warm-up tick ms | CPU % of a core | us per agent-frame | "
+        "of which outputs | packets sent | failed |",
+        "| --- " + "| ---: " * 14 + "|",
     ]
     for label, s in rows:
         lines.append(
-            f"| {label} | {s['ticks']:.0f} ({s['skipped']:.0f}) | {s['p50']:.2f} | "
-            f"**{s['p99']:.2f}** | {s['max']:.1f} | {s['work50']:.2f} / {s['work99']:.2f} | "
-            f"{s['work_fed']:.2f} / {s['work_quiet']:.2f} | {s['warm_ms']:.0f} | "
-            f"{s['cpu_pct']:.0f} | {s['us_per_agent_frame']:.1f} | "
+            f"| {label} | {s['ticks']:.0f} ({s['skipped']:.0f}, {s['late']:.0f}) | "
+            f"{s['p50']:.2f} | **{s['p99']:.2f}** | {s['max']:.1f} | "
+            f"{s['work50']:.2f} / {s['work99']:.2f} | "
+            f"{s['work_fed']:.2f} / {s['work_quiet']:.2f} | "
+            f"{s['lead50']:.1f} / {s['lead99']:.1f} | {s['hold99']:.2f} / {s['hold_max']:.1f} | "
+            f"{s['warm_ms']:.0f} | {s['cpu_pct']:.0f} | {s['us_per_agent_frame']:.1f} | "
             f"{s['us_per_agent_frame'] - base:.1f} | {s['sent']:,.0f} | {s['failed']:.0f} |"
         )
     both = rows[-1][1]
@@ -363,9 +397,12 @@ def _udp_section(agents: int, seconds: float) -> list[str]:
     lines += [
         "",
         f"Both outputs at once: p99 tick lateness **{both['p99']:.2f} ms** (target <= "
-        f"{TARGET_LATENESS_MS:g} ms: {verdict} under this load, {both['skipped']:.0f} frames "
-        f"skipped); the tick's own work is {both['work99']:.2f} ms at p99, so the rest of the "
-        "lateness is time the process waited for a CPU or behind the tick before it; a tick "
+        f"{TARGET_LATENESS_MS:g} ms: {verdict} under this load; {both['skipped']:.0f} frames "
+        f"skipped, {both['late']:.0f} ticks more than a frame late); a build took "
+        f"{both['work50']:.2f} ms at the median and {both['work99']:.2f} ms at p99, started "
+        f"{both['lead50']:.1f} ms (p99 {both['lead99']:.1f} ms) before the due time, so an "
+        "utterance fed in that window shows one frame later; the ticker held the event loop "
+        f"at most {both['hold_max']:.1f} ms at once ({both['hold99']:.2f} ms at p99); a build "
         f"after a feed (one layout or more) took {both['work_fed']:.2f} ms at the median, one "
         f"without {both['work_quiet']:.2f} ms; CPU {both['us_per_agent_frame']:.1f} us per "
         f"agent-frame in all, {both['us_per_agent_frame'] - base:.1f} us of it VMC and Live "

@@ -24,8 +24,9 @@ own right, pitch positive looking up, roll positive when the top of the head til
 a pose the nine are 0.
 
 Rules this file keeps: the encoder is pure; the header of each agent is built once and a packet
-is one ``struct`` call; a send never blocks nor raises
-(:class:`~agent_bridge.outputs.udp.UdpTarget`).
+is one ``struct`` call, or, for a whole tick, the packets' fixed parts are one numpy record array
+(:meth:`LiveLinkOutput.encode_batch`, the same bytes) and a packet is its agent's header joined to
+its record; a send never blocks nor raises (:class:`~agent_bridge.outputs.udp.UdpTarget`).
 """
 
 from __future__ import annotations
@@ -37,13 +38,16 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import TYPE_CHECKING, ClassVar
 
+import numpy as np
+import numpy.typing as npt
+
 from agent_bridge.config import (
     LIVELINK_PORT,
     register_output_settings,
 )
 from agent_bridge.core.buffers import BoundedMap
-from agent_bridge.outputs.base import Frame, RigLike
-from agent_bridge.outputs.pose import unreal_yaw_pitch_roll
+from agent_bridge.outputs.base import Frame, FrameBatch, RigLike
+from agent_bridge.outputs.pose import unreal_yaw_pitch_roll, unreal_yaw_pitch_roll_batch
 from agent_bridge.outputs.udp import UdpOutput, UdpSettings
 from schemas.channels import Pose
 
@@ -84,6 +88,17 @@ DEVICE_NAMESPACE = uuid.UUID("5b0e4f0c-3c1e-4c47-9a57-6d6f6d6f7270")
 
 #: After the header: frame number, sub-frame, rate numerator and denominator, count, curves.
 _TIME_AND_VALUES = f"ifiiB{len(CURVES)}f"
+#: The same fields as one packed big-endian record (261 bytes), for a tick's packets at once.
+_TAIL = np.dtype(
+    [
+        ("frame", ">i4"),
+        ("subframe", ">f4"),
+        ("numerator", ">i4"),
+        ("denominator", ">i4"),
+        ("count", "u1"),
+        ("curves", ">f4", (len(CURVES),)),
+    ]
+)
 _SECONDS_PER_DAY = 86400
 _NO_ANGLE = (0.0, 0.0, 0.0)
 
@@ -144,6 +159,54 @@ class LiveLinkEncoder:
         self._frames_per_day = round(_SECONDS_PER_DAY * self.rate[0] / self.rate[1])
         #: The weights are the 52 curves in order (the arkit profile): no mapping per frame.
         self._in_order = [n.lower() for n in arkit_names] == list(by_key)
+        # The map as two index arrays, the last of a curve's sources winning as in encode().
+        last = {dst: src for src, dst in self._map}
+        self._dst = np.array(list(last), dtype=np.intp)
+        self._src = np.array(list(last.values()), dtype=np.intp)
+
+    @property
+    def header(self) -> bytes:
+        """The agent's part of every packet: version, device id, subject."""
+        return self._header
+
+    def frame_number(self, t: float) -> int:
+        """The packet's frame number at ``t``: frames since midnight UTC at the frame rate."""
+        numerator, denominator = self.rate
+        return round(t * numerator / denominator) % self._frames_per_day
+
+    def tails(
+        self,
+        frames: Sequence[int],
+        weights: npt.NDArray[np.float64],
+        poses: Sequence[Pose | None],
+    ) -> memoryview:
+        """The part of each packet after the header, back to back (:data:`_TAIL`, 261 bytes
+        each): row ``i`` of ``weights`` (``len(frames) x`` the names given at construction)
+        and ``poses[i]`` at frame number ``frames[i]``, the same bytes as :meth:`encode` writes
+        after the header (any subject: the tail does not depend on it)."""
+        n = len(frames)
+        tail = np.zeros(n, dtype=_TAIL)
+        tail["frame"] = frames
+        tail["numerator"], tail["denominator"] = self.rate
+        tail["count"] = len(CURVES)
+        curves = tail["curves"]
+        clipped = np.where(weights < 0.0, 0.0, np.where(weights > 1.0, 1.0, weights))
+        if self._in_order:
+            curves[:, : len(ARKIT_CURVES)] = clipped
+        elif len(self._dst):
+            curves[:, self._dst] = clipped[:, self._src]
+        heads = [i for i, p in enumerate(poses) if p is not None and p.head is not None]
+        if heads:
+            rotations = [poses[i].head for i in heads]  # type: ignore[union-attr]
+            angles = unreal_yaw_pitch_roll_batch(np.array(rotations, dtype=float)) / 180.0
+            curves[heads, 52:55] = angles
+        eyes = [i for i, p in enumerate(poses) if p is not None and p.eyes is not None]
+        if eyes:
+            rotations = [poses[i].eyes for i in eyes]  # type: ignore[union-attr]
+            angles = unreal_yaw_pitch_roll_batch(np.array(rotations, dtype=float)) / 180.0
+            curves[eyes, 55:58] = angles
+            curves[eyes, 58:61] = angles
+        return memoryview(tail.tobytes())
 
     def encode(self, seq: int, t: float, weights: Sequence[float], pose: Pose | None) -> bytes:
         """The packet of the frame ``seq`` (time ``t``, seconds since the epoch)."""
@@ -215,6 +278,18 @@ class LiveLinkOutput(UdpOutput):
         return self._encoder(frame.agent).encode(
             frame.seq, frame.t, frame.weights(self.rig), frame.pose
         )
+
+    def encode_batch(self, frames: FrameBatch) -> list[bytes]:
+        encoders = [self._encoder(f.agent) for f in frames]
+        numbers: dict[float, int] = {}
+        for f in frames:
+            if f.t not in numbers:
+                numbers[f.t] = encoders[0].frame_number(f.t)
+        data = encoders[0].tails(
+            [numbers[f.t] for f in frames], frames.weights(self.rig), [f.pose for f in frames]
+        )
+        size = _TAIL.itemsize
+        return [e.header + data[i * size : (i + 1) * size] for i, e in enumerate(encoders)]
 
 
 register_output_settings("livelink", LiveLinkSettings)

@@ -20,6 +20,10 @@ along +Z), so the character's own left is +X. Two receivers want other frames:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
 
 from schemas.channels import Quat
 
@@ -130,3 +134,76 @@ def from_axis_angle(axis: Vec3, degrees: float) -> Quat:
     half = math.radians(degrees) / 2.0
     s = math.sin(half) / n
     return (ax * s, ay * s, az * s, math.cos(half))
+
+
+# Many rotations at once -------------------------------------------------------------------------
+# The functions above on ``n x 4`` arrays of quaternions (rows ``(x, y, z, w)``), for the outputs
+# that encode a whole tick at once, bit for bit: the arithmetic is numpy's, operation by operation
+# the same (IEEE rounding makes each the same), and every function that numpy computes its own
+# way is the math module's, mapped over the rows (numpy's arccos, arcsin and arctan2 differ from
+# glibc's in the last bit for about one argument in ten; sin, cos, sqrt and degrees agree).
+
+
+def _map(
+    function: Callable[..., float], *columns: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
+    return np.fromiter(
+        map(function, *(c.tolist() for c in columns)), dtype=np.float64, count=len(columns[0])
+    )
+
+
+def normalised_batch(q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """:func:`normalised` of every row."""
+    n = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2] + q[:, 3] * q[:, 3])
+    bad = ~np.isfinite(n) | (n < 1e-12)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = q / n[:, None]
+    if bad.any():
+        out[bad] = IDENTITY
+    return out
+
+
+def split_batch(
+    q: npt.NDArray[np.float64], share: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """:func:`split` of every row."""
+    u = normalised_batch(q)
+    u[u[:, 3] < 0.0] *= -1.0  # the short way round
+    half = _map(math.acos, np.minimum(1.0, u[:, 3]))
+    sin_half = np.sin(half)
+    small = sin_half < 1e-9
+    first, second = half * share, half * (1.0 - share)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k1, k2 = np.sin(first) / sin_half, np.sin(second) / sin_half
+    a = np.empty_like(u)
+    b = np.empty_like(u)
+    a[:, :3] = u[:, :3] * k1[:, None]
+    b[:, :3] = u[:, :3] * k2[:, None]
+    a[:, 3], b[:, 3] = np.cos(first), np.cos(second)
+    if small.any():
+        a[small] = IDENTITY
+        b[small] = IDENTITY
+    return a, b
+
+
+def gltf_to_unity_batch(q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """:func:`gltf_to_unity` of every row (a new array)."""
+    out = q.copy()
+    out[:, 1:3] *= -1.0
+    return out
+
+
+def unreal_yaw_pitch_roll_batch(q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """:func:`unreal_yaw_pitch_roll` of every row: ``n x 3`` (yaw, pitch, roll), degrees."""
+    u = normalised_batch(q)
+    x, y, z, w = u[:, 0], u[:, 1], u[:, 2], u[:, 3]
+    forward_x = 1.0 - 2.0 * (x * x + y * y)
+    forward_y = -2.0 * (x * z + y * w)
+    forward_z = 2.0 * (y * z - x * w)
+    right_z = -2.0 * (x * y + z * w)
+    up_z = 1.0 - 2.0 * (x * x + z * z)
+    out = np.empty((len(u), 3), dtype=np.float64)
+    out[:, 0] = np.degrees(_map(math.atan2, forward_y, forward_x))
+    out[:, 1] = np.degrees(_map(math.asin, np.maximum(-1.0, np.minimum(1.0, forward_z))))
+    out[:, 2] = np.degrees(_map(math.atan2, -right_z, up_z))
+    return out

@@ -12,7 +12,10 @@ Rules this file keeps:
 - a failure (no route, ICMP port unreachable reported on the connected socket, a full socket
   buffer) is counted and logged at most once per :data:`LOG_EVERY_S` per target, with the count
   since the last line, and never raised;
-- the address is resolved once, off the event loop, in :meth:`UdpTarget.open`.
+- the address is resolved once, off the event loop, in :meth:`UdpTarget.open`;
+- a tick is encoded whole (:meth:`UdpOutput.encode_batch`: one numpy pass over its frames in
+  VMC and Live Link) and may be encoded ahead of its due time (:meth:`UdpOutput.stage`), so that
+  at the due time only the sends are left.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from agent_bridge.config import check_agents, parse_target
-from agent_bridge.outputs.base import Frame
+from agent_bridge.outputs.base import Frame, FrameBatch
 from schemas import SentenceAnalysis
 
 log = logging.getLogger("emomorph.outputs.udp")
@@ -103,6 +106,27 @@ class UdpTarget:
         self.bytes_sent += len(packet)
         return True
 
+    def send_many(self, packets: Sequence[bytes | memoryview]) -> int:
+        """:meth:`send` each packet in order; returns how many went (the rest are counted and
+        logged as :meth:`send` does)."""
+        sock = self._sock
+        if sock is None:
+            self.failed += len(packets)
+            return 0
+        send = sock.send
+        sent = size = 0
+        for packet in packets:
+            try:
+                send(packet)
+            except OSError as exc:  # BlockingIOError, ConnectionRefusedError, no route ...
+                self._failure(exc)
+                continue
+            sent += 1
+            size += len(packet)
+        self.sent += sent
+        self.bytes_sent += size
+        return sent
+
     def _failure(self, exc: OSError) -> None:
         self.failed += 1
         self._failed_unlogged += 1
@@ -177,6 +201,11 @@ class UdpOutput:
         """The packet of one frame (pure)."""
         raise NotImplementedError
 
+    def encode_batch(self, frames: FrameBatch) -> Sequence[bytes | memoryview]:
+        """The packets of a tick's frames, in their order (pure): :meth:`encode` of each, or the
+        same bytes in fewer steps."""
+        return [self.encode(frame) for frame in frames]
+
     def wants(self, agent: str) -> bool:
         return self._agents is None or agent in self._agents
 
@@ -188,14 +217,24 @@ class UdpOutput:
 
     def consume(self, frames: Sequence[Frame]) -> None:
         """Encode and send this tick's frames; never blocks, never raises for the network."""
-        agents, targets, encode = self._agents, self.targets, self.encode
-        for frame in frames:
-            if agents is not None and frame.agent not in agents:
-                continue
-            packet = encode(frame)
-            self.frames += 1
+        self.stage(frames)()
+
+    def stage(self, frames: Sequence[Frame]) -> Callable[[], None]:
+        """Encode this tick's frames (of the agents it sends); the call returned sends them to
+        every target, never blocking, never raising for the network."""
+        agents = self._agents
+        batch = frames if isinstance(frames, FrameBatch) else FrameBatch(frames)
+        if agents is not None and any(f.agent not in agents for f in batch):
+            batch = batch.subset([i for i, f in enumerate(batch) if f.agent in agents])
+        packets = self.encode_batch(batch) if len(batch) else []
+        self.frames += len(packets)
+        targets = self.targets
+
+        def send() -> None:
             for target in targets:
-                target.send(packet)
+                target.send_many(packets)
+
+        return send
 
     def counters(self) -> dict[str, int]:
         return {

@@ -19,7 +19,9 @@ Rules this file keeps:
 - the encoder is pure: python-osc builds each message once (addresses, type tags, names, bone
   positions), and a frame only packs its floats between that template's constant bytes in one
   ``struct`` call, so the bytes equal python-osc's own bundle for the same content (a test
-  checks) at a fraction of the cost;
+  checks) at a fraction of the cost; a tick's bundles are the same templates filled for every
+  frame at once (:meth:`VmcEncoder.encode_batch`: one numpy assignment into a copy of the
+  template per frame, the same bytes as :meth:`VmcEncoder.encode`);
 - :meth:`VmcOutput.consume` never blocks and never raises for the network: each target is a
   :class:`~agent_bridge.outputs.udp.UdpTarget`.
 """
@@ -33,6 +35,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
+import numpy as np
+import numpy.typing as npt
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from agent_bridge.config import (
@@ -40,13 +44,16 @@ from agent_bridge.config import (
     check_profile,
     register_output_settings,
 )
-from agent_bridge.outputs.base import Frame, RigLike
+from agent_bridge.outputs.base import Frame, FrameBatch, RigLike
 from agent_bridge.outputs.pose import (
     IDENTITY,
     Vec3,
     gltf_to_unity,
+    gltf_to_unity_batch,
     normalised,
+    normalised_batch,
     split,
+    split_batch,
 )
 from agent_bridge.outputs.udp import UdpOutput, UdpSettings
 from schemas.channels import Pose, Quat
@@ -132,6 +139,12 @@ class _Template:
         self.chunks = chunks
         self.struct = struct.Struct("".join(fmt))
         self.size = len(out)
+        # The same bundle as 32-bit words, for pack_batch: OSC pads every element to 4 bytes,
+        # so every float sits on a word.
+        if any(offset % 4 for offset in floats) or len(out) % 4:
+            raise ValueError("an OSC float off a 4-byte boundary")
+        self.words = np.frombuffer(bytes(out), dtype=">u4")
+        self.slots = np.array([offset // 4 for offset in floats], dtype=np.intp)
 
     def pack(self, floats: Sequence[float]) -> bytes:
         """The bundle with ``floats`` in its slots, in order (one per slot)."""
@@ -139,6 +152,15 @@ class _Template:
         args[0::2] = self.chunks
         args[1::2] = floats
         return self.struct.pack(*args)
+
+    def pack_batch(self, floats: npt.NDArray[np.float64]) -> memoryview:
+        """Bundles back to back, one per row of ``floats`` (``rows x slots``), each
+        :attr:`size` bytes: row ``i`` is ``pack(floats[i])``, bit for bit (float64 to float32
+        rounds to nearest in both)."""
+        words = np.empty((len(floats), len(self.words)), dtype=">u4")
+        words[:] = self.words
+        words.view(">f4")[:, self.slots] = floats
+        return memoryview(words.tobytes())
 
 
 class VmcEncoder:
@@ -181,6 +203,44 @@ class VmcEncoder:
         floats += (*neck, *head, *eyes, *eyes)
         return self._posed.pack(floats)
 
+    def encode_batch(
+        self,
+        values: npt.NDArray[np.float64],
+        times: Sequence[float],
+        poses: Sequence[Pose | None] | None = None,
+    ) -> list[memoryview]:
+        """:meth:`encode` of many frames: row ``i`` of ``values`` (``frames x names``, finite),
+        ``times[i]`` and ``poses[i]`` (no bones when ``poses`` is None), the same bytes.
+
+        Raises:
+            ValueError: not one value per name, or not one time per row.
+        """
+        n = len(values)
+        if values.shape != (n, len(self.names)) or len(times) != n:
+            raise ValueError(f"{len(self.names)} values and one time per frame expected")
+        floats = np.empty((n, 1 + len(self.names)), dtype=np.float64)
+        floats[:, 0] = [t % _DAY_S for t in times]
+        floats[:, 1:] = np.where(values < 0.0, 0.0, np.where(values > 1.0, 1.0, values))
+        given = poses if poses is not None else [None] * n
+        plain = [i for i, p in enumerate(given) if p is None]
+        posed = [i for i, p in enumerate(given) if p is not None]
+        out: list[memoryview] = [memoryview(b"")] * n
+        if plain:
+            block = floats if len(plain) == n else floats[plain]
+            self._spread(self._plain, block, plain, out)
+        if posed:
+            bones = bone_rotations_batch([p for p in given if p is not None])
+            self._spread(self._posed, np.hstack([floats[posed], bones]), posed, out)
+        return out
+
+    @staticmethod
+    def _spread(
+        template: _Template, block: npt.NDArray[np.float64], rows: list[int], out: list[memoryview]
+    ) -> None:
+        data, size = template.pack_batch(block), template.size
+        for k, i in enumerate(rows):
+            out[i] = data[k * size : (k + 1) * size]
+
 
 def bone_rotations(pose: Pose) -> tuple[Quat, Quat, Quat, Quat]:
     """Local rotations of Neck, Head, LeftEye and RightEye in Unity's frame for ``pose``."""
@@ -188,6 +248,18 @@ def bone_rotations(pose: Pose) -> tuple[Quat, Quat, Quat, Quat]:
     eyes = gltf_to_unity(normalised(pose.eyes)) if pose.eyes is not None else IDENTITY
     neck, head_local = split(head, NECK_SHARE)
     return gltf_to_unity(neck), gltf_to_unity(head_local), eyes, eyes
+
+
+def bone_rotations_batch(poses: Sequence[Pose]) -> npt.NDArray[np.float64]:
+    """:func:`bone_rotations` of every pose, flattened: ``poses x 16`` (Neck, Head, LeftEye,
+    RightEye, each ``x y z w``), bit for bit."""
+    heads = np.array([p.head if p.head is not None else IDENTITY for p in poses], dtype=float)
+    eyes = np.array([p.eyes if p.eyes is not None else IDENTITY for p in poses], dtype=float)
+    eyes = gltf_to_unity_batch(normalised_batch(eyes))
+    # Without eyes, the identity as it is (not mirrored: no negative zeros).
+    eyes[[i for i, p in enumerate(poses) if p.eyes is None]] = IDENTITY
+    neck, head = split_batch(heads.reshape(-1, 4), NECK_SHARE)
+    return np.hstack([gltf_to_unity_batch(neck), gltf_to_unity_batch(head), eyes, eyes])
 
 
 def driven_indices(gains: Sequence[Sequence[float]]) -> tuple[int, ...]:
@@ -225,6 +297,13 @@ class VmcOutput(UdpOutput):
     def encode(self, frame: Frame) -> bytes:
         pose = frame.pose if self.settings.pose else None
         return self.encoder.encode(self._pick(frame.weights(self.rig)), frame.t, pose)
+
+    def encode_batch(self, frames: FrameBatch) -> list[memoryview]:
+        weights = frames.weights(self.rig)
+        if len(self._shapes) != len(self.rig.targets):
+            weights = weights[:, self._shapes]
+        poses = [f.pose for f in frames] if self.settings.pose else None
+        return self.encoder.encode_batch(weights, [f.t for f in frames], poses)
 
 
 register_output_settings("vmc", VmcSettings)

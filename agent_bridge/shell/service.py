@@ -39,7 +39,6 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
-import math
 import random
 import time
 from collections import deque
@@ -95,6 +94,7 @@ from agent_bridge.outputs.base import Output
 from agent_bridge.outputs.render import MjpegStreams
 from agent_bridge.outputs.viewers import VIEWER_COUNTERS, ViewerFanout
 from agent_bridge.outputs.websocket import ViewerServer
+from agent_bridge.shell.ticker import Ticker, TickTimes
 from schemas import (
     Analysis,
     EmotionMLDocument,
@@ -108,9 +108,6 @@ log = logging.getLogger("emomorph.bridge")
 
 #: Outbound messages held while the broker is unreachable; the oldest is dropped past this.
 OUTBOX_LIMIT = 10_000
-#: A ticker less than this many frames late sends the missed frames (each carries its own
-#: time, so a viewer's playout buffer can still use them); further behind, it skips to now.
-CATCH_UP_FRAMES = 5
 #: Frame intervals remembered for the health report (about 30 s at 30 fps).
 INTERVALS_KEPT = 1000
 #: Longest wait for the broker's UNSUBACK when a shared member leaves, seconds.
@@ -251,7 +248,7 @@ class Bridge:
         self._own: BoundedMap[tuple[str, str, float], None] = BoundedMap(4096)
         self._playback: BoundedMap[tuple[str, str], float] = BoundedMap(4096)
         self.intervals_ms: deque[float] = deque(maxlen=INTERVALS_KEPT)
-        self.frames_late = 0
+        self.ticker: Ticker | None = None
         self.counts = {
             "analysed": 0,
             "rejected": 0,
@@ -898,31 +895,22 @@ class Bridge:
         self.hub.feed(analysis, start if start is not None else time.time(), time.time())
 
     # frames -------------------------------------------------------------------------------------
+    @property
+    def frames_late(self) -> int:
+        """Ticks sent more than a frame late or skipped over (see :mod:`.ticker`)."""
+        return self.ticker.frames_late if self.ticker is not None else 0
+
     async def _ticker(self) -> None:
-        fps = self.config.animation.fps
-        seq = math.floor(time.time() * fps)
         last = time.perf_counter()
-        while not self._stop.is_set():
-            seq += 1
-            delay = seq / fps - time.time()
-            if delay < -CATCH_UP_FRAMES / fps:
-                # Far behind (the process was starved): skip to now rather than burst.
-                self.frames_late += 1
-                seq = math.floor(time.time() * fps)
-                continue
-            if delay < -1.0 / fps:
-                self.frames_late += 1  # a short stall: send the missed frames at once
-            if delay > 0:
-                await asyncio.sleep(delay)
+
+        def sent(_: TickTimes) -> None:
+            nonlocal last
             now = time.perf_counter()
             self.intervals_ms.append((now - last) * 1000.0)
             last = now
-            try:
-                self.frames.tick(seq, seq / fps)
-            except Exception:
-                log.exception("frame %d failed", seq)
-            if delay <= 0:
-                await asyncio.sleep(0)  # let sockets and MQTT run between catch-up frames
+
+        self.ticker = Ticker(self.frames, self.config.animation.fps, on_tick=sent)
+        await self.ticker.run(self._stop)
 
     async def _janitor(self) -> None:
         cfg = self.config
