@@ -263,8 +263,8 @@ class Engine:
         if sentences:
             ordered = sorted(sentences, key=lambda s: (s.start, s.end, s.index))
             utt.spans += tuple((float(s.start), float(max(s.end, s.start))) for s in ordered)
-            utt.magnitudes += tuple(s.magnitudes.as_tuple() for s in ordered)
-            utt.confidences += tuple(s.confidence for s in ordered)
+            utt.magnitudes += tuple(_magnitudes(s) for s in ordered)
+            utt.confidences += tuple(_confidence(s) for s in ordered)
             utt.known += (known,) * len(ordered)
             utt.end = max(utt.end, utt.spans[-1][1])
         levels = tuple(_finite(v, "envelope sample") for v in envelope_db)
@@ -527,14 +527,26 @@ def _record(analysis: Analysis, start: float) -> Utterance:
         analysis.utterance,
         start,
         spans,
-        tuple(s.magnitudes.as_tuple() for s in ordered),
+        tuple(_magnitudes(s) for s in ordered),
         end,
         tuple(float(v) for v in analysis.envelope_db),
         float(analysis.envelope_rate),
         visemes=() if track is None else tuple(track.weights()),
         viseme_rate=100.0 if track is None else float(track.rate),
-        confidences=tuple(s.confidence for s in ordered),
+        confidences=tuple(_confidence(s) for s in ordered),
     )
+
+
+# Numbers from outside as plain floats: a numpy scalar (a float subclass, e.g. from
+# ``Magnitudes(*array)``) has the same value but makes every operation on it in every frame
+# several times slower, and it would spread through the channels into the rigs.
+def _magnitudes(sentence: SentenceAnalysis) -> tuple[float, float, float, float, float]:
+    happy, sad, angry, afraid, surprised = sentence.magnitudes.as_tuple()
+    return float(happy), float(sad), float(angry), float(afraid), float(surprised)
+
+
+def _confidence(sentence: SentenceAnalysis) -> float | None:
+    return None if sentence.confidence is None else float(sentence.confidence)
 
 
 def _viseme_frame(frame: Sequence[float]) -> tuple[float, ...]:

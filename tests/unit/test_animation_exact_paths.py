@@ -1,18 +1,20 @@
 """Shortcuts that must give exactly what the plain computation gives: the emotion layer's
-settled states, and the viseme smoothing done with numpy."""
+settled states, the viseme smoothing done with numpy, and numpy scalars taken as plain floats."""
 
 from __future__ import annotations
 
 import math
 import random
 
+import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent_bridge.animation import EngineConfig
+from agent_bridge.animation import Engine, EngineConfig, load_profile
 from agent_bridge.animation.layers import EmotionLayer, FaceDraft, Timeline, Utterance
 from agent_bridge.animation.layers.emotion import _arrival
 from agent_bridge.animation.layers.visemes import _hann, coarticulate
+from schemas import Analysis, Magnitudes, SentenceAnalysis
 from schemas.channels import CHANNEL_INDEX, CHANNELS
 from schemas.messages import EMOTIONS, VISEMES
 
@@ -122,3 +124,44 @@ def test_numpy_smoothing_is_the_frame_by_frame_loop_bit_for_bit(
         for _ in range(n)
     ]
     assert coarticulate(frames, rate) == smoothed_by_loop(frames, rate)
+
+
+def sentences_of(rng: random.Random, scalar: type) -> tuple[SentenceAnalysis, ...]:
+    """Three random sentences whose magnitudes and confidences are of type ``scalar``."""
+    out, at = [], rng.uniform(0.0, 0.3)
+    for i in range(3):
+        end = at + rng.uniform(0.2, 1.5)
+        mags = Magnitudes(*(scalar(rng.choice([0.0, 1.0, rng.random()])) for _ in EMOTIONS))
+        sure = rng.choice([None, scalar(rng.random())])
+        out.append(SentenceAnalysis(i, at, end, mags, confidence=sure))
+        at = end + rng.uniform(0.0, 0.5)
+    return tuple(out)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_numpy_scalar_magnitudes_give_the_frames_of_plain_floats(seed: int) -> None:
+    """Magnitudes and confidences given as numpy scalars (``Magnitudes(*array)``) animate
+    exactly as the same numbers as floats, fed or streamed, and the channels hold plain floats
+    (a numpy scalar would make every frame's arithmetic slower)."""
+    rigs = [load_profile(name).rig() for name in ("arkit", "vrm")]
+    faces = []
+    for scalar in (float, np.float64):
+        rng = random.Random(seed)
+        sentences = sentences_of(rng, scalar)
+        envelope = tuple(rng.uniform(-80.0, -20.0) for _ in range(500))
+        fed = Analysis("a", "fed", 5.0, sentences, 100.0, envelope, "test")
+        engine = Engine(seed=seed)
+        engine.feed(fed, 0.0)
+        engine.begin("streamed", 4.0)
+        engine.extend("streamed", 4.5, sentences=sentences_of(rng, scalar)[:1])
+        frames = []
+        for t in [rng.uniform(-1.0, 12.0) for _ in range(200)]:
+            ch = engine.channels_at(t)
+            assert all(type(v) is float for v in ch.values)
+            assert type(ch.mouth_limit) is float
+            frames.append(
+                (ch.values, ch.mouth_limit, ch.pose, [r.weights(ch).tobytes() for r in rigs])
+            )
+        faces.append(frames)
+    assert faces[0] == faces[1]
