@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 from collections.abc import Awaitable, Callable, Coroutine
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from agent_bridge.config import BridgeConfig
@@ -24,14 +25,31 @@ log = logging.getLogger("emomorph")
 #: even when one is stuck on a killed worker's pipe.
 EXIT_WAIT_S = 2.0
 
+#: A bridge still running this long after its stop signal logs where each of its tasks waits
+#: (a hang on the event loop leaves no trace in the threads' stacks).
+STOP_REPORT_S = 5.0
+
 
 async def serve_until_signal(
     bridge: Bridge, on_ready: Callable[[Bridge], Awaitable[None]] | None = None
 ) -> None:
     """Run ``bridge``; SIGTERM and SIGINT start its graceful shutdown."""
     loop = asyncio.get_running_loop()
+    # asyncio.run ends by joining every thread of the loop's default executor, with no time
+    # limit (Python 3.11), so one stuck call there (a connect that hangs) would hold the exit
+    # for ever. The bridge gets a pool of its own, given up without waiting once it has
+    # stopped; leave_when_threads_end then bounds the wait and names the stuck thread.
+    pool = ThreadPoolExecutor(thread_name_prefix="emomorph-io")
+    loop.set_default_executor(pool)
+    report: list[asyncio.TimerHandle] = []
+
+    def stop() -> None:
+        bridge.stop()
+        if not report:
+            report.append(loop.call_later(STOP_REPORT_S, _log_task_stacks, STOP_REPORT_S))
+
     for sig in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(sig, bridge.stop)
+        loop.add_signal_handler(sig, stop)
     try:
         if on_ready is None:
             await bridge.run()
@@ -42,6 +60,31 @@ async def serve_until_signal(
     finally:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.remove_signal_handler(sig)
+        for handle in report:
+            handle.cancel()
+        pool.shutdown(wait=False, cancel_futures=True)
+        loop.set_default_executor(ThreadPoolExecutor(1, thread_name_prefix="emomorph-exit"))
+
+
+def _log_task_stacks(after_s: float) -> None:
+    """Log every asyncio task of this loop with the chain of awaits it is suspended in."""
+    lines = [
+        f"{task.get_name()}: {' > '.join(_awaits(task.get_coro()))}" for task in asyncio.all_tasks()
+    ]
+    log.warning(
+        "still stopping %.0f s after the stop signal; tasks: %s", after_s, "; ".join(sorted(lines))
+    )
+
+
+def _awaits(coro: Any, depth: int = 12) -> list[str]:
+    where: list[str] = []
+    while coro is not None and len(where) < depth:
+        frame = getattr(coro, "cr_frame", None) or getattr(coro, "gi_frame", None)
+        if frame is None:
+            break
+        where.append(f"{frame.f_code.co_name}:{frame.f_lineno}")
+        coro = getattr(coro, "cr_await", None) or getattr(coro, "gi_yieldfrom", None)
+    return where
 
 
 def run_bridge(config: BridgeConfig) -> int:
