@@ -536,7 +536,7 @@ class StreamCore:
         samples, offset = self.assembler.samples_from(
             s.agent, s.utterance, s.progress.look_from_s()
         )
-        self._run_look(s, s.progress.next_look(samples, offset, heard))
+        self._run_look(s, s.progress.next_look(samples, offset))
 
     def _run_look(self, s: _Stream, look: Look) -> None:
         look_id = next(self._ids)

@@ -12,8 +12,12 @@ Rules this file keeps:
 
 - at most one look per stream is in flight, so sentences close and are numbered in time order
   and the speaker adapter sees them in that order;
-- a look is taken after :data:`LOOK_EVERY_S` of new audio at the earliest, and only once the
-  open part holds :data:`MIN_LOOK_S`, so its cost is bounded per second of audio;
+- looks end at fixed points of the audio, every :data:`LOOK_EVERY_S` once the open part holds
+  :data:`MIN_LOOK_S`, and each sees the audio up to its point only, however much more has
+  arrived: sentences then close at the same points with the same loudest-frame reference, so a
+  stream's analysis does not depend on how fast the chunks came or how busy the workers were
+  (a look that sees further judges pauses against a louder reference and moves edges); and the
+  cost is bounded per second of audio;
 - the samples of a look start at the end of the last closed sentence (with given spans, a margin
   earlier), so no audio is analysed twice except the open sentence;
 - the open sentence is analysed ahead once a short silence follows it (``predictor.Ahead``),
@@ -91,6 +95,8 @@ class StreamProgress:
     Attributes:
         sentences: the sentences analysed so far, numbered from 0 in time order.
         looking: a look is in flight (call :meth:`took` or :meth:`look_failed` when it is done).
+        looked_at_s: where the last finished look ended, seconds.
+        look_end_s: where the look in flight ends, seconds.
     """
 
     agent: str
@@ -103,6 +109,7 @@ class StreamProgress:
     peak_db: float = -math.inf
     peak_amplitude: float = 0.0
     looked_at_s: float = 0.0
+    look_end_s: float = 0.0
     ahead: Ahead | None = None
 
     def look_from_s(self) -> float:
@@ -111,23 +118,25 @@ class StreamProgress:
             return self.resume_s
         return max(0.0, self.resume_s - SPAN_MARGIN_S)
 
+    def look_at_s(self) -> float:
+        """Where the next look ends in the utterance, seconds: a point of the audio alone."""
+        return max(self.looked_at_s + LOOK_EVERY_S, self.look_from_s() + MIN_LOOK_S)
+
     def wants_look(self, heard_s: float) -> bool:
         """Whether a look is due now that ``heard_s`` seconds of audio have arrived."""
-        return (
-            not self.looking
-            and heard_s - self.looked_at_s >= LOOK_EVERY_S
-            and heard_s - self.look_from_s() >= MIN_LOOK_S
-        )
+        return not self.looking and heard_s >= self.look_at_s() - 1e-9
 
-    def next_look(self, samples: npt.NDArray[np.float32], offset_s: float, heard_s: float) -> Look:
-        """The look to run on ``samples`` (from ``offset_s``, see :meth:`look_from_s`); marks
-        the stream as looking until :meth:`took` or :meth:`look_failed`."""
+    def next_look(self, samples: npt.NDArray[np.float32], offset_s: float) -> Look:
+        """The look to run on ``samples`` (from ``offset_s``, see :meth:`look_from_s`; those
+        past :meth:`look_at_s` are left out); marks the stream as looking until :meth:`took`
+        or :meth:`look_failed` (which leaves the same look due again)."""
+        end_s = self.look_at_s()
         self.looking = True
-        self.looked_at_s = heard_s
+        self.look_end_s = end_s
         return Look(
             self.agent,
             self.utterance,
-            samples,
+            samples[: max(0, round((end_s - offset_s) * self.sample_rate))],
             self.sample_rate,
             offset_s,
             self.resume_s,
@@ -167,6 +176,7 @@ class StreamProgress:
             the new sentences, renumbered after the ones before.
         """
         self.looking = False
+        self.looked_at_s = max(self.looked_at_s, self.look_end_s)
         self.resume_s = float(scan.resume_s)
         self.peak_db = float(scan.peak_db)
         self.peak_amplitude = float(scan.peak_amplitude)
@@ -177,7 +187,7 @@ class StreamProgress:
         return new
 
     def look_failed(self) -> None:
-        """A look did not run (the queue was full); the next chunk may try again."""
+        """A look did not run (the queue was full); the next chunk tries the same look again."""
         self.looking = False
 
     def analysis(self, extraction: Extraction, model: str) -> Analysis:

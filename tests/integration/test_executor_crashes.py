@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import math
 import os
 import signal
 import time
@@ -17,7 +18,7 @@ import soundfile
 
 from agent_bridge.analysis.executor import AnalysisExecutor, Outcome
 from agent_bridge.errors import InputRejected
-from agent_bridge.inputs.incremental import StreamProgress
+from agent_bridge.inputs.incremental import Look
 from agent_bridge.inputs.mqtt import AnalyzeWav
 from agent_bridge.shell.demo import load_clips
 from tests.integration.crashing_backend import STUCK_S, CrashingPredictor
@@ -120,7 +121,8 @@ async def test_a_stream_look_holds_a_place_in_the_agent_queue() -> None:
         waiting = job("waiting")
         ex.admit(waiting)
         assert ex.try_admit("crashy")  # the look's place
-        look = StreamProgress("crashy", "streamed", rate).next_look(audio, 0.0, len(audio) / rate)
+        # A look at the whole clip, as one that ends after its trailing silence.
+        look = Look("crashy", "streamed", audio, rate, 0.0, 0.0, -math.inf, 0.0, None)
         running = asyncio.create_task(ex.look(look))
         assert not ex.try_admit("crashy")
         with pytest.raises(InputRejected) as refused:

@@ -31,35 +31,57 @@ def samples(n: int = 10) -> np.ndarray:
     return np.zeros(n, np.float32)
 
 
-def test_looks_come_every_tenth_of_a_second_one_at_a_time() -> None:
+def test_looks_end_every_tenth_of_a_second_of_audio_one_at_a_time() -> None:
     """No look before MIN_LOOK_S of open audio, none while one is in flight, then one per
-    LOOK_EVERY_S of new audio."""
+    LOOK_EVERY_S of audio; a look that did not run is due again at the same point."""
     p = StreamProgress("a", "u", 16000)
     assert not p.wants_look(MIN_LOOK_S - 0.01)
     assert p.wants_look(MIN_LOOK_S)
-    look = p.next_look(samples(), 0.0, MIN_LOOK_S)
+    look = p.next_look(samples(16000), 0.0)
     assert (look.offset_s, look.after_s, look.final) == (0.0, 0.0, False)
     assert not p.wants_look(5.0)  # one in flight
     p.took(FakeScan(0.0), ())
     assert not p.wants_look(MIN_LOOK_S + LOOK_EVERY_S / 2)
     assert p.wants_look(MIN_LOOK_S + LOOK_EVERY_S)
-    p.next_look(samples(), 0.0, 1.0)
-    p.look_failed()  # the queue was full: the next chunk may try again
-    assert p.wants_look(1.0 + LOOK_EVERY_S)
+    assert p.look_at_s() == pytest.approx(MIN_LOOK_S + LOOK_EVERY_S)
+    p.next_look(samples(16000), 0.0)
+    p.look_failed()  # the queue was full: the next chunk tries the same look
+    assert p.look_at_s() == pytest.approx(MIN_LOOK_S + LOOK_EVERY_S)
+
+
+def test_a_look_sees_the_audio_up_to_its_point_however_much_has_arrived() -> None:
+    """Looks end at points of the audio, not at what has arrived, so a stream whose chunks come
+    in a burst (or whose looks wait for a busy worker) is looked at exactly as a steady one."""
+    rate = 16000
+    steady, burst = StreamProgress("a", "u", rate), StreamProgress("a", "u", rate)
+    audio = np.arange(3 * rate, dtype=np.float32)
+    ends_steady, ends_burst = [], []
+    for heard in np.arange(0.02, 3.01, 0.02):  # a chunk every 20 ms, each looked at at once
+        if steady.wants_look(heard):
+            look = steady.next_look(audio[: round(heard * rate)], 0.0)
+            ends_steady.append(len(look.samples))
+            steady.took(FakeScan(0.0), ())
+    while burst.wants_look(3.0):  # all of it at once
+        look = burst.next_look(audio, 0.0)
+        ends_burst.append(len(look.samples))
+        burst.took(FakeScan(0.0), ())
+    assert ends_steady == ends_burst
+    assert ends_burst[0] == round(MIN_LOOK_S * rate)
+    assert np.diff(ends_burst).tolist() == [round(LOOK_EVERY_S * rate)] * (len(ends_burst) - 1)
 
 
 def test_closed_sentences_are_renumbered_in_order_and_the_state_carries_over() -> None:
     """Each look's sentences (numbered from 0) follow the ones before; resume, peaks and the
     sentence analysed ahead go into the next look."""
     p = StreamProgress("a", "u", 16000)
-    p.next_look(samples(), 0.0, 1.0)
+    p.next_look(samples(), 0.0)
     new = p.took(FakeScan(1.5, 72.0, 0.4, "ahead-1"), (sentence(0, 0.2, 1.5),))
     assert [s.index for s in new] == [0]
-    p.next_look(samples(), 1.5, 3.0)
+    p.next_look(samples(), 1.5)
     new = p.took(FakeScan(3.1, 75.0, 0.6), (sentence(0, 2.0, 2.6, 0.1), sentence(1, 2.7, 3.1, 0.9)))
     assert [(s.index, s.start) for s in new] == [(1, 2.0), (2, 2.7)]
     assert p.look_from_s() == 3.1
-    look = p.next_look(samples(), 3.1, 3.5)
+    look = p.next_look(samples(), 3.1)
     assert (look.after_s, look.peak_db, look.peak_amplitude) == (3.1, 75.0, 0.6)
     final = p.final_look(samples(100))
     assert final.final
@@ -70,7 +92,7 @@ def test_given_spans_look_a_margin_before_the_resume_point() -> None:
     """With spans from start, a look's samples begin the analysis margin before the next span."""
     p = StreamProgress("a", "u", 16000, spans=((0.0, 1.0), (1.0, 2.0)))
     assert p.look_from_s() == 0.0
-    p.next_look(samples(), 0.0, 1.2)
+    p.next_look(samples(), 0.0)
     p.took(FakeScan(1.0), (sentence(0, 0.0, 1.0),))
     assert p.look_from_s() == pytest.approx(1.0 - SPAN_MARGIN_S)
 
@@ -85,7 +107,7 @@ def test_analysis_joins_the_sentences_with_the_final_envelope() -> None:
         visemes: np.ndarray | None = None
 
     p = StreamProgress("a", "u", 16000)
-    p.next_look(samples(), 0.0, 2.0)
+    p.next_look(samples(), 0.0)
     p.took(FakeScan(1.5), (sentence(0, 0.2, 1.5),))
     p.final_look(samples())
     p.took(FakeScan(3.0), (sentence(0, 2.0, 3.0, 0.8),))
