@@ -184,6 +184,21 @@ def ravdess_wav(ravdess: Path, emotion: str, intensity: str = "strong", actor: i
     raise LookupError(f"no {intensity} {emotion} clip of actor {actor} in {ravdess}")
 
 
+#: Records each influence's (and, for a VRM, each expression's) peak while the page animates,
+#: so a test sees motion it did not sample.
+TRACK_PEAKS = """() => {
+    window.__peaks = {};
+    const step = () => {
+        const e = window.emomorph;
+        for (const [name, value] of Object.entries({...e.influences(), ...e.morphs()})) {
+            window.__peaks[name] = Math.max(window.__peaks[name] ?? 0, value);
+        }
+        requestAnimationFrame(step);
+    };
+    step();
+}"""
+
+
 @dataclass
 class Viewer:
     """A page showing the viewer, with what it logged."""
@@ -207,6 +222,22 @@ class Viewer:
         return self.page.evaluate(
             f"(() => {{ const e = window.emomorph; return {expression}; }})()"
         )
+
+    def track_peaks(self) -> None:
+        """From now on, record every influence's peak in the page (see :meth:`wait_for_peak`)."""
+        self.page.evaluate(TRACK_PEAKS)
+
+    def wait_for_peak(self, names: list[str], above: float, timeout_s: float) -> dict[str, float]:
+        """Waits until one of ``names`` peaked above ``above`` since :meth:`track_peaks`, at
+        most ``timeout_s``; returns every peak (the caller asserts on them)."""
+        deadline = time.monotonic() + timeout_s
+        peaks: dict[str, float] = {}
+        while time.monotonic() < deadline:
+            peaks = self.page.evaluate("window.__peaks")
+            if any(peaks.get(name, 0.0) > above for name in names):
+                break
+            time.sleep(0.2)
+        return peaks
 
     def canvas_png(self) -> bytes:
         return bytes(self.page.locator("#stage canvas").screenshot())

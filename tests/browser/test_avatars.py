@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import base64
 import io
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -22,18 +21,6 @@ from tests.browser.harness import Bridge, Viewer, ravdess_wav
 #: added; these tests get more.
 pytestmark = [pytest.mark.browser, pytest.mark.broker, pytest.mark.timeout(300)]
 
-#: Records each influence's (and, for a VRM, each expression's) peak while the page animates.
-TRACK_PEAKS = """() => {
-    window.__peaks = {};
-    const step = () => {
-        const e = window.emomorph;
-        for (const [name, value] of Object.entries({...e.influences(), ...e.morphs()})) {
-            window.__peaks[name] = Math.max(window.__peaks[name] ?? 0, value);
-        }
-        requestAnimationFrame(step);
-    };
-    step();
-}"""
 #: Drops a file (name, base64 bytes) on the page as a user's drag and drop would.
 DROP = """([name, data]) => {
     const bytes = Uint8Array.from(atob(data), (c) => c.charCodeAt(0));
@@ -45,20 +32,6 @@ DROP = """([name, data]) => {
     }
 }"""
 EMOTIONS = ("happy", "sad", "angry", "surprised")
-
-
-def _peaks_after(
-    viewer: Viewer, names: list[str], above: float, timeout_s: float
-) -> dict[str, float]:
-    """Waits until one of ``names`` peaked above ``above``; returns every peak."""
-    deadline = time.monotonic() + timeout_s
-    peaks: dict[str, float] = {}
-    while time.monotonic() < deadline:
-        peaks = viewer.page.evaluate("window.__peaks")
-        if any(peaks.get(name, 0.0) > above for name in names):
-            break
-        time.sleep(0.25)
-    return peaks
 
 
 def _arms_down(viewer: Viewer) -> None:
@@ -87,16 +60,16 @@ def test_vrm1_meshopt_is_driven_by_expression_presets(
     assert rig["profile"] == "vrm"
     assert {"happy", "angry", "aa"} <= set(rig["targets"])
     _arms_down(viewer)
-    viewer.page.evaluate(TRACK_PEAKS)
+    viewer.track_peaks()
 
     bridge.publish_wav(unique_id, f"{unique_id}-angry", ravdess_wav(ravdess, "angry"))
-    peaks = _peaks_after(viewer, list(EMOTIONS), 0.15, 60)
+    peaks = viewer.wait_for_peak(list(EMOTIONS), 0.15, 60)
     assert max(peaks.get(name, 0.0) for name in EMOTIONS) > 0.15, peaks
     shapes = ("Fcl_ALL_Joy", "Fcl_ALL_Angry", "Fcl_ALL_Sorrow", "Fcl_ALL_Surprised")
     assert max(peaks.get(name, 0.0) for name in shapes) > 0.1, peaks
     # The expression may rise before the first open vowel does (frames come in bursts on a
     # loaded machine): wait for the mouth on its own.
-    peaks = _peaks_after(viewer, ["Fcl_MTH_A"], 0.05, 30)
+    peaks = viewer.wait_for_peak(["Fcl_MTH_A"], 0.05, 30)
     assert peaks.get("Fcl_MTH_A", 0.0) > 0.05, f"the mouth did not move: {peaks}"
     assert viewer.errors == []
 
@@ -138,10 +111,10 @@ def test_compressed_glb_is_driven(
     assert viewer.hook("e.profile") == "arkit"
     assert viewer.hook("e.model().head") == "Head"
     _arms_down(viewer)
-    viewer.page.evaluate(TRACK_PEAKS)
+    viewer.track_peaks()
     bridge.publish_wav(unique_id, f"{unique_id}-angry", ravdess_wav(ravdess, "angry"))
     moving = ["browDownLeft", "jawOpen", "eyeWideLeft", "mouthFrownLeft"]
-    peaks = _peaks_after(viewer, moving, 0.1, 60)
+    peaks = viewer.wait_for_peak(moving, 0.1, 60)
     assert max(peaks.get(n, 0.0) for n in moving) > 0.1, peaks
     # pose.head turns its head bone (nods on the stressed syllables, drift at rest).
     viewer.page.evaluate("window.__head = window.emomorph.bone('head').quaternion")

@@ -18,18 +18,6 @@ from tests.browser.models import ARKIT_HEAD_NAMES, ARKIT_JAW_NAME
 #: over 120 s at a load average above 20 on the two-core machine.
 pytestmark = [pytest.mark.browser, pytest.mark.broker, pytest.mark.timeout(300)]
 
-#: Records each influence's peak while the page animates, so a test sees motion it did not sample.
-TRACK_PEAKS = """() => {
-    window.__peaks = {};
-    const step = () => {
-        for (const [name, value] of Object.entries(window.emomorph.influences())) {
-            window.__peaks[name] = Math.max(window.__peaks[name] ?? 0, value);
-        }
-        requestAnimationFrame(step);
-    };
-    step();
-}"""
-
 
 #: Pauses the face at the first animation frame where an emotion target is above 0.15; true
 #: once paused.
@@ -43,20 +31,6 @@ FREEZE_WHEN_EXPRESSIVE = """() => {
 
 def _pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float32)
-
-
-def _wait_for_peak(
-    viewer: Viewer, names: list[str], above: float, timeout_s: float
-) -> dict[str, float]:
-    """Waits until one of ``names`` peaked above ``above``; returns all peaks."""
-    deadline = time.monotonic() + timeout_s
-    peaks: dict[str, float] = {}
-    while time.monotonic() < deadline:
-        peaks = viewer.page.evaluate("window.__peaks")
-        if any(peaks.get(name, 0.0) > above for name in names):
-            return peaks
-        time.sleep(0.2)
-    return peaks
 
 
 def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -> None:
@@ -145,10 +119,10 @@ def test_arkit_avatar_with_name_variants_is_driven(
     assert "JawOpen" in rig["targets"]
     assert {"blendShape1.mouthSmile_L", "Face.browInnerUp"} <= set(rig["targets"])
     assert set(rig["targets"]) <= variants
-    viewer.page.evaluate(TRACK_PEAKS)
+    viewer.track_peaks()
 
     bridge.publish_wav(unique_id, f"{unique_id}-talk", ravdess_wav(ravdess, "angry"))
-    peaks = _wait_for_peak(viewer, ["JawOpen"], 0.05, 30)
+    peaks = viewer.wait_for_peak(["JawOpen"], 0.05, 30)
     assert peaks.get("JawOpen", 0.0) > 0.05, f"the jaw did not move: {peaks}"
     assert peaks.get(ARKIT_JAW_NAME, 0.0) > 0.05, "the second mesh's jaw target did not move"
     assert viewer.errors == []
