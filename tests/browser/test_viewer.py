@@ -6,6 +6,7 @@ import io
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -31,6 +32,22 @@ FREEZE_WHEN_EXPRESSIVE = """() => {
 
 def _pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float32)
+
+
+def _in_step(viewer: Viewer, within_s: float = 0.5) -> dict[str, Any]:
+    """``e.sync()`` once sound and face are within 0.1 s, or the last one after ``within_s``.
+
+    When frames start coming later the face's clock moves back at once and the sound follows
+    at the next displayed frame; at a load of 4 a sample between the two saw them 0.56 s apart
+    and the next, 0.5 s later, 0.02 s. A sound that does not follow stays apart.
+    """
+    deadline = time.monotonic() + within_s
+    while True:
+        sync: dict[str, Any] = viewer.hook("e.sync()")
+        apart = None if sync["audio"] is None else abs(sync["audio"] - sync["face"])
+        if (apart is not None and apart < 0.1) or time.monotonic() > deadline:
+            return sync
+        time.sleep(0.02)
 
 
 def test_page_loads_without_console_errors(open_viewer: Callable[..., Viewer]) -> None:
@@ -76,9 +93,9 @@ def test_angry_utterance_moves_the_face(
     viewer.page.wait_for_function("() => window.emomorph.stats().audioStarted > 0", timeout=30000)
     stats = viewer.hook("e.stats()")
     assert stats["audioError"] is None
-    first = viewer.hook("e.sync()")
+    first = _in_step(viewer)
     time.sleep(0.5)
-    second = viewer.hook("e.sync()")
+    second = _in_step(viewer)
     for sync in (first, second):
         assert sync["utterance"] == f"{unique_id}-angry"
         assert sync["audio"] is not None, (first, second, stats)
