@@ -38,6 +38,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from agent_bridge.animation.mouth import envelope_opening
+from bench.common import RAVDESS as DATA
 from predictor.audio import ANALYSIS_RATE, read_audio
 from predictor.envelope import voice_envelope_db
 from predictor.visemes import (
@@ -69,7 +70,6 @@ from predictor.visemes_train import (
 
 TITLE = "Lip-sync: visemes from audio"
 ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data")) / "ravdess"
 OPEN, SPREAD, ROUNDED, SILENCE = (
     MOUTH_CLASSES.index(c) for c in ("open", "spread", "rounded", "silence")
 )

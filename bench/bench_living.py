@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import itertools
-import os
 import statistics
 from pathlib import Path
 
@@ -18,11 +17,11 @@ import numpy as np
 from agent_bridge.animation import Engine, agent_seed
 from agent_bridge.animation.layers import HeadSettings
 from agent_bridge.animation.layers.rotation import angle_between, quat_from_angles
+from bench.common import RAVDESS as DATA
 from predictor import extract_audio, predict
 
 TITLE = "Living face: blinks at rest, head motion with the voice"
 ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data")) / "ravdess"
 
 
 def _closures(lids: np.ndarray, dt: float) -> list[float]:

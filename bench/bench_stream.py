@@ -25,22 +25,13 @@ from concurrent.futures import Future, ThreadPoolExecutor
 import numpy as np
 
 from agent_bridge.core.stream import RunEnvelope, StreamCore, envelope_levels
-from agent_bridge.inputs.mqtt import AnalyzeSamples
 from agent_bridge.inputs.streams import StreamAssembler
+from bench.common import NoLooks
 from predictor.envelope import envelope_db_between, settled_count, window_first_frame
 from schemas import UtteranceStart
 
 TITLE = "Streamed input: event-loop time per chunk for the voice envelope"
 CASES = ((16_000, 1, 0.1), (16_000, 1, 0.02), (48_000, 2, 0.1), (48_000, 2, 0.02))
-
-
-class _NoLooks:
-    def try_admit(self, agent: str) -> bool:
-        del agent
-        return False
-
-    def admit(self, job: AnalyzeSamples) -> None:
-        del job
 
 
 def _chunks(rate: int, channels: int, chunk_s: float, seconds: float) -> list[bytes]:
@@ -78,7 +69,7 @@ async def _threaded(
 ) -> tuple[list[float], list[float]]:
     """The core and its thread; loop seconds and thread seconds per chunk."""
     asm = _assembler(rate, channels)
-    core = StreamCore(asm, _NoLooks(), animates=True, start_delay_s=0.0)
+    core = StreamCore(asm, NoLooks(), animates=True, start_delay_s=0.0)
     loop = asyncio.get_running_loop()
     pool = ThreadPoolExecutor(1)
     loop_costs, thread_costs = [], []

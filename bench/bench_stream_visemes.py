@@ -36,26 +36,15 @@ from agent_bridge.core.stream import (
     envelope_levels,
     viseme_frames,
 )
-from agent_bridge.inputs.mqtt import AnalyzeSamples
 from agent_bridge.inputs.streams import StreamAssembler
+from bench.common import RAVDESS, NoLooks
 from predictor.api import quantised_viseme_bytes
 from predictor.audio import prepare_samples, read_audio, resample
 from predictor.visemes import LOOKAHEAD_S, VisemeStream, load_default_viseme_model, viseme_track
 from schemas import UtteranceStart, VisemeTrack
 
 TITLE = "Streamed lips: viseme steps per chunk, first frame, stream against whole"
-ROOT = Path(__file__).resolve().parents[1]
-RAVDESS = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data")) / "ravdess"
 CASES = ((16_000, 1, 0.02), (48_000, 1, 0.02), (22_050, 1, 0.02), (48_000, 2, 0.1))
-
-
-class _NoLooks:
-    def try_admit(self, agent: str) -> bool:
-        del agent
-        return False
-
-    def admit(self, job: AnalyzeSamples) -> None:
-        del job
 
 
 def _files(count: int) -> list[Path]:
@@ -89,7 +78,7 @@ async def _run(
     asm = StreamAssembler(max_bytes=1 << 30, max_per_agent=4, max_total=4)
     asm.start("a", "u", UtteranceStart(rate, channels), 0.0)
     factory = None if mode == "off" else (lambda r: VisemeStream(model, r))
-    core = StreamCore(asm, _NoLooks(), animates=True, start_delay_s=0.1, visemes=factory)
+    core = StreamCore(asm, NoLooks(), animates=True, start_delay_s=0.1, visemes=factory)
     loop = asyncio.get_running_loop()
     pool = ThreadPoolExecutor(1)
     step = round(chunk_s * rate) * 2 * channels
@@ -152,7 +141,7 @@ async def _first_frame(rate: int, chunk_s: float, pcm: bytes) -> float:
     asm = StreamAssembler(max_bytes=1 << 30, max_per_agent=4, max_total=4)
     asm.start("a", "u", UtteranceStart(rate, 1), 0.0)
     core = StreamCore(
-        asm, _NoLooks(), animates=True, start_delay_s=0.1, visemes=lambda r: VisemeStream(model, r)
+        asm, NoLooks(), animates=True, start_delay_s=0.1, visemes=lambda r: VisemeStream(model, r)
     )
     loop = asyncio.get_running_loop()
     pool = ThreadPoolExecutor(1)

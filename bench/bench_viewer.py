@@ -29,12 +29,12 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from agent_bridge.testing import Mosquitto
+from bench.common import RAVDESS
 from tests.browser import avatars
 from tests.browser.harness import CHROMIUM, CHROMIUM_ARGS, Bridge, ravdess_wav
 
 TITLE = "Viewer: first frame and frame cost in headless Chromium"
 ROOT = Path(__file__).resolve().parents[1]
-RAVDESS = Path(os.environ.get("EMOMORPH_DATA", ROOT.parent / "shared" / "data")) / "ravdess"
 AVATARS = ROOT / "tests" / "browser" / "avatars"
 VIEWPORT = {"width": 960, "height": 640}
 
