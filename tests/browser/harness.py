@@ -166,8 +166,13 @@ class Bridge:
         )
 
 
-def ravdess_wav(ravdess: Path, emotion: str, intensity: str = "strong", actor: int = 1) -> bytes:
-    """One RAVDESS clip as 16-bit PCM WAV bytes (what an agent's TTS would publish)."""
+def ravdess_wav(
+    ravdess: Path, emotion: str, intensity: str = "strong", actor: int = 1, clips: int = 1
+) -> bytes:
+    """The first ``clips`` RAVDESS clips of one actor, emotion and intensity, one after the other,
+    as 16-bit PCM WAV bytes (what an agent's TTS would publish)."""
+    parts: list[np.ndarray] = []
+    rate = 0
     with (ravdess / "labels.csv").open() as labels:
         header = labels.readline().strip().split(",")
         for line in labels:
@@ -178,10 +183,12 @@ def ravdess_wav(ravdess: Path, emotion: str, intensity: str = "strong", actor: i
                 and int(row["actor"]) == actor
             ):
                 samples, rate = soundfile.read(ravdess / row["path"], dtype="int16")
-                out = io.BytesIO()
-                soundfile.write(out, np.asarray(samples), rate, format="WAV", subtype="PCM_16")
-                return out.getvalue()
-    raise LookupError(f"no {intensity} {emotion} clip of actor {actor} in {ravdess}")
+                parts.append(np.asarray(samples))
+                if len(parts) == clips:
+                    out = io.BytesIO()
+                    soundfile.write(out, np.concatenate(parts), rate, format="WAV", subtype="PCM_16")
+                    return out.getvalue()
+    raise LookupError(f"no {clips} {intensity} {emotion} clips of actor {actor} in {ravdess}")
 
 
 #: Records each influence's (and, for a VRM, each expression's) peak while the page animates,

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import soundfile
 from PIL import Image
 
 from tests.browser.harness import Bridge, Viewer, ravdess_wav
@@ -85,7 +86,11 @@ def test_angry_utterance_moves_the_face(
     neutral_influences = viewer.hook("e.influences()")
     neutral = _pixels(viewer.canvas_png())
 
-    bridge.publish_wav(unique_id, f"{unique_id}-angry", ravdess_wav(ravdess, "angry"))
+    # Four sentences (about 8.5 s): on a loaded machine the fetch alone has taken 3.5 s, and the
+    # two samples below must both fall inside the clip.
+    wav = ravdess_wav(ravdess, "angry", clips=2)
+    duration = soundfile.info(io.BytesIO(wav)).duration
+    bridge.publish_wav(unique_id, f"{unique_id}-angry", wav)
     # Sound and face stay together: the clip starts where the face is (what a slow machine
     # spent fetching it is skipped, not added) and then follows the face's clock, which moves
     # back when frames start coming later. A screenshot holds the page's main thread, so this is
@@ -101,8 +106,9 @@ def test_angry_utterance_moves_the_face(
         assert sync["audio"] is not None, (first, second, stats)
         assert abs(sync["audio"] - sync["face"]) < 0.1, (first, second, viewer.hook("e.stats()"))
     assert second["audio"] - first["audio"] > 0.3, (first, second)
-    # How much of the clip's start the fetch cost; a fraction of a second on an idle machine.
-    assert 0.0 <= stats["audioOffset"] < 2.0, stats
+    # The sound started inside the clip, where the face was: what the fetch cost is skipped (a
+    # fraction of a second on an idle machine, up to 3.5 s at a load of 4 on two cores).
+    assert 0.0 <= stats["audioOffset"] < duration, stats
     # Hold the face in the same animation frame the expression shows, so that a screenshot
     # (which takes a while on SwiftShader) sees it before it fades.
     viewer.page.wait_for_function(FREEZE_WHEN_EXPRESSIVE, timeout=60000, polling="raf")
