@@ -186,7 +186,9 @@ def ravdess_wav(
                 parts.append(np.asarray(samples))
                 if len(parts) == clips:
                     out = io.BytesIO()
-                    soundfile.write(out, np.concatenate(parts), rate, format="WAV", subtype="PCM_16")
+                    soundfile.write(
+                        out, np.concatenate(parts), rate, format="WAV", subtype="PCM_16"
+                    )
                     return out.getvalue()
     raise LookupError(f"no {clips} {intensity} {emotion} clips of actor {actor} in {ravdess}")
 
