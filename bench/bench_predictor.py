@@ -1,9 +1,10 @@
 """Predictor benchmark: accuracy on unseen speakers of two corpora, feature speed, prediction
 time, openSMILE.
 
-Accuracy (:mod:`predictor.crossval`): RAVDESS actors 1-20 and nEMO's six speakers (the subset
-and copies of :mod:`predictor.build_default`), nested cross-validation with corpus folds by
-speaker (outer 5, inner 4), and leave-one-corpus-out both ways, in one run. Systems: the paper's
+Accuracy (:mod:`predictor.crossval`): RAVDESS actors 1-20 and nEMO's six speakers (every file,
+with RAVDESS's copies and nEMO's row weight of :mod:`predictor.build_default`), nested
+cross-validation with corpus folds by speaker (outer 5, inner 4), and leave-one-corpus-out both
+ways, in one run. Systems: the paper's
 method (33 Praat features, RBF SVR, no normalisation, one candidate), the shipped recipe trained on
 RAVDESS alone (the same RAVDESS test folds), the shipped recipe on both corpora (adapted online /
 not adapted, before and after calibration), and the mean predictor. Per emotion and corpus:
@@ -142,8 +143,10 @@ def accuracy(quick: bool) -> tuple[str, dict[str, Any]]:
         "### Accuracy on unseen speakers (Pearson r / RMSE / calibration error per emotion)",
         "",
         f"RAVDESS actors 1-20 ({both['ravdess']['files']} files: disgust and one duplicate left "
-        f"out) and nEMO's six speakers ({both['nemo']['files']} files: every sixth of each "
-        "speaker's files by path); labels: RAVDESS normal 0.5 / strong 1.0, nEMO 1.0, neutral "
+        f"out) and nEMO's six speakers ({both['nemo']['files']} files, every one; in training "
+        "weighted "
+        + ", ".join(f"{c} {w:g}" for c, w in recipe.corpus_weights)
+        + " against RAVDESS's 1); labels: RAVDESS normal 0.5 / strong 1.0, nEMO 1.0, neutral "
         "and calm 0. Nested CV with corpus folds by speaker: outer 5 (every outer test part holds "
         "4 RAVDESS actors and one or two nEMO speakers; the RAVDESS test folds are those of the "
         "RAVDESS-only row), inner 4, grid "

@@ -24,25 +24,24 @@ from predictor.crossval import Recipe, Rows
 
 #: Corpora beside a checkout (../shared/data/).
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-#: The corpora of the shipped model, and those whose files also train as voice-shifted copies.
-#: None this build: the copies' extraction (about 110 s CPU per copy set of RAVDESS unloaded)
-#: did not fit the build's time on the shared machine; they measured +0.021 r on RAVDESS in the
-#: RAVDESS-only recipe (docs/PREDICTOR.md) and are the first thing to restore.
+#: The corpora of the shipped model (every file of each), and those whose files also train as
+#: voice-shifted copies. RAVDESS's copies keep its 20 actors from being outweighed by nEMO's
+#: 2,953 files; nEMO has no copies (six speakers, and its varied texts already cover more).
 CORPORA = ("ravdess", "nemo")
-AUGMENTED_CORPORA: tuple[str, ...] = ()
-#: nEMO files used: every sixth of each speaker's files by path (about 82 per speaker, against
-#: RAVDESS's 52). Feature extraction of all 2,953 did not fit the build's time on the shared
-#: machine; the number of speakers, not of files per speaker, limits the model.
-NEMO_EVERY = 6
-#: The shipped recipe: extended features, per-speaker normalisation, relevance weighting; the
-#: search also picks nEMO's row weight (screened on one outer fold, RAVDESS / nEMO test r with C 1,
-#: gamma 0.005: RAVDESS alone 0.680 / 0.215, nEMO weight 0.15 0.652 / 0.372, 0.3 0.631 / 0.403,
-#: 0.5 0.606 / 0.423, 1 0.562 / 0.455: each nEMO gain costs RAVDESS; C 3, gamma 0.01, no
-#: relevance weighting or nEMO labels at 0.75 did not change that).
+AUGMENTED_CORPORA: tuple[str, ...] = ("ravdess",)
+#: The shipped recipe: extended features, per-speaker normalisation, relevance weighting,
+#: RAVDESS copies, nEMO rows at weight 0.3. Each nEMO gain costs RAVDESS (docs/PREDICTOR.md,
+#: "Weighing the corpora": all five outer folds, C 1, gamma 0.005, RAVDESS / nEMO test r: RAVDESS
+#: alone 0.698 / 0.243; nEMO weight 0.1 0.681 / 0.516, 0.2 0.668 / 0.576, 0.3 0.657 / 0.601,
+#: 0.5 0.643 / 0.620); 0.3 is the lightest weight
+#: that reaches nEMO's target, so the weight is fixed there rather than searched (the search's
+#: score, the mean over corpora, would trade RAVDESS for nEMO one for one).
+NEMO_WEIGHT = 0.3
 DEFAULT_RECIPE = Recipe(
     "shipped",
-    grid={"C": (1.0,), "gamma": (0.0025, 0.005), "epsilon": (0.1,), "weight:nemo": (0.3, 1.0)},
+    grid={"C": (1.0,), "gamma": (0.0025, 0.005), "epsilon": (0.1,)},
     copies=bool(AUGMENTED_CORPORA),
+    corpus_weights=(("nemo", NEMO_WEIGHT),),
 )
 
 LICENSE = (
@@ -70,11 +69,10 @@ def load_rows(data: Path, cache: Path, feature_set: str = "extended") -> tuple[M
     """The manifest of both corpora and their :class:`predictor.crossval.Rows` (cached
     features; copies of :data:`AUGMENTED_CORPORA` only)."""
     from predictor.augment import DEFAULT_AUGMENTATIONS
-    from predictor.corpus import corpora_features, every_nth_per_speaker, read_manifests
+    from predictor.corpus import corpora_features, read_manifests
     from predictor.progress import ProgressBar
 
     manifest = read_manifests([data / c / "labels.csv" for c in CORPORA])
-    manifest = manifest.subset(every_nth_per_speaker(manifest, "nemo", NEMO_EVERY))
     x = corpora_features(manifest, feature_set, cache_dir=cache, progress=ProgressBar("features"))
     copies = tuple(
         corpora_features(
@@ -126,8 +124,8 @@ def main(argv: list[str] | None = None) -> int:
             "training": {
                 "corpora": {
                     "ravdess": "RAVDESS speech, actors 1-20, 16 kHz mono FLAC",
-                    "nemo": "nEMO, speakers EB0 KD0 KS0 MP0 TP0 WR0, 16 kHz mono FLAC; every "
-                    f"{NEMO_EVERY}th file of each speaker by path",
+                    "nemo": "nEMO, speakers EB0 KD0 KS0 MP0 TP0 WR0, 16 kHz mono FLAC, every "
+                    f"file; rows weighted {NEMO_WEIGHT}",
                 },
                 "files": {c: int((corp == c).sum()) for c in CORPORA},
                 "speakers": {

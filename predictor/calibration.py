@@ -50,23 +50,30 @@ MIN_DENSITY = 1e-300
 CONFIDENCE_KERNEL_POWER = 16.0
 
 
-def _isotonic(x: FloatArray, y: FloatArray, grid: FloatArray) -> FloatArray:
+def _isotonic(
+    x: FloatArray, y: FloatArray, grid: FloatArray, weights: FloatArray | None = None
+) -> FloatArray:
     from sklearn.isotonic import IsotonicRegression
 
     iso = IsotonicRegression(y_min=0.0, y_max=1.0, increasing=True, out_of_bounds="clip")
-    iso.fit(x, y)
+    iso.fit(x, y, sample_weight=weights)
     return np.asarray(iso.predict(grid), np.float64)
 
 
-def fit_calibration(pred: FloatArray, truth: FloatArray) -> FloatArray:
+def fit_calibration(
+    pred: FloatArray, truth: FloatArray, weights: FloatArray | None = None
+) -> FloatArray:
     """Table ``(n_emotions, CALIBRATION_POINTS)``: calibrated magnitude at each grid prediction.
 
     Args:
         pred: held-out predictions ``(n, n_emotions)`` in 0..1.
         truth: their labels.
+        weights: one per sentence (e.g. so that each corpus weighs the same), default equal.
     """
     grid = np.linspace(0.0, 1.0, CALIBRATION_POINTS)
-    return np.vstack([_isotonic(pred[:, k], truth[:, k], grid) for k in range(pred.shape[1])])
+    return np.vstack(
+        [_isotonic(pred[:, k], truth[:, k], grid, weights) for k in range(pred.shape[1])]
+    )
 
 
 def identity_calibration(n_emotions: int) -> FloatArray:
@@ -107,19 +114,22 @@ def all_right(pred: FloatArray, truth: FloatArray) -> FloatArray:
     return np.asarray((np.abs(pred - truth) <= CONFIDENCE_TOLERANCE).all(axis=1), np.float64)
 
 
-def fit_confidence(score: FloatArray, pred: FloatArray, truth: FloatArray) -> FloatArray:
+def fit_confidence(
+    score: FloatArray, pred: FloatArray, truth: FloatArray, weights: FloatArray | None = None
+) -> FloatArray:
     """Table ``(2, CONFIDENCE_POINTS)``: scores (row 0) and the confidence at each (row 1).
 
     Args:
         score: :func:`density_score` of held-out sentences.
         pred: their (calibrated) predictions.
         truth: their labels.
+        weights: one per sentence, default equal.
     """
     s = np.asarray(score, np.float64)
     grid = np.linspace(float(s.min()), float(s.max()), CONFIDENCE_POINTS)
     if grid[-1] <= grid[0]:
         grid = grid[0] + np.linspace(0.0, 1.0, CONFIDENCE_POINTS)
-    return np.vstack([grid, _isotonic(s, all_right(pred, truth), grid)])
+    return np.vstack([grid, _isotonic(s, all_right(pred, truth), grid, weights)])
 
 
 def confidence(score: FloatArray, table: FloatArray) -> FloatArray:

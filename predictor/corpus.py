@@ -302,19 +302,3 @@ def corpora_features(
             progress=progress,
         )
     return out
-
-
-def every_nth_per_speaker(manifest: Manifest, corpus: str, n: int) -> npt.NDArray[np.bool_]:
-    """Mask keeping every row of other corpora and, of ``corpus``, each speaker's files ranked
-    0, n, 2n, ... by path (a fixed, label-blind subset of every speaker; rows keep their order)."""
-    keep = np.ones(len(manifest.paths), bool)
-    if n <= 1:
-        return keep
-    corp = np.asarray(manifest.corpora)
-    speakers = np.asarray(manifest.speakers)
-    for s in sorted(set(speakers[corp == corpus].tolist())):
-        rows = np.flatnonzero((speakers == s) & (corp == corpus))
-        ranked = rows[np.argsort([str(manifest.paths[i]) for i in rows], kind="stable")]
-        keep[ranked] = False
-        keep[ranked[::n]] = True
-    return keep

@@ -193,7 +193,7 @@ def corpus_weights_of(params: dict[str, float]) -> dict[str, float]:
 def fit_rows(rows: Rows, recipe: Recipe, params: dict[str, float], **model_kw: Any) -> Fitted:
     """Fit the recipe on ``rows`` (with their copies when the recipe uses them); a row's C is
     scaled by its corpus's weight (the recipe's, or a ``weight:CORPUS`` parameter; speakers are
-    ``corpus/name``)."""
+    ``corpus/name``), relative to the heaviest corpus among the rows."""
     from predictor.estimator import EmotionSVR
 
     copies = list(rows.copies) if recipe.copies else []
@@ -202,6 +202,9 @@ def fit_rows(rows: Rows, recipe: Recipe, params: dict[str, float], **model_kw: A
     table = {**dict(recipe.corpus_weights), **corpus_weights_of(params)}
     if table:
         weights = np.array([table.get(s.split("/", 1)[0], 1.0) for s in s_all])
+        # Relative weights: the heaviest corpus present keeps C as searched (a corpus trained
+        # alone, as in leave-one-corpus-out, is not regularised by its weight in the mix).
+        weights /= weights.max()
     prior = corpus_prior(rows.x, rows.speakers, rows.corpora)
     centre = output_centre(rows.y, rows.corpora)
     x_fit = normalise_speakers(x_all, s_all, prior, recipe.warmup) if recipe.adapt else x_all
@@ -323,11 +326,24 @@ class Tables:
     confidence: FloatArray
 
 
-def fit_tables(oof: Predicted, truth: FloatArray) -> Tables:
+def corpus_balance(corpora: Sequence[str]) -> FloatArray:
+    """One weight per row, each corpus's rows summing to the same total (mean weight 1)."""
+    corp = np.asarray(corpora)
+    names = list(dict.fromkeys(corpora))
+    w = np.empty(len(corp))
+    for c in names:
+        rows = corp == c
+        w[rows] = len(corp) / (len(names) * rows.sum())
+    return w
+
+
+def fit_tables(oof: Predicted, truth: FloatArray, corpora: Sequence[str]) -> Tables:
     """Calibration of the adapted out-of-fold predictions, then the confidence of the
-    calibrated ones."""
-    cal = fit_calibration(oof.adapted, truth)
-    conf = fit_confidence(density_score(oof.density), calibrate(oof.adapted, cal), truth)
+    calibrated ones; each corpus weighs the same in both (:func:`corpus_balance`), so the
+    corpus with more files does not set what a magnitude means."""
+    w = corpus_balance(corpora)
+    cal = fit_calibration(oof.adapted, truth, w)
+    conf = fit_confidence(density_score(oof.density), calibrate(oof.adapted, cal), truth, w)
     return Tables(cal, conf)
 
 
@@ -468,7 +484,7 @@ def nested(
                 progress(step * total + done, len(picked) * total)
 
         found = search(part, recipe, inner, fold_progress)
-        tables = fit_tables(found.oof, part.y)
+        tables = fit_tables(found.oof, part.y, part.corpora)
         fitted = fit_rows(part, recipe, found.params)
         result.params.append(found.params)
         result.fill(test, predict_fold(fitted, data.take(test)), tables, fitted.centre)
@@ -492,7 +508,7 @@ def across_corpora(
     test = np.flatnonzero(corp == test_corpus)
     part = data.take(train)
     found = search(part, recipe, inner, progress)
-    tables = fit_tables(found.oof, part.y)
+    tables = fit_tables(found.oof, part.y, part.corpora)
     fitted = fit_rows(part, recipe, found.params)
     result = Outcome.empty(data)
     result.params.append(found.params)
@@ -523,7 +539,7 @@ def train(
     data = rows if recipe.columns is None else rows.columns(recipe.columns)
     outcome = nested(data, Recipe(**{**recipe.__dict__, "columns": None})) if nested_cv else None
     found = search(data, recipe, search_splits, progress)
-    tables = fit_tables(found.oof, data.y)
+    tables = fit_tables(found.oof, data.y, data.corpora)
     cv: dict[str, Any] = {
         "grid_search": {
             "protocol": f"corpus folds by speaker, {search_splits}; validation speakers adapted "

@@ -10,8 +10,7 @@ import pytest
 
 from agent_bridge.pytest_plugin import require
 from predictor import extract_audio, load_default_model, new_adapter, predict
-from predictor.build_default import NEMO_EVERY
-from predictor.corpus import every_nth_per_speaker, read_manifests
+from predictor.corpus import read_manifests
 from schemas import EMOTIONS, Analysis
 
 pytestmark = pytest.mark.data
@@ -28,8 +27,7 @@ def nemo(ravdess: Path) -> Path:
 
 def test_both_manifests_read_with_corpora_and_labels(ravdess: Path, nemo: Path) -> None:
     """RAVDESS and nEMO read as one manifest: 1,039 + 2,953 files, 26 corpus-qualified
-    speakers, nEMO's labelled emotion at 1.0 and neutral at 0; the build's subset keeps every
-    speaker with about a sixth of their files."""
+    speakers, nEMO's labelled emotion at 1.0 and neutral at 0."""
     m = read_manifests([ravdess / "labels.csv", nemo / "labels.csv"])
     corp = np.asarray(m.corpora)
     assert (corp == "ravdess").sum() == 1039
@@ -39,12 +37,6 @@ def test_both_manifests_read_with_corpora_and_labels(ravdess: Path, nemo: Path) 
     assert set(np.unique(nemo_y)) == {0.0, 1.0}
     assert (nemo_y.sum(axis=1) <= 1.0).all()
     assert all(p.exists() for p in m.paths[::500])
-    keep = every_nth_per_speaker(m, "nemo", NEMO_EVERY)
-    sub = m.subset(keep)
-    per_speaker = {s: sub.speakers.count(s) for s in set(sub.speakers) if s.startswith("nemo/")}
-    assert len(per_speaker) == 6
-    assert all(abs(n - m.speakers.count(s) / NEMO_EVERY) <= 1 for s, n in per_speaker.items())
-    assert (np.asarray(sub.corpora) == "ravdess").sum() == 1039
 
 
 def test_shipped_model_on_polish_speech_carries_confidence(nemo: Path) -> None:

@@ -18,10 +18,14 @@ from predictor.calibration import (
 )
 from predictor.corpus import ManifestError, read_manifest, read_manifests
 from predictor.crossval import (
+    Predicted,
     Recipe,
     Rows,
+    corpus_balance,
     corpus_folds,
     corpus_prior,
+    fit_rows,
+    fit_tables,
     nested,
     output_centre,
     train,
@@ -133,6 +137,56 @@ def test_calibration_is_monotone_and_removes_a_bias() -> None:
     )
     assert np.allclose(calibrate(pred, identity_calibration(5)), pred)
     assert calibration_error(truth[:, 0], truth[:, 0]) == 0.0
+
+
+def test_tables_weigh_each_corpus_the_same() -> None:
+    """A big corpus whose predictions run high and a small one whose run low: fitted with the
+    rows as they come the calibration follows the big one; corpus-balanced, each corpus weighs
+    what the other does, whatever its size."""
+    rng = np.random.default_rng(4)
+    big, small = 900, 100
+    truth = rng.choice([0.0, 1.0], size=(big + small, 5))
+    # The big corpus predicts its 0s at 0.5 and 1s at 0.9; the small one its 0s at 0.1, 1s 0.5.
+    pred = np.r_[np.full(big, 0.5), np.full(small, 0.1)][:, None] + 0.4 * truth
+    corpora = ("big",) * big + ("small",) * small
+    w = corpus_balance(corpora)
+    assert np.isclose(w[:big].sum(), w[big:].sum()) and np.isclose(w.mean(), 1.0)
+    plain = fit_calibration(pred, truth)
+    balanced = fit_tables(Predicted(pred, pred, np.ones(len(pred))), truth, corpora).calibration
+    at = {p: round(p * (CALIBRATION_POINTS - 1)) for p in (0.1, 0.5, 0.9)}
+    for table in (plain, balanced):
+        assert table[0, at[0.1]] == pytest.approx(0.0) and table[0, at[0.9]] == pytest.approx(1.0)
+    # At 0.5 the big corpus's 0s meet the small one's 1s, nine to one in rows.
+    share = truth[big:, 0].sum() / (truth[big:, 0].sum() + big - truth[:big, 0].sum())
+    assert plain[0, at[0.5]] == pytest.approx(share)
+    small_ones = truth[big:, 0].sum() * w[-1]
+    assert balanced[0, at[0.5]] == pytest.approx(
+        small_ones / (small_ones + (big - truth[:big, 0].sum()) * w[0])
+    )
+    assert balanced[0, at[0.5]] > 3 * plain[0, at[0.5]]
+
+
+def test_corpus_weights_are_relative_to_the_heaviest_corpus() -> None:
+    """A corpus weight scales its rows against the others; a corpus trained alone is fitted as
+    if unweighted (leave-one-corpus-out is not regularised by the weight it has in the mix)."""
+    rows = _rows()
+    alone = rows.take(np.flatnonzero(np.asarray(rows.corpora) == "b"))
+    params = {"C": 1.0, "gamma": 0.1, "epsilon": 0.1}
+    plain = Recipe("t", {}, copies=False)
+    weighted = Recipe("t", {}, copies=False, corpus_weights=(("b", 0.3),))
+    z = alone.x[:5]
+    one = fit_rows(alone, plain, params).model
+    two = fit_rows(alone, weighted, params).model
+    assert np.allclose(
+        one.predict_standardised(one.standardise(z)),
+        two.predict_standardised(two.standardise(z)),
+        atol=1e-9,
+    )
+    mixed = fit_rows(rows, weighted, params).model
+    assert not np.array_equal(
+        mixed.predict_standardised(mixed.standardise(z)),
+        fit_rows(rows, plain, params).model.predict_standardised(mixed.standardise(z)),
+    )
 
 
 def test_confidence_rises_with_the_score_where_errors_fall() -> None:
