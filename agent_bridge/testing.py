@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import random
 import signal
 import subprocess
 import tempfile
@@ -20,7 +19,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING
 
-from agent_bridge.shell.mosquitto import ComponentMissingError, Mosquitto
+from agent_bridge.shell.mosquitto import ComponentMissingError, Mosquitto, spare_port
 
 if TYPE_CHECKING:
     from agent_bridge.config import BridgeConfig
@@ -33,6 +32,7 @@ __all__ = [
     "Mosquitto",
     "bridge_in_process",
     "in_ci",
+    "spare_port",
 ]
 
 
@@ -82,12 +82,13 @@ class BridgeProcess:
         Raises:
             RuntimeError: it exited or did not become healthy in time (the log is attached).
         """
+        import http.client
         import json
         import sys
         import urllib.request
 
         for _ in range(10):
-            port = random.randint(20000, 60000)  # noqa: S311 - not crypto
+            port = spare_port()
             cmd = [
                 sys.executable,
                 "-m",
@@ -104,17 +105,23 @@ class BridgeProcess:
             env = {**os.environ, **(self.env or {})}
             proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env)  # noqa: S603
             deadline = time.monotonic() + timeout
-            while time.monotonic() < deadline and proc.poll() is None:
-                try:
-                    with urllib.request.urlopen(
-                        f"http://127.0.0.1:{port}/healthz", timeout=1
-                    ) as resp:
-                        if json.loads(resp.read()).get("broker_connected"):
-                            self.port, self.process = port, proc
-                            return self
-                except OSError:
-                    pass
-                time.sleep(0.1)
+            try:
+                while time.monotonic() < deadline and proc.poll() is None:
+                    try:
+                        with urllib.request.urlopen(
+                            f"http://127.0.0.1:{port}/healthz", timeout=1
+                        ) as resp:
+                            if json.loads(resp.read()).get("broker_connected"):
+                                self.port, self.process = port, proc
+                                return self
+                    except (OSError, ValueError, http.client.HTTPException):
+                        pass  # not up yet, or an answer cut short: ask again
+                    time.sleep(0.1)
+            except BaseException:
+                # Interrupted (a timeout, Ctrl-C): leave no bridge running behind the caller.
+                proc.kill()
+                proc.wait()
+                raise
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()

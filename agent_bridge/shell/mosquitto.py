@@ -45,9 +45,32 @@ def find_mosquitto() -> Path:
     return Path(exe)
 
 
+#: Where Linux keeps its ephemeral (automatic source) port range.
+EPHEMERAL_RANGE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+
+
+def spare_port() -> int:
+    """A random port of 127.0.0.1 to start a server on, below the kernel's ephemeral range.
+
+    A connection to a port nobody listens on yet (a test polling for its server) can be given
+    that very port as its own source and connect to itself: it then reads back its own request
+    (seen as ``BadStatusLine: GET /healthz``) and holds the port, so the server cannot bind it.
+    Ports outside the ephemeral range are never given as a source.
+    """
+    low = 32768  # Linux's default start of the range
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        low = int(EPHEMERAL_RANGE.read_text().split()[0])
+    top = low - 1 if low > 15000 else 60000  # a range starting that low leaves no room below
+    return random.randint(10000, top)  # noqa: S311 - not crypto
+
+
 def _accepting(port: int) -> bool:
-    with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=0.2):
-        return True
+    with (
+        contextlib.suppress(OSError),
+        socket.create_connection(("127.0.0.1", port), timeout=0.2) as s,
+    ):
+        # A socket connected to itself is not a listener (see spare_port).
+        return bool(s.getsockname() != s.getpeername())
     return False
 
 
@@ -113,7 +136,7 @@ class Mosquitto:
             return False
         ws_port = 0
         if self.websockets:
-            ws_port = self.ws_port or random.randint(20000, 60000)  # noqa: S311 - not crypto
+            ws_port = self.ws_port or spare_port()
             if _accepting(ws_port):
                 return False
         conf = Path(self._dir.name) / "mosquitto.conf"
@@ -140,7 +163,7 @@ class Mosquitto:
         """
         wanted = port or self.port
         for _ in range(20):
-            if self._try(wanted or random.randint(20000, 60000)):  # noqa: S311 - not crypto
+            if self._try(wanted or spare_port()):
                 return self
             if wanted:  # a restart on a fixed port: the old socket may linger briefly
                 time.sleep(0.2)

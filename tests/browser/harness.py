@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
+import http.client
 import io
 import json
 import os
-import random
 import shutil
 import signal
 import subprocess
 import sys
 import time
-import urllib.error
 import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +19,7 @@ from typing import Any
 import numpy as np
 import soundfile
 
-from agent_bridge.testing import Mosquitto
+from agent_bridge.testing import Mosquitto, spare_port
 from schemas import Topics
 
 CHROMIUM = Path(os.environ.get("EMOMORPH_CHROMIUM", "/usr/bin/chromium"))
@@ -62,7 +61,7 @@ class Bridge:
         """Starts the bridge on ``port`` (or a random free one); waits for ``/healthz``."""
         exe = shutil.which("emomorph", path=str(Path(sys.executable).parent)) or "emomorph"
         for _ in range(10):
-            candidate = port or random.randint(20000, 60000)
+            candidate = port or spare_port()
             with self.log.open("ab") as log:
                 proc = subprocess.Popen(
                     [
@@ -95,7 +94,7 @@ class Bridge:
                 with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1) as reply:
                     if reply.status == 200:
                         return True
-            except (OSError, urllib.error.URLError):
+            except (OSError, http.client.HTTPException):  # URLError is an OSError
                 time.sleep(0.1)
         return False
 

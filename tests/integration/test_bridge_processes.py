@@ -7,7 +7,6 @@ import asyncio
 import contextlib
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -23,7 +22,7 @@ from paho.mqtt.properties import Properties
 
 from agent_bridge.client import BridgeClient
 from agent_bridge.shell.demo import load_clips
-from agent_bridge.testing import BridgeProcess, Mosquitto
+from agent_bridge.testing import BridgeProcess, Mosquitto, spare_port
 from schemas import Analysis, ErrorEvent
 
 pytestmark = [pytest.mark.broker]
@@ -241,7 +240,7 @@ async def test_sigterm_shuts_down_cleanly(mosquitto_broker: Mosquitto, unique_id
 def test_demo_runs_and_stops_on_ctrl_c() -> None:
     """``emomorph demo`` starts its broker, the bridge and the sample speaker; the face gets
     utterances; SIGINT stops it with exit status 0."""
-    port = random.randint(20000, 60000)
+    port = spare_port()
     proc = subprocess.Popen(
         [
             sys.executable,

@@ -3,7 +3,6 @@ whose certificate it cannot verify."""
 
 from __future__ import annotations
 
-import random
 import shutil
 import subprocess
 import sys
@@ -13,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from agent_bridge.pytest_plugin import require
-from agent_bridge.testing import BridgeProcess, ComponentMissingError, Mosquitto
+from agent_bridge.testing import BridgeProcess, ComponentMissingError, Mosquitto, spare_port
 
 pytestmark = [pytest.mark.broker]
 
@@ -79,7 +78,7 @@ def tls_broker(tmp_path: Path) -> Iterator[tuple[Mosquitto, int, Path]]:
     """Mosquitto with a plain listener and a TLS listener on a random port."""
     _certificates(tmp_path)
     for _ in range(5):
-        tls_port = random.randint(20000, 60000)
+        tls_port = spare_port()
         extra = (
             f"listener {tls_port} 127.0.0.1\ncafile {tmp_path / 'ca.pem'}\n"
             f"certfile {tmp_path / 'server.pem'}\nkeyfile {tmp_path / 'server.key'}\n"
@@ -128,7 +127,7 @@ def test_bridge_refuses_an_unverified_server(
             "--broker",
             f"mqtts://127.0.0.1:{tls_port}",
             "--http",
-            f"127.0.0.1:{random.randint(20000, 60000)}",
+            f"127.0.0.1:{spare_port()}",
             "--client-id",
             unique_id,
             "--workers",

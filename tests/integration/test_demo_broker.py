@@ -3,12 +3,10 @@ one clear line, not a traceback."""
 
 from __future__ import annotations
 
-import random
-
 import pytest
 
 from agent_bridge.commands.demo import reporting_broker_missing
-from agent_bridge.shell.mosquitto import INSTALL_HINT, ComponentMissingError, Mosquitto
+from agent_bridge.shell.mosquitto import INSTALL_HINT, ComponentMissingError, Mosquitto, spare_port
 
 pytestmark = [pytest.mark.broker]
 
@@ -16,9 +14,9 @@ pytestmark = [pytest.mark.broker]
 def test_a_port_held_by_another_broker_is_skipped(mosquitto_broker: Mosquitto) -> None:
     """With the first port taken by a running broker, the demo broker starts on the next one
     (and is not fooled into thinking the other broker is its own)."""
-    spare = random.randint(20000, 60000)
+    spare = spare_port()
     while spare == mosquitto_broker.port:
-        spare = random.randint(20000, 60000)
+        spare = spare_port()
     demo = Mosquitto()
     try:
         demo.start_first_free([mosquitto_broker.port, spare])
