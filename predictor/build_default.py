@@ -26,14 +26,14 @@ from predictor.crossval import Recipe, Rows
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 #: The corpora of the shipped model (every file of each), and those whose files also train as
 #: voice-shifted copies. RAVDESS's copies keep its 20 actors from being outweighed by nEMO's
-#: 2,953 files; nEMO has no copies (six speakers, and its varied texts already cover more).
+#: 2,953 files; copies of nEMO's act like a heavier nEMO weight and gained nothing beyond it
+#: (docs/PREDICTOR.md, "Weighing the corpora").
 CORPORA = ("ravdess", "nemo")
 AUGMENTED_CORPORA: tuple[str, ...] = ("ravdess",)
 #: The shipped recipe: extended features, per-speaker normalisation, relevance weighting,
-#: RAVDESS copies, nEMO rows at weight 0.3. Each nEMO gain costs RAVDESS (docs/PREDICTOR.md,
-#: "Weighing the corpora": all five outer folds, C 1, gamma 0.005, RAVDESS / nEMO test r: RAVDESS
-#: alone 0.698 / 0.243; nEMO weight 0.1 0.681 / 0.516, 0.2 0.668 / 0.576, 0.3 0.657 / 0.601,
-#: 0.5 0.643 / 0.620); 0.3 is the lightest weight
+#: RAVDESS copies, nEMO rows at weight 0.3. Each nEMO gain costs RAVDESS (all five outer folds,
+#: C 1, gamma 0.005, RAVDESS / nEMO test r: RAVDESS alone 0.698 / 0.243; nEMO weight 0.1 0.681 /
+#: 0.516, 0.2 0.668 / 0.576, 0.3 0.657 / 0.601, 0.5 0.643 / 0.620). 0.3 is the lightest weight
 #: that reaches nEMO's target, so the weight is fixed there rather than searched (the search's
 #: score, the mean over corpora, would trade RAVDESS for nEMO one for one).
 NEMO_WEIGHT = 0.3
