@@ -231,6 +231,10 @@ async def test_a_queue_that_cannot_be_served_in_time_refuses_at_the_door() -> No
         assert refused.value.code == "overloaded"
         assert "reach a worker" in refused.value.reason
         assert ex.admission.total == 2
+        # The door is what this part checks: with the bound still at 1.5 means, the second job's
+        # wait (the first's whole analysis) overran it on an idle machine when the first took
+        # longer than the warm-up (refused after 0.087 s). The wait's own bound is the next part.
+        ex.max_wait_s = 60.0
         done = await asyncio.gather(ex.analyze(first), ex.analyze(second))
         assert [o.analysis.utterance for o in done] == ["first", "second"]
 
