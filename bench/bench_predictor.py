@@ -4,10 +4,10 @@ time, openSMILE.
 Accuracy (:mod:`predictor.crossval`): RAVDESS actors 1-20 and nEMO's six speakers (every file,
 with RAVDESS's copies and nEMO's row weight of :mod:`predictor.build_default`), nested
 cross-validation with corpus folds by speaker (outer 5, inner 4), and leave-one-corpus-out both
-ways, in one run. Systems: the paper's
-method (33 Praat features, RBF SVR, no normalisation, one candidate), the shipped recipe trained on
-RAVDESS alone (the same RAVDESS test folds), the shipped recipe on both corpora (adapted online /
-not adapted, before and after calibration), and the mean predictor. Per emotion and corpus:
+ways, in one run. Systems: the paper's method (33 Praat features, RBF SVR, no normalisation, one
+candidate), the shipped recipe trained on RAVDESS alone (the same RAVDESS test folds), the shipped
+recipe on both corpora (adapted online / not adapted, before and after calibration), and the mean
+predictor. Per emotion and corpus:
 Pearson r, RMSE and calibration error (:func:`predictor.calibration.calibration_error`); and how
 the confidence ranks sentences.
 

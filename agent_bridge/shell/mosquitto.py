@@ -67,10 +67,10 @@ def spare_port() -> int:
 def _accepting(port: int) -> bool:
     with (
         contextlib.suppress(OSError),
-        socket.create_connection(("127.0.0.1", port), timeout=0.2) as s,
+        socket.create_connection(("127.0.0.1", port), timeout=0.2) as conn,
     ):
         # A socket connected to itself is not a listener (see spare_port).
-        return bool(s.getsockname() != s.getpeername())
+        return bool(conn.getsockname() != conn.getpeername())
     return False
 
 

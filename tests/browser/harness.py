@@ -76,7 +76,12 @@ class Bridge:
                     stdout=log,
                     stderr=subprocess.STDOUT,
                 )
-            if self._wait_healthy(candidate, proc, timeout):
+            try:
+                healthy = self._wait_healthy(candidate, proc, timeout)
+            except BaseException:
+                self._terminate(proc)  # interrupted (a timeout, Ctrl-C): leave no bridge behind
+                raise
+            if healthy:
                 self.port, self.process = candidate, proc
                 return
             self._terminate(proc)
