@@ -302,13 +302,15 @@ async def test_sigusr1_writes_the_stacks_and_goes_on(
     """SIGUSR1 writes every thread's stack to the bridge's stderr (what a bridge that does not
     stop is waiting on), and the bridge goes on serving."""
     assert emomorph_bridge.process is not None
-    before = emomorph_bridge.log_text().count("most recent call first")
+    start = len(emomorph_bridge.log_text())
     os.kill(emomorph_bridge.process.pid, signal.SIGUSR1)
+    # The threads come one after the other, the main thread (the event loop's) last: wait for
+    # it, not for the first thread's header (read there once, the dump was half written).
     deadline = time.monotonic() + 10
-    while emomorph_bridge.log_text().count("most recent call first") == before:
-        assert time.monotonic() < deadline, emomorph_bridge.log_text()[-2000:]
+    while "_run_once" not in (dump := emomorph_bridge.log_text()[start:]):
+        assert time.monotonic() < deadline, dump[-2000:]
         await asyncio.sleep(0.05)
-    assert "_run_once" in emomorph_bridge.log_text()  # the event loop's thread is among them
+    assert dump.count("most recent call first") >= 2  # every thread, not only the loop's
     async with BridgeClient(emomorph_bridge.broker_url, unique_id) as client:
         speech = await client.speak(CLIPS[4].wav)
     assert len(speech.magnitudes) >= 1
